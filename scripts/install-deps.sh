@@ -3,7 +3,7 @@
 # Idempotent; run as root (or through sudo). Safe to call from CI and from the quick start.
 set -euo pipefail
 
-packages=(pkg-config)
+packages=(pkg-config libaravis-dev libusb-1.0-0-dev aravis-tools)
 
 missing=()
 for p in "${packages[@]}"; do

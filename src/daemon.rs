@@ -9,6 +9,7 @@
 //!  SIGTERM / SIGINT ──▶ acquisition stops ──▶ queue drains ──▶ publishers shut down ──▶ exit 0
 //! ```
 
+use crate::calibration::Calibration;
 use crate::config::Config;
 use crate::daemon_config::{parse_addr, SourceKind};
 use crate::engine::{Engine, FrameContext, HeadingSolution, SolveFailure};
@@ -19,7 +20,7 @@ use crate::position::{listen_nmea_udp_addr, InputKind, LiveInputs};
 use crate::publish::{self, HeadingReport, Health, PublishConfig};
 use crate::source::replay::{ReplaySettings, ReplaySource};
 use crate::source::simulator::{SimulatorSettings, SimulatorSource};
-use crate::source::FrameSource;
+use crate::source::{FrameSource, SourceGeometry};
 use crossbeam_channel::{bounded, Receiver, RecvTimeoutError};
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -109,7 +110,45 @@ pub fn make_source(cfg: &Config) -> Result<Box<dyn FrameSource>, DaemonError> {
                 time,
             })))
         }
+        #[cfg(feature = "camera")]
+        SourceKind::Camera => Ok(Box::new(crate::source::camera::gige::CameraSource::new(
+            cfg.source.camera.clone(),
+        ))),
+        #[cfg(not(feature = "camera"))]
+        SourceKind::Camera => Err(DaemonError::Source(
+            "source.kind = \"camera\" needs skycompass built with the `camera` feature (libaravis)"
+                .into(),
+        )),
     }
+}
+
+/// The engine for frames of `geometry` (a camera's region of interest and mirroring), or for
+/// the configured `[sensor]` when `None`. The lens intrinsics and the calibration refer to the
+/// full sensor, so an ROI offsets both.
+pub fn engine_for(cfg: &Config, geometry: Option<SourceGeometry>) -> Result<Engine, DaemonError> {
+    let mut c = cfg.clone();
+    if let Some(g) = geometry {
+        c.sensor.width = g.width;
+        c.sensor.height = g.height;
+        c.sensor.reverse_x = g.reverse_x;
+        c.sensor.reverse_y = g.reverse_y;
+    }
+    let mut engine_cfg = c.engine_config()?;
+    let mut calibration = c.load_calibration()?;
+    if let Some(g) = geometry {
+        engine_cfg.lens = engine_cfg
+            .lens
+            .for_roi(f64::from(g.offset_x), f64::from(g.offset_y));
+        let (dr, dc) = (g.offset_y / 2, g.offset_x / 2);
+        calibration = calibration.map(|cal| Calibration {
+            units: cal
+                .units
+                .iter()
+                .filter_map(|(&(r, col), e)| Some(((r.checked_sub(dr)?, col.checked_sub(dc)?), *e)))
+                .collect(),
+        });
+    }
+    Ok(Engine::new(engine_cfg, calibration.as_ref())?)
 }
 
 /// Makes the configured source and starts it on an acquisition thread, with pool buffers
@@ -245,7 +284,7 @@ pub fn run(
     let acquisition = start_source(&cfg, &metrics)?;
 
     // Reloads are built off the processing thread and handed over whole.
-    let (reload_tx, reload_rx) = bounded::<Engine>(1);
+    let (reload_tx, reload_rx) = bounded::<(Config, Engine)>(1);
     let stop_flag = acquisition.stop_flag();
 
     let summary = std::thread::scope(|scope| {
@@ -300,7 +339,7 @@ pub fn run(
 
 /// Re-reads the configuration and builds an engine from its tuning keys. Keys that need a
 /// restart (source, pipeline, publishers, inputs) are reported and left as they run.
-fn reload_engine(path: Option<&Path>, running: &Config) -> Result<Engine, DaemonError> {
+fn reload_engine(path: Option<&Path>, running: &Config) -> Result<(Config, Engine), DaemonError> {
     let path = path.ok_or_else(|| {
         DaemonError::Source("no configuration file to reload (started with the defaults)".into())
     })?;
@@ -319,7 +358,7 @@ fn reload_engine(path: Option<&Path>, running: &Config) -> Result<Engine, Daemon
     let calibration = new.load_calibration()?;
     let engine = Engine::new(engine_cfg, calibration.as_ref())?;
     tracing::info!(path = %path.display(), units = engine.units_in_fov(), "configuration reloaded");
-    Ok(engine)
+    Ok((new, engine))
 }
 
 #[allow(clippy::too_many_arguments)]
@@ -328,7 +367,7 @@ fn process_loop(
     mut engine: Engine,
     frames: &Receiver<Message>,
     returns: &crate::pipeline::FrameReturn,
-    reloads: &Receiver<Engine>,
+    reloads: &Receiver<(Config, Engine)>,
     inputs: &LiveInputs,
     metrics: &Metrics,
     health: &Health,
@@ -344,24 +383,62 @@ fn process_loop(
     let mut ready = false;
     let (mut count, mut solved) = (0u64, 0u64);
     let mut last_frame = Instant::now();
+    let mut last_status = Instant::now();
+    // The configuration the engine was built from and the frame geometry it was built for.
+    let mut tuning = cfg.clone();
+    let mut engine_geometry: Option<SourceGeometry> = None;
     let end = loop {
         on_alive();
-        if let Ok(e) = reloads.try_recv() {
+        if let Ok((c, e)) = reloads.try_recv() {
+            tuning = c;
             engine = e;
+            engine_geometry = None;
         }
         let frame = match frames.recv_timeout(Duration::from_millis(250)) {
             Ok(Message::Frame(f)) => f,
             Ok(Message::End(reason)) => break reason,
             Err(RecvTimeoutError::Timeout) => {
-                if last_frame.elapsed() > Duration::from_secs(2) {
-                    health.set_source_state(SourceState::Stalled);
-                    metrics.set_source_state(SourceState::Stalled);
+                let quiet = last_frame.elapsed();
+                if quiet > Duration::from_secs(2) {
+                    // The source may know better (a camera being reopened is `lost`).
+                    let state = match metrics.source_state() {
+                        s @ (SourceState::Lost | SourceState::Starting) => s,
+                        _ => SourceState::Stalled,
+                    };
+                    health.set_source_state(state);
+                    metrics.set_source_state(state);
+                }
+                // Without frames, listeners still hear about it once a second: status V.
+                if quiet > Duration::from_secs(1) && last_status.elapsed() >= Duration::from_secs(1)
+                {
+                    last_status = Instant::now();
+                    publisher.publish(HeadingReport {
+                        frame_index: count,
+                        capture_time: chrono::Utc::now(),
+                        solution: HeadingSolution::failed_with(SolveFailure::NoFrame {
+                            seconds: quiet.as_secs_f64(),
+                            source_state: health.source_state().label().into(),
+                        }),
+                        latency_s: 0.0,
+                    });
                 }
                 continue;
             }
             Err(RecvTimeoutError::Disconnected) => break EndReason::Stopped,
         };
         last_frame = Instant::now();
+        if frame.geometry.is_some() && frame.geometry != engine_geometry {
+            match engine_for(&tuning, frame.geometry) {
+                Ok(e) => {
+                    tracing::info!(geometry = ?frame.geometry, units = e.units_in_fov(), "engine rebuilt for the source's frame geometry");
+                    engine = e;
+                }
+                Err(e) => tracing::error!(
+                    "engine for the source's frame geometry: {e}; keeping the configured one"
+                ),
+            }
+            engine_geometry = frame.geometry;
+        }
         if !ready {
             ready = true;
             on_ready();
@@ -481,6 +558,17 @@ pub fn record(
     let mut writer =
         RecordingWriter::create(out).map_err(|e| DaemonError::Source(e.to_string()))?;
     let acquisition = start_source(&cfg, &metrics)?;
+    if !acquisition.metadata.is_empty() {
+        writer
+            .write_metadata("skycompass.camera", &acquisition.metadata)
+            .map_err(|e| DaemonError::Source(e.to_string()))?;
+    }
+    let serial = acquisition
+        .metadata
+        .iter()
+        .find(|(k, _)| k == "serial")
+        .map(|(_, v)| v.clone());
+    let mut engine_geometry: Option<SourceGeometry> = None;
     let max_age = Duration::from_secs_f64(cfg.inputs.max_age_s);
     let static_position = cfg.position();
     let mut summary = RecordSummary {
@@ -528,15 +616,22 @@ pub fn record(
                 width: frame.width,
                 height: frame.height,
                 format: frame.format,
-                data: std::mem::take(&mut frame.data),
+                data: frame.take_bytes(),
             };
             let meta = FrameMeta {
                 exposure_us: frame.exposure_us,
                 gain_db: frame.gain_db,
                 device_timestamp_ns: frame.device_timestamp_ns,
+                camera_serial: serial.clone(),
+                reverse_x: frame.geometry.is_some_and(|g| g.reverse_x),
+                reverse_y: frame.geometry.is_some_and(|g| g.reverse_y),
                 ..FrameMeta::default()
             };
             let written = writer.write_frame(frame.capture_time, &image, &meta);
+            if engine.is_some() && frame.geometry.is_some() && frame.geometry != engine_geometry {
+                engine = Some(engine_for(&cfg, frame.geometry)?);
+                engine_geometry = frame.geometry;
+            }
             if let Some(engine) = engine.as_mut() {
                 let ctx = FrameContext {
                     time: Some(frame.capture_time),

@@ -15,6 +15,8 @@ pub enum SourceKind {
     Replay,
     /// Frames rendered by the simulator (`[source.simulator]`).
     Simulator,
+    /// The GigE Vision camera (`[source.camera]`).
+    Camera,
 }
 
 /// `[source]`.
@@ -27,6 +29,83 @@ pub struct SourceSection {
     pub replay: ReplaySection,
     /// `[source.simulator]`.
     pub simulator: SimulatorSection,
+    /// `[source.camera]`.
+    pub camera: CameraSection,
+}
+
+/// How the camera's exposure is set.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "kebab-case")]
+pub enum ExposureMode {
+    /// The daemon's own auto-exposure: the sky's brightest part just below saturation.
+    #[default]
+    Auto,
+    /// `exposure_us`, unchanged.
+    Fixed,
+}
+
+/// `[source.camera]`: the GigE Vision polarization camera.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct CameraSection {
+    /// Which camera: its serial number, user-defined name, IP address or MAC address; ""
+    /// opens the first PHX050S-P found.
+    pub device: String,
+    /// `Mono8`, `Mono12Packed`, `Mono12p` or `Mono16`.
+    pub pixel_format: String,
+    /// Region of interest `[offset_x, offset_y, width, height]` in full-sensor raw pixels;
+    /// empty for the full sensor.
+    pub roi: Vec<u32>,
+    /// `auto` or `fixed`.
+    pub exposure_mode: ExposureMode,
+    /// Exposure time, µs: the fixed value, or where auto-exposure starts.
+    pub exposure_us: f64,
+    /// Auto-exposure range, µs.
+    pub exposure_range_us: [f64; 2],
+    /// Auto-exposure target: the brightest sky (99.5th percentile of pixels, the sun disc
+    /// excluded) as a fraction of full scale.
+    pub auto_exposure_target: f64,
+    /// Analog gain, dB.
+    pub gain_db: f64,
+    /// Acquisition frame rate, frames per second.
+    pub frame_rate_hz: f64,
+    /// GigE Vision stream packet size (GevSCPSPacketSize), bytes; 0 negotiates the largest
+    /// the path carries (jumbo frames where the NIC allows).
+    pub packet_size: u32,
+    /// Ask the camera to resend missing packets.
+    pub packet_resend: bool,
+    /// Receive socket buffer, bytes; 0 sizes it automatically from the frame size (raise
+    /// `net.core.rmem_max` with the sysctl file shipped beside the unit).
+    pub socket_buffer_bytes: u32,
+    /// Buffers queued on the stream.
+    pub stream_buffers: usize,
+    /// Without a complete frame for this long the camera counts as lost and is reopened,
+    /// seconds.
+    pub frame_timeout_s: f64,
+    /// Reconnection backoff: first and longest wait between attempts, seconds.
+    pub reconnect_backoff_s: [f64; 2],
+}
+
+impl Default for CameraSection {
+    fn default() -> Self {
+        Self {
+            device: String::new(),
+            pixel_format: "Mono8".into(),
+            roi: Vec::new(),
+            exposure_mode: ExposureMode::Auto,
+            exposure_us: 2000.0,
+            exposure_range_us: [20.0, 50_000.0],
+            auto_exposure_target: 0.8,
+            gain_db: 0.0,
+            frame_rate_hz: 22.0,
+            packet_size: 0,
+            packet_resend: true,
+            socket_buffer_bytes: 0,
+            stream_buffers: 8,
+            frame_timeout_s: 2.0,
+            reconnect_backoff_s: [0.5, 10.0],
+        }
+    }
 }
 
 /// Replay pacing.
@@ -234,6 +313,7 @@ pub fn validate(
             ),
         );
     }
+    validate_camera(&source.camera)?;
     let s = &source.simulator;
     if !(s.rate_hz.is_finite() && s.rate_hz >= 0.0 && s.rate_hz <= 1000.0) {
         return bad(
@@ -301,6 +381,100 @@ pub fn validate(
         return bad(
             "inputs.max_age_s",
             format!("inputs.max_age_s = {}: must be positive", inputs.max_age_s),
+        );
+    }
+    Ok(())
+}
+
+fn validate_camera(c: &CameraSection) -> Result<(), (String, String)> {
+    let bad = |key: &str, detail: String| Err((format!("source.camera.{key}"), detail));
+    if let Err(e) = crate::pixel::PixelFormat::from_name(&c.pixel_format) {
+        return bad("pixel_format", e.to_string());
+    }
+    if !c.roi.is_empty() {
+        if c.roi.len() != 4 {
+            return bad(
+                "roi",
+                format!(
+                    "roi has {} numbers: give [offset_x, offset_y, width, height] or []",
+                    c.roi.len()
+                ),
+            );
+        }
+        if c.roi.iter().any(|v| v % 2 != 0) || c.roi[2] == 0 || c.roi[3] == 0 {
+            return bad(
+                "roi",
+                format!(
+                    "roi = {:?}: offsets and sizes must be even (whole 2×2 polarizer blocks) and sizes non-zero",
+                    c.roi
+                ),
+            );
+        }
+    }
+    let positive = |v: f64| v.is_finite() && v > 0.0;
+    if !positive(c.exposure_us) || c.exposure_us > 10_000_000.0 {
+        return bad(
+            "exposure_us",
+            format!("exposure_us = {}: must be in (0, 1e7] µs", c.exposure_us),
+        );
+    }
+    let [lo, hi] = c.exposure_range_us;
+    if !(positive(lo) && positive(hi) && lo < hi) {
+        return bad(
+            "exposure_range_us",
+            format!("exposure_range_us = [{lo}, {hi}]: needs 0 < min < max"),
+        );
+    }
+    if !(c.auto_exposure_target > 0.05 && c.auto_exposure_target < 1.0) {
+        return bad(
+            "auto_exposure_target",
+            format!(
+                "auto_exposure_target = {}: must be in (0.05, 1) of full scale",
+                c.auto_exposure_target
+            ),
+        );
+    }
+    if !(c.gain_db.is_finite() && (0.0..=48.0).contains(&c.gain_db)) {
+        return bad(
+            "gain_db",
+            format!("gain_db = {}: must be in [0, 48]", c.gain_db),
+        );
+    }
+    if !(positive(c.frame_rate_hz) && c.frame_rate_hz <= 1000.0) {
+        return bad(
+            "frame_rate_hz",
+            format!("frame_rate_hz = {}: must be in (0, 1000]", c.frame_rate_hz),
+        );
+    }
+    if c.packet_size != 0 && !(576..=16_384).contains(&c.packet_size) {
+        return bad(
+            "packet_size",
+            format!(
+                "packet_size = {}: must be 0 (negotiate) or in [576, 16384] bytes",
+                c.packet_size
+            ),
+        );
+    }
+    if !(2..=64).contains(&c.stream_buffers) {
+        return bad(
+            "stream_buffers",
+            format!("stream_buffers = {}: must be in [2, 64]", c.stream_buffers),
+        );
+    }
+    if !(positive(c.frame_timeout_s) && c.frame_timeout_s <= 600.0) {
+        return bad(
+            "frame_timeout_s",
+            format!(
+                "frame_timeout_s = {}: must be in (0, 600]",
+                c.frame_timeout_s
+            ),
+        );
+    }
+    let [b0, b1] = c.reconnect_backoff_s;
+    if !(positive(b0) && positive(b1) && b0 <= b1 && b1 <= 3600.0) {
+        return bad(
+            "reconnect_backoff_s",
+            format!("reconnect_backoff_s = [{b0}, {b1}]: needs 0 < first <= longest <= 3600"),
         );
     }
     Ok(())

@@ -118,6 +118,14 @@ pub enum SolveFailure {
         /// Why.
         message: String,
     },
+    /// No frame has arrived for a while (the camera is lost or stalled): a status report
+    /// without a frame behind it.
+    NoFrame {
+        /// Seconds since the last frame (or since start).
+        seconds: f64,
+        /// The source's state (`lost`, `stalled`, `starting`).
+        source_state: String,
+    },
 }
 
 impl std::fmt::Display for SolveFailure {
@@ -146,6 +154,10 @@ impl std::fmt::Display for SolveFailure {
             ),
             SolveFailure::SunPosition { message } => write!(f, "sun position: {message}"),
             SolveFailure::Decode { message } => write!(f, "undecodable frame: {message}"),
+            SolveFailure::NoFrame {
+                seconds,
+                source_state,
+            } => write!(f, "no frame for {seconds:.1} s (source {source_state})"),
         }
     }
 }

@@ -26,16 +26,19 @@ pub enum FailReason {
     SunPosition,
     /// [`SolveFailure::Decode`]: the frame's pixels could not be decoded.
     Decode,
+    /// [`SolveFailure::NoFrame`]: a status report while no frames arrive.
+    NoFrame,
 }
 
 impl FailReason {
     /// Every reason, in label order.
-    pub const ALL: [FailReason; 5] = [
+    pub const ALL: [FailReason; 6] = [
         FailReason::FrameSize,
         FailReason::TooFewUnits,
         FailReason::ResidualTooLarge,
         FailReason::SunPosition,
         FailReason::Decode,
+        FailReason::NoFrame,
     ];
 
     /// The label value.
@@ -46,6 +49,7 @@ impl FailReason {
             FailReason::ResidualTooLarge => "residual_too_large",
             FailReason::SunPosition => "sun_position",
             FailReason::Decode => "decode",
+            FailReason::NoFrame => "no_frame",
         }
     }
 
@@ -57,6 +61,7 @@ impl FailReason {
             SolveFailure::ResidualTooLarge { .. } => FailReason::ResidualTooLarge,
             SolveFailure::SunPosition { .. } => FailReason::SunPosition,
             SolveFailure::Decode { .. } => FailReason::Decode,
+            SolveFailure::NoFrame { .. } => FailReason::NoFrame,
         }
     }
 }

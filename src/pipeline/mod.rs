@@ -44,7 +44,8 @@ pub struct FrameReturn(Sender<Box<Frame>>);
 
 impl FrameReturn {
     /// Returns a processed frame's buffer to the pool.
-    pub fn give_back(&self, frame: Box<Frame>) {
+    pub fn give_back(&self, mut frame: Box<Frame>) {
+        frame.release();
         // The pool has room for every frame ever made; a closed pool means acquisition has
         // ended, and the frame is simply freed.
         let _ = self.0.try_send(frame);
@@ -57,6 +58,9 @@ pub struct Acquisition {
     pub frames: Receiver<Message>,
     /// Where processed frames go back.
     pub returns: FrameReturn,
+    /// What the source reported about itself once started (a camera's model, serial,
+    /// firmware and applied settings; empty when it has nothing to say).
+    pub metadata: Vec<(String, String)>,
     stop: Arc<AtomicBool>,
     handle: Option<JoinHandle<()>>,
 }
@@ -101,7 +105,14 @@ pub fn start_acquisition(
     metrics: Arc<Metrics>,
 ) -> Result<Acquisition, PipelineError> {
     let depth = depth.max(1);
+    source.attach_metrics(metrics.clone());
     source.start()?;
+    let frame_bytes = if source.lends_buffers() {
+        0
+    } else {
+        frame_bytes
+    };
+    let metadata = source.metadata();
     let (tx, rx) = bounded::<Message>(depth);
     let pool_size = depth + 2;
     let (free_tx, free_rx) = bounded::<Box<Frame>>(pool_size);
@@ -133,6 +144,7 @@ pub fn start_acquisition(
     Ok(Acquisition {
         frames: rx,
         returns: FrameReturn(free_tx),
+        metadata,
         stop,
         handle: Some(handle),
     })
@@ -157,8 +169,9 @@ fn acquire(
         let mut frame = match free_rx.recv_timeout(Duration::from_millis(100)) {
             Ok(f) => f,
             Err(RecvTimeoutError::Timeout) => match rx.try_recv() {
-                Ok(Message::Frame(old)) => {
+                Ok(Message::Frame(mut old)) => {
                     metrics.inc_frames_dropped();
+                    old.release();
                     old
                 }
                 Ok(Message::End(r)) => return r,
@@ -209,8 +222,9 @@ fn acquire(
                 Ok(()) => break,
                 Err(TrySendError::Full(m)) => {
                     // Drop the oldest waiting frame, never the newest.
-                    if let Ok(Message::Frame(old)) = rx.try_recv() {
+                    if let Ok(Message::Frame(mut old)) = rx.try_recv() {
                         metrics.inc_frames_dropped();
+                        old.release();
                         let _ = free_tx.try_send(old);
                     }
                     msg = m;

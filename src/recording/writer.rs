@@ -358,6 +358,26 @@ impl RecordingWriter {
         &self.path
     }
 
+    /// Records a named set of key/value pairs as an MCAP metadata record (the camera's model,
+    /// serial, firmware and applied settings under `skycompass.camera`, say).
+    pub fn write_metadata(
+        &mut self,
+        name: &str,
+        entries: &[(String, String)],
+    ) -> Result<(), RecordingError> {
+        let metadata = mcap::records::Metadata {
+            name: name.into(),
+            metadata: entries.iter().cloned().collect(),
+        };
+        self.mcap
+            .write_metadata(&metadata)
+            .map_err(|source| RecordingError::Write {
+                path: self.path.clone(),
+                action: format!("writing metadata {name:?}"),
+                source,
+            })
+    }
+
     /// Records one raw frame at `capture_time`: first its metadata on
     /// [`METADATA_TOPIC`], then the image on [`IMAGE_TOPIC`], both with the same log time.
     ///

@@ -1,7 +1,9 @@
-//! Frame sources behind one trait: the simulator and the replay of a recording (the GigE
-//! camera joins them in its own module). A source fills frames handed to it from the
-//! pipeline's pool, so that image memory is reused from frame to frame.
+//! Frame sources behind one trait: the simulator, the replay of a recording and the GigE
+//! Vision camera. A source fills frames handed to it from the pipeline's pool, so that image
+//! memory is reused from frame to frame; the camera lends its own stream buffers instead,
+//! which go back to the stream when the frame is released.
 
+pub mod camera;
 pub mod replay;
 pub mod simulator;
 
@@ -20,8 +22,32 @@ pub struct Attitude {
     pub roll_deg: f64,
 }
 
+/// Pixel memory a source lends to a frame instead of copying into it (a camera's stream
+/// buffer). Dropping it gives the memory back to its owner.
+pub trait LentBytes: Send {
+    /// The lent bytes.
+    fn bytes(&self) -> &[u8];
+}
+
+/// The geometry and readout of the frames a source delivers, when the source knows it better
+/// than the configuration (a camera reports its region of interest and mirroring).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct SourceGeometry {
+    /// Frame width, raw pixels.
+    pub width: u32,
+    /// Frame height, raw pixels.
+    pub height: u32,
+    /// Column of the frame's first pixel on the full sensor.
+    pub offset_x: u32,
+    /// Row of the frame's first pixel on the full sensor.
+    pub offset_y: u32,
+    /// The readout is mirrored horizontally (GenICam ReverseX).
+    pub reverse_x: bool,
+    /// The readout is mirrored vertically (GenICam ReverseY).
+    pub reverse_y: bool,
+}
+
 /// One raw frame travelling through the pipeline. Its pixel buffer is reused.
-#[derive(Debug, Clone)]
 pub struct Frame {
     /// Sequence number assigned by the pipeline (0, 1, 2, … in arrival order).
     pub index: u64,
@@ -35,8 +61,10 @@ pub struct Frame {
     pub height: u32,
     /// Pixel format of `data`.
     pub format: PixelFormat,
-    /// The raw mosaic bytes.
+    /// The raw mosaic bytes (unless `lent` holds them).
     pub data: Vec<u8>,
+    /// Pixel memory lent by the source; when present it holds the mosaic instead of `data`.
+    pub lent: Option<Box<dyn LentBytes>>,
     /// Exposure time, µs, when the source knows it.
     pub exposure_us: Option<f64>,
     /// Analog gain, dB, when the source knows it.
@@ -45,6 +73,9 @@ pub struct Frame {
     pub device_timestamp_ns: Option<u64>,
     /// The attitude reference at this frame, when the source carries one.
     pub attitude: Option<Attitude>,
+    /// Region of interest and mirroring, when the source reports them (a camera); `None`
+    /// means the configuration's `[sensor]`.
+    pub geometry: Option<SourceGeometry>,
 }
 
 impl Frame {
@@ -58,15 +89,18 @@ impl Frame {
             height: 0,
             format: PixelFormat::Mono8,
             data: Vec::with_capacity(capacity),
+            lent: None,
             exposure_us: None,
             gain_db: None,
             device_timestamp_ns: None,
             attitude: None,
+            geometry: None,
         }
     }
 
     /// Fills the frame from pixel bytes, reusing the buffer.
     pub fn fill(&mut self, width: u32, height: u32, format: PixelFormat, bytes: &[u8]) {
+        self.lent = None;
         self.width = width;
         self.height = height;
         self.format = format;
@@ -74,9 +108,31 @@ impl Frame {
         self.data.extend_from_slice(bytes);
     }
 
+    /// The mosaic bytes, lent or owned.
+    pub fn bytes(&self) -> &[u8] {
+        match &self.lent {
+            Some(l) => l.bytes(),
+            None => &self.data,
+        }
+    }
+
+    /// Gives lent pixel memory back to its owner.
+    pub fn release(&mut self) {
+        self.lent = None;
+    }
+
+    /// The mosaic bytes as an owned vector: taken from `data`, or copied from lent memory
+    /// (which is then released).
+    pub fn take_bytes(&mut self) -> Vec<u8> {
+        match self.lent.take() {
+            Some(l) => l.bytes().to_vec(),
+            None => std::mem::take(&mut self.data),
+        }
+    }
+
     /// The frame as a validated raw mosaic.
     pub fn raw(&self) -> Result<RawFrame<'_>, PixelError> {
-        RawFrame::new(self.width, self.height, self.format, &self.data)
+        RawFrame::new(self.width, self.height, self.format, self.bytes())
     }
 }
 
@@ -127,5 +183,39 @@ pub trait FrameSource: Send {
     /// wait (a replay as fast as possible, which must not lose frames).
     fn is_live(&self) -> bool {
         true
+    }
+    /// Whether the source lends its own pixel memory to frames (then the pool's frames need
+    /// no image buffers of their own).
+    fn lends_buffers(&self) -> bool {
+        false
+    }
+    /// The frames' geometry as the source reports it after `start`, when it knows better
+    /// than the configuration.
+    fn geometry(&self) -> Option<SourceGeometry> {
+        None
+    }
+    /// Metadata worth logging and recording (model, serial, firmware, applied settings),
+    /// known after `start`.
+    fn metadata(&self) -> Vec<(String, String)> {
+        Vec::new()
+    }
+    /// Hands the source the daemon's metrics, before `start`, so that it can count what it
+    /// drops and show its state.
+    fn attach_metrics(&mut self, metrics: std::sync::Arc<crate::metrics::Metrics>) {
+        let _ = metrics;
+    }
+}
+
+impl std::fmt::Debug for Frame {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Frame")
+            .field("index", &self.index)
+            .field("capture_time", &self.capture_time)
+            .field("width", &self.width)
+            .field("height", &self.height)
+            .field("format", &self.format)
+            .field("bytes", &self.bytes().len())
+            .field("lent", &self.lent.is_some())
+            .finish_non_exhaustive()
     }
 }

@@ -1,0 +1,460 @@
+//! The camera source against real GigE Vision peers on loopback: the in-process simulated
+//! PHX050S-P (aravis's fake camera with the project's GenICam description, serving simulator
+//! frames over GVCP/GVSP) and the stock `arv-fake-gv-camera-0.8` process. The daemon runs as
+//! its own process, so every frame crosses a real UDP socket.
+//!
+//! GigE Vision devices answer on the GVCP port of their address, so these tests share
+//! 127.0.0.1 and run one at a time (a lock below).
+#![cfg(feature = "camera")]
+
+mod daemon_support;
+
+use daemon_support::*;
+use skycompass::config::{Config, LocationSection};
+use skycompass::daemon_config::{ExposureMode, LogFormat, SourceKind};
+use skycompass::pixel::{PixelFormat, RawImage};
+use skycompass::sim::{render, Camera, Scene};
+use skycompass::source::camera::fake::FakePhx050s;
+use skycompass::sun::{sun_position, Position};
+use std::net::TcpStream;
+use std::sync::Mutex;
+use std::time::{Duration, Instant};
+
+static GIGE: Mutex<()> = Mutex::new(());
+
+fn gige_lock() -> std::sync::MutexGuard<'static, ()> {
+    GIGE.lock().unwrap_or_else(|p| p.into_inner())
+}
+
+/// A place where the sun stands 30°–50° high now (the daemon takes the sun from the host
+/// clock, as on a vehicle), and the sun there in a minute.
+fn sunny_place() -> (Position, skycompass::sun::SunAngles) {
+    let t = chrono::Utc::now() + chrono::Duration::seconds(30);
+    for lat in [30.0, 0.0, -30.0, 50.0, -50.0] {
+        for i in 0..72 {
+            let pos = Position {
+                lat,
+                lon: -180.0 + 5.0 * f64::from(i),
+                alt: 0.0,
+            };
+            let sun = sun_position(&t, &pos, Some(Default::default())).expect("sun");
+            let az_off_meridian = (sun.azimuth_deg - 180.0).abs().min(sun.azimuth_deg.abs());
+            if (30.0..50.0).contains(&sun.elevation_deg) && az_off_meridian > 20.0 {
+                return (pos, sun);
+            }
+        }
+    }
+    panic!("no place with the sun 30°–50° high");
+}
+
+/// A full-resolution PHX050S-P frame of a sky with the vehicle at `heading_deg`.
+fn sky_frame(sun: skycompass::sun::SunAngles, heading_deg: f64, format: PixelFormat) -> RawImage {
+    let mut cam = Camera::phx050s(1);
+    cam.format = format;
+    cam.render_limit_deg = 46.0;
+    let scene = Scene {
+        sun,
+        heading_deg,
+        ..Scene::default()
+    };
+    render(&scene, &cam, 7).expect("render")
+}
+
+fn camera_config(serial: &str, pos: Position) -> Config {
+    let mut cfg = Config::default();
+    cfg.source.kind = SourceKind::Camera;
+    cfg.source.camera.device = serial.into();
+    cfg.source.camera.exposure_mode = ExposureMode::Fixed;
+    cfg.source.camera.frame_timeout_s = 1.0;
+    cfg.source.camera.reconnect_backoff_s = [0.2, 1.0];
+    cfg.location = Some(LocationSection {
+        lat: pos.lat,
+        lon: pos.lon,
+        alt: 0.0,
+    });
+    cfg.publish.nmea_udp = Vec::new();
+    cfg.publish.nmea_tcp = "127.0.0.1:0".into();
+    cfg.publish.json_tcp = "127.0.0.1:0".into();
+    cfg.publish.http = "127.0.0.1:0".into();
+    cfg.logging.format = LogFormat::Json;
+    cfg
+}
+
+fn metrics_of(http: std::net::SocketAddr) -> String {
+    let (code, body) = http_get(http, "/metrics");
+    assert_eq!(code, 200);
+    body
+}
+
+/// ATT lines from the daemon's JSON listener: `n` of them, or what came within `secs`.
+fn att_lines(json_tcp: std::net::SocketAddr, n: usize, secs: u64) -> Vec<serde_json::Value> {
+    read_json_lines(
+        TcpStream::connect(json_tcp).unwrap(),
+        "ATT",
+        n,
+        Duration::from_secs(secs),
+    )
+}
+
+fn valid_headings(att: &[serde_json::Value]) -> Vec<f64> {
+    att.iter()
+        .filter(|a| a["status"] == "valid")
+        .filter_map(|a| a["heading"].as_f64())
+        .collect()
+}
+
+fn worst_error(headings: &[f64], truth: f64) -> f64 {
+    headings
+        .iter()
+        .map(|h| skycompass::angles::heading_diff_deg(*h, truth).abs())
+        .fold(0.0, f64::max)
+}
+
+#[test]
+fn the_daemon_acquires_full_frames_over_gige_and_publishes_the_right_heading() {
+    let _g = gige_lock();
+    let (pos, sun) = sunny_place();
+    let truth = 57.0;
+    // The device reports ReverseX: the frames are rendered mirrored to match, so a daemon
+    // that ignored the camera's ReverseX would publish a wrong heading.
+    let mut cam = Camera::phx050s(1);
+    cam.render_limit_deg = 46.0;
+    cam.layout = skycompass::stokes::MosaicLayout::new(Default::default(), true, false);
+    let scene = Scene {
+        sun,
+        heading_deg: truth,
+        ..Scene::default()
+    };
+    let frame = render(&scene, &cam, 3).expect("render");
+    let fake = FakePhx050s::start("127.0.0.1", "SKY0001", vec![frame]).expect("fake camera");
+    fake.set_reverse(true, false);
+
+    let dir = tempfile::tempdir().unwrap();
+    let cfg = camera_config("SKY0001", pos);
+    let path = write_config(dir.path(), &cfg);
+    let mut d = Daemon::start(&path, &[]);
+    let (_, json_tcp, http) = d.addrs();
+    let connected = d.wait_log("camera connected", Duration::from_secs(20));
+    assert_eq!(field(&connected, "model"), "PHX050S-P", "{connected}");
+    assert_eq!(field(&connected, "serial"), "SKY0001");
+    assert_eq!(field(&connected, "roi"), "2448x2048+0+0");
+    assert_eq!(field(&connected, "reverse_x"), "true");
+    assert_eq!(field(&connected, "pixel_format"), "Mono8");
+
+    let json = TcpStream::connect(json_tcp).unwrap();
+    let att = read_json_lines(json, "ATT", 40, Duration::from_secs(30));
+    let headings = valid_headings(&att);
+    assert!(
+        headings.len() >= 30,
+        "{} valid of {:?}",
+        headings.len(),
+        att.last()
+    );
+    let worst = worst_error(&headings, truth);
+    println!(
+        "GigE: {} headings, worst error {worst:.3}° (truth {truth}°)",
+        headings.len()
+    );
+    assert!(worst < 0.3, "worst heading error {worst}°");
+
+    let body = metrics_of(http);
+    let frames_in = metric(&body, "skycompass_frames_in_total").unwrap();
+    let incomplete = metric(&body, "skycompass_frames_incomplete_total").unwrap();
+    assert!(frames_in >= 40.0, "{body}");
+    assert_eq!(incomplete, 0.0, "clean loopback lost packets: {body}");
+    assert_eq!(
+        metric(&body, "skycompass_source_state{state=\"streaming\"}"),
+        Some(1.0)
+    );
+    assert!(fake.frames_served() >= 40);
+    d.signal("TERM");
+    assert_eq!(d.wait_exit(Duration::from_secs(10)), 0, "{}", d.log_text());
+}
+
+#[test]
+fn an_roi_in_12_bit_packed_offsets_the_lens_and_solves() {
+    let _g = gige_lock();
+    let (pos, sun) = sunny_place();
+    let truth = 301.0;
+    let frame = sky_frame(sun, truth, PixelFormat::Mono12p);
+    let fake = FakePhx050s::start("127.0.0.1", "SKY0002", vec![frame]).expect("fake camera");
+    let dir = tempfile::tempdir().unwrap();
+    let mut cfg = camera_config("SKY0002", pos);
+    cfg.source.camera.pixel_format = "Mono12p".into();
+    // A centred 1600×1600 window: 88° of sky still fits inside it.
+    cfg.source.camera.roi = vec![424, 224, 1600, 1600];
+    let path = write_config(dir.path(), &cfg);
+    let mut d = Daemon::start(&path, &[]);
+    let (_, json_tcp, http) = d.addrs();
+    let connected = d.wait_log("camera connected", Duration::from_secs(20));
+    assert_eq!(field(&connected, "roi"), "1600x1600+424+224", "{connected}");
+    let rebuilt = d.wait_log("engine rebuilt", Duration::from_secs(20));
+    println!("{rebuilt}");
+    let att = att_lines(json_tcp, 20, 30);
+    let headings = valid_headings(&att);
+    assert!(headings.len() >= 15, "{:?}", att.last());
+    let worst = worst_error(&headings, truth);
+    println!(
+        "ROI Mono12p: {} headings, worst {worst:.3}°",
+        headings.len()
+    );
+    assert!(worst < 0.3, "worst heading error {worst}°");
+    assert_eq!(
+        metric(&metrics_of(http), "skycompass_frames_incomplete_total"),
+        Some(0.0)
+    );
+    drop(fake);
+}
+
+#[test]
+fn lost_packets_drop_incomplete_frames_and_headings_continue() {
+    let _g = gige_lock();
+    let (pos, sun) = sunny_place();
+    let truth = 190.0;
+    let frame = sky_frame(sun, truth, PixelFormat::Mono8);
+    let fake = FakePhx050s::start("127.0.0.1", "SKY0003", vec![frame]).expect("fake camera");
+    // About 3,600 packets a frame: one in 2,000 lost leaves most frames incomplete without
+    // resend, and some complete.
+    fake.set_lost_packet_ratio(0.0005);
+    let dir = tempfile::tempdir().unwrap();
+    let mut cfg = camera_config("SKY0003", pos);
+    cfg.source.camera.packet_resend = false;
+    cfg.source.camera.frame_timeout_s = 5.0;
+    let path = write_config(dir.path(), &cfg);
+    let mut d = Daemon::start(&path, &[]);
+    let (_, json_tcp, http) = d.addrs();
+    let att = att_lines(json_tcp, 200, 12);
+    let headings = valid_headings(&att);
+    let body = metrics_of(http);
+    let incomplete = metric(&body, "skycompass_frames_incomplete_total").unwrap();
+    let frames_in = metric(&body, "skycompass_frames_in_total").unwrap();
+    println!(
+        "lost packets: {incomplete} incomplete frames dropped, {frames_in} complete in, {} headings",
+        headings.len()
+    );
+    assert!(incomplete >= 5.0, "{body}");
+    assert!(headings.len() >= 3, "{:?}", att.last());
+    assert!(worst_error(&headings, truth) < 0.3);
+    // Incomplete frames never reach the engine: every solved frame was complete.
+    assert_eq!(
+        metric(&body, "skycompass_frames_failed_total{reason=\"decode\"}"),
+        Some(0.0)
+    );
+    drop(fake);
+}
+
+#[test]
+fn the_daemon_recovers_by_itself_when_the_camera_disappears_and_returns() {
+    let _g = gige_lock();
+    let (pos, sun) = sunny_place();
+    let truth = 123.0;
+    let frame = sky_frame(sun, truth, PixelFormat::Mono8);
+    let fake = FakePhx050s::start("127.0.0.1", "SKY0004", vec![frame.clone()]).expect("fake");
+    let dir = tempfile::tempdir().unwrap();
+    let cfg = camera_config("SKY0004", pos);
+    let path = write_config(dir.path(), &cfg);
+    let mut d = Daemon::start(&path, &[]);
+    let (_, json_tcp, http) = d.addrs();
+    let mut json = att_lines(json_tcp, 5, 20);
+    assert_eq!(valid_headings(&json).len(), 5, "{json:?}");
+
+    // Power cut: the device vanishes.
+    drop(fake);
+    let lost_at = Instant::now();
+    d.wait_log("camera lost", Duration::from_secs(10));
+    println!(
+        "loss detected after {:.2} s",
+        lost_at.elapsed().as_secs_f64()
+    );
+    // While it is gone, listeners hear status V and the metrics say lost.
+    let stream = TcpStream::connect(json_tcp).unwrap();
+    json = read_json_lines(stream, "ATT", 2, Duration::from_secs(5));
+    assert!(
+        json.iter().any(|a| a["status"] != "valid"),
+        "no invalid status while the camera is gone: {json:?}"
+    );
+    let body = metrics_of(http);
+    assert_eq!(
+        metric(&body, "skycompass_source_state{state=\"lost\"}"),
+        Some(1.0),
+        "{body}"
+    );
+
+    // It comes back at the same address with the same serial.
+    std::thread::sleep(Duration::from_secs(2));
+    let fake = FakePhx050s::start("127.0.0.1", "SKY0004", vec![frame]).expect("fake again");
+    let back_at = Instant::now();
+    d.wait_log("acquisition resumed", Duration::from_secs(15));
+    let recovery = back_at.elapsed().as_secs_f64();
+    println!("recovered {recovery:.2} s after the camera returned");
+    let json = att_lines(json_tcp, 30, 20);
+    let after: Vec<f64> = valid_headings(&json);
+    assert!(after.len() >= 5, "{json:?}");
+    assert!(worst_error(&after, truth) < 0.3);
+    let body = metrics_of(http);
+    assert!(
+        metric(&body, "skycompass_source_restarts_total").unwrap() >= 1.0,
+        "{body}"
+    );
+    assert_eq!(
+        metric(&body, "skycompass_source_state{state=\"streaming\"}"),
+        Some(1.0)
+    );
+    // Bounded recovery: the backoff tops out at 1 s, discovery and connect take about 1 s.
+    assert!(recovery < 10.0, "recovery took {recovery} s");
+    d.signal("TERM");
+    assert_eq!(d.wait_exit(Duration::from_secs(10)), 0);
+    drop(fake);
+}
+
+/// The stock aravis fake camera, as its own process.
+struct StockFake(std::process::Child);
+
+impl Drop for StockFake {
+    fn drop(&mut self) {
+        let _ = self.0.kill();
+        let _ = self.0.wait();
+    }
+}
+
+#[test]
+fn the_stock_aravis_fake_camera_is_configured_as_far_as_it_goes_and_streams() {
+    let _g = gige_lock();
+    let Ok(child) = std::process::Command::new("arv-fake-gv-camera-0.8")
+        .args(["-i", "127.0.0.1", "-s", "STOCK01"])
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::null())
+        .spawn()
+    else {
+        panic!("arv-fake-gv-camera-0.8 is not installed (Debian package aravis-tools)");
+    };
+    let _stock = StockFake(child);
+    std::thread::sleep(Duration::from_millis(500));
+    let (pos, _) = sunny_place();
+    let dir = tempfile::tempdir().unwrap();
+    let mut cfg = camera_config("STOCK01", pos);
+    // Its sensor is 2048×2048 and it has no polarizer: the frames arrive, and the engine
+    // says what is wrong with them.
+    cfg.source.camera.roi = vec![0, 0, 2048, 2048];
+    let path = write_config(dir.path(), &cfg);
+    let mut d = Daemon::start(&path, &[]);
+    let (_, json_tcp, http) = d.addrs();
+    let connected = d.wait_log("camera connected", Duration::from_secs(20));
+    assert_eq!(field(&connected, "model"), "Fake", "{connected}");
+    let unsupported = d.wait_log("does not support", Duration::from_secs(5));
+    println!("{}", message(&unsupported));
+    assert!(message(&unsupported).contains("ReverseX"), "{unsupported}");
+    let att = att_lines(json_tcp, 10, 20);
+    assert!(att.len() >= 10, "{att:?}");
+    let body = metrics_of(http);
+    assert!(metric(&body, "skycompass_frames_in_total").unwrap() >= 10.0);
+    d.signal("TERM");
+    assert_eq!(d.wait_exit(Duration::from_secs(10)), 0);
+
+    // A pixel format it does not offer is refused with what it does offer.
+    let mut bad = camera_config("STOCK01", pos);
+    bad.source.camera.pixel_format = "Mono12p".into();
+    let path = write_config(dir.path(), &bad);
+    let mut d = Daemon::start(&path, &[]);
+    let code = d.wait_exit(Duration::from_secs(20));
+    let text = d.log_text();
+    assert_ne!(code, 0, "{text}");
+    assert!(
+        text.contains("does not offer pixel format Mono12p") && text.contains("Mono8"),
+        "{text}"
+    );
+}
+
+#[test]
+fn record_from_the_camera_keeps_frames_headings_and_the_camera_description() {
+    let _g = gige_lock();
+    let (pos, sun) = sunny_place();
+    let truth = 222.0;
+    let frame = sky_frame(sun, truth, PixelFormat::Mono8);
+    let fake = FakePhx050s::start("127.0.0.1", "SKY0005", vec![frame]).expect("fake camera");
+    let dir = tempfile::tempdir().unwrap();
+    let cfg = camera_config("SKY0005", pos);
+    let path = write_config(dir.path(), &cfg);
+    let out = dir.path().join("camera.mcap");
+    let status = std::process::Command::new(env!("CARGO_BIN_EXE_skycompass"))
+        .args(["record", "--frames", "12", "--config"])
+        .arg(&path)
+        .arg("--out")
+        .arg(&out)
+        .output()
+        .unwrap();
+    assert!(
+        status.status.success(),
+        "{}",
+        String::from_utf8_lossy(&status.stderr)
+    );
+    drop(fake);
+    let reader = skycompass::recording::Recording::open(&out).unwrap();
+    let (mut frames, mut headings) = (0, Vec::new());
+    for m in reader.messages() {
+        match m.unwrap() {
+            skycompass::recording::RecordedMessage::Frame(f) => {
+                assert_eq!((f.image.width, f.image.height), (2448, 2048));
+                frames += 1;
+            }
+            skycompass::recording::RecordedMessage::Heading { value, .. } => {
+                let got = value["heading_deg"].as_f64().unwrap();
+                headings.push(skycompass::angles::heading_diff_deg(got, truth));
+            }
+            _ => {}
+        }
+    }
+    assert_eq!((frames, headings.len()), (12, 12));
+    assert!(headings.iter().all(|e| e.abs() < 0.3), "{headings:?}");
+    // The camera's description is a metadata record that MCAP tools list.
+    let bytes = std::fs::read(&out).unwrap();
+    let summary = mcap::Summary::read(&bytes).unwrap().expect("summary");
+    let index = summary
+        .metadata_indexes
+        .iter()
+        .find(|m| m.name == "skycompass.camera")
+        .expect("skycompass.camera metadata");
+    let meta = mcap::read::metadata(&bytes, index).unwrap();
+    assert_eq!(meta.metadata["model"], "PHX050S-P");
+    assert_eq!(meta.metadata["serial"], "SKY0005");
+    assert_eq!(
+        meta.metadata["firmware"],
+        skycompass::source::camera::fake::FIRMWARE
+    );
+    assert_eq!(meta.metadata["exposure_mode"], "fixed");
+    assert_eq!(meta.metadata["roi"], "2448x2048+0+0");
+}
+
+#[test]
+fn auto_exposure_brings_an_overexposed_sky_below_saturation() {
+    let _g = gige_lock();
+    let (pos, sun) = sunny_place();
+    let truth = 80.0;
+    // Rendered at 2000 µs; the camera starts at 8000 µs, four times too bright: the sky
+    // clips. Auto-exposure must bring the brightest sky to its target and the heading back.
+    let frame = sky_frame(sun, truth, PixelFormat::Mono8);
+    let fake = FakePhx050s::start("127.0.0.1", "SKY0006", vec![frame]).expect("fake camera");
+    fake.set_reference_exposure(Some(2000.0));
+    let dir = tempfile::tempdir().unwrap();
+    let mut cfg = camera_config("SKY0006", pos);
+    cfg.source.camera.exposure_mode = ExposureMode::Auto;
+    cfg.source.camera.exposure_us = 8000.0;
+    cfg.source.camera.auto_exposure_target = 0.8;
+    let path = write_config(dir.path(), &cfg);
+    let mut d = Daemon::start(&path, &[]);
+    let (_, json_tcp, _) = d.addrs();
+    let att = att_lines(json_tcp, 80, 30);
+    let exposure = f64::from(fake.exposure_us());
+    println!("auto-exposure settled at {exposure} µs");
+    // The rendered sky's brightest part (99.5th percentile) is about 0.5 of full scale at
+    // 2000 µs, so the target of 0.8 lies near 3200 µs; well below the start either way.
+    assert!(
+        (1500.0..5000.0).contains(&exposure),
+        "exposure {exposure} µs"
+    );
+    let last: Vec<f64> = valid_headings(&att[att.len().saturating_sub(10)..]);
+    assert!(last.len() >= 8, "{:?}", att.last());
+    assert!(worst_error(&last, truth) < 0.3);
+    d.signal("TERM");
+    assert_eq!(d.wait_exit(Duration::from_secs(10)), 0);
+}
