@@ -12,4 +12,6 @@ fi
 export SKYCOMPASS_PYTHON="$PWD/$venv/bin/python"
 cargo fmt --all -- --check
 cargo clippy --release --all-targets -- -D warnings
+# Everything but the camera builds and lints without libaravis.
+cargo clippy --release --no-default-features --all-targets -- -D warnings
 cargo test --release --lib --bins --tests

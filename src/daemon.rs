@@ -623,6 +623,7 @@ pub fn record(
                 gain_db: frame.gain_db,
                 device_timestamp_ns: frame.device_timestamp_ns,
                 camera_serial: serial.clone(),
+                frame_id: frame.device_frame_id,
                 reverse_x: frame.geometry.is_some_and(|g| g.reverse_x),
                 reverse_y: frame.geometry.is_some_and(|g| g.reverse_y),
                 ..FrameMeta::default()

@@ -71,6 +71,8 @@ pub struct Frame {
     pub gain_db: Option<f64>,
     /// The camera's own timestamp, ns.
     pub device_timestamp_ns: Option<u64>,
+    /// The camera's frame counter (gaps mean frames the camera sent that did not arrive).
+    pub device_frame_id: Option<u64>,
     /// The attitude reference at this frame, when the source carries one.
     pub attitude: Option<Attitude>,
     /// Region of interest and mirroring, when the source reports them (a camera); `None`
@@ -93,6 +95,7 @@ impl Frame {
             exposure_us: None,
             gain_db: None,
             device_timestamp_ns: None,
+            device_frame_id: None,
             attitude: None,
             geometry: None,
         }

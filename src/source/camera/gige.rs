@@ -663,6 +663,7 @@ impl FrameSource for CameraSource {
         frame.height = h as u32;
         frame.format = format;
         frame.device_timestamp_ns = Some(buffer.timestamp());
+        frame.device_frame_id = Some(buffer.frame_id());
         frame.exposure_us = conn.applied.exposure_us.and(self.exposure_us);
         frame.gain_db = conn.applied.gain_db;
         frame.attitude = None;
@@ -681,7 +682,15 @@ impl FrameSource for CameraSource {
 
     fn stop(&mut self) {
         if let Some(conn) = self.conn.take() {
-            tracing::info!(frames = conn.frames, "camera acquisition stopped");
+            let (completed, failures, underruns) = conn.stream.statistics();
+            tracing::info!(
+                frames = conn.frames,
+                completed,
+                failures,
+                underruns,
+                incomplete = self.incomplete,
+                "camera acquisition stopped"
+            );
         }
     }
 
