@@ -626,7 +626,6 @@ pub fn record(
                 frame_id: frame.device_frame_id,
                 reverse_x: frame.geometry.is_some_and(|g| g.reverse_x),
                 reverse_y: frame.geometry.is_some_and(|g| g.reverse_y),
-                ..FrameMeta::default()
             };
             let written = writer.write_frame(frame.capture_time, &image, &meta);
             if engine.is_some() && frame.geometry.is_some() && frame.geometry != engine_geometry {
