@@ -13,7 +13,7 @@ use crate::daemon_config::{
     InputsSection, LoggingSection, PipelineSection, PublishSection, SourceSection,
 };
 use crate::engine::EngineConfig;
-use crate::measure::UnitFilter;
+use crate::measure::{Readout, UnitFilter};
 use crate::optics::{Lens, FE185C057HA_FOCAL_LENGTH_M, MAX_SENSOR_SIDE_PX, PHX050S_PIXEL_PITCH_M};
 use crate::pixel::PixelFormat;
 use crate::sky::{AtmosParams, ModelKind};
@@ -846,11 +846,18 @@ impl Config {
             height: self.sensor.height,
             lens: self.lens.to_lens()?,
             fov_deg: self.optics.fov_deg,
-            layout: MosaicLayout::new(
+            // A mirrored readout is read back in sensor geometry: the units keep their true
+            // view directions and the polarizers their physical angles.
+            layout: MosaicLayout::for_readout(
                 self.polarizer.angle_direction,
                 self.sensor.reverse_x,
                 self.sensor.reverse_y,
             ),
+            readout: (self.sensor.reverse_x || self.sensor.reverse_y).then(|| Readout {
+                reverse_x: self.sensor.reverse_x,
+                reverse_y: self.sensor.reverse_y,
+                ..Readout::full(self.sensor.width, self.sensor.height)
+            }),
             mount_yaw_offset_deg: self.mount.yaw_offset_deg,
             filter: UnitFilter {
                 dop_floor: self.quality.dop_floor,
@@ -1164,7 +1171,14 @@ mod tests {
         assert_eq!((e.width, e.height), (1224, 1024));
         assert_eq!(
             e.layout,
-            MosaicLayout::new(AngleDirection::Clockwise, true, false)
+            MosaicLayout::for_readout(AngleDirection::Clockwise, true, false)
+        );
+        assert_eq!(
+            e.readout,
+            Some(Readout {
+                reverse_x: true,
+                ..Readout::full(1224, 1024)
+            })
         );
         assert_eq!(e.fov_deg, 51.8);
         assert_eq!(e.mount_yaw_offset_deg, 90.0);

@@ -9,11 +9,11 @@
 //!  SIGTERM / SIGINT ──▶ acquisition stops ──▶ queue drains ──▶ publishers shut down ──▶ exit 0
 //! ```
 
-use crate::calibration::Calibration;
 use crate::config::Config;
 use crate::daemon_config::{parse_addr, SourceKind};
 use crate::engine::{Engine, FrameContext, HeadingSolution, SolveFailure};
 use crate::frames::Tilt;
+use crate::measure::Readout;
 use crate::metrics::{Metrics, SourceState, Stage};
 use crate::pipeline::{start_acquisition, EndReason, Message};
 use crate::position::{listen_nmea_udp_addr, InputKind, LiveInputs};
@@ -21,6 +21,7 @@ use crate::publish::{self, HeadingReport, Health, PublishConfig};
 use crate::source::replay::{ReplaySettings, ReplaySource};
 use crate::source::simulator::{SimulatorSettings, SimulatorSource};
 use crate::source::{FrameSource, SourceGeometry};
+use crate::stokes::MosaicLayout;
 use crossbeam_channel::{bounded, Receiver, RecvTimeoutError};
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -124,29 +125,23 @@ pub fn make_source(cfg: &Config) -> Result<Box<dyn FrameSource>, DaemonError> {
 
 /// The engine for frames of `geometry` (a camera's region of interest and mirroring), or for
 /// the configured `[sensor]` when `None`. The lens intrinsics and the calibration refer to the
-/// full sensor, so an ROI offsets both.
+/// full sensor; the frames are read through the camera's readout.
 pub fn engine_for(cfg: &Config, geometry: Option<SourceGeometry>) -> Result<Engine, DaemonError> {
-    let mut c = cfg.clone();
+    let mut engine_cfg = cfg.engine_config()?;
+    let calibration = cfg.load_calibration()?;
     if let Some(g) = geometry {
-        c.sensor.width = g.width;
-        c.sensor.height = g.height;
-        c.sensor.reverse_x = g.reverse_x;
-        c.sensor.reverse_y = g.reverse_y;
-    }
-    let mut engine_cfg = c.engine_config()?;
-    let mut calibration = c.load_calibration()?;
-    if let Some(g) = geometry {
-        engine_cfg.lens = engine_cfg
-            .lens
-            .for_roi(f64::from(g.offset_x), f64::from(g.offset_y));
-        let (dr, dc) = (g.offset_y / 2, g.offset_x / 2);
-        calibration = calibration.map(|cal| Calibration {
-            units: cal
-                .units
-                .iter()
-                .filter_map(|(&(r, col), e)| Some(((r.checked_sub(dr)?, col.checked_sub(dc)?), *e)))
-                .collect(),
+        engine_cfg.width = g.width;
+        engine_cfg.height = g.height;
+        engine_cfg.readout = Some(Readout {
+            sensor_width: g.sensor_width,
+            sensor_height: g.sensor_height,
+            offset_x: g.offset_x,
+            offset_y: g.offset_y,
+            reverse_x: g.reverse_x,
+            reverse_y: g.reverse_y,
         });
+        engine_cfg.layout =
+            MosaicLayout::for_readout(cfg.polarizer.angle_direction, g.reverse_x, g.reverse_y);
     }
     Ok(Engine::new(engine_cfg, calibration.as_ref())?)
 }

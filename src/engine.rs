@@ -8,7 +8,9 @@
 use crate::angles::{wrap_360, wrap_pi};
 use crate::calibration::Calibration;
 use crate::frames::{bearing_from_chi, Tilt};
-use crate::measure::{self, GeometryError, Measurement, Rejections, UnitFilter, UnitGeometry};
+use crate::measure::{
+    self, GeometryError, Measurement, Readout, Rejections, UnitFilter, UnitGeometry,
+};
 use crate::optics::Lens;
 use crate::pixel::RawFrame;
 use crate::solver::{self, Fit, Params, SolverConfig};
@@ -44,6 +46,9 @@ pub struct EngineConfig {
     pub ambiguity_min_contrast: f64,
     /// The fit.
     pub solver: SolverConfig,
+    /// How frames map onto the full sensor the lens and calibration refer to (a camera's ROI
+    /// and mirroring); None when frames are the full, unmirrored sensor.
+    pub readout: Option<Readout>,
 }
 
 impl Default for EngineConfig {
@@ -60,6 +65,7 @@ impl Default for EngineConfig {
             max_residual_deg: 15.0,
             ambiguity_min_contrast: 0.02,
             solver: SolverConfig::default(),
+            readout: None,
         }
     }
 }
@@ -324,6 +330,8 @@ pub struct Engine {
     geom: UnitGeometry,
     meas: Measurement,
     prior: Option<Params>,
+    /// RMS residual of the previous frame's fit, degrees.
+    prior_rms_deg: f64,
     /// χ change between the last two tracked frames: the next start is extrapolated by it.
     turn: f64,
 }
@@ -331,13 +339,21 @@ pub struct Engine {
 impl Engine {
     /// Builds the unit table and buffers. `calibration` corrects the sensor; None is ideal.
     pub fn new(cfg: EngineConfig, calibration: Option<&Calibration>) -> Result<Self, EngineError> {
-        let geom = UnitGeometry::build(&cfg.lens, cfg.width, cfg.height, cfg.fov_deg, calibration)?;
+        let geom = UnitGeometry::build_with_readout(
+            &cfg.lens,
+            cfg.width,
+            cfg.height,
+            cfg.fov_deg,
+            calibration,
+            cfg.readout.as_ref(),
+        )?;
         let meas = Measurement::with_capacity(geom.len());
         Ok(Self {
             cfg,
             geom,
             meas,
             prior: None,
+            prior_rms_deg: 90.0,
             turn: 0.0,
         })
     }
@@ -428,12 +444,17 @@ impl Engine {
         let mut mode = SolveMode::Tracking;
         // A turning vehicle keeps turning: start where the last turn rate leads.
         let turn = self.turn;
-        let mut tracked = self.prior.map(|p| {
+        // A start that explains the sky far worse than the last frame's fit means the track is
+        // lost: search cold at once instead of iterating from there.
+        let give_up = (3.0 * self.prior_rms_deg)
+            .max(self.prior_rms_deg + 3.0)
+            .min(limit);
+        let mut tracked = self.prior.and_then(|p| {
             let start = Params {
                 chi: p.chi + turn,
                 ..p
             };
-            solver::refine(&self.meas.fit, start, scfg, scfg.max_iterations)
+            solver::refine_tracking(&self.meas.fit, start, scfg, scfg.max_iterations, give_up).ok()
         });
         if let Some(f) = &tracked {
             if f.residual_rms_deg() > limit {
@@ -496,6 +517,7 @@ impl Engine {
             _ => 0.0,
         };
         self.prior = Some(best.params);
+        self.prior_rms_deg = rms;
 
         let yaw = self.cfg.mount_yaw_offset_deg;
         let bearing = |chi: f64| wrap_360(bearing_from_chi(chi).to_degrees() - yaw);

@@ -47,6 +47,66 @@ impl Default for UnitFilter {
     }
 }
 
+/// How a delivered frame maps onto the full sensor: a camera's region of interest and its
+/// ReverseX / ReverseY readout mirroring. As in the GenICam SFNC, the image is mirrored first
+/// and the ROI then taken from the mirrored image. The lens intrinsics and the calibration
+/// refer to the unmirrored full sensor; the frame's pixels are read through this map, so that
+/// every unit keeps its true view direction and its polarizers their physical angles.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Readout {
+    /// Full sensor width, raw pixels.
+    pub sensor_width: u32,
+    /// Full sensor height, raw pixels.
+    pub sensor_height: u32,
+    /// ROI column offset in the (mirrored) full image, raw pixels, even.
+    pub offset_x: u32,
+    /// ROI row offset in the (mirrored) full image, raw pixels, even.
+    pub offset_y: u32,
+    /// The readout is mirrored left to right.
+    pub reverse_x: bool,
+    /// The readout is mirrored top to bottom.
+    pub reverse_y: bool,
+}
+
+impl Readout {
+    /// The full, unmirrored sensor of `width`×`height`.
+    pub fn full(width: u32, height: u32) -> Self {
+        Self {
+            sensor_width: width,
+            sensor_height: height,
+            offset_x: 0,
+            offset_y: 0,
+            reverse_x: false,
+            reverse_y: false,
+        }
+    }
+
+    /// Where sensor unit (row, col) lands in a delivered frame of `width`×`height` raw pixels,
+    /// if it lands inside it.
+    pub fn delivered_unit(
+        &self,
+        row: u32,
+        col: u32,
+        width: u32,
+        height: u32,
+    ) -> Option<(u32, u32)> {
+        let (ur, uc) = (self.sensor_height / 2, self.sensor_width / 2);
+        if row >= ur || col >= uc {
+            return None;
+        }
+        let fr = if self.reverse_y { ur - 1 - row } else { row };
+        let fc = if self.reverse_x { uc - 1 - col } else { col };
+        let r = fr.checked_sub(self.offset_y / 2)?;
+        let c = fc.checked_sub(self.offset_x / 2)?;
+        (r < height / 2 && c < width / 2).then_some((r, c))
+    }
+
+    /// Whether the readout mirrors the image.
+    pub fn is_mirrored(&self) -> bool {
+        self.reverse_x || self.reverse_y
+    }
+}
+
 /// Geometry and calibration of every unit in the FOV, built once at start-up.
 #[derive(Debug, Clone)]
 pub struct UnitGeometry {
@@ -108,7 +168,24 @@ impl UnitGeometry {
         fov_deg: f64,
         calibration: Option<&Calibration>,
     ) -> Result<Self, GeometryError> {
-        let table = UnitTable::build(lens, width, height, fov_deg)?;
+        Self::build_with_readout(lens, width, height, fov_deg, calibration, None)
+    }
+
+    /// Builds the unit table for frames of `width`×`height` raw pixels read out of the full
+    /// sensor through `readout` (None: the frame is the full sensor). `lens` and
+    /// `calibration` refer to the full sensor; `rows` and `cols` address the delivered frame.
+    pub fn build_with_readout(
+        lens: &Lens,
+        width: u32,
+        height: u32,
+        fov_deg: f64,
+        calibration: Option<&Calibration>,
+        readout: Option<&Readout>,
+    ) -> Result<Self, GeometryError> {
+        let (tw, th) = readout
+            .map(|r| (r.sensor_width, r.sensor_height))
+            .unwrap_or((width, height));
+        let table = UnitTable::build(lens, tw, th, fov_deg)?;
         let n = table.rays.len();
         let mut g = Self {
             width,
@@ -123,12 +200,20 @@ impl UnitGeometry {
             correction: calibration.map(|_| Vec::with_capacity(n)),
         };
         for ray in &table.rays {
+            let (row, col) = match readout {
+                None => (ray.row, ray.col),
+                Some(r) => match r.delivered_unit(ray.row, ray.col, width, height) {
+                    Some(rc) => rc,
+                    // Outside the region of interest.
+                    None => continue,
+                },
+            };
             let z = stereo(&ray.dir).ok_or(GeometryError::Nadir {
                 row: ray.row,
                 col: ray.col,
             })?;
-            g.rows.push(ray.row);
-            g.cols.push(ray.col);
+            g.rows.push(row);
+            g.cols.push(col);
             g.dirs.push(ray.dir);
             g.zeta.push(z);
             if let Some(t) = g.image_to_zeta.as_mut() {

@@ -70,7 +70,19 @@ pub struct MosaicLayout {
 }
 
 impl MosaicLayout {
-    /// The IMX250MZR layout for the given polarizer sense and camera readout mirroring.
+    /// The layout of a mirrored readout whose pixels are read back in sensor geometry (the
+    /// engine's [`crate::measure::Readout`]): the block's positions are mirrored, but the
+    /// angles keep their physical sense, since every unit is seen where it sits on the sensor.
+    pub fn for_readout(direction: AngleDirection, reverse_x: bool, reverse_y: bool) -> Self {
+        let native = Self::new(direction, false, false);
+        Self {
+            e_vector_sign: native.e_vector_sign,
+            ..Self::new(direction, reverse_x, reverse_y)
+        }
+    }
+
+    /// The IMX250MZR layout for the given polarizer sense and camera readout mirroring, for a
+    /// mirrored image taken as it is delivered (angles read in the mirrored image's axes).
     pub fn new(direction: AngleDirection, reverse_x: bool, reverse_y: bool) -> Self {
         // Native: row 0 = [90°, 45°], row 1 = [135°, 0°] → indices into [0, 45, 90, 135].
         const NATIVE: [[usize; 2]; 2] = [[2, 1], [3, 0]];

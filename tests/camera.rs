@@ -115,17 +115,9 @@ fn the_daemon_acquires_full_frames_over_gige_and_publishes_the_right_heading() {
     let _g = gige_lock();
     let (pos, sun) = sunny_place();
     let truth = 57.0;
-    // The device reports ReverseX: the frames are rendered mirrored to match, so a daemon
-    // that ignored the camera's ReverseX would publish a wrong heading.
-    let mut cam = Camera::phx050s(1);
-    cam.render_limit_deg = 46.0;
-    cam.layout = skycompass::stokes::MosaicLayout::new(Default::default(), true, false);
-    let scene = Scene {
-        sun,
-        heading_deg: truth,
-        ..Scene::default()
-    };
-    let frame = render(&scene, &cam, 3).expect("render");
+    // The device mirrors its readout (ReverseX): a daemon that did not read that from the
+    // camera and undo it would publish a mirrored heading.
+    let frame = sky_frame(sun, truth, PixelFormat::Mono8);
     let fake = FakePhx050s::start("127.0.0.1", "SKY0001", vec![frame]).expect("fake camera");
     fake.set_reverse(true, false);
 

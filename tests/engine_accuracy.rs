@@ -277,3 +277,81 @@ fn the_improved_model_beats_berry_and_rayleigh_on_an_improved_berry_sky() {
     // Berry's fixed anti-sun points barely show inside an 88° FOV: it fits the AOP no better.
     assert!(improved.2 <= berry.2 + 1e-6, "{stats:?}");
 }
+
+#[test]
+fn a_jump_in_heading_is_searched_cold_at_once_and_tracking_resumes() {
+    let mut cam = Camera::phx050s(4);
+    cam.render_limit_deg = 45.0;
+    let mut eng = engine_for(&cam, 88.0, None);
+    // Tracking a slow turn, then the heading jumps back by 21.5° (a replay that loops), then
+    // the turn goes on.
+    let headings = [20.0, 20.5, 21.0, 21.5, 0.0, 0.5, 1.0];
+    for (i, h) in headings.iter().enumerate() {
+        let sc = scene(40.0, *h, 5);
+        let (sol, err) = solve_scene(&mut eng, &cam, &sc, i as u64);
+        assert!(err.abs() < 0.15, "frame {i}: heading error {err}°");
+        let want = match i {
+            0 | 4 => skycompass::engine::SolveMode::Cold,
+            _ => skycompass::engine::SolveMode::Tracking,
+        };
+        assert_eq!(sol.mode, Some(want), "frame {i}: {sol:?}");
+    }
+}
+
+#[test]
+fn a_mirrored_cropped_readout_is_read_back_in_sensor_geometry() {
+    use skycompass::measure::Readout;
+    use skycompass::stokes::MosaicLayout;
+    let cam = {
+        let mut c = Camera::phx050s(2);
+        c.render_limit_deg = 45.0;
+        c
+    };
+    let truth = 33.0;
+    let sc = scene(40.0, truth, 2);
+    let sensor = skycompass::sim::render(&sc, &cam, 4).expect("render");
+    let ctx = skycompass::engine::FrameContext {
+        sun: Some(sc.sun),
+        ..Default::default()
+    };
+    // A centred ROI, so that 88° of sky stays inside it whichever way the image is mirrored.
+    let (w, h) = (900u32, 860u32);
+    for (rx, ry) in [(true, false), (false, true), (true, true)] {
+        let readout = Readout {
+            offset_x: (cam.width - w) / 2 + 2,
+            offset_y: (cam.height - h) / 2,
+            reverse_x: rx,
+            reverse_y: ry,
+            ..Readout::full(cam.width, cam.height)
+        };
+        let img = skycompass::sim::read_out(&sensor, &readout, w, h).expect("readout");
+        let frame = img.as_frame().unwrap();
+        let mut cfg = EngineConfig {
+            width: w,
+            height: h,
+            lens: cam.lens,
+            fov_deg: 88.0,
+            layout: MosaicLayout::for_readout(Default::default(), rx, ry),
+            readout: Some(readout),
+            ..EngineConfig::default()
+        };
+        let sol = Engine::new(cfg.clone(), None)
+            .unwrap()
+            .process(&frame, &ctx);
+        let err = heading_diff_deg(sol.heading_deg.expect("heading"), truth);
+        println!("ReverseX {rx}, ReverseY {ry}: heading error {err:.4}°");
+        assert!(err.abs() < 0.1, "{rx} {ry}: {sol:?}");
+        // Taken as delivered (the mirrored image's own axes, the ROI's own principal point),
+        // the sky is a mirror image and the heading comes out wrong.
+        cfg.readout = None;
+        cfg.layout = MosaicLayout::new(Default::default(), rx, ry);
+        cfg.lens = cam
+            .lens
+            .for_roi(f64::from(readout.offset_x), f64::from(readout.offset_y));
+        let naive = Engine::new(cfg, None).unwrap().process(&frame, &ctx);
+        if let Some(hd) = naive.heading_deg {
+            let e = heading_diff_deg(hd, truth);
+            assert!(e.abs() > 5.0, "{rx} {ry}: naive heading error only {e}°");
+        }
+    }
+}

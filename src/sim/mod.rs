@@ -428,3 +428,85 @@ pub fn true_calibration(
 
 #[cfg(test)]
 mod tests;
+
+/// A camera's readout of a full-sensor image: mirrored as `readout` says, then the
+/// `width`×`height` region of interest at its offsets taken from the mirrored image (the
+/// GenICam SFNC order), written into `out` (which must hold exactly that frame). Packed 12-bit
+/// formats can be cropped but not mirrored here.
+pub fn read_out_into(
+    img: &RawImage,
+    readout: &crate::measure::Readout,
+    width: u32,
+    height: u32,
+    out: &mut [u8],
+) -> Result<(), SimError> {
+    let r = readout;
+    let bad = |what: String| Err(SimError::Scene(what));
+    if (img.width, img.height) != (r.sensor_width, r.sensor_height) {
+        return bad(format!(
+            "readout of a {}×{} sensor from a {}×{} image",
+            r.sensor_width, r.sensor_height, img.width, img.height
+        ));
+    }
+    if r.offset_x + width > img.width || r.offset_y + height > img.height {
+        return bad(format!(
+            "ROI {width}×{height}+{}+{} outside the {}×{} sensor",
+            r.offset_x, r.offset_y, img.width, img.height
+        ));
+    }
+    let f = img.format;
+    let row_in = f.buffer_len(img.width, 1)?;
+    let row_out = f.buffer_len(width, 1)?;
+    if out.len() != row_out * height as usize || img.data.len() < row_in * img.height as usize {
+        return bad(format!(
+            "readout buffer of {} bytes for a {width}×{height} {} frame",
+            out.len(),
+            f.name()
+        ));
+    }
+    let bpp = match f {
+        PixelFormat::Mono8 => 1,
+        PixelFormat::Mono12 | PixelFormat::Mono16 => 2,
+        PixelFormat::Mono12p | PixelFormat::Mono12Packed if !r.reverse_x => 0,
+        _ => return bad(format!("mirroring a packed {} image", f.name())),
+    };
+    let skip = f.buffer_len(r.offset_x, 1)?;
+    for y in 0..height as usize {
+        let fy = r.offset_y as usize + y;
+        let sy = if r.reverse_y {
+            img.height as usize - 1 - fy
+        } else {
+            fy
+        };
+        let src = &img.data[sy * row_in..(sy + 1) * row_in];
+        let dst = &mut out[y * row_out..(y + 1) * row_out];
+        if !r.reverse_x {
+            dst.copy_from_slice(&src[skip..skip + row_out]);
+            continue;
+        }
+        // Mirrored: delivered column x is sensor column W − 1 − (offset_x + x).
+        let w = img.width as usize;
+        for x in 0..width as usize {
+            let sx = w - 1 - (r.offset_x as usize + x);
+            dst[x * bpp..(x + 1) * bpp].copy_from_slice(&src[sx * bpp..(sx + 1) * bpp]);
+        }
+    }
+    Ok(())
+}
+
+/// [`read_out_into`] into a new image.
+pub fn read_out(
+    img: &RawImage,
+    readout: &crate::measure::Readout,
+    width: u32,
+    height: u32,
+) -> Result<RawImage, SimError> {
+    let mut data = vec![0u8; img.format.buffer_len(width, height)?];
+    read_out_into(img, readout, width, height, &mut data)?;
+    Ok(RawImage {
+        width,
+        height,
+        format: img.format,
+        data,
+    })
+}

@@ -223,9 +223,47 @@ fn chi_variance(ne: &Normal, free: &[bool; NP]) -> f64 {
 
 /// Levenberg–Marquardt refinement from `start` over every unit of `data`.
 pub fn refine(data: &FitData, start: Params, cfg: &SolverConfig, max_iter: usize) -> Fit {
+    refine_from(data, start, cfg, max_iter, f64::INFINITY).unwrap_or_else(|f| f)
+}
+
+/// [`refine`] for a start carried over from the previous frame, which gives up at once —
+/// returning the unrefined start as `Err` — when the start explains the sky no better than an
+/// RMS residual of `give_up_rms_deg`: the track is lost (a jump in heading or attitude), and
+/// iterating from there would cost more than a cold search.
+pub fn refine_tracking(
+    data: &FitData,
+    start: Params,
+    cfg: &SolverConfig,
+    max_iter: usize,
+    give_up_rms_deg: f64,
+) -> Result<Fit, Fit> {
+    refine_from(data, start, cfg, max_iter, give_up_rms_deg)
+}
+
+fn refine_from(
+    data: &FitData,
+    start: Params,
+    cfg: &SolverConfig,
+    max_iter: usize,
+    give_up_rms_deg: f64,
+) -> Result<Fit, Fit> {
     let free = cfg.free();
     let mut x = cfg.clamp(start);
     let mut ne = normal_with_prior(data, &x, cfg);
+    if give_up_rms_deg < 90.0 && ne.n > 0 {
+        let limit = give_up_rms_deg.to_radians().sin().powi(2) * ne.n as f64;
+        if ne.cost > limit {
+            return Err(Fit {
+                params: x,
+                cost: ne.cost,
+                n: ne.n,
+                similar: ne.similar,
+                var_chi: f64::NAN,
+                iterations: 0,
+                converged: false,
+            });
+        }
+    }
     let mut mu = 1e-4;
     let mut converged = false;
     let mut iterations = 0;
@@ -288,7 +326,7 @@ pub fn refine(data: &FitData, start: Params, cfg: &SolverConfig, max_iter: usize
             }
         }
     }
-    Fit {
+    Ok(Fit {
         params: x,
         cost: ne.cost,
         n: ne.n,
@@ -296,7 +334,7 @@ pub fn refine(data: &FitData, start: Params, cfg: &SolverConfig, max_iter: usize
         var_chi: chi_variance(&ne, &free),
         iterations,
         converged,
-    }
+    })
 }
 
 /// Coarse global search over `data` (a subsample): the best grid points of up to three
@@ -443,6 +481,40 @@ mod tests {
             }
         }
         d
+    }
+
+    #[test]
+    fn a_tracking_start_far_off_gives_up_without_iterating() {
+        let truth = Params {
+            chi: 40f64.to_radians(),
+            beta: 35f64.to_radians(),
+            atmos: AtmosParams {
+                a: 0.3,
+                k1: 1.4,
+                k2: 0.8,
+            },
+        };
+        let data = disc_data(&truth, (44f64.to_radians() / 2.0).tan());
+        let cfg = SolverConfig {
+            k_prior_weight: 0.0,
+            ..SolverConfig::default()
+        };
+        // Where the last turn rate leads, half a degree off: refined, as without the guard.
+        let near = Params {
+            chi: truth.chi + 0.5f64.to_radians(),
+            ..truth
+        };
+        let fit = refine_tracking(&data, near, &cfg, cfg.max_iterations, 3.0).expect("tracked");
+        assert!(crate::angles::wrap_pi(fit.params.chi - truth.chi).abs() < 1e-4);
+        assert_eq!(fit, refine(&data, near, &cfg, cfg.max_iterations));
+        // A 21.5° jump: the start explains the sky far worse than 3° RMS; no iteration spent.
+        let far = Params {
+            chi: truth.chi - 21.5f64.to_radians(),
+            ..truth
+        };
+        let lost = refine_tracking(&data, far, &cfg, cfg.max_iterations, 3.0).unwrap_err();
+        assert_eq!(lost.iterations, 0);
+        assert!(lost.residual_rms_deg() > 3.0, "{}", lost.residual_rms_deg());
     }
 
     #[test]

@@ -33,13 +33,17 @@ pub trait LentBytes: Send {
 /// than the configuration (a camera reports its region of interest and mirroring).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct SourceGeometry {
+    /// Full sensor width, raw pixels.
+    pub sensor_width: u32,
+    /// Full sensor height, raw pixels.
+    pub sensor_height: u32,
     /// Frame width, raw pixels.
     pub width: u32,
     /// Frame height, raw pixels.
     pub height: u32,
-    /// Column of the frame's first pixel on the full sensor.
+    /// ROI column offset in the (mirrored) full image (GenICam OffsetX).
     pub offset_x: u32,
-    /// Row of the frame's first pixel on the full sensor.
+    /// ROI row offset in the (mirrored) full image (GenICam OffsetY).
     pub offset_y: u32,
     /// The readout is mirrored horizontally (GenICam ReverseX).
     pub reverse_x: bool,

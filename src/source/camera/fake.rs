@@ -5,6 +5,7 @@
 //! the simulator). For tests and benchmarks of the camera path without a camera.
 
 use crate::pixel::{PixelFormat, RawImage};
+use crate::sim::read_out_into;
 use aravis::{FakeCamera, GvFakeCamera};
 use std::ffi::c_void;
 use std::fmt::Write as _;
@@ -446,13 +447,18 @@ unsafe extern "C" fn fill(
     // SAFETY: the device sized its buffer for the payload of the current width, height and
     // pixel format, which is `len`.
     let out = unsafe { std::slice::from_raw_parts_mut(ptr, len) };
-    let (ox, oy) = match shared.offsets.lock().ok().and_then(|c| c.clone()) {
-        Some(c) => (
-            c.read_register(reg::OFFSET_X as u32).unwrap_or(0),
-            c.read_register(reg::OFFSET_Y as u32).unwrap_or(0),
-        ),
-        None => (0, 0),
+    let regs = shared.offsets.lock().ok().and_then(|c| c.clone());
+    let read = |addr: u64| {
+        regs.as_ref()
+            .and_then(|c| c.read_register(addr as u32))
+            .unwrap_or(0)
     };
+    let (ox, oy, rx, ry) = (
+        read(reg::OFFSET_X),
+        read(reg::OFFSET_Y),
+        read(reg::REVERSE_X) != 0,
+        read(reg::REVERSE_Y) != 0,
+    );
     let n = shared.served.fetch_add(1, Ordering::SeqCst);
     let Ok(content) = shared.content.lock() else {
         return;
@@ -463,26 +469,18 @@ unsafe extern "C" fn fill(
         out.fill(0);
         return;
     };
-    if img.format != format || ox + w > img.width || oy + h > img.height {
+    // The sensor image, mirrored and cropped as the camera's registers say.
+    let readout = crate::measure::Readout {
+        sensor_width: img.width,
+        sensor_height: img.height,
+        offset_x: ox,
+        offset_y: oy,
+        reverse_x: rx,
+        reverse_y: ry,
+    };
+    if img.format != format || read_out_into(img, &readout, w, h, out).is_err() {
         out.fill(0);
         return;
-    }
-    // Copy the region of interest row by row.
-    let (Ok(src_row), Ok(dst_row), Ok(skip)) = (
-        format.buffer_len(img.width, 1),
-        format.buffer_len(w, 1),
-        format.buffer_len(ox, 1),
-    ) else {
-        return;
-    };
-    for y in 0..h as usize {
-        let s = (oy as usize + y) * src_row + skip;
-        if let (Some(src), Some(dst)) = (
-            img.data.get(s..s + dst_row),
-            out.get_mut(y * dst_row..(y + 1) * dst_row),
-        ) {
-            dst.copy_from_slice(src);
-        }
     }
     if let (Some(reference), PixelFormat::Mono8) = (content.reference_exposure_us, format) {
         let k = f64::from(exposure_us) / reference;
@@ -614,7 +612,8 @@ impl FakePhx050s {
         }
     }
 
-    /// Sets the mirroring the device reports (the frames must be rendered to match).
+    /// Sets the device's readout mirroring (ReverseX / ReverseY, for 8- and 16-bit formats):
+    /// the frames it serves are the sensor's images, mirrored accordingly.
     pub fn set_reverse(&self, x: bool, y: bool) {
         self.camera
             .write_register(reg::REVERSE_X as u32, u32::from(x));

@@ -426,6 +426,8 @@ impl CameraSource {
                 .push(("unsupported".into(), unsupported.join("; ")));
         }
         self.geometry = Some(SourceGeometry {
+            sensor_width: sw.max(0) as u32,
+            sensor_height: sh.max(0) as u32,
             width: w,
             height: h,
             offset_x: ox,
