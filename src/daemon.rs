@@ -621,6 +621,10 @@ pub fn record(
                 frame_id: frame.device_frame_id,
                 reverse_x: frame.geometry.is_some_and(|g| g.reverse_x),
                 reverse_y: frame.geometry.is_some_and(|g| g.reverse_y),
+                sensor_width: frame.geometry.map(|g| g.sensor_width),
+                sensor_height: frame.geometry.map(|g| g.sensor_height),
+                offset_x: frame.geometry.map(|g| g.offset_x),
+                offset_y: frame.geometry.map(|g| g.offset_y),
             };
             let written = writer.write_frame(frame.capture_time, &image, &meta);
             if engine.is_some() && frame.geometry.is_some() && frame.geometry != engine_geometry {

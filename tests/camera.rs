@@ -364,8 +364,11 @@ fn record_from_the_camera_keeps_frames_headings_and_the_camera_description() {
     let truth = 222.0;
     let frame = sky_frame(sun, truth, PixelFormat::Mono8);
     let fake = FakePhx050s::start("127.0.0.1", "SKY0005", vec![frame]).expect("fake camera");
+    // A mirrored window of the sensor: the replay must read it back the same way.
+    fake.set_reverse(true, false);
     let dir = tempfile::tempdir().unwrap();
-    let cfg = camera_config("SKY0005", pos);
+    let mut cfg = camera_config("SKY0005", pos);
+    cfg.source.camera.roi = vec![424, 224, 1600, 1600];
     let path = write_config(dir.path(), &cfg);
     let out = dir.path().join("camera.mcap");
     let status = std::process::Command::new(env!("CARGO_BIN_EXE_skycompass"))
@@ -386,7 +389,11 @@ fn record_from_the_camera_keeps_frames_headings_and_the_camera_description() {
     for m in reader.messages() {
         match m.unwrap() {
             skycompass::recording::RecordedMessage::Frame(f) => {
-                assert_eq!((f.image.width, f.image.height), (2448, 2048));
+                assert_eq!((f.image.width, f.image.height), (1600, 1600));
+                let meta = f.meta.clone().unwrap_or_default();
+                assert!(meta.reverse_x && !meta.reverse_y, "{meta:?}");
+                assert_eq!((meta.offset_x, meta.sensor_width), (Some(424), Some(2448)));
+                assert_eq!(meta.camera_serial.as_deref(), Some("SKY0005"));
                 frames += 1;
             }
             skycompass::recording::RecordedMessage::Heading { value, .. } => {
@@ -414,7 +421,29 @@ fn record_from_the_camera_keeps_frames_headings_and_the_camera_description() {
         skycompass::source::camera::fake::FIRMWARE
     );
     assert_eq!(meta.metadata["exposure_mode"], "fixed");
-    assert_eq!(meta.metadata["roi"], "2448x2048+0+0");
+    assert_eq!(meta.metadata["roi"], "1600x1600+424+224");
+    assert_eq!(meta.metadata["reverse_x"], "true");
+
+    // Replayed, the mirrored window is read back through the recorded readout.
+    let replay = std::process::Command::new(env!("CARGO_BIN_EXE_skycompass"))
+        .args(["run", "--fast", "--stdout", "--replay"])
+        .arg(&out)
+        .arg("--config")
+        .arg(&path)
+        .output()
+        .unwrap();
+    assert!(
+        replay.status.success(),
+        "{}",
+        String::from_utf8_lossy(&replay.stderr)
+    );
+    let lines: Vec<serde_json::Value> = String::from_utf8_lossy(&replay.stdout)
+        .lines()
+        .filter_map(|l| serde_json::from_str(l).ok())
+        .collect();
+    let replayed = valid_headings(&lines);
+    assert_eq!(replayed.len(), 12, "{lines:?}");
+    assert!(worst_error(&replayed, truth) < 0.3, "{replayed:?}");
 }
 
 #[test]

@@ -69,6 +69,40 @@ pub struct FrameMeta {
     pub reverse_x: bool,
     /// Whether the sensor readout was mirrored vertically (GenICam `ReverseY`).
     pub reverse_y: bool,
+    /// Full sensor width, raw pixels, when the frame is a region of interest of it.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub sensor_width: Option<u32>,
+    /// Full sensor height, raw pixels, when the frame is a region of interest of it.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub sensor_height: Option<u32>,
+    /// ROI column offset (GenICam `OffsetX`, in the mirrored image).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub offset_x: Option<u32>,
+    /// ROI row offset (GenICam `OffsetY`, in the mirrored image).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub offset_y: Option<u32>,
+}
+
+impl FrameMeta {
+    /// The frame's readout geometry for a `width`×`height` frame, when it is not simply the
+    /// full, unmirrored sensor.
+    pub fn geometry(&self, width: u32, height: u32) -> Option<crate::source::SourceGeometry> {
+        let g = crate::source::SourceGeometry {
+            sensor_width: self.sensor_width.unwrap_or(width),
+            sensor_height: self.sensor_height.unwrap_or(height),
+            width,
+            height,
+            offset_x: self.offset_x.unwrap_or(0),
+            offset_y: self.offset_y.unwrap_or(0),
+            reverse_x: self.reverse_x,
+            reverse_y: self.reverse_y,
+        };
+        let plain = !g.reverse_x
+            && !g.reverse_y
+            && (g.sensor_width, g.sensor_height) == (width, height)
+            && (g.offset_x, g.offset_y) == (0, 0);
+        (!plain).then_some(g)
+    }
 }
 
 /// The JSON object on [`METADATA_TOPIC`]: the image's format and bits, then [`FrameMeta`].
@@ -424,6 +458,7 @@ mod tests {
                 frame_id: Some(42),
                 reverse_x: true,
                 reverse_y: false,
+                ..FrameMeta::default()
             },
         };
         let v = serde_json::to_value(&rec).unwrap();

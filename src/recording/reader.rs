@@ -1125,6 +1125,10 @@ mod tests {
             frame_id: Some(n),
             reverse_x: !n.is_multiple_of(2),
             reverse_y: false,
+            sensor_width: Some(2448),
+            sensor_height: Some(2048),
+            offset_x: Some(200),
+            offset_y: Some(0),
         }
     }
 

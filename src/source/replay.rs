@@ -202,6 +202,9 @@ impl FrameSource for ReplaySource {
         frame.exposure_us = meta.exposure_us;
         frame.gain_db = meta.gain_db;
         frame.device_timestamp_ns = meta.device_timestamp_ns;
+        frame.device_frame_id = meta.frame_id;
+        // A camera's ROI and mirroring, as recorded: the engine reads the frame back through it.
+        frame.geometry = meta.geometry(frame.width, frame.height);
         frame.attitude = attitude;
         Ok(Next::Frame)
     }
