@@ -42,7 +42,9 @@ fn run(seconds: f64, fps: f64, frames: Vec<skycompass::pixel::RawImage>) {
     let fake = FakePhx050s::start("127.0.0.1", "BENCH01", frames).expect("simulated camera");
     let cfg = CameraSection {
         device: "BENCH01".into(),
-        exposure_mode: ExposureMode::Fixed,
+        // The default: the daemon's auto-exposure runs on every frame (the simulated camera
+        // ignores the exposure it is given, so it never settles and always measures).
+        exposure_mode: ExposureMode::Auto,
         frame_rate_hz: fps,
         ..CameraSection::default()
     };

@@ -243,7 +243,9 @@ fn the_daemon_recovers_by_itself_when_the_camera_disappears_and_returns() {
     let frame = sky_frame(sun, truth, PixelFormat::Mono8);
     let fake = FakePhx050s::start("127.0.0.1", "SKY0004", vec![frame.clone()]).expect("fake");
     let dir = tempfile::tempdir().unwrap();
-    let cfg = camera_config("SKY0004", pos);
+    let (udp, udp_addr) = udp_receiver();
+    let mut cfg = camera_config("SKY0004", pos);
+    cfg.publish.nmea_udp = vec![udp_addr.to_string()];
     let path = write_config(dir.path(), &cfg);
     let mut d = Daemon::start(&path, &[]);
     let (_, json_tcp, http) = d.addrs();
@@ -264,6 +266,19 @@ fn the_daemon_recovers_by_itself_when_the_camera_disappears_and_returns() {
     assert!(
         json.iter().any(|a| a["status"] != "valid"),
         "no invalid status while the camera is gone: {json:?}"
+    );
+    // NMEA listeners get $HETHS with status V.
+    let deadline = Instant::now() + Duration::from_secs(5);
+    let mut invalid_ths = None;
+    while invalid_ths.is_none() && Instant::now() < deadline {
+        invalid_ths = recv_nmea(&udp, 4, Duration::from_secs(2))
+            .into_iter()
+            .map(|s| nmea_fields(&s))
+            .find(|f| f[0] == "HETHS" && f[2] == "V");
+    }
+    assert!(
+        invalid_ths.is_some(),
+        "no $HETHS with status V while the camera is gone"
     );
     let body = metrics_of(http);
     assert_eq!(
