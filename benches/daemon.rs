@@ -85,20 +85,27 @@ fn main() {
     // Steady state: the recording loops and the run is stopped after a fixed time, so that
     // start-up (unit table, first cold solve) is spread over hundreds of frames.
     cfg.source.replay.looping = true;
+    // Returns the summary, the wall and CPU seconds of the whole run, and the CPU share of one
+    // core in steady state (from 2 s after the start, once the unit table is built and the
+    // first cold solve done, to the stop request).
     let timed = |cfg: Config, secs: f64| {
         let control = Arc::new(Control::default());
         let stopper = {
             let c = control.clone();
             std::thread::spawn(move || {
-                std::thread::sleep(Duration::from_secs_f64(secs));
+                std::thread::sleep(Duration::from_secs(2));
+                let (c1, w1) = (cpu_seconds(), Instant::now());
+                std::thread::sleep(Duration::from_secs_f64(secs - 2.0));
+                let steady = (cpu_seconds() - c1) / w1.elapsed().as_secs_f64();
                 c.stop.store(true, std::sync::atomic::Ordering::SeqCst);
+                steady
             })
         };
         let (c0, w0) = (cpu_seconds(), Instant::now());
         let s = run(cfg, None, control, &|| {}, &|| {}).expect("run");
         let (wall, cpu) = (w0.elapsed().as_secs_f64(), cpu_seconds() - c0);
-        stopper.join().expect("stopper");
-        (s, wall, cpu)
+        let steady = stopper.join().expect("stopper");
+        (s, wall, cpu, steady)
     };
 
     // 1. As fast as possible.
@@ -106,7 +113,7 @@ fn main() {
     cfg.publish.json_tcp.clear();
     let (mut rates, mut cpus) = (Vec::new(), Vec::new());
     for _ in 0..3 {
-        let (s, wall, cpu) = timed(cfg.clone(), 4.0);
+        let (s, wall, cpu, _) = timed(cfg.clone(), 4.0);
         assert_eq!(s.frames, s.solved);
         rates.push(s.frames as f64 / wall);
         cpus.push(cpu / s.frames as f64 * 1e3);
@@ -144,11 +151,12 @@ fn main() {
         }
         lat
     });
-    let (s, wall, cpu) = timed(cfg, 12.0);
+    let (s, wall, cpu, steady) = timed(cfg, 12.0);
     let mut lat = client.join().expect("client");
     println!(
-        "replay at {FPS} fps: {} frames in {wall:.2} s, CPU {:.1} % of one core, latency p50 {:.2} ms, p99 {:.2} ms ({} frames measured, the first a cold solve)",
+        "replay at {FPS} fps: {} frames in {wall:.2} s, CPU {:.1} % of one core in steady state ({:.1} % over the whole run, start-up included), latency p50 {:.2} ms, p99 {:.2} ms ({} frames measured, the first a cold solve)",
         s.frames,
+        100.0 * steady,
         100.0 * cpu / wall,
         percentile(&mut lat, 0.5),
         percentile(&mut lat, 0.99),
