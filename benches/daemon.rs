@@ -1,4 +1,5 @@
-//! The whole daemon on a full-resolution recording (2448×2048 Mono8, 88° FOV): replayed as fast
+//! The whole daemon on a full-resolution recording (2448×2048 Mono8, 88° FOV, a vehicle turning
+//! right and back left, so that the looping replay is one continuous drive): replayed as fast
 //! as possible (frames/s and CPU per frame) and at its recorded 22 fps (CPU use of the process,
 //! and frame-to-publish latency p50/p99 from the published JSON). Not a timed test: run with
 //! `cargo bench --bench daemon`; the numbers are printed.
@@ -54,7 +55,9 @@ fn main() {
         let t = t0 + chrono::Duration::microseconds((i as f64 / FPS * 1e6) as i64);
         let scene = Scene {
             sun,
-            heading_deg: 20.0 + 0.5 * i as f64,
+            // Right, then back left: the loop closes within half a degree, so a looping replay
+            // is one continuous drive, tracked throughout (a jump would cost a cold solve).
+            heading_deg: 20.0 + 0.5 * i.min(FRAMES - i) as f64,
             ..Scene::default()
         };
         let img = render(&scene, &cam, i as u64).expect("render");
