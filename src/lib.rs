@@ -11,6 +11,7 @@
 //! position, [`sim`] the simulator, [`frame_file`] and [`npy`] the file formats.
 
 pub mod angles;
+pub mod calibrate;
 pub mod calibration;
 pub mod config;
 pub mod daemon;

@@ -1,0 +1,765 @@
+//! Field calibration (the paper's Sec. III-C): the per-unit sensor errors from a sequence of raw
+//! frames with a reference attitude for each.
+//!
+//! 1. Per frame, the sun's theoretical position in the levelled sensor frame from the time, the
+//!    place and the reference attitude (eq. 26), given here as a [`FrameReference`].
+//! 2. The frame's atmospheric parameters [A, k1, k2] fitted to its measured AOP with the sun
+//!    held there ([`atmosphere::fit_atmosphere`]), then the theoretical AOP of every unit.
+//! 3. Per unit, the 20 error parameters minimizing eq. (25) inside the bounds of Sec. IV-C,
+//!    starting from eq. (29) ([`unit_fit::fit_unit`]); which of them the AOP determines is
+//!    discussed there.
+//!
+//! [`Calibrator`] streams the frames in ([`Calibrator::add_frame`]), keeping per unit and frame
+//! only the four raw channels and the theoretical AOP (12 bytes, laid out per unit
+//! contiguously), then solves all units in parallel ([`Calibrator::solve`]), interruptibly, with
+//! the same result for any number of threads. No I/O happens here.
+
+pub mod atmosphere;
+pub mod unit_fit;
+
+use crate::angles::wrap_360;
+use crate::calibration::Calibration;
+use crate::frames::{levelling_rotation, stereo, sun_direction, transfer_axial, Tilt, C64};
+use crate::measure::{GeometryError, Measurement, UnitGeometry};
+use crate::optics::Lens;
+use crate::pixel::RawFrame;
+use crate::sky::{berry_field, rayleigh_field, AtmosParams, ModelKind, SunPos};
+use crate::solver::{Bounds, FitData};
+use crate::stokes::MosaicLayout;
+use crate::sun::SunAngles;
+use atmosphere::{fit_atmosphere, AtmosFit};
+use rayon::prelude::*;
+use serde::Serialize;
+use std::collections::BTreeSet;
+use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
+use unit_fit::{fit_unit, UnitFit, UnitFitConfig, UnitObservation, NPARAM};
+
+/// Fewest frames, and fewest distinct sky states (sun bearing, elevation, tilt), for the 20
+/// parameters of a unit: the paper asks for more than 20 AOP images of different positions.
+pub const MIN_SKY_STATES: usize = 20;
+
+/// Settings of a field calibration.
+#[derive(Debug, Clone, PartialEq)]
+pub struct CalibrateConfig {
+    /// Sensor width, raw pixels.
+    pub width: u32,
+    /// Sensor height, raw pixels.
+    pub height: u32,
+    /// Lens.
+    pub lens: Lens,
+    /// Full FOV cone angle of the calibrated units, degrees.
+    pub fov_deg: f64,
+    /// Mosaic layout and polarizer sense.
+    pub layout: MosaicLayout,
+    /// Vehicle forward clockwise from the image's up direction, degrees.
+    pub mount_yaw_offset_deg: f64,
+    /// Model of the theoretical AOP.
+    pub model: ModelKind,
+    /// Bounds of the per-frame atmosphere fit.
+    pub atmos_bounds: Bounds,
+    /// Start of the per-frame atmosphere fit.
+    pub start_atmos: AtmosParams,
+    /// Prior weight pulling k1, k2 toward 1, per unit (as in the heading solve).
+    pub k_prior_weight: f64,
+    /// Smallest DOP of a usable observation (before correction).
+    pub dop_floor: f64,
+    /// Smallest intensity s0 of a usable observation, full scale.
+    pub dark_floor: f64,
+    /// Fewest usable observations of a unit; units with fewer keep nominal values.
+    pub min_observations: usize,
+    /// Fewest distinct sky states of the whole sequence.
+    pub min_sky_states: usize,
+    /// Units used by the per-frame atmosphere fit (an even subsample).
+    pub atmosphere_units: usize,
+    /// The per-unit fit.
+    pub unit: UnitFitConfig,
+}
+
+impl Default for CalibrateConfig {
+    fn default() -> Self {
+        let e = crate::engine::EngineConfig::default();
+        Self::from_engine(&e, ModelKind::ImprovedBerry)
+    }
+}
+
+impl CalibrateConfig {
+    /// The calibration settings matching an engine configuration, with `model` for the
+    /// theoretical AOP.
+    pub fn from_engine(e: &crate::engine::EngineConfig, model: ModelKind) -> Self {
+        Self {
+            width: e.width,
+            height: e.height,
+            lens: e.lens,
+            fov_deg: e.fov_deg,
+            layout: e.layout,
+            mount_yaw_offset_deg: e.mount_yaw_offset_deg,
+            model,
+            atmos_bounds: e.solver.bounds,
+            start_atmos: e.solver.start_atmos,
+            k_prior_weight: e.solver.k_prior_weight,
+            dop_floor: 0.05,
+            dark_floor: e.filter.dark_floor,
+            min_observations: MIN_SKY_STATES,
+            min_sky_states: MIN_SKY_STATES,
+            atmosphere_units: 8000,
+            unit: UnitFitConfig::default(),
+        }
+    }
+}
+
+/// The reference of one frame: where the sun stands and how the vehicle is oriented.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct FrameReference {
+    /// The sun (SPA azimuth and apparent elevation) at the frame's time and place.
+    pub sun: SunAngles,
+    /// Reference heading of the vehicle's forward axis, degrees.
+    pub heading_deg: f64,
+    /// Reference roll and pitch.
+    pub tilt: Tilt,
+}
+
+impl FrameReference {
+    /// The sun in the levelled camera frame (eq. 26 with the mounting yaw offset).
+    pub fn sun_levelled(&self, mount_yaw_offset_deg: f64) -> SunPos {
+        let up_heading = self.heading_deg - mount_yaw_offset_deg;
+        let s = sun_direction(
+            (self.sun.azimuth_deg - up_heading).to_radians(),
+            self.sun.elevation_deg.to_radians(),
+        );
+        SunPos::from_direction(&s)
+    }
+}
+
+/// Errors of a field calibration.
+#[derive(Debug, thiserror::Error)]
+pub enum CalibrateError {
+    /// The unit geometry could not be built.
+    #[error("the configured sensor, lens and field of view: {0}")]
+    Geometry(#[from] GeometryError),
+    /// The FOV holds no unit.
+    #[error("the {fov_deg}° field of view holds no polarization unit")]
+    NoUnits {
+        /// The FOV.
+        fov_deg: f64,
+    },
+    /// A frame does not match the configured sensor.
+    #[error("frame {index} is {width}×{height} raw pixels, but the configured sensor and lens are {expected_width}×{expected_height}")]
+    FrameSize {
+        /// Index of the frame.
+        index: usize,
+        /// Its width.
+        width: u32,
+        /// Its height.
+        height: u32,
+        /// Configured width.
+        expected_width: u32,
+        /// Configured height.
+        expected_height: u32,
+    },
+    /// More frames than announced.
+    #[error("more than the announced {capacity} frames")]
+    TooManyFrames {
+        /// The announced number.
+        capacity: usize,
+    },
+    /// Too few frames or sky states for the 20 parameters.
+    #[error("too few frames or headings for the 20 error parameters of a unit: {frames} frames with {states} distinct sky states (sun bearing, elevation, tilt to 1°); at least {required} of each are needed, e.g. the paper's 36 headings 10° apart")]
+    TooFewStates {
+        /// Frames.
+        frames: usize,
+        /// Distinct states.
+        states: usize,
+        /// Required.
+        required: usize,
+    },
+    /// A reference value is not finite or the sun is below the horizon.
+    #[error("reference of frame {index}: {reason}")]
+    BadReference {
+        /// Index of the frame.
+        index: usize,
+        /// What is wrong.
+        reason: String,
+    },
+    /// The run was interrupted.
+    #[error("interrupted")]
+    Interrupted,
+}
+
+/// Checks a sequence of references before any frame is processed: finite values, a sun above
+/// the horizon, and enough frames and distinct sky states for the 20 parameters. Returns the
+/// number of distinct states.
+pub fn check_references(
+    refs: &[FrameReference],
+    mount_yaw_offset_deg: f64,
+    min_states: usize,
+) -> Result<usize, CalibrateError> {
+    let mut states = BTreeSet::new();
+    for (index, r) in refs.iter().enumerate() {
+        let vals = [
+            r.sun.azimuth_deg,
+            r.sun.elevation_deg,
+            r.heading_deg,
+            r.tilt.roll_deg,
+            r.tilt.pitch_deg,
+        ];
+        if vals.iter().any(|v| !v.is_finite()) {
+            return Err(CalibrateError::BadReference {
+                index,
+                reason: "a value is not finite".into(),
+            });
+        }
+        if r.sun.elevation_deg <= 0.0 {
+            return Err(CalibrateError::BadReference {
+                index,
+                reason: format!("the sun is {:.2}° below the horizon", -r.sun.elevation_deg),
+            });
+        }
+        let bearing = wrap_360(r.sun.azimuth_deg - r.heading_deg + mount_yaw_offset_deg);
+        let key = [
+            (bearing.round() as i64).rem_euclid(360),
+            r.sun.elevation_deg.round() as i64,
+            r.tilt.roll_deg.round() as i64,
+            r.tilt.pitch_deg.round() as i64,
+        ];
+        states.insert(key);
+    }
+    let n = states.len();
+    if refs.len() < min_states || n < min_states {
+        return Err(CalibrateError::TooFewStates {
+            frames: refs.len(),
+            states: n,
+            required: min_states,
+        });
+    }
+    Ok(n)
+}
+
+/// Per-frame working buffers of [`analyse_frame`].
+#[derive(Debug, Clone, Default)]
+pub struct FrameAnalysis {
+    /// Raw channels [I0, I45, I90, I135] per unit, scaled to 0..65535.
+    pub codes: Vec<[u16; 4]>,
+    /// Whether the unit is usable (not saturated, not dark, polarized).
+    pub valid: Vec<bool>,
+    /// Measured doubled E-vector angle e^{2iψ} per unit, camera ζ-plane (valid units).
+    pub measured: Vec<C64>,
+    /// Model doubled E-vector angle per unit, camera ζ-plane (zero where undefined).
+    pub model: Vec<C64>,
+    /// The atmosphere fitted with the sun at its reference position.
+    pub atmos: Option<AtmosFit>,
+    /// Usable units.
+    pub valid_units: usize,
+    meas: Measurement,
+}
+
+/// Reads one frame's units (correcting them with `geom`'s calibration when it has one), fits
+/// the atmosphere of `model` with the sun held at the reference and evaluates the theoretical
+/// AOP of every unit. The frame must have `geom`'s size.
+pub fn analyse_frame(
+    frame: &RawFrame<'_>,
+    geom: &UnitGeometry,
+    cfg: &CalibrateConfig,
+    reference: &FrameReference,
+    model: ModelKind,
+    out: &mut FrameAnalysis,
+) {
+    let n = geom.len();
+    out.codes.resize(n, [0; 4]);
+    out.valid.resize(n, false);
+    out.measured.resize(n, C64::new(0.0, 0.0));
+    out.model.resize(n, C64::new(0.0, 0.0));
+    out.meas.fit.clear();
+    out.meas.bright_x.clear();
+    out.meas.bright_y.clear();
+    out.meas.bright_s0.clear();
+    let max = frame.format().max_value();
+    let scale = 1.0 / f64::from(max);
+    let sign = cfg.layout.e_vector_sign;
+    let floor2 = cfg.dop_floor * cfg.dop_floor;
+    let mut idx = Vec::with_capacity(n);
+    let mut valid_units = 0;
+    for i in 0..n {
+        let q = cfg
+            .layout
+            .to_channels(frame.unit(geom.rows[i], geom.cols[i]));
+        let saturated = q.iter().any(|&c| c >= max);
+        out.codes[i] =
+            q.map(|c| ((u32::from(c) * 65535 + u32::from(max) / 2) / u32::from(max)) as u16);
+        let c = q.map(|c| f64::from(c) * scale);
+        let (s0, s1, s2) = match &geom.correction {
+            None => (0.5 * (c[0] + c[1] + c[2] + c[3]), c[0] - c[2], c[1] - c[3]),
+            Some(corr) => {
+                let f = &corr[i];
+                let row = |r: usize| {
+                    f64::from(f[4 * r]) * c[0]
+                        + f64::from(f[4 * r + 1]) * c[1]
+                        + f64::from(f[4 * r + 2]) * c[2]
+                        + f64::from(f[4 * r + 3]) * c[3]
+                        + f64::from(f[12 + r])
+                };
+                (row(0), row(1), row(2))
+            }
+        };
+        let pol2 = s1 * s1 + s2 * s2;
+        let ok = !saturated && s0 >= cfg.dark_floor && pol2 > 0.0 && pol2 >= floor2 * s0 * s0;
+        out.valid[i] = ok;
+        if ok {
+            let inv = 1.0 / pol2.sqrt();
+            let mut m = C64::new(s1 * inv, sign * s2 * inv);
+            if let Some(t) = &geom.image_to_zeta {
+                m *= t[i];
+            }
+            out.measured[i] = m;
+            let z = geom.zeta[i];
+            out.meas.fit.push(z.re, z.im, m.re, m.im);
+            idx.push(i);
+            valid_units += 1;
+        }
+    }
+    out.valid_units = valid_units;
+    let tilt = reference.tilt;
+    let tilted = !tilt.is_level();
+    if tilted {
+        crate::measure::level(&mut out.meas, cfg.mount_yaw_offset_deg, tilt);
+    }
+    let sun = reference.sun_levelled(cfg.mount_yaw_offset_deg);
+    let data: FitData = if out.meas.fit.len() > cfg.atmosphere_units {
+        out.meas.fit.subsample(cfg.atmosphere_units)
+    } else {
+        out.meas.fit.clone()
+    };
+    let fit = fit_atmosphere(
+        &data,
+        sun,
+        model,
+        &cfg.atmos_bounds,
+        cfg.start_atmos,
+        cfg.k_prior_weight,
+        30,
+    );
+    out.atmos = Some(fit);
+    let atmos = model.effective(fit.atmos);
+    let r = levelling_rotation(cfg.mount_yaw_offset_deg, tilt);
+    let rt = r.transpose();
+    let s_l = sun.direction();
+    for i in 0..n {
+        let d_c = geom.dirs[i];
+        let (d_l, z_l) = if tilted {
+            let d = r * d_c;
+            match stereo(&d) {
+                Some(z) => (d, z),
+                None => {
+                    out.model[i] = C64::new(0.0, 0.0);
+                    continue;
+                }
+            }
+        } else {
+            (d_c, geom.zeta[i])
+        };
+        let w = match model {
+            ModelKind::Rayleigh => rayleigh_field(&d_l, &s_l),
+            _ => berry_field(&sun, &atmos, z_l),
+        };
+        let norm = w.norm();
+        if !(norm > 1e-12) || !norm.is_finite() {
+            out.model[i] = C64::new(0.0, 0.0);
+            continue;
+        }
+        let m_l = w / norm;
+        out.model[i] = if tilted {
+            match transfer_axial(&rt, &d_l, m_l) {
+                Some((_, m)) => m,
+                None => C64::new(0.0, 0.0),
+            }
+        } else {
+            m_l
+        };
+    }
+}
+
+/// One observation as stored: the four channels (0..65535 of full scale) and the theoretical
+/// doubled polarizer-frame AOP (NaN: unusable).
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct Stored {
+    codes: [u16; 4],
+    target: f32,
+}
+
+const UNUSABLE: Stored = Stored {
+    codes: [0; 4],
+    target: f32::NAN,
+};
+
+/// What was learnt from one frame.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct FrameReport {
+    /// Index of the frame in the sequence.
+    pub index: usize,
+    /// Reference heading, degrees.
+    pub heading_deg: f64,
+    /// Sun azimuth, degrees.
+    pub sun_azimuth_deg: f64,
+    /// Sun elevation, degrees.
+    pub sun_elevation_deg: f64,
+    /// Usable units.
+    pub valid_units: usize,
+    /// Fitted A.
+    #[serde(rename = "A")]
+    pub a: f64,
+    /// Fitted k1.
+    pub k1: f64,
+    /// Fitted k2.
+    pub k2: f64,
+    /// RMS AOP residual of the uncorrected units against the model, degrees.
+    pub residual_rms_deg: f64,
+    /// Similarity coefficient of the uncorrected units (eq. 28).
+    pub similarity: f64,
+}
+
+/// Cancellation and progress of [`Calibrator::solve`].
+#[derive(Debug, Default, Clone, Copy)]
+pub struct Control<'a> {
+    /// Set to stop; the solve returns [`CalibrateError::Interrupted`].
+    pub cancel: Option<&'a AtomicBool>,
+    /// Incremented once per solved unit.
+    pub progress: Option<&'a AtomicUsize>,
+}
+
+impl Control<'_> {
+    fn cancelled(&self) -> bool {
+        self.cancel.is_some_and(|c| c.load(Ordering::Relaxed))
+    }
+}
+
+/// Statistics of one parameter over the calibrated units.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct ParamStats {
+    /// Mean.
+    pub mean: f64,
+    /// Standard deviation.
+    pub std: f64,
+    /// Smallest value.
+    pub min: f64,
+    /// Largest value.
+    pub max: f64,
+}
+
+/// The report of a calibration.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct CalibrationReport {
+    /// Model of the theoretical AOP.
+    pub model: ModelKind,
+    /// FOV, degrees.
+    pub fov_deg: f64,
+    /// Frames used.
+    pub frames: usize,
+    /// Distinct sky states among them.
+    pub sky_states: usize,
+    /// Units in the FOV.
+    pub units_in_fov: usize,
+    /// Units calibrated.
+    pub units_calibrated: usize,
+    /// Units left nominal for lack of usable observations.
+    pub units_skipped: usize,
+    /// Median over units of the weighted RMS AOP residual before calibration, degrees.
+    pub aop_rms_before_deg: f64,
+    /// Median over units of it after calibration, degrees.
+    pub aop_rms_after_deg: f64,
+    /// Mean LM iterations per unit.
+    pub mean_iterations: f64,
+    /// Mean number of parameters per unit on a bound.
+    pub mean_params_at_bound: f64,
+    /// Statistics of each of the 20 parameters (order of eq. 29; angles in degrees).
+    pub parameters: Vec<(String, ParamStats)>,
+    /// Per frame.
+    pub frames_detail: Vec<FrameReport>,
+}
+
+/// The result of a calibration.
+#[derive(Debug, Clone)]
+pub struct CalibrationOutcome {
+    /// The per-unit calibration (calibrated units only; the rest is nominal).
+    pub calibration: Calibration,
+    /// Per unit in the FOV (table order): the fit, or None when skipped.
+    pub fits: Vec<Option<UnitFit>>,
+    /// Unit (row, col) in table order.
+    pub units: Vec<(u32, u32)>,
+    /// The report.
+    pub report: CalibrationReport,
+}
+
+/// Streams frames in and solves the per-unit calibration.
+#[derive(Debug)]
+pub struct Calibrator {
+    cfg: CalibrateConfig,
+    geom: UnitGeometry,
+    capacity: usize,
+    frames: usize,
+    obs: Vec<Stored>,
+    refs: Vec<FrameReference>,
+    reports: Vec<FrameReport>,
+    work: FrameAnalysis,
+}
+
+impl Calibrator {
+    /// A calibrator for up to `max_frames` frames (the storage is allocated here:
+    /// 12 bytes per unit and frame).
+    pub fn new(cfg: CalibrateConfig, max_frames: usize) -> Result<Self, CalibrateError> {
+        let geom = UnitGeometry::build(&cfg.lens, cfg.width, cfg.height, cfg.fov_deg, None)?;
+        if geom.is_empty() {
+            return Err(CalibrateError::NoUnits {
+                fov_deg: cfg.fov_deg,
+            });
+        }
+        let obs = vec![UNUSABLE; geom.len() * max_frames];
+        Ok(Self {
+            cfg,
+            geom,
+            capacity: max_frames,
+            frames: 0,
+            obs,
+            refs: Vec::with_capacity(max_frames),
+            reports: Vec::with_capacity(max_frames),
+            work: FrameAnalysis::default(),
+        })
+    }
+
+    /// Units in the FOV.
+    pub fn units(&self) -> usize {
+        self.geom.len()
+    }
+
+    /// Frames added so far.
+    pub fn frames(&self) -> usize {
+        self.frames
+    }
+
+    /// The configuration.
+    pub fn config(&self) -> &CalibrateConfig {
+        &self.cfg
+    }
+
+    /// Adds one frame with its reference: steps 1 and 2 of Sec. III-C.
+    pub fn add_frame(
+        &mut self,
+        frame: &RawFrame<'_>,
+        reference: &FrameReference,
+    ) -> Result<FrameReport, CalibrateError> {
+        let index = self.frames;
+        if frame.width() != self.cfg.width || frame.height() != self.cfg.height {
+            return Err(CalibrateError::FrameSize {
+                index,
+                width: frame.width(),
+                height: frame.height(),
+                expected_width: self.cfg.width,
+                expected_height: self.cfg.height,
+            });
+        }
+        if index >= self.capacity {
+            return Err(CalibrateError::TooManyFrames {
+                capacity: self.capacity,
+            });
+        }
+        check_one(index, reference)?;
+        analyse_frame(
+            frame,
+            &self.geom,
+            &self.cfg,
+            reference,
+            self.cfg.model,
+            &mut self.work,
+        );
+        let sign = self.cfg.layout.e_vector_sign;
+        let cap = self.capacity;
+        for i in 0..self.geom.len() {
+            let m = self.work.model[i];
+            let stored = if self.work.valid[i] && m.norm_sqr() > 0.0 {
+                // ζ-plane → image angles → the polarizer frame of the raw channels.
+                let m_img = match &self.geom.image_to_zeta {
+                    Some(t) => m * t[i].conj(),
+                    None => m,
+                };
+                Stored {
+                    codes: self.work.codes[i],
+                    target: (sign * m_img.im).atan2(m_img.re) as f32,
+                }
+            } else {
+                UNUSABLE
+            };
+            self.obs[i * cap + index] = stored;
+        }
+        let fit = self.work.atmos.unwrap_or(AtmosFit {
+            atmos: AtmosParams::RAYLEIGH,
+            residual_rms_deg: 90.0,
+            similarity: 0.0,
+            n: 0,
+        });
+        let report = FrameReport {
+            index,
+            heading_deg: reference.heading_deg,
+            sun_azimuth_deg: reference.sun.azimuth_deg,
+            sun_elevation_deg: reference.sun.elevation_deg,
+            valid_units: self.work.valid_units,
+            a: fit.atmos.a,
+            k1: fit.atmos.k1,
+            k2: fit.atmos.k2,
+            residual_rms_deg: fit.residual_rms_deg,
+            similarity: fit.similarity,
+        };
+        tracing::debug!(
+            frame = index,
+            heading = reference.heading_deg,
+            valid = report.valid_units,
+            a = report.a,
+            k1 = report.k1,
+            k2 = report.k2,
+            rms = report.residual_rms_deg,
+            "frame analysed"
+        );
+        self.frames += 1;
+        self.refs.push(*reference);
+        self.reports.push(report);
+        Ok(report)
+    }
+
+    /// Step 3: fits every unit in parallel. Deterministic: the result does not depend on the
+    /// number of threads.
+    pub fn solve(&self, control: &Control<'_>) -> Result<CalibrationOutcome, CalibrateError> {
+        let states = check_references(
+            &self.refs,
+            self.cfg.mount_yaw_offset_deg,
+            self.cfg.min_sky_states,
+        )?;
+        let cap = self.capacity;
+        let frames = self.frames;
+        let n = self.geom.len();
+        let min_obs = self.cfg.min_observations.max(1);
+        let ucfg = self.cfg.unit;
+        let fits: Vec<Option<Option<UnitFit>>> = (0..n)
+            .into_par_iter()
+            .with_min_len(16)
+            .map_init(
+                || Vec::with_capacity(frames),
+                |buf: &mut Vec<UnitObservation>, i| {
+                    if control.cancelled() {
+                        return None;
+                    }
+                    let row = &self.obs[i * cap..i * cap + frames];
+                    let fit = solve_unit(row, buf, min_obs, &ucfg);
+                    if let Some(p) = control.progress {
+                        p.fetch_add(1, Ordering::Relaxed);
+                    }
+                    Some(fit)
+                },
+            )
+            .collect();
+        if control.cancelled() || fits.iter().any(|f| f.is_none()) {
+            return Err(CalibrateError::Interrupted);
+        }
+        let fits: Vec<Option<UnitFit>> = fits.into_iter().flatten().collect();
+        let units: Vec<(u32, u32)> = (0..n)
+            .map(|i| (self.geom.rows[i], self.geom.cols[i]))
+            .collect();
+        let mut calibration = Calibration::default();
+        for (u, f) in units.iter().zip(&fits) {
+            if let Some(f) = f {
+                calibration.units.insert(*u, f.errors);
+            }
+        }
+        let report = self.report(&fits, states);
+        Ok(CalibrationOutcome {
+            calibration,
+            fits,
+            units,
+            report,
+        })
+    }
+
+    fn report(&self, fits: &[Option<UnitFit>], states: usize) -> CalibrationReport {
+        let done: Vec<&UnitFit> = fits.iter().flatten().collect();
+        let median = |mut v: Vec<f64>| -> f64 {
+            if v.is_empty() {
+                return f64::NAN;
+            }
+            v.sort_by(f64::total_cmp);
+            v[v.len() / 2]
+        };
+        let m = done.len().max(1) as f64;
+        let names = ["lambda", "delta", "beta", "eta", "alpha"];
+        let channels = ["0", "45", "90", "135"];
+        let mut parameters = Vec::with_capacity(NPARAM);
+        for j in 0..NPARAM {
+            let conv = |v: f64| if j >= 16 { v.to_degrees() } else { v };
+            let vals: Vec<f64> = done.iter().map(|f| conv(f.errors.to_array()[j])).collect();
+            let mean = vals.iter().sum::<f64>() / m;
+            let var = vals.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / m;
+            parameters.push((
+                format!("{}_{}", names[j / 4], channels[j % 4]),
+                ParamStats {
+                    mean,
+                    std: var.sqrt(),
+                    min: vals.iter().copied().fold(f64::INFINITY, f64::min),
+                    max: vals.iter().copied().fold(f64::NEG_INFINITY, f64::max),
+                },
+            ));
+        }
+        CalibrationReport {
+            model: self.cfg.model,
+            fov_deg: self.cfg.fov_deg,
+            frames: self.frames,
+            sky_states: states,
+            units_in_fov: fits.len(),
+            units_calibrated: done.len(),
+            units_skipped: fits.len() - done.len(),
+            aop_rms_before_deg: median(done.iter().map(|f| f.rms_before_deg).collect()),
+            aop_rms_after_deg: median(done.iter().map(|f| f.rms_after_deg).collect()),
+            mean_iterations: done.iter().map(|f| f.iterations as f64).sum::<f64>() / m,
+            mean_params_at_bound: done.iter().map(|f| f.at_bound as f64).sum::<f64>() / m,
+            parameters,
+            frames_detail: self.reports.clone(),
+        }
+    }
+}
+
+fn check_one(index: usize, r: &FrameReference) -> Result<(), CalibrateError> {
+    check_references(std::slice::from_ref(r), 0.0, 0).map_err(|e| match e {
+        CalibrateError::BadReference { reason, .. } => {
+            CalibrateError::BadReference { index, reason }
+        }
+        other => other,
+    })?;
+    Ok(())
+}
+
+/// Unpacks one unit's stored observations and fits it.
+fn solve_unit(
+    row: &[Stored],
+    buf: &mut Vec<UnitObservation>,
+    min_obs: usize,
+    cfg: &UnitFitConfig,
+) -> Option<UnitFit> {
+    buf.clear();
+    const SCALE: f64 = 1.0 / 65535.0;
+    for s in row {
+        if !s.target.is_finite() {
+            continue;
+        }
+        let i = s.codes.map(|c| f64::from(c) * SCALE);
+        let s0 = 0.5 * (i[0] + i[1] + i[2] + i[3]);
+        let (s1, s2) = (i[0] - i[2], i[1] - i[3]);
+        let w = (s1 * s1 + s2 * s2) / s0.max(1e-3);
+        let (sn, cs) = f64::from(s.target).sin_cos();
+        buf.push(UnitObservation { i, c: cs, s: sn, w });
+    }
+    if buf.len() < min_obs {
+        return None;
+    }
+    let mean = buf.iter().map(|o| o.w).sum::<f64>() / buf.len() as f64;
+    if !(mean > 0.0) {
+        return None;
+    }
+    for o in buf.iter_mut() {
+        o.w /= mean;
+    }
+    fit_unit(buf, cfg)
+}

@@ -1,0 +1,739 @@
+//! The per-unit fit of the paper's eq. (25): the 20 error parameters of one polarization unit
+//! from its four raw channels in M frames and the theoretical AOP of each frame.
+//!
+//! # What the AOP can tell
+//!
+//! Channel k reports I_k = λ_k·β_k·I·(1 + η_k·d·cos(2ψ − 2α̃_k)) + δ_k. The corrected Stokes
+//! vector is s̃ = F·(I_cmos) + g (see [`crate::calibration`]), and the corrected AOP is
+//! ½·atan2(s̃₂, s̃₁): it depends on the parameters only through the 2×5 matrix
+//! K = [F₁,₂ | g₁,₂] acting on (I₀, I₄₅, I₉₀, I₁₃₅, 1), and only up to a positive scale of K.
+//! The raw data of a unit lie in a 3-dimensional affine subspace (spanned by I, I·d·cos 2ψ,
+//! I·d·sin 2ψ, offset by δ), so of K only its action on that subspace matters: 2×4 numbers less
+//! one scale — **seven** AOP-relevant degrees of freedom out of twenty. Linearising around the
+//! nominal sensor, the AOP error is
+//!
+//! ```text
+//! Δψ ≈ − ¼·Σ_k Δα_k                                            constant (mean polarizer angle)
+//!      + ¼·[(Δα₀ + Δα₉₀) − (Δα₄₅ + Δα₁₃₅)]·cos 4ψ              (rotation of one pair against the other)
+//!      + ¼·[(Δg₉₀ − Δg₀)·sin 2ψ + (Δg₄₅ − Δg₁₃₅)·cos 2ψ] / (g·d)   (gain ratio within a pair)
+//!      + ⅛·[(Δp₄₅ + Δp₁₃₅) − (Δp₀ + Δp₉₀)]·sin 4ψ / p             (polarized-gain balance of the pairs)
+//!      + ½·[(Δδ₉₀ − Δδ₀)·sin 2ψ + (Δδ₄₅ − Δδ₁₃₅)·cos 2ψ] / (I·d)   (offset difference within a pair)
+//! ```
+//!
+//! with g_k = λ_k·β_k the channel's gain and p_k = λ_k·β_k·η_k its polarized gain. Hence:
+//!
+//! * λ_k and β_k only ever appear as the product g_k (even the intensities cannot split them);
+//! * a common gain (all λ or all β scaled together, with δ) leaves the AOP unchanged;
+//! * the common offset of a pair (δ₀ + δ₉₀, δ₄₅ + δ₁₃₅) is invisible;
+//! * η enters only through the balance of polarized gains between the pairs;
+//! * the difference of the two angles within a pair (Δα₀ − Δα₉₀, Δα₄₅ − Δα₁₃₅) is invisible to
+//!   first order.
+//!
+//! The seven AOP-relevant combinations are [`AopCombinations`]; the rest is not determined by
+//! the data. The fit therefore does not let all twenty parameters float (they would drift along
+//! the thirteen invisible directions, and a Gauss–Newton iteration crawls along such curved
+//! valleys): it fits eight parameters that produce every AOP-relevant change (see [`Reduced`])
+//! and keeps the invisible combinations exactly at nominal, with a weak prior toward nominal for
+//! the one invisible direction left among the eight (the common gain). The result is a full set
+//! of 20 parameters, inside the bounds of Sec. IV-C, whose correction gives the same AOP as the
+//! true parameters would.
+//!
+//! # Method
+//!
+//! Residual per frame m: r_m = √w_m·sin(ψ̂_m − ψ_m^sim) (the wrapped AOP difference; bounded, so a
+//! frame where the model is off by a right angle cannot drag the fit), with w_m the unit's
+//! polarized intensity squared over its intensity (its inverse AOP noise variance under shot
+//! noise), normalised to mean one. Levenberg–Marquardt with the analytic Jacobian, through K:
+//! the normal equations are accumulated in K's ten coordinates over the frames and mapped to
+//! the twenty parameters with ∂K/∂y (analytic as well), so one iteration costs one pass over
+//! the frames with about 60 multiply-adds each. Bounds (Sec. IV-C) by projection with an active
+//! set. Nothing is allocated.
+
+use crate::calibration::{ErrorBounds, UnitErrors, NOMINAL_ALPHA};
+use nalgebra::{Matrix3, Matrix3x4, Matrix4, Matrix4x3, SMatrix, SVector};
+
+/// Number of error parameters of a unit.
+pub const NPARAM: usize = 20;
+
+type M10 = SMatrix<f64, 10, 10>;
+type M10x20 = SMatrix<f64, 10, NPARAM>;
+
+/// One frame's data of one unit, ready for the fit.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct UnitObservation {
+    /// Raw channels [I0, I45, I90, I135] in full-scale units.
+    pub i: [f64; 4],
+    /// cos of the theoretical doubled polarizer-frame AOP 2ψ^sim.
+    pub c: f64,
+    /// sin of it.
+    pub s: f64,
+    /// Weight.
+    pub w: f64,
+}
+
+/// Settings of the per-unit fit.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct UnitFitConfig {
+    /// Parameter bounds (Sec. IV-C).
+    pub bounds: ErrorBounds,
+    /// Weight of the prior toward nominal, per unit of total observation weight, on the
+    /// parameters normalised by their bound half-widths.
+    pub prior_weight: f64,
+    /// Iteration limit.
+    pub max_iterations: usize,
+}
+
+impl Default for UnitFitConfig {
+    fn default() -> Self {
+        Self {
+            bounds: ErrorBounds::PAPER,
+            prior_weight: 1e-9,
+            max_iterations: 30,
+        }
+    }
+}
+
+/// Result of one unit's fit.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct UnitFit {
+    /// The fitted parameters.
+    pub errors: UnitErrors,
+    /// Weighted RMS AOP residual with the nominal parameters, degrees.
+    pub rms_before_deg: f64,
+    /// Weighted RMS AOP residual with the fitted parameters, degrees.
+    pub rms_after_deg: f64,
+    /// Observations used.
+    pub n: usize,
+    /// LM iterations.
+    pub iterations: usize,
+    /// Parameters that ended on a bound.
+    pub at_bound: usize,
+}
+
+/// Number of parameters actually fitted (see [`Reduced`]).
+pub const NFIT: usize = 8;
+
+type M8 = SMatrix<f64, NFIT, NFIT>;
+type V8 = SVector<f64, NFIT>;
+
+/// The fitted parameterisation: eight numbers that produce every AOP-relevant change while
+/// leaving the directions the AOP cannot see exactly at nominal.
+///
+/// * u₀…u₃: the channel gains, λ_k = 1 + h_λ·u_k and β_k = 0.5·λ_k (λ and β only ever act as a
+///   product, so the fit splits it evenly between them); the gain ratios within the pairs and the
+///   polarized-gain balance between the pairs come from here. The common gain is the one
+///   direction of these four that the AOP cannot see; the weak prior keeps it at nominal.
+/// * u₄, u₅: the offset differences, δ₀ = −δ₉₀ = h_δ·u₄ and δ₄₅ = −δ₁₃₅ = h_δ·u₅ (the pairs'
+///   common offsets stay zero).
+/// * u₆, u₇: the polarizer angles of the pairs, Δα₀ = Δα₉₀ = h_α·u₆ and Δα₄₅ = Δα₁₃₅ = h_α·u₇:
+///   their mean is the AOP rotation, their difference the cos 4ψ term.
+/// * η stays at 1: it only enters through the polarized-gain balance, which the gains produce.
+///
+/// Seven combinations are AOP-relevant and the map from these eight parameters onto them has
+/// full rank at nominal, so every sensor near nominal has an AOP-equivalent calibration in this
+/// family, reached exactly on noise-free data.
+#[derive(Debug, Clone, Copy)]
+struct Reduced {
+    /// Half-widths h of the eight parameters.
+    h: [f64; NFIT],
+    lo: [f64; NFIT],
+    hi: [f64; NFIT],
+}
+
+impl Reduced {
+    fn new(b: &ErrorBounds) -> Self {
+        let sym = |(lo, hi): (f64, f64), nominal: f64| {
+            let half = (hi - nominal).min(nominal - lo);
+            half.max(0.0)
+        };
+        // λ and β = 0.5·λ must both stay inside their bounds.
+        let lam_lo = b.lambda.0.max(b.beta.0 / 0.5);
+        let lam_hi = b.lambda.1.min(b.beta.1 / 0.5);
+        let hl = (0.5 * (lam_hi - lam_lo)).max(1e-9);
+        let hd = sym(b.delta, 0.0).max(1e-9);
+        let ha = b.alpha_dev.max(1e-9);
+        let mut r = Self {
+            h: [hl, hl, hl, hl, hd, hd, ha, ha],
+            lo: [-1.0; NFIT],
+            hi: [1.0; NFIT],
+        };
+        for k in 0..4 {
+            r.lo[k] = ((lam_lo - 1.0) / hl).min(0.0);
+            r.hi[k] = ((lam_hi - 1.0) / hl).max(0.0);
+        }
+        r
+    }
+
+    fn theta(&self, u: &V8) -> [f64; NPARAM] {
+        let mut t = UnitErrors::NOMINAL.to_array();
+        for k in 0..4 {
+            let l = 1.0 + self.h[k] * u[k];
+            t[k] = l;
+            t[8 + k] = 0.5 * l;
+        }
+        let (o1, o2) = (self.h[4] * u[4], self.h[5] * u[5]);
+        t[4] = o1;
+        t[6] = -o1;
+        t[5] = o2;
+        t[7] = -o2;
+        let (a1, a2) = (self.h[6] * u[6], self.h[7] * u[7]);
+        t[16] += a1;
+        t[18] += a1;
+        t[17] += a2;
+        t[19] += a2;
+        t
+    }
+
+    /// dθ/du (20×8).
+    fn jacobian(&self) -> SMatrix<f64, NPARAM, NFIT> {
+        let mut t = SMatrix::<f64, NPARAM, NFIT>::zeros();
+        for k in 0..4 {
+            t[(k, k)] = self.h[k];
+            t[(8 + k, k)] = 0.5 * self.h[k];
+        }
+        t[(4, 4)] = self.h[4];
+        t[(6, 4)] = -self.h[4];
+        t[(5, 5)] = self.h[5];
+        t[(7, 5)] = -self.h[5];
+        t[(16, 6)] = self.h[6];
+        t[(18, 6)] = self.h[6];
+        t[(17, 7)] = self.h[7];
+        t[(19, 7)] = self.h[7];
+        t
+    }
+}
+
+/// K (rows 1, 2 of the folded correction with the offset as a fifth column) and, optionally,
+/// its derivative with respect to the normalised parameters (column j: vec(K) row-major).
+fn correction_matrix(
+    theta: &[f64; NPARAM],
+    h: &[f64; NPARAM],
+    want_d: bool,
+) -> Option<([[f64; 5]; 2], M10x20)> {
+    let lam = &theta[0..4];
+    let del = &theta[4..8];
+    let bet = &theta[8..12];
+    let eta = &theta[12..16];
+    let alp = &theta[16..20];
+    let mut hm = Matrix4x3::<f64>::zeros();
+    let mut trig = [(0.0, 0.0); 4];
+    for k in 0..4 {
+        let (s, c) = (2.0 * alp[k]).sin_cos();
+        trig[k] = (s, c);
+        hm[(k, 0)] = bet[k];
+        hm[(k, 1)] = eta[k] * bet[k] * c;
+        hm[(k, 2)] = eta[k] * bet[k] * s;
+    }
+    if lam.iter().any(|l| !(l.abs() > 1e-9)) {
+        return None;
+    }
+    let g: Matrix3<f64> = hm.transpose() * hm;
+    let ginv = g.try_inverse()?;
+    let q: Matrix3x4<f64> = ginv * hm.transpose();
+    let mut k = [[0.0; 5]; 2];
+    for r in 0..2 {
+        let mut off = 0.0;
+        for j in 0..4 {
+            let f = q[(r + 1, j)] / lam[j];
+            k[r][j] = f;
+            off -= f * del[j];
+        }
+        k[r][4] = off;
+    }
+    let mut d = M10x20::zeros();
+    if !want_d {
+        return Some((k, d));
+    }
+    let e: Matrix4<f64> = Matrix4::identity() - hm * q;
+    for kk in 0..4 {
+        // λ_k
+        for r in 0..2 {
+            let f = k[r][kk];
+            d[(5 * r + kk, kk)] = -f / lam[kk] * h[kk];
+            d[(5 * r + 4, kk)] = f * del[kk] / lam[kk] * h[kk];
+        }
+        // δ_k
+        for r in 0..2 {
+            d[(5 * r + 4, 4 + kk)] = -k[r][kk] * h[4 + kk];
+        }
+        // β_k, η_k, α_k through row k of H.
+        let (s, c) = trig[kk];
+        let rows = [
+            (8 + kk, [1.0, eta[kk] * c, eta[kk] * s]),
+            (12 + kk, [0.0, bet[kk] * c, bet[kk] * s]),
+            (
+                16 + kk,
+                [
+                    0.0,
+                    -2.0 * eta[kk] * bet[kk] * s,
+                    2.0 * eta[kk] * bet[kk] * c,
+                ],
+            ),
+        ];
+        for (j, rho) in rows {
+            // ρ·Q (1×4)
+            let mut rq = [0.0; 4];
+            for (col, v) in rq.iter_mut().enumerate() {
+                *v = rho[0] * q[(0, col)] + rho[1] * q[(1, col)] + rho[2] * q[(2, col)];
+            }
+            for r in 0..2 {
+                let rr = r + 1;
+                let gr = ginv[(rr, 0)] * rho[0] + ginv[(rr, 1)] * rho[1] + ginv[(rr, 2)] * rho[2];
+                let mut off = 0.0;
+                for col in 0..4 {
+                    let dq = gr * e[(kk, col)] - q[(rr, kk)] * rq[col];
+                    let df = dq / lam[col];
+                    d[(5 * r + col, j)] = df * h[j];
+                    off -= df * del[col];
+                }
+                d[(5 * r + 4, j)] = off * h[j];
+            }
+        }
+    }
+    Some((k, d))
+}
+
+/// Σ w·sin²Δ over the observations and, when `normal`, the normal equations in K-space.
+#[inline]
+fn accumulate(k: &[[f64; 5]; 2], obs: &[UnitObservation], normal: bool) -> (f64, M10, [f64; 10]) {
+    let mut cost = 0.0;
+    // Upper triangles of Σ a·y²·vvᵀ, Σ a·x·y·vvᵀ, Σ a·x²·vvᵀ over v = (I0..I135, 1).
+    let mut syy = [0.0f64; 15];
+    let mut sxy = [0.0f64; 15];
+    let mut sxx = [0.0f64; 15];
+    let mut gx = [0.0f64; 5];
+    let mut gy = [0.0f64; 5];
+    for o in obs {
+        let v = [o.i[0], o.i[1], o.i[2], o.i[3], 1.0];
+        let x = k[0][0] * v[0] + k[0][1] * v[1] + k[0][2] * v[2] + k[0][3] * v[3] + k[0][4];
+        let y = k[1][0] * v[0] + k[1][1] * v[1] + k[1][2] * v[2] + k[1][3] * v[3] + k[1][4];
+        let rho2 = x * x + y * y;
+        if !(rho2 > 1e-30) {
+            // No polarization left after the correction: the worst residual.
+            cost += o.w;
+            continue;
+        }
+        let inv = 1.0 / rho2.sqrt();
+        let c2 = (x * o.c + y * o.s) * inv;
+        let s2 = (y * o.c - x * o.s) * inv;
+        cost += o.w * 0.5 * (1.0 - c2);
+        if !normal {
+            continue;
+        }
+        let inv2 = inv * inv;
+        let a = o.w * (1.0 + c2) * 0.125 * inv2 * inv2;
+        let b = o.w * s2 * 0.25 * inv2;
+        let (ayy, axy, axx) = (a * y * y, a * x * y, a * x * x);
+        let mut t = 0;
+        for i in 0..5 {
+            for j in i..5 {
+                let vv = v[i] * v[j];
+                syy[t] += ayy * vv;
+                sxy[t] += axy * vv;
+                sxx[t] += axx * vv;
+                t += 1;
+            }
+            gx[i] -= b * y * v[i];
+            gy[i] += b * x * v[i];
+        }
+    }
+    let mut n = M10::zeros();
+    let mut g = [0.0; 10];
+    if normal {
+        let mut t = 0;
+        for i in 0..5 {
+            for j in i..5 {
+                n[(i, j)] = syy[t];
+                n[(5 + i, 5 + j)] = sxx[t];
+                n[(i, 5 + j)] = -sxy[t];
+                n[(j, 5 + i)] = -sxy[t];
+                if i != j {
+                    n[(j, i)] = syy[t];
+                    n[(5 + j, 5 + i)] = sxx[t];
+                    n[(5 + i, j)] = -sxy[t];
+                    n[(5 + j, i)] = -sxy[t];
+                }
+                t += 1;
+            }
+        }
+        for i in 0..5 {
+            g[i] = gx[i];
+            g[5 + i] = gy[i];
+        }
+    }
+    (cost, n, g)
+}
+
+/// Data cost, normal matrix and gradient in the fitted parameters, prior included.
+struct Eval {
+    data_cost: f64,
+    cost: f64,
+    n: M8,
+    g: V8,
+}
+
+fn evaluate(
+    red: &Reduced,
+    t: &SMatrix<f64, NPARAM, NFIT>,
+    u: &V8,
+    obs: &[UnitObservation],
+    prior: f64,
+) -> Option<Eval> {
+    let theta = red.theta(u);
+    let (k, d20) = correction_matrix(&theta, &[1.0; NPARAM], true)?;
+    let (data_cost, nk, gk) = accumulate(&k, obs, true);
+    let cost = data_cost + prior * u.norm_squared();
+    let d: SMatrix<f64, 10, NFIT> = d20 * t;
+    let gk = SVector::<f64, 10>::from_column_slice(&gk);
+    let mut n: M8 = d.transpose() * nk * d;
+    let mut g: V8 = d.transpose() * gk;
+    for j in 0..NFIT {
+        n[(j, j)] += prior;
+        g[j] += prior * u[j];
+    }
+    Some(Eval {
+        data_cost,
+        cost,
+        n,
+        g,
+    })
+}
+
+fn rms_deg(cost: f64, wsum: f64) -> f64 {
+    if wsum <= 0.0 {
+        return 90.0;
+    }
+    (cost / wsum).max(0.0).sqrt().min(1.0).asin().to_degrees()
+}
+
+/// Levenberg–Marquardt from `u` (evaluated as `cur`) inside the bounds.
+fn descend(
+    red: &Reduced,
+    t: &SMatrix<f64, NPARAM, NFIT>,
+    obs: &[UnitObservation],
+    prior: f64,
+    mut u: V8,
+    mut cur: Eval,
+    cfg: &UnitFitConfig,
+) -> (V8, Eval, usize) {
+    let mut mu = 1e-2;
+    let mut iterations = 0;
+    let mut free = [true; NFIT];
+    let mut use_active_set = true;
+    let mut tries = 0;
+    while iterations < cfg.max_iterations {
+        iterations += 1;
+        // Active set: a parameter on a bound whose gradient points outward stays there.
+        for j in 0..NFIT {
+            let at_lo = u[j] <= red.lo[j] + 1e-12 && cur.g[j] > 0.0;
+            let at_hi = u[j] >= red.hi[j] - 1e-12 && cur.g[j] < 0.0;
+            free[j] = !(use_active_set && (at_lo || at_hi));
+        }
+        let mut improved = false;
+        let mut small_step = false;
+        while mu < 1e10 {
+            let mut a = cur.n;
+            let mut b = -cur.g;
+            for j in 0..NFIT {
+                if free[j] {
+                    a[(j, j)] += mu * cur.n[(j, j)] + 1e-15;
+                } else {
+                    for i in 0..NFIT {
+                        a[(i, j)] = 0.0;
+                        a[(j, i)] = 0.0;
+                    }
+                    a[(j, j)] = 1.0;
+                    b[j] = 0.0;
+                }
+            }
+            let Some(chol) = a.cholesky() else {
+                mu *= 10.0;
+                continue;
+            };
+            let step = chol.solve(&b);
+            let mut trial = u + step;
+            for j in 0..NFIT {
+                trial[j] = trial[j].clamp(red.lo[j], red.hi[j]);
+            }
+            let moved = (trial - u).amax();
+            if !moved.is_finite() {
+                mu *= 10.0;
+                continue;
+            }
+            match evaluate(red, t, &trial, obs, prior) {
+                Some(e) if e.cost < cur.cost => {
+                    let gain = cur.cost - e.cost;
+                    if std::env::var("SKYCOMPASS_DEBUG_FIT").is_ok() {
+                        eprintln!("it {iterations} mu {mu:.1e} cost {:.3e} -> {:.3e} data {:.3e} moved {moved:.2e} u {:?}", cur.cost, e.cost, e.data_cost, trial.as_slice());
+                    }
+                    small_step = moved < 1e-6 || gain < 1e-4 * cur.cost;
+                    u = trial;
+                    cur = e;
+                    mu = (mu * 0.1).max(1e-9);
+                    improved = true;
+                    break;
+                }
+                _ => {
+                    if moved < 1e-9 {
+                        break;
+                    }
+                    mu *= 10.0;
+                }
+            }
+        }
+        if !improved && use_active_set && free.iter().any(|f| !f) && tries < 3 {
+            // Stuck against a bound: try once more with every parameter free (projected).
+            use_active_set = false;
+            tries += 1;
+            mu = 1e-2;
+            continue;
+        }
+        use_active_set = true;
+        if !improved || small_step {
+            break;
+        }
+    }
+    (u, cur, iterations)
+}
+
+/// Fits one unit's error parameters to its observations, starting from nominal (eq. 29),
+/// inside `cfg.bounds`, in the parameterisation of [`Reduced`]: the AOP-relevant part of all
+/// 20 parameters, the rest at nominal. Returns `None` without observations.
+pub fn fit_unit(obs: &[UnitObservation], cfg: &UnitFitConfig) -> Option<UnitFit> {
+    let wsum: f64 = obs.iter().map(|o| o.w).sum();
+    if obs.is_empty() || !(wsum > 0.0) || !wsum.is_finite() {
+        return None;
+    }
+    let red = Reduced::new(&cfg.bounds);
+    let t = red.jacobian();
+    let prior = cfg.prior_weight * wsum;
+    let start = evaluate(&red, &t, &V8::zeros(), obs, prior)?;
+    let rms_before_deg = rms_deg(start.data_cost, wsum);
+    let (mut u, mut cur, mut iterations) = descend(&red, &t, obs, prior, V8::zeros(), start, cfg);
+    let stuck = |u: &V8| (0..NFIT).any(|j| u[j] <= red.lo[j] + 1e-9 || u[j] >= red.hi[j] - 1e-9);
+    if stuck(&u) {
+        // Large offsets turn the AOP of weakly polarized light around, and the descent from
+        // nominal can end against a bound in a side valley: start again from offsets spread over
+        // their range and keep the best.
+        for (a, b) in [
+            (-0.5, 0.0),
+            (0.5, 0.0),
+            (0.0, -0.5),
+            (0.0, 0.5),
+            (-0.5, -0.5),
+            (-0.5, 0.5),
+            (0.5, -0.5),
+            (0.5, 0.5),
+        ] {
+            let mut u0 = V8::zeros();
+            u0[4] = a;
+            u0[5] = b;
+            let Some(e0) = evaluate(&red, &t, &u0, obs, prior) else {
+                continue;
+            };
+            let (u1, e1, it) = descend(&red, &t, obs, prior, u0, e0, cfg);
+            iterations += it;
+            if e1.cost < cur.cost {
+                u = u1;
+                cur = e1;
+            }
+        }
+    }
+    // The common gain is invisible to the AOP (K scales with it): put it back at nominal,
+    // mean λ = 1, when that keeps every gain inside its bounds.
+    let mean = (0..4).map(|k| 1.0 + red.h[k] * u[k]).sum::<f64>() / 4.0;
+    if mean > 0.0 {
+        let mut v = u;
+        for k in 0..4 {
+            v[k] = ((1.0 + red.h[k] * u[k]) / mean - 1.0) / red.h[k];
+        }
+        if (0..4).all(|k| v[k] >= red.lo[k] - 1e-12 && v[k] <= red.hi[k] + 1e-12) {
+            u = v;
+        }
+    }
+    let errors = UnitErrors::from_array(&red.theta(&u));
+    let at_bound = (0..NFIT)
+        .filter(|&j| u[j] <= red.lo[j] + 1e-9 || u[j] >= red.hi[j] - 1e-9)
+        .count();
+    Some(UnitFit {
+        errors,
+        rms_before_deg,
+        rms_after_deg: rms_deg(cur.data_cost, wsum),
+        n: obs.len(),
+        iterations,
+        at_bound,
+    })
+}
+
+/// The seven AOP-relevant combinations of a unit's parameters (see the module documentation),
+/// each in the unit its AOP effect is naturally read in.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
+pub struct AopCombinations {
+    /// Mean polarizer-angle error ¼Σ(α̃_k − nominal), degrees: a rotation of the whole AOP.
+    pub mean_angle_deg: f64,
+    /// ¼[(Δα₀ + Δα₉₀) − (Δα₄₅ + Δα₁₃₅)], degrees: the cos 4ψ term.
+    pub pair_angle_deg: f64,
+    /// ln(g₀/g₉₀), g = λβ: the sin 2ψ/d term.
+    pub gain_ratio_0_90: f64,
+    /// ln(g₄₅/g₁₃₅).
+    pub gain_ratio_45_135: f64,
+    /// ½ ln(p₄₅p₁₃₅ / (p₀p₉₀)), p = λβη: the sin 4ψ term.
+    pub polarized_gain_balance: f64,
+    /// (δ₀ − δ₉₀)/(2ḡ): offset difference in units of incident full scale.
+    pub offset_0_90: f64,
+    /// (δ₄₅ − δ₁₃₅)/(2ḡ).
+    pub offset_45_135: f64,
+}
+
+impl AopCombinations {
+    /// The combinations of `e`.
+    pub fn of(e: &UnitErrors) -> Self {
+        let g: [f64; 4] = std::array::from_fn(|k| e.lambda[k] * e.beta[k]);
+        let p: [f64; 4] = std::array::from_fn(|k| g[k] * e.eta[k]);
+        let da: [f64; 4] = std::array::from_fn(|k| (e.alpha[k] - NOMINAL_ALPHA[k]).to_degrees());
+        let gm = 0.25 * g.iter().sum::<f64>();
+        Self {
+            mean_angle_deg: 0.25 * da.iter().sum::<f64>(),
+            pair_angle_deg: 0.25 * (da[0] + da[2] - da[1] - da[3]),
+            gain_ratio_0_90: (g[0] / g[2]).ln(),
+            gain_ratio_45_135: (g[1] / g[3]).ln(),
+            polarized_gain_balance: 0.5 * (p[1] * p[3] / (p[0] * p[2])).ln(),
+            offset_0_90: (e.delta[0] - e.delta[2]) / (2.0 * gm),
+            offset_45_135: (e.delta[1] - e.delta[3]) / (2.0 * gm),
+        }
+    }
+
+    /// As an array in field order.
+    pub fn to_array(&self) -> [f64; 7] {
+        [
+            self.mean_angle_deg,
+            self.pair_angle_deg,
+            self.gain_ratio_0_90,
+            self.gain_ratio_45_135,
+            self.polarized_gain_balance,
+            self.offset_0_90,
+            self.offset_45_135,
+        ]
+    }
+
+    /// Field names, in the order of [`AopCombinations::to_array`].
+    pub const NAMES: [&'static str; 7] = [
+        "mean_angle_deg",
+        "pair_angle_deg",
+        "gain_ratio_0_90",
+        "gain_ratio_45_135",
+        "polarized_gain_balance",
+        "offset_0_90",
+        "offset_45_135",
+    ];
+}
+
+/// The largest AOP error, degrees, that correcting a sensor with errors `truth` by the
+/// calibration `fitted` leaves over a grid of skylike light (intensity 0.2 and 0.5 of full
+/// scale, DOP 0.15 to 0.6, every AOP): the exact measure of how well a calibration has recovered
+/// the AOP-relevant part of the truth. `None` when `fitted` is singular.
+pub fn aop_error_deg(fitted: &UnitErrors, truth: &UnitErrors) -> Option<f64> {
+    let f = fitted.fold()?;
+    let mut worst: f64 = 0.0;
+    for &i in &[0.2, 0.5] {
+        for &d in &[0.15, 0.3, 0.6] {
+            for step in 0..36 {
+                let psi = f64::from(step) * 5f64.to_radians();
+                let s = f.apply(truth.response(i, d, psi));
+                let err = crate::angles::wrap_axial(0.5 * s[2].atan2(s[1]) - psi);
+                worst = worst.max(err.abs());
+            }
+        }
+    }
+    Some(worst.to_degrees())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::sim::random_unit_errors;
+
+    fn synthetic(truth: &UnitErrors, n: usize) -> Vec<UnitObservation> {
+        (0..n)
+            .map(|m| {
+                let psi = m as f64 * 0.37;
+                let i = 0.2 + 0.3 * ((m as f64) * 0.11).sin().abs();
+                let d = 0.2 + 0.4 * ((m as f64) * 0.07).cos().abs();
+                let r = truth.response(i, d, psi);
+                UnitObservation {
+                    i: r,
+                    c: (2.0 * psi).cos(),
+                    s: (2.0 * psi).sin(),
+                    w: 1.0,
+                }
+            })
+            .collect()
+    }
+
+    #[test]
+    fn analytic_derivative_of_k_matches_finite_differences() {
+        let h = [0.1; NPARAM];
+        let e = random_unit_errors(7, 3, 4, &ErrorBounds::PAPER);
+        let theta = e.to_array();
+        let (k0, d) = correction_matrix(&theta, &h, true).unwrap();
+        for j in 0..NPARAM {
+            let eps = 1e-6;
+            let mut t = theta;
+            t[j] += eps * h[j];
+            let (k1, _) = correction_matrix(&t, &h, false).unwrap();
+            for r in 0..2 {
+                for c in 0..5 {
+                    let fd = (k1[r][c] - k0[r][c]) / eps;
+                    let an = d[(5 * r + c, j)];
+                    assert!(
+                        (fd - an).abs() < 1e-4 * (1.0 + an.abs()),
+                        "param {j}, K[{r}][{c}]: analytic {an}, numeric {fd}"
+                    );
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn exact_data_recovers_the_aop_relevant_part() {
+        let cfg = UnitFitConfig::default();
+        for unit in 0..20 {
+            let truth = random_unit_errors(11, unit, 2 * unit, &ErrorBounds::PAPER);
+            let obs = synthetic(&truth, 360);
+            let fit = fit_unit(&obs, &cfg).unwrap();
+            let before = aop_error_deg(&UnitErrors::NOMINAL, &truth).unwrap();
+            let after = aop_error_deg(&fit.errors, &truth).unwrap();
+            println!(
+                "unit {unit}: {before:.3}° → {after:.5}°, {} iterations, {} at bound",
+                fit.iterations, fit.at_bound
+            );
+            assert!(
+                after < 0.05 && after < before / 20.0,
+                "unit {unit}: AOP error {before:.3}° before, {after:.4}° after, rms {} → {}",
+                fit.rms_before_deg,
+                fit.rms_after_deg
+            );
+            fit.errors.check(&ErrorBounds::PAPER).unwrap();
+            // Invisible directions stay near nominal: the common gain.
+            let mean_l = fit.errors.lambda.iter().sum::<f64>() / 4.0;
+            let mean_b = fit.errors.beta.iter().sum::<f64>() / 4.0;
+            assert!((mean_l - 1.0).abs() < 0.02, "{mean_l}");
+            assert!((mean_b - 0.5).abs() < 0.01, "{mean_b}");
+        }
+    }
+
+    #[test]
+    fn nominal_sensor_stays_nominal() {
+        let obs = synthetic(&UnitErrors::NOMINAL, 100);
+        let fit = fit_unit(&obs, &UnitFitConfig::default()).unwrap();
+        let d = fit
+            .errors
+            .to_array()
+            .iter()
+            .zip(UnitErrors::NOMINAL.to_array())
+            .map(|(a, b)| (a - b).abs())
+            .fold(0.0, f64::max);
+        assert!(d < 1e-9, "{d}");
+        assert!(fit.rms_after_deg < 1e-6);
+    }
+}
