@@ -17,6 +17,7 @@ pub mod config;
 pub mod daemon;
 pub mod daemon_config;
 pub mod engine;
+pub mod evaluate;
 pub mod frame_file;
 pub mod frames;
 pub mod measure;

@@ -38,6 +38,32 @@ pub fn fit_atmosphere(
     k_prior_weight: f64,
     max_iterations: usize,
 ) -> AtmosFit {
+    let (atmos, fits) = fit_atmosphere_joint(
+        &[(data, sun)],
+        model,
+        bounds,
+        start,
+        k_prior_weight,
+        max_iterations,
+    );
+    fits.first().copied().unwrap_or(AtmosFit {
+        atmos,
+        residual_rms_deg: 90.0,
+        similarity: 0.0,
+        n: 0,
+    })
+}
+
+/// One atmosphere for several frames, each with its own sun: the sum of their costs is
+/// minimized. Returns the parameters and each frame's fit statistics at them.
+pub fn fit_atmosphere_joint(
+    frames: &[(&FitData, SunPos)],
+    model: ModelKind,
+    bounds: &Bounds,
+    start: AtmosParams,
+    k_prior_weight: f64,
+    max_iterations: usize,
+) -> (AtmosParams, Vec<AtmosFit>) {
     let free: &[usize] = match model {
         ModelKind::Rayleigh => &[],
         ModelKind::Berry => &[2],
@@ -45,47 +71,62 @@ pub fn fit_atmosphere(
     };
     let lo = [0.0, 0.0, bounds.a.0, bounds.k1.0, bounds.k2.0];
     let hi = [0.0, 0.0, bounds.a.1, bounds.k1.1, bounds.k2.1];
-    let clamp = |p: [f64; 5]| -> [f64; 5] {
+    let clamp = |p: [f64; 3]| -> [f64; 3] {
         let mut q = p;
         for &j in free {
-            q[j] = q[j].clamp(lo[j], hi[j]);
+            q[j - 2] = q[j - 2].clamp(lo[j], hi[j]);
         }
         q
     };
     let start = model.effective(start);
-    let mut x = clamp([sun.chi, sun.elevation, start.a, start.k1, start.k2]);
+    let mut x = clamp([start.a, start.k1, start.k2]);
+    let units: usize = frames.iter().map(|(d, _)| d.len()).sum();
     let prior = if model == ModelKind::ImprovedBerry {
-        k_prior_weight * data.len() as f64
+        k_prior_weight * units as f64
     } else {
         0.0
     };
-    let eval = |x: &[f64; 5]| {
-        let mut ne = normal_equations(data, &Params::from_array(*x));
-        for j in [3usize, 4] {
-            if prior > 0.0 {
-                ne.jtj[j][j] += prior;
-                ne.jtr[j] += prior * (x[j] - 1.0);
-                ne.cost += prior * (x[j] - 1.0) * (x[j] - 1.0);
+    let params =
+        |x: &[f64; 3], sun: &SunPos| Params::from_array([sun.chi, sun.elevation, x[0], x[1], x[2]]);
+    // Summed normal equations over the frames, in [A, k1, k2].
+    let eval = |x: &[f64; 3]| {
+        let mut jtj = [[0.0; 3]; 3];
+        let mut jtr = [0.0; 3];
+        let mut cost = 0.0;
+        for (data, sun) in frames {
+            let ne = normal_equations(data, &params(x, sun));
+            for r in 0..3 {
+                for c in 0..3 {
+                    jtj[r][c] += ne.jtj[r + 2][c + 2];
+                }
+                jtr[r] += ne.jtr[r + 2];
+            }
+            cost += ne.cost;
+        }
+        if prior > 0.0 {
+            for j in [1usize, 2] {
+                jtj[j][j] += prior;
+                jtr[j] += prior * (x[j] - 1.0);
+                cost += prior * (x[j] - 1.0) * (x[j] - 1.0);
             }
         }
-        ne
+        (jtj, jtr, cost)
     };
-    let mut ne = eval(&x);
-    let mut mu = 1e-3;
     if !free.is_empty() {
+        let mut cur = eval(&x);
+        let mut mu = 1e-3;
         for _ in 0..max_iterations {
-            let nf = free.len();
-            let mut a = Matrix3::<f64>::identity();
-            let mut b = Vector3::<f64>::zeros();
             let mut accepted = false;
             let mut done = false;
             while mu < 1e8 {
+                let mut a = Matrix3::<f64>::identity();
+                let mut b = Vector3::<f64>::zeros();
                 for (r, &i) in free.iter().enumerate() {
                     for (c, &j) in free.iter().enumerate() {
-                        a[(r, c)] = ne.jtj[i][j];
+                        a[(r, c)] = cur.0[i - 2][j - 2];
                     }
-                    a[(r, r)] += mu * ne.jtj[i][i].max(1e-12) + 1e-15;
-                    b[r] = -ne.jtr[i];
+                    a[(r, r)] += mu * cur.0[i - 2][i - 2].max(1e-12) + 1e-15;
+                    b[r] = -cur.1[i - 2];
                 }
                 let Some(chol) = a.cholesky() else {
                     mu *= 10.0;
@@ -93,19 +134,16 @@ pub fn fit_atmosphere(
                 };
                 let step = chol.solve(&b);
                 let mut trial = x;
-                for (r, &i) in free.iter().enumerate().take(nf) {
-                    trial[i] += step[r];
+                for (r, &i) in free.iter().enumerate() {
+                    trial[i - 2] += step[r];
                 }
                 let trial = clamp(trial);
-                let moved = free
-                    .iter()
-                    .map(|&i| (trial[i] - x[i]).abs())
-                    .fold(0.0, f64::max);
+                let moved = (0..3).map(|i| (trial[i] - x[i]).abs()).fold(0.0, f64::max);
                 let t = eval(&trial);
-                if t.cost < ne.cost {
-                    done = moved < 1e-8 || ne.cost - t.cost < 1e-12 * ne.cost;
+                if t.2 < cur.2 {
+                    done = moved < 1e-8 || cur.2 - t.2 < 1e-12 * cur.2;
                     x = trial;
-                    ne = t;
+                    cur = t;
                     mu = (mu * 0.3).max(1e-9);
                     accepted = true;
                     break;
@@ -120,17 +158,26 @@ pub fn fit_atmosphere(
             }
         }
     }
-    // The data part of the cost, without the prior.
-    let plain = normal_equations(data, &Params::from_array(x));
-    let p = Params::from_array(x);
-    AtmosFit {
-        atmos: model.effective(p.atmos),
-        residual_rms_deg: rms_deg(plain.cost, plain.n),
-        similarity: if plain.n == 0 {
-            0.0
-        } else {
-            plain.similar as f64 / plain.n as f64
-        },
-        n: plain.n,
-    }
+    let atmos = model.effective(AtmosParams {
+        a: x[0],
+        k1: x[1],
+        k2: x[2],
+    });
+    let fits = frames
+        .iter()
+        .map(|(data, sun)| {
+            let plain = normal_equations(data, &params(&x, sun));
+            AtmosFit {
+                atmos,
+                residual_rms_deg: rms_deg(plain.cost, plain.n),
+                similarity: if plain.n == 0 {
+                    0.0
+                } else {
+                    plain.similar as f64 / plain.n as f64
+                },
+                n: plain.n,
+            }
+        })
+        .collect();
+    (atmos, fits)
 }

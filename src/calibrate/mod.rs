@@ -27,7 +27,7 @@ use crate::sky::{berry_field, rayleigh_field, AtmosParams, ModelKind, SunPos};
 use crate::solver::{Bounds, FitData};
 use crate::stokes::MosaicLayout;
 use crate::sun::SunAngles;
-use atmosphere::{fit_atmosphere, AtmosFit};
+use atmosphere::{fit_atmosphere, fit_atmosphere_joint, AtmosFit};
 use rayon::prelude::*;
 use serde::Serialize;
 use std::collections::BTreeSet;
@@ -59,7 +59,8 @@ pub struct CalibrateConfig {
     pub atmos_bounds: Bounds,
     /// Start of the per-frame atmosphere fit.
     pub start_atmos: AtmosParams,
-    /// Prior weight pulling k1, k2 toward 1, per unit (as in the heading solve).
+    /// Prior weight pulling k1, k2 toward 1, per unit (0: none; with the sun held at its
+    /// reference the data determine them).
     pub k_prior_weight: f64,
     /// Smallest DOP of a usable observation (before correction).
     pub dop_floor: f64,
@@ -71,8 +72,18 @@ pub struct CalibrateConfig {
     pub min_sky_states: usize,
     /// Units used by the per-frame atmosphere fit (an even subsample).
     pub atmosphere_units: usize,
+    /// Smallest DOP of a unit entering the per-frame atmosphere fit. The uncorrected AOP error
+    /// of a unit grows as 1/DOP, and near the neutral points it would bias A, k1, k2.
+    pub atmosphere_dop_floor: f64,
     /// The per-unit fit.
     pub unit: UnitFitConfig,
+    /// One atmosphere for the whole sequence, or one per frame (the paper's Step 2).
+    pub atmosphere: AtmosphereFit,
+    /// Passes: after the first, each frame's atmosphere is fitted again to the AOP corrected
+    /// with the calibration so far, and the units are fitted again to the new theoretical AOP
+    /// (the sensor errors bias the first atmosphere fit slightly, and every unit would inherit
+    /// the bias).
+    pub passes: usize,
 }
 
 impl Default for CalibrateConfig {
@@ -96,15 +107,34 @@ impl CalibrateConfig {
             model,
             atmos_bounds: e.solver.bounds,
             start_atmos: e.solver.start_atmos,
-            k_prior_weight: e.solver.k_prior_weight,
+            // With the sun held at its reference, k1 and k2 are well determined: no pull to 1.
+            k_prior_weight: 0.0,
             dop_floor: 0.05,
             dark_floor: e.filter.dark_floor,
             min_observations: MIN_SKY_STATES,
             min_sky_states: MIN_SKY_STATES,
             atmosphere_units: 8000,
+            atmosphere_dop_floor: 0.15,
             unit: UnitFitConfig::default(),
+            passes: 2,
+            atmosphere: AtmosphereFit::Sequence,
         }
     }
+}
+
+/// How the atmosphere of the theoretical AOP is fitted.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum AtmosphereFit {
+    /// [A, k1, k2] per frame, as the paper's Step 2 does. The uncorrected sensor errors stay
+    /// with the camera while the sky turns, so on their own they move a single frame's k1, k2
+    /// along the ridge the FOV cannot resolve (by ±0.5 in the tests), and every unit inherits
+    /// the error.
+    PerFrame,
+    /// One [A, k1, k2] for all frames, fitted jointly (each frame with its own sun): the sky of
+    /// a ten-minute calibration run is one sky, and across the headings the sensor errors
+    /// average out. The default.
+    Sequence,
 }
 
 /// The reference of one frame: where the sun stands and how the vehicle is oriented.
@@ -263,6 +293,18 @@ pub fn analyse_frame(
     model: ModelKind,
     out: &mut FrameAnalysis,
 ) {
+    measure_units(frame, geom, cfg, out);
+    model_frame(geom, cfg, reference, model, out);
+}
+
+/// Reads, corrects and tests every unit of a frame; fills `codes`, `valid`, `measured` and
+/// the atmosphere fit's input.
+fn measure_units(
+    frame: &RawFrame<'_>,
+    geom: &UnitGeometry,
+    cfg: &CalibrateConfig,
+    out: &mut FrameAnalysis,
+) {
     let n = geom.len();
     out.codes.resize(n, [0; 4]);
     out.valid.resize(n, false);
@@ -276,13 +318,15 @@ pub fn analyse_frame(
     let scale = 1.0 / f64::from(max);
     let sign = cfg.layout.e_vector_sign;
     let floor2 = cfg.dop_floor * cfg.dop_floor;
-    let mut idx = Vec::with_capacity(n);
+    let atmos_floor2 = cfg.atmosphere_dop_floor.max(cfg.dop_floor).powi(2);
     let mut valid_units = 0;
     for i in 0..n {
         let q = cfg
             .layout
             .to_channels(frame.unit(geom.rows[i], geom.cols[i]));
-        let saturated = q.iter().any(|&c| c >= max);
+        // A channel at the sensor's maximum, or at zero (a negative offset clipped), no longer
+        // follows the linear error model.
+        let saturated = q.iter().any(|&c| c >= max || c == 0);
         out.codes[i] =
             q.map(|c| ((u32::from(c) * 65535 + u32::from(max) / 2) / u32::from(max)) as u16);
         let c = q.map(|c| f64::from(c) * scale);
@@ -310,24 +354,27 @@ pub fn analyse_frame(
                 m *= t[i];
             }
             out.measured[i] = m;
-            let z = geom.zeta[i];
-            out.meas.fit.push(z.re, z.im, m.re, m.im);
-            idx.push(i);
+            if pol2 >= atmos_floor2 * s0 * s0 {
+                let z = geom.zeta[i];
+                out.meas.fit.push(z.re, z.im, m.re, m.im);
+            }
             valid_units += 1;
         }
     }
     out.valid_units = valid_units;
-    let tilt = reference.tilt;
-    let tilted = !tilt.is_level();
-    if tilted {
-        crate::measure::level(&mut out.meas, cfg.mount_yaw_offset_deg, tilt);
-    }
+}
+
+/// The atmosphere fit and theoretical AOP of a frame whose measurement (`out.meas.fit`, camera
+/// frame) is in place.
+fn model_frame(
+    geom: &UnitGeometry,
+    cfg: &CalibrateConfig,
+    reference: &FrameReference,
+    model: ModelKind,
+    out: &mut FrameAnalysis,
+) {
+    let data = atmosphere_data(cfg, reference, &mut out.meas);
     let sun = reference.sun_levelled(cfg.mount_yaw_offset_deg);
-    let data: FitData = if out.meas.fit.len() > cfg.atmosphere_units {
-        out.meas.fit.subsample(cfg.atmosphere_units)
-    } else {
-        out.meas.fit.clone()
-    };
     let fit = fit_atmosphere(
         &data,
         sun,
@@ -338,20 +385,51 @@ pub fn analyse_frame(
         30,
     );
     out.atmos = Some(fit);
-    let atmos = model.effective(fit.atmos);
+    model_aop(geom, cfg, reference, model, fit.atmos, &mut out.model);
+}
+
+/// The measurement levelled (when tilted) and subsampled for the atmosphere fit.
+fn atmosphere_data(
+    cfg: &CalibrateConfig,
+    reference: &FrameReference,
+    meas: &mut Measurement,
+) -> FitData {
+    if !reference.tilt.is_level() {
+        crate::measure::level(meas, cfg.mount_yaw_offset_deg, reference.tilt);
+    }
+    if meas.fit.len() > cfg.atmosphere_units {
+        meas.fit.subsample(cfg.atmosphere_units)
+    } else {
+        meas.fit.clone()
+    }
+}
+
+/// The theoretical doubled AOP of every unit (camera ζ-plane; zero where undefined).
+fn model_aop(
+    geom: &UnitGeometry,
+    cfg: &CalibrateConfig,
+    reference: &FrameReference,
+    model: ModelKind,
+    atmos: AtmosParams,
+    out: &mut Vec<C64>,
+) {
+    let n = geom.len();
+    let tilt = reference.tilt;
+    let tilted = !tilt.is_level();
+    let sun = reference.sun_levelled(cfg.mount_yaw_offset_deg);
+    let atmos = model.effective(atmos);
     let r = levelling_rotation(cfg.mount_yaw_offset_deg, tilt);
     let rt = r.transpose();
     let s_l = sun.direction();
+    out.clear();
+    out.resize(n, C64::new(0.0, 0.0));
     for i in 0..n {
         let d_c = geom.dirs[i];
         let (d_l, z_l) = if tilted {
             let d = r * d_c;
             match stereo(&d) {
                 Some(z) => (d, z),
-                None => {
-                    out.model[i] = C64::new(0.0, 0.0);
-                    continue;
-                }
+                None => continue,
             }
         } else {
             (d_c, geom.zeta[i])
@@ -362,11 +440,10 @@ pub fn analyse_frame(
         };
         let norm = w.norm();
         if !(norm > 1e-12) || !norm.is_finite() {
-            out.model[i] = C64::new(0.0, 0.0);
             continue;
         }
         let m_l = w / norm;
-        out.model[i] = if tilted {
+        out[i] = if tilted {
             match transfer_axial(&rt, &d_l, m_l) {
                 Some((_, m)) => m,
                 None => C64::new(0.0, 0.0),
@@ -561,60 +638,35 @@ impl Calibrator {
             });
         }
         check_one(index, reference)?;
-        analyse_frame(
-            frame,
-            &self.geom,
-            &self.cfg,
-            reference,
-            self.cfg.model,
-            &mut self.work,
-        );
-        let sign = self.cfg.layout.e_vector_sign;
+        measure_units(frame, &self.geom, &self.cfg, &mut self.work);
         let cap = self.capacity;
         for i in 0..self.geom.len() {
-            let m = self.work.model[i];
-            let stored = if self.work.valid[i] && m.norm_sqr() > 0.0 {
-                // ζ-plane → image angles → the polarizer frame of the raw channels.
-                let m_img = match &self.geom.image_to_zeta {
-                    Some(t) => m * t[i].conj(),
-                    None => m,
-                };
+            self.obs[i * cap + index] = if self.work.valid[i] {
                 Stored {
                     codes: self.work.codes[i],
-                    target: (sign * m_img.im).atan2(m_img.re) as f32,
+                    target: 0.0,
                 }
             } else {
                 UNUSABLE
             };
-            self.obs[i * cap + index] = stored;
         }
-        let fit = self.work.atmos.unwrap_or(AtmosFit {
-            atmos: AtmosParams::RAYLEIGH,
-            residual_rms_deg: 90.0,
-            similarity: 0.0,
-            n: 0,
-        });
         let report = FrameReport {
             index,
             heading_deg: reference.heading_deg,
             sun_azimuth_deg: reference.sun.azimuth_deg,
             sun_elevation_deg: reference.sun.elevation_deg,
             valid_units: self.work.valid_units,
-            a: fit.atmos.a,
-            k1: fit.atmos.k1,
-            k2: fit.atmos.k2,
-            residual_rms_deg: fit.residual_rms_deg,
-            similarity: fit.similarity,
+            a: f64::NAN,
+            k1: f64::NAN,
+            k2: f64::NAN,
+            residual_rms_deg: f64::NAN,
+            similarity: f64::NAN,
         };
         tracing::debug!(
             frame = index,
             heading = reference.heading_deg,
             valid = report.valid_units,
-            a = report.a,
-            k1 = report.k1,
-            k2 = report.k2,
-            rms = report.residual_rms_deg,
-            "frame analysed"
+            "frame read"
         );
         self.frames += 1;
         self.refs.push(*reference);
@@ -622,9 +674,146 @@ impl Calibrator {
         Ok(report)
     }
 
-    /// Step 3: fits every unit in parallel. Deterministic: the result does not depend on the
-    /// number of threads.
+    /// Step 3: fits every unit in parallel, in `passes` passes (see [`CalibrateConfig::passes`]).
+    /// Deterministic: the result does not depend on the number of threads. `control.progress`
+    /// counts units over all passes (units × passes in all).
     pub fn solve(&self, control: &Control<'_>) -> Result<CalibrationOutcome, CalibrateError> {
+        check_references(
+            &self.refs,
+            self.cfg.mount_yaw_offset_deg,
+            self.cfg.min_sky_states,
+        )?;
+        let (targets, reports) = self.model_targets(None);
+        let mut out = self.solve_pass(control, &targets, &reports)?;
+        for _ in 1..self.cfg.passes.max(1) {
+            if control.cancelled() {
+                return Err(CalibrateError::Interrupted);
+            }
+            let (targets, reports) = self.model_targets(Some(&out.calibration));
+            out = self.solve_pass(control, &targets, &reports)?;
+        }
+        Ok(out)
+    }
+
+    /// Step 2 from the stored observations: the atmosphere fitted to the AOP corrected with
+    /// `calibration` (nominal when None) with the sun held at each frame's reference, and the
+    /// theoretical doubled polarizer-frame AOP of every stored observation (unit-major like the
+    /// observations; NaN: unusable), with the frame reports.
+    fn model_targets(&self, calibration: Option<&Calibration>) -> (Vec<f32>, Vec<FrameReport>) {
+        let n = self.geom.len();
+        let cap = self.capacity;
+        let folded: Vec<Option<crate::calibration::FoldedCorrection>> = (0..n)
+            .map(|i| match calibration {
+                Some(c) => c.get(self.geom.rows[i], self.geom.cols[i]).fold(),
+                None => crate::calibration::UnitErrors::NOMINAL.fold(),
+            })
+            .collect();
+        let sign = self.cfg.layout.e_vector_sign;
+        let atmos_floor2 = self
+            .cfg
+            .atmosphere_dop_floor
+            .max(self.cfg.dop_floor)
+            .powi(2);
+        const SCALE: f64 = 1.0 / 65535.0;
+        let mut meas = Measurement::default();
+        let mut datas = Vec::with_capacity(self.frames);
+        for f in 0..self.frames {
+            meas.fit.clear();
+            meas.bright_x.clear();
+            meas.bright_y.clear();
+            meas.bright_s0.clear();
+            for i in 0..n {
+                let st = self.obs[i * cap + f];
+                let Some(corr) = folded[i].filter(|_| st.target.is_finite()) else {
+                    continue;
+                };
+                let s = corr.apply(st.codes.map(|c| f64::from(c) * SCALE));
+                let pol2 = s[1] * s[1] + s[2] * s[2];
+                if !(pol2 > 0.0) || pol2 < atmos_floor2 * s[0] * s[0] {
+                    continue;
+                }
+                let inv = 1.0 / pol2.sqrt();
+                let mut m = C64::new(s[1] * inv, sign * s[2] * inv);
+                if let Some(t) = &self.geom.image_to_zeta {
+                    m *= t[i];
+                }
+                let z = self.geom.zeta[i];
+                meas.fit.push(z.re, z.im, m.re, m.im);
+            }
+            datas.push(atmosphere_data(&self.cfg, &self.refs[f], &mut meas));
+        }
+        let suns: Vec<SunPos> = self
+            .refs
+            .iter()
+            .map(|r| r.sun_levelled(self.cfg.mount_yaw_offset_deg))
+            .collect();
+        let c = &self.cfg;
+        let fits: Vec<AtmosFit> = match c.atmosphere {
+            AtmosphereFit::Sequence => {
+                let frames: Vec<(&FitData, SunPos)> =
+                    datas.iter().zip(suns.iter().copied()).collect();
+                fit_atmosphere_joint(
+                    &frames,
+                    c.model,
+                    &c.atmos_bounds,
+                    c.start_atmos,
+                    c.k_prior_weight,
+                    50,
+                )
+                .1
+            }
+            AtmosphereFit::PerFrame => datas
+                .iter()
+                .zip(&suns)
+                .map(|(d, sun)| {
+                    fit_atmosphere(
+                        d,
+                        *sun,
+                        c.model,
+                        &c.atmos_bounds,
+                        c.start_atmos,
+                        c.k_prior_weight,
+                        30,
+                    )
+                })
+                .collect(),
+        };
+        let mut targets = vec![f32::NAN; self.obs.len()];
+        let mut reports = self.reports.clone();
+        let mut model = Vec::with_capacity(n);
+        for f in 0..self.frames {
+            let fit = fits[f];
+            model_aop(&self.geom, c, &self.refs[f], c.model, fit.atmos, &mut model);
+            for i in 0..n {
+                let k = i * cap + f;
+                if !self.obs[k].target.is_finite() {
+                    continue;
+                }
+                let m = model[i];
+                if m.norm_sqr() > 0.0 {
+                    let m_img = match &self.geom.image_to_zeta {
+                        Some(t) => m * t[i].conj(),
+                        None => m,
+                    };
+                    targets[k] = (sign * m_img.im).atan2(m_img.re) as f32;
+                }
+            }
+            let r = &mut reports[f];
+            r.a = fit.atmos.a;
+            r.k1 = fit.atmos.k1;
+            r.k2 = fit.atmos.k2;
+            r.residual_rms_deg = fit.residual_rms_deg;
+            r.similarity = fit.similarity;
+        }
+        (targets, reports)
+    }
+
+    fn solve_pass(
+        &self,
+        control: &Control<'_>,
+        targets: &[f32],
+        reports: &[FrameReport],
+    ) -> Result<CalibrationOutcome, CalibrateError> {
         let states = check_references(
             &self.refs,
             self.cfg.mount_yaw_offset_deg,
@@ -645,7 +834,8 @@ impl Calibrator {
                         return None;
                     }
                     let row = &self.obs[i * cap..i * cap + frames];
-                    let fit = solve_unit(row, buf, min_obs, &ucfg);
+                    let t = &targets[i * cap..i * cap + frames];
+                    let fit = solve_unit(row, t, buf, min_obs, &ucfg);
                     if let Some(p) = control.progress {
                         p.fetch_add(1, Ordering::Relaxed);
                     }
@@ -666,7 +856,7 @@ impl Calibrator {
                 calibration.units.insert(*u, f.errors);
             }
         }
-        let report = self.report(&fits, states);
+        let report = self.report(&fits, states, reports);
         Ok(CalibrationOutcome {
             calibration,
             fits,
@@ -675,7 +865,12 @@ impl Calibrator {
         })
     }
 
-    fn report(&self, fits: &[Option<UnitFit>], states: usize) -> CalibrationReport {
+    fn report(
+        &self,
+        fits: &[Option<UnitFit>],
+        states: usize,
+        reports: &[FrameReport],
+    ) -> CalibrationReport {
         let done: Vec<&UnitFit> = fits.iter().flatten().collect();
         let median = |mut v: Vec<f64>| -> f64 {
             if v.is_empty() {
@@ -716,7 +911,7 @@ impl Calibrator {
             mean_iterations: done.iter().map(|f| f.iterations as f64).sum::<f64>() / m,
             mean_params_at_bound: done.iter().map(|f| f.at_bound as f64).sum::<f64>() / m,
             parameters,
-            frames_detail: self.reports.clone(),
+            frames_detail: reports.to_vec(),
         }
     }
 }
@@ -734,21 +929,23 @@ fn check_one(index: usize, r: &FrameReference) -> Result<(), CalibrateError> {
 /// Unpacks one unit's stored observations and fits it.
 fn solve_unit(
     row: &[Stored],
+    targets: &[f32],
     buf: &mut Vec<UnitObservation>,
     min_obs: usize,
     cfg: &UnitFitConfig,
 ) -> Option<UnitFit> {
     buf.clear();
     const SCALE: f64 = 1.0 / 65535.0;
-    for s in row {
-        if !s.target.is_finite() {
+    for (f, s) in row.iter().enumerate() {
+        let target = targets[f];
+        if !s.target.is_finite() || !target.is_finite() {
             continue;
         }
         let i = s.codes.map(|c| f64::from(c) * SCALE);
         let s0 = 0.5 * (i[0] + i[1] + i[2] + i[3]);
         let (s1, s2) = (i[0] - i[2], i[1] - i[3]);
         let w = (s1 * s1 + s2 * s2) / s0.max(1e-3);
-        let (sn, cs) = f64::from(s.target).sin_cos();
+        let (sn, cs) = f64::from(target).sin_cos();
         buf.push(UnitObservation { i, c: cs, s: sn, w });
     }
     if buf.len() < min_obs {

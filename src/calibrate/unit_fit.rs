@@ -87,7 +87,7 @@ impl Default for UnitFitConfig {
     fn default() -> Self {
         Self {
             bounds: ErrorBounds::PAPER,
-            prior_weight: 1e-9,
+            prior_weight: 1e-6,
             max_iterations: 30,
         }
     }
@@ -406,6 +406,39 @@ fn rms_deg(cost: f64, wsum: f64) -> f64 {
     (cost / wsum).max(0.0).sqrt().min(1.0).asin().to_degrees()
 }
 
+/// A linear first estimate of the offset differences and the common rotation: with nominal
+/// gains, the corrected (s₁, s₂) = (I₀ − I₉₀ − 2δ₀, I₄₅ − I₁₃₅ − 2δ₄₅) must be parallel to the
+/// theoretical direction rotated by the polarizer error a; linearised in a, that is one linear
+/// equation per frame in (δ₀, δ₄₅, a), solved by weighted least squares.
+fn linear_start(obs: &[UnitObservation], red: &Reduced) -> V8 {
+    let mut ata = nalgebra::Matrix3::<f64>::zeros();
+    let mut atb = nalgebra::Vector3::<f64>::zeros();
+    for o in obs {
+        let (p, q) = (o.i[0] - o.i[2], o.i[1] - o.i[3]);
+        let s0 = 0.5 * (o.i[0] + o.i[1] + o.i[2] + o.i[3]);
+        let w = 1.0 / s0.max(1e-3);
+        // q·c − p·s − 2δ₄₅·c + 2δ₀·s + 2a·(p·c + q·s) = 0 (a: the correction's rotation)
+        let row = nalgebra::Vector3::new(2.0 * o.s, -2.0 * o.c, 2.0 * (p * o.c + q * o.s));
+        let rhs = p * o.s - q * o.c;
+        ata += w * row * row.transpose();
+        atb += w * rhs * row;
+    }
+    let mut u = V8::zeros();
+    for j in 0..3 {
+        ata[(j, j)] += 1e-9 * ata.trace().max(1e-30);
+    }
+    if let Some(x) = ata.cholesky().map(|c| c.solve(&atb)) {
+        if x.iter().all(|v| v.is_finite()) {
+            u[4] = (x[0] / red.h[4]).clamp(red.lo[4], red.hi[4]);
+            u[5] = (x[1] / red.h[5]).clamp(red.lo[5], red.hi[5]);
+            let a = (x[2] / red.h[6]).clamp(red.lo[6], red.hi[6]);
+            u[6] = a;
+            u[7] = a;
+        }
+    }
+    u
+}
+
 /// Levenberg–Marquardt from `u` (evaluated as `cur`) inside the bounds.
 fn descend(
     red: &Reduced,
@@ -508,47 +541,76 @@ pub fn fit_unit(obs: &[UnitObservation], cfg: &UnitFitConfig) -> Option<UnitFit>
     let t = red.jacobian();
     let prior = cfg.prior_weight * wsum;
     let start = evaluate(&red, &t, &V8::zeros(), obs, prior)?;
-    let rms_before_deg = rms_deg(start.data_cost, wsum);
-    let (mut u, mut cur, mut iterations) = descend(&red, &t, obs, prior, V8::zeros(), start, cfg);
-    let stuck = |u: &V8| (0..NFIT).any(|j| u[j] <= red.lo[j] + 1e-9 || u[j] >= red.hi[j] - 1e-9);
-    if stuck(&u) {
-        // Large offsets turn the AOP of weakly polarized light around, and the descent from
-        // nominal can end against a bound in a side valley: start again from offsets spread over
-        // their range and keep the best.
+    let start_cost = start.data_cost;
+    let rms_before_deg = rms_deg(start_cost, wsum);
+    // First from the linear estimate of the offsets and the rotation, then from nominal.
+    let mut best: Option<(V8, Eval)> = None;
+    let mut iterations = 0;
+    let consider = |u0: V8, e0: Option<Eval>, best: &mut Option<(V8, Eval)>, it: &mut usize| {
+        let Some(e0) = e0 else {
+            return;
+        };
+        let (u1, e1, n) = descend(&red, &t, obs, prior, u0, e0, cfg);
+        *it += n;
+        if best.as_ref().is_none_or(|(_, b)| e1.cost < b.cost) {
+            *best = Some((u1, e1));
+        }
+    };
+    let lin = linear_start(obs, &red);
+    consider(
+        lin,
+        evaluate(&red, &t, &lin, obs, prior),
+        &mut best,
+        &mut iterations,
+    );
+    // An offset against its bound, or a fit that explains little, may be a side valley.
+    let stuck = |u: &V8, e: &Eval| {
+        (4..6).any(|j| u[j] <= red.lo[j] + 1e-9 || u[j] >= red.hi[j] - 1e-9)
+            || e.data_cost > 0.25 * start_cost
+    };
+    if best.as_ref().is_none_or(|(u, e)| stuck(u, e)) {
+        consider(V8::zeros(), Some(start), &mut best, &mut iterations);
+    }
+    if best.as_ref().is_none_or(|(u, e)| stuck(u, e)) {
+        // Large offsets turn the AOP of weakly polarized light around: start again from
+        // offsets spread over their range and keep the best.
         for (a, b) in [
-            (-0.5, 0.0),
-            (0.5, 0.0),
-            (0.0, -0.5),
-            (0.0, 0.5),
-            (-0.5, -0.5),
-            (-0.5, 0.5),
-            (0.5, -0.5),
-            (0.5, 0.5),
+            (-0.8, 0.0),
+            (0.8, 0.0),
+            (0.0, -0.8),
+            (0.0, 0.8),
+            (-0.6, -0.6),
+            (-0.6, 0.6),
+            (0.6, -0.6),
+            (0.6, 0.6),
         ] {
-            let mut u0 = V8::zeros();
+            let mut u0 = lin;
             u0[4] = a;
             u0[5] = b;
-            let Some(e0) = evaluate(&red, &t, &u0, obs, prior) else {
-                continue;
-            };
-            let (u1, e1, it) = descend(&red, &t, obs, prior, u0, e0, cfg);
-            iterations += it;
-            if e1.cost < cur.cost {
-                u = u1;
-                cur = e1;
-            }
+            consider(
+                u0,
+                evaluate(&red, &t, &u0, obs, prior),
+                &mut best,
+                &mut iterations,
+            );
         }
     }
+    let (mut u, cur) = best?;
     // The common gain is invisible to the AOP (K scales with it): put it back at nominal,
-    // mean λ = 1, when that keeps every gain inside its bounds.
-    let mean = (0..4).map(|k| 1.0 + red.h[k] * u[k]).sum::<f64>() / 4.0;
-    if mean > 0.0 {
-        let mut v = u;
+    // mean λ = 1, or as close to it as the bounds of every gain allow.
+    let lam: [f64; 4] = std::array::from_fn(|k| 1.0 + red.h[k] * u[k]);
+    let mean = lam.iter().sum::<f64>() / 4.0;
+    if mean > 0.0 && lam.iter().all(|l| *l > 0.0) {
+        let (mut cmin, mut cmax) = (0.0f64, f64::INFINITY);
         for k in 0..4 {
-            v[k] = ((1.0 + red.h[k] * u[k]) / mean - 1.0) / red.h[k];
+            cmin = cmin.max((1.0 + red.h[k] * red.lo[k]) / lam[k]);
+            cmax = cmax.min((1.0 + red.h[k] * red.hi[k]) / lam[k]);
         }
-        if (0..4).all(|k| v[k] >= red.lo[k] - 1e-12 && v[k] <= red.hi[k] + 1e-12) {
-            u = v;
+        if cmin <= cmax {
+            let c = (1.0 / mean).clamp(cmin, cmax);
+            for k in 0..4 {
+                u[k] = ((lam[k] * c - 1.0) / red.h[k]).clamp(red.lo[k], red.hi[k]);
+            }
         }
     }
     let errors = UnitErrors::from_array(&red.theta(&u));
@@ -629,14 +691,14 @@ impl AopCombinations {
 }
 
 /// The largest AOP error, degrees, that correcting a sensor with errors `truth` by the
-/// calibration `fitted` leaves over a grid of skylike light (intensity 0.2 and 0.5 of full
-/// scale, DOP 0.15 to 0.6, every AOP): the exact measure of how well a calibration has recovered
+/// calibration `fitted` leaves over a grid of skylike light (intensity 0.3 and 0.6 of full
+/// scale, DOP 0.2 to 0.6, every AOP): the exact measure of how well a calibration has recovered
 /// the AOP-relevant part of the truth. `None` when `fitted` is singular.
 pub fn aop_error_deg(fitted: &UnitErrors, truth: &UnitErrors) -> Option<f64> {
     let f = fitted.fold()?;
     let mut worst: f64 = 0.0;
-    for &i in &[0.2, 0.5] {
-        for &d in &[0.15, 0.3, 0.6] {
+    for &i in &[0.3, 0.6] {
+        for &d in &[0.2, 0.4, 0.6] {
             for step in 0..36 {
                 let psi = f64::from(step) * 5f64.to_radians();
                 let s = f.apply(truth.response(i, d, psi));

@@ -2,8 +2,11 @@
 //! subcommands.
 //!
 //! Exit codes: 0 success; 1 a runtime failure or at least one frame that could not be read;
-//! 2 a usage or configuration error.
+//! 2 a usage or configuration error; 130 interrupted by SIGINT or SIGTERM (calibrate, evaluate).
 
+mod calibrate;
+mod dataset;
+mod evaluate;
 mod record;
 mod run;
 mod simulate;
@@ -41,6 +44,11 @@ enum Command {
     Run(run::RunArgs),
     /// Record the configured source (raw frames, attitude, headings) into an MCAP file.
     Record(record::RecordArgs),
+    /// Field calibration (the paper's Sec. III-C): per-unit sensor errors from a recording with
+    /// an attitude reference, e.g. a level camera turned every 10°.
+    Calibrate(calibrate::CalibrateArgs),
+    /// The paper's Tables II–IV and figures for frames with reference headings.
+    Evaluate(evaluate::EvaluateArgs),
 }
 
 /// A mistake in the invocation or the configuration (exit code 2).
@@ -112,6 +120,14 @@ pub fn main() -> ExitCode {
             init_logging(cli.verbose, "warn", LogFormat::Text);
             simulate::run(args)
         }
+        Command::Calibrate(args) => {
+            init_logging(cli.verbose, "warn", LogFormat::Text);
+            calibrate::run(args)
+        }
+        Command::Evaluate(args) => {
+            init_logging(cli.verbose, "warn", LogFormat::Text);
+            evaluate::run(args)
+        }
         Command::Record(args) => {
             init_logging(cli.verbose, "info", LogFormat::Text);
             record::run(args)
@@ -134,6 +150,8 @@ pub fn main() -> ExitCode {
             eprintln!("skycompass: error: {e:#}");
             if e.downcast_ref::<UsageError>().is_some() {
                 ExitCode::from(2)
+            } else if e.downcast_ref::<dataset::Interrupted>().is_some() {
+                ExitCode::from(130)
             } else {
                 ExitCode::FAILURE
             }

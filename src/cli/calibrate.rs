@@ -1,0 +1,155 @@
+//! `skycompass calibrate`: the field calibration of Sec. III-C from a recording with an attitude
+//! reference; writes the per-unit calibration file the engine loads and a report.
+
+use super::dataset::{
+    check_stop, progress_bar, stop_flag, write_atomically, Dataset, DatasetArgs, Interrupted,
+};
+use super::{parse_model, usage};
+use anyhow::Context;
+use clap::Args;
+use skycompass::calibrate::{
+    check_references, CalibrateConfig, CalibrateError, Calibrator, Control,
+};
+use skycompass::sky::ModelKind;
+use std::path::PathBuf;
+use std::sync::atomic::{AtomicUsize, Ordering};
+use std::time::Instant;
+
+/// Options of `skycompass calibrate`.
+#[derive(Debug, Args)]
+pub struct CalibrateArgs {
+    /// The input.
+    #[command(flatten)]
+    data: DatasetArgs,
+    /// Calibration file to write (.npy, N × 22; see calibration.file). An existing file is
+    /// replaced only when the calibration completes.
+    #[arg(long, value_name = "FILE.npy")]
+    out: PathBuf,
+    /// Report to write as JSON (per-frame atmosphere, residuals, parameter statistics).
+    #[arg(long, value_name = "FILE.json")]
+    report: Option<PathBuf>,
+    /// Model of the theoretical AOP: improved-berry, berry or rayleigh.
+    #[arg(long, default_value = "improved-berry", value_parser = parse_model)]
+    model: ModelKind,
+    /// Worker threads (default: one per core).
+    #[arg(long, value_name = "N", value_parser = clap::value_parser!(u32).range(1..=256))]
+    threads: Option<u32>,
+    /// Calibration passes (the atmosphere is refitted to the corrected AOP between passes).
+    #[arg(long, default_value_t = 2, value_parser = clap::value_parser!(u32).range(1..=5))]
+    passes: u32,
+}
+
+/// Runs `skycompass calibrate`.
+pub fn run(args: CalibrateArgs) -> anyhow::Result<()> {
+    let stop = stop_flag()?;
+    let t0 = Instant::now();
+    let data = Dataset::open(&args.data)?;
+    let engine_cfg = data
+        .config
+        .engine_config()
+        .map_err(|e| usage(e.to_string()))?;
+    let mut cfg = CalibrateConfig::from_engine(&engine_cfg, args.model);
+    cfg.passes = args.passes as usize;
+    // Every check before the long part: enough frames and headings for 20 parameters.
+    let states = check_references(
+        &data.references,
+        cfg.mount_yaw_offset_deg,
+        cfg.min_sky_states,
+    )
+    .map_err(|e| usage(format!("{e}")))?;
+    let mut cal = Calibrator::new(cfg, data.len()).map_err(|e| usage(e.to_string()))?;
+    tracing::info!(
+        frames = data.len(),
+        states,
+        units = cal.units(),
+        model = args.model.name(),
+        "calibrating"
+    );
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(args.threads.map_or(0, |t| t as usize))
+        .build()
+        .context("starting the worker threads")?;
+
+    let pb = progress_bar(data.len() as u64, "frames");
+    data.for_each(|_, img, r| {
+        check_stop(&stop)?;
+        let frame = img.as_frame().map_err(|e| usage(e.to_string()))?;
+        cal.add_frame(&frame, r).map_err(|e| usage(e.to_string()))?;
+        pb.inc(1);
+        Ok(())
+    })?;
+    pb.finish_and_clear();
+    let t_frames = t0.elapsed();
+
+    let units = cal.units();
+    let done = AtomicUsize::new(0);
+    let total = (units * args.passes as usize) as u64;
+    let pb = progress_bar(total, "units");
+    let outcome = std::thread::scope(|s| {
+        let ticker = s.spawn(|| {
+            while done.load(Ordering::Relaxed) < total as usize && !stop.load(Ordering::Relaxed) {
+                pb.set_position(done.load(Ordering::Relaxed) as u64);
+                std::thread::sleep(std::time::Duration::from_millis(100));
+                if pb.is_finished() {
+                    break;
+                }
+            }
+        });
+        let control = Control {
+            cancel: Some(&stop),
+            progress: Some(&done),
+        };
+        let out = pool.install(|| cal.solve(&control));
+        pb.finish_and_clear();
+        // The ticker ends once the count is reached or the run stops.
+        done.store(total as usize, Ordering::Relaxed);
+        let _ = ticker.join();
+        out
+    });
+    let outcome = match outcome {
+        Ok(o) => o,
+        Err(CalibrateError::Interrupted) => return Err(anyhow::Error::new(Interrupted)),
+        Err(e) => return Err(usage(e.to_string())),
+    };
+    check_stop(&stop)?;
+    let elapsed = t0.elapsed();
+
+    write_atomically(&args.out, |tmp| {
+        outcome.calibration.save(tmp).map_err(anyhow::Error::new)
+    })?;
+    let r = &outcome.report;
+    if let Some(path) = &args.report {
+        let mut json = serde_json::to_value(r).context("serializing the report")?;
+        if let Some(m) = json.as_object_mut() {
+            m.insert("seconds_total".into(), elapsed.as_secs_f64().into());
+            m.insert("seconds_frames".into(), t_frames.as_secs_f64().into());
+            m.insert("threads".into(), pool.current_num_threads().into());
+        }
+        let text = serde_json::to_string_pretty(&json).context("serializing the report")?;
+        write_atomically(path, |tmp| {
+            std::fs::write(tmp, text + "\n").with_context(|| format!("writing {}", tmp.display()))
+        })?;
+    }
+    println!(
+        "calibrated {} of {} units in the {}° FOV from {} frames ({} distinct headings/sky states) with the {} model",
+        r.units_calibrated,
+        r.units_in_fov,
+        r.fov_deg,
+        r.frames,
+        r.sky_states,
+        r.model.name()
+    );
+    println!(
+        "per-unit AOP residual (median): {:.2}° before, {:.2}° after; {:.1} LM iterations per unit; {} units left nominal",
+        r.aop_rms_before_deg, r.aop_rms_after_deg, r.mean_iterations, r.units_skipped
+    );
+    println!(
+        "time: {:.1} s ({:.1} s reading and modelling frames, {:.1} s fitting units on {} threads)",
+        elapsed.as_secs_f64(),
+        t_frames.as_secs_f64(),
+        (elapsed - t_frames).as_secs_f64(),
+        pool.current_num_threads()
+    );
+    println!("wrote {}", args.out.display());
+    Ok(())
+}

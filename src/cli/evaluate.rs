@@ -1,0 +1,153 @@
+//! `skycompass evaluate`: the paper's Tables II–IV for a recording or a folder of frames with
+//! reference headings, as text, as JSON, and as pictures (heading error against frame; measured
+//! AOP beside model AOP and residual).
+
+use super::dataset::{check_stop, progress_bar, stop_flag, write_atomically, Dataset, DatasetArgs};
+use super::{parse_floats, usage, Floats};
+use anyhow::Context;
+use clap::Args;
+use skycompass::angles::heading_diff_deg;
+use skycompass::calibration::Calibration;
+use skycompass::evaluate::{plots, Evaluator, EvaluatorConfig};
+use skycompass::sky::ModelKind;
+use std::path::PathBuf;
+
+/// Options of `skycompass evaluate`.
+#[derive(Debug, Args)]
+pub struct EvaluateArgs {
+    /// The input.
+    #[command(flatten)]
+    data: DatasetArgs,
+    /// Output directory: evaluation.json, tables.txt, heading_error.png, aop_frame_N.png.
+    #[arg(long, value_name = "DIR")]
+    out: PathBuf,
+    /// A calibration to compare (Table IV), as LABEL=FILE.npy or FILE.npy; repeatable.
+    #[arg(long, value_name = "[LABEL=]FILE")]
+    calibration: Vec<String>,
+    /// FOVs of Table III, degrees.
+    #[arg(long, value_name = "LIST", default_value = "51.8,69.1,88", value_parser = parse_floats)]
+    fovs: Floats,
+    /// Frames pictured as measured | model | residual AOP (default: the frames nearest the
+    /// reference headings 0°, 90°, 180°, 270°).
+    #[arg(long, value_name = "LIST", value_parser = parse_floats)]
+    figure_frames: Option<Floats>,
+}
+
+/// Runs `skycompass evaluate`.
+pub fn run(args: EvaluateArgs) -> anyhow::Result<()> {
+    let stop = stop_flag()?;
+    let data = Dataset::open(&args.data)?;
+    let engine = data
+        .config
+        .engine_config()
+        .map_err(|e| usage(e.to_string()))?;
+    let mut calibrations = Vec::new();
+    for spec in &args.calibration {
+        let (label, path) = match spec.split_once('=') {
+            Some((l, p)) => (l.to_string(), PathBuf::from(p)),
+            None => {
+                let p = PathBuf::from(spec);
+                let l = p
+                    .file_stem()
+                    .map(|s| s.to_string_lossy().into_owned())
+                    .unwrap_or_else(|| spec.clone());
+                (l, p)
+            }
+        };
+        let cal = Calibration::load(&path).map_err(|e| usage(e.to_string()))?;
+        calibrations.push((label, cal));
+    }
+    if let Some(f) = args.fovs.0.iter().find(|f| !(**f > 0.0 && **f < 180.0)) {
+        return Err(usage(format!("--fovs: {f} is not in (0, 180) degrees")));
+    }
+    let figure_frames: Vec<usize> = match &args.figure_frames {
+        Some(Floats(v)) => v
+            .iter()
+            .filter(|x| **x >= 0.0)
+            .map(|x| *x as usize)
+            .collect(),
+        None => [0.0, 90.0, 180.0, 270.0]
+            .iter()
+            .filter_map(|target| {
+                data.references
+                    .iter()
+                    .enumerate()
+                    .min_by(|a, b| {
+                        heading_diff_deg(a.1.heading_deg, *target)
+                            .abs()
+                            .total_cmp(&heading_diff_deg(b.1.heading_deg, *target).abs())
+                    })
+                    .map(|(i, _)| i)
+            })
+            .collect(),
+    };
+    let cfg = EvaluatorConfig {
+        engine,
+        fovs: args.fovs.0.clone(),
+        models: ModelKind::ALL.to_vec(),
+        calibrations,
+        figure_frames,
+    };
+    let mut ev = Evaluator::new(cfg).map_err(|e| usage(e.to_string()))?;
+    std::fs::create_dir_all(&args.out)
+        .with_context(|| format!("creating the output directory {}", args.out.display()))?;
+    let pb = progress_bar(data.len() as u64, "frames");
+    data.for_each(|_, img, r| {
+        check_stop(&stop)?;
+        let frame = img.as_frame().map_err(|e| usage(e.to_string()))?;
+        ev.add_frame(&frame, r);
+        pb.inc(1);
+        Ok(())
+    })?;
+    pb.finish_and_clear();
+    let evaluation = ev.finish();
+
+    let text = evaluation.to_text();
+    print!("{text}");
+    let json = serde_json::to_string_pretty(&evaluation).context("serializing the evaluation")?;
+    let write_text = |name: &str, body: String| -> anyhow::Result<()> {
+        let path = args.out.join(name);
+        write_atomically(&path, |tmp| {
+            std::fs::write(tmp, body).with_context(|| format!("writing {}", tmp.display()))
+        })
+    };
+    write_text("evaluation.json", json + "\n")?;
+    write_text("tables.txt", text)?;
+    let save_png = |name: &str, img: image::RgbImage| -> anyhow::Result<()> {
+        let path = args.out.join(name);
+        write_atomically(&path, |tmp| {
+            img.save_with_format(tmp, image::ImageFormat::Png)
+                .with_context(|| format!("writing {}", tmp.display()))
+        })
+    };
+    // Heading error against frame at the configured FOV, every model, with and without
+    // calibration.
+    let series: Vec<(String, Vec<Option<f64>>)> = evaluation
+        .series
+        .iter()
+        .filter(|s| (s.fov_deg - evaluation.fov_deg).abs() < 1e-9)
+        .map(|s| {
+            let label = match &s.calibration {
+                Some(c) => format!("{} CAL {}", s.model.name(), c),
+                None => s.model.name().to_string(),
+            };
+            (label, s.errors.clone())
+        })
+        .collect();
+    save_png(
+        "heading_error.png",
+        plots::heading_error_plot(&series, 30.0),
+    )?;
+    for fig in &evaluation.figures {
+        save_png(
+            &format!("aop_frame_{}.png", fig.frame),
+            plots::aop_figure(fig),
+        )?;
+    }
+    eprintln!(
+        "wrote evaluation.json, tables.txt, heading_error.png and {} AOP figures to {}",
+        evaluation.figures.len(),
+        args.out.display()
+    );
+    Ok(())
+}
