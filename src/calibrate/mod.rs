@@ -509,8 +509,10 @@ impl Control<'_> {
 }
 
 /// Statistics of one parameter over the calibrated units.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+#[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct ParamStats {
+    /// The parameter, e.g. `lambda_45` or `alpha_135` (degrees).
+    pub name: String,
     /// Mean.
     pub mean: f64,
     /// Standard deviation.
@@ -547,7 +549,7 @@ pub struct CalibrationReport {
     /// Mean number of parameters per unit on a bound.
     pub mean_params_at_bound: f64,
     /// Statistics of each of the 20 parameters (order of eq. 29; angles in degrees).
-    pub parameters: Vec<(String, ParamStats)>,
+    pub parameters: Vec<ParamStats>,
     /// Per frame.
     pub frames_detail: Vec<FrameReport>,
 }
@@ -888,15 +890,13 @@ impl Calibrator {
             let vals: Vec<f64> = done.iter().map(|f| conv(f.errors.to_array()[j])).collect();
             let mean = vals.iter().sum::<f64>() / m;
             let var = vals.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / m;
-            parameters.push((
-                format!("{}_{}", names[j / 4], channels[j % 4]),
-                ParamStats {
-                    mean,
-                    std: var.sqrt(),
-                    min: vals.iter().copied().fold(f64::INFINITY, f64::min),
-                    max: vals.iter().copied().fold(f64::NEG_INFINITY, f64::max),
-                },
-            ));
+            parameters.push(ParamStats {
+                name: format!("{}_{}", names[j / 4], channels[j % 4]),
+                mean,
+                std: var.sqrt(),
+                min: vals.iter().copied().fold(f64::INFINITY, f64::min),
+                max: vals.iter().copied().fold(f64::NEG_INFINITY, f64::max),
+            });
         }
         CalibrationReport {
             model: self.cfg.model,

@@ -73,8 +73,6 @@ pub struct Dataset {
     pub config: Config,
     /// Frame references in order.
     pub references: Vec<FrameReference>,
-    /// Frame size (of the first frame).
-    pub size: (u32, u32),
     bits: Option<u32>,
 }
 
@@ -346,7 +344,6 @@ impl Dataset {
             source,
             config,
             references,
-            size,
             bits,
         })
     }

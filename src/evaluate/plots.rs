@@ -95,7 +95,7 @@ fn line(img: &mut RgbImage, (x0, y0): (f64, f64), (x1, y1): (f64, f64), color: R
 }
 
 /// Distinct colours for series.
-const PALETTE: [[u8; 3]; 8] = [
+const PALETTE: [[u8; 3]; 12] = [
     [214, 39, 40],
     [31, 119, 180],
     [44, 160, 44],
@@ -104,6 +104,10 @@ const PALETTE: [[u8; 3]; 8] = [
     [140, 86, 75],
     [227, 119, 194],
     [127, 127, 127],
+    [188, 189, 34],
+    [23, 190, 207],
+    [0, 0, 0],
+    [255, 187, 120],
 ];
 
 /// A "nice" tick step for a range.
@@ -261,7 +265,7 @@ pub fn residual_color(deg: f64, range: f64) -> Rgb<u8> {
 }
 
 /// Measured AOP | model AOP | residual (model − measured, wrapped, ±15° full colour), one
-/// pixel per unit (scaled up to at least 200 pixels), with titles.
+/// pixel per unit (scaled up to at least 200 pixels), with titles. Grey: no usable unit.
 pub fn aop_figure(fig: &AopFigure) -> RgbImage {
     let scale = (200 / fig.width.max(1)).max(1) as u32;
     let (pw, ph) = (fig.width as u32 * scale, fig.height as u32 * scale);
@@ -271,10 +275,11 @@ pub fn aop_figure(fig: &AopFigure) -> RgbImage {
     let h = ph + title + gap + 30;
     let mut img = RgbImage::from_pixel(w, h, Rgb([255, 255, 255]));
     let black = Rgb([0, 0, 0]);
-    let panels = ["MEASURED AOP", "MODEL AOP", "RESIDUAL (+-15 DEG)"];
+    let panels = ["MEASURED AOP", "MODEL AOP", "RESIDUAL +-15 DEG"];
+    let font = if pw >= 16 * 12 { 3 } else { 2 };
     for (p, name) in panels.iter().enumerate() {
         let x0 = gap + p as u32 * (pw + gap);
-        draw_text(&mut img, i64::from(x0), 10, name, 3, black);
+        draw_text(&mut img, i64::from(x0), 10, name, font, black);
         for r in 0..fig.height {
             for c in 0..fig.width {
                 let m = fig.measured[r * fig.width + c];

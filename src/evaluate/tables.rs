@@ -26,7 +26,8 @@ pub struct EvaluatorConfig {
     pub models: Vec<ModelKind>,
     /// Calibrations of Table IV, with their labels.
     pub calibrations: Vec<(String, Calibration)>,
-    /// Frames (indices) whose measured and model AOP are kept for pictures.
+    /// Frames (indices) whose measured AOP (corrected with the first calibration, if any) and
+    /// model AOP are kept for pictures.
     pub figure_frames: Vec<usize>,
 }
 
@@ -208,6 +209,8 @@ pub struct Evaluator {
     cfg: EvaluatorConfig,
     runs: Vec<Run>,
     geom: UnitGeometry,
+    /// The geometry of the pictures: corrected with the first calibration, if any.
+    figure_geom: UnitGeometry,
     analysis_cfg: CalibrateConfig,
     work: FrameAnalysis,
     similarity: Vec<SimilarityRow>,
@@ -253,6 +256,13 @@ impl Evaluator {
             }
         }
         let geom = UnitGeometry::build(&base.lens, base.width, base.height, base.fov_deg, None)?;
+        let figure_geom = UnitGeometry::build(
+            &base.lens,
+            base.width,
+            base.height,
+            base.fov_deg,
+            cfg.calibrations.first().map(|(_, c)| c),
+        )?;
         let analysis_cfg = CalibrateConfig::from_engine(base, ModelKind::ImprovedBerry);
         let similarity = cfg
             .models
@@ -267,6 +277,7 @@ impl Evaluator {
             cfg,
             runs,
             geom,
+            figure_geom,
             analysis_cfg,
             work: FrameAnalysis::default(),
             similarity,
@@ -321,6 +332,14 @@ impl Evaluator {
                 && model == ModelKind::ImprovedBerry
                 && self.cfg.figure_frames.contains(&index)
             {
+                analyse_frame(
+                    frame,
+                    &self.figure_geom,
+                    &self.analysis_cfg,
+                    reference,
+                    model,
+                    &mut self.work,
+                );
                 let fig = self.figure(index, reference.heading_deg, model);
                 self.figures.push(fig);
             }
@@ -329,7 +348,7 @@ impl Evaluator {
     }
 
     fn figure(&self, frame: usize, heading_deg: f64, model: ModelKind) -> AopFigure {
-        let g = &self.geom;
+        let g = &self.figure_geom;
         let (r0, r1) = (
             g.rows.iter().min().copied().unwrap_or(0),
             g.rows.iter().max().copied().unwrap_or(0),

@@ -1,0 +1,303 @@
+//! `skycompass calibrate` and `skycompass evaluate` end to end on simulated recordings and
+//! frame folders: the files they write, the numbers in them, and the refusals of bad input
+//! before any long computation.
+
+use serde_json::Value;
+use skycompass::recording::{FrameMeta, RecordingWriter};
+use skycompass::sim::{render, Camera, Scene};
+use std::path::Path;
+use std::process::Command;
+
+const TIME: &str = "2026-06-21T09:00:00Z";
+const LAT: &str = "45.7261";
+const LON: &str = "126.6236";
+
+struct Run {
+    code: Option<i32>,
+    stdout: String,
+    stderr: String,
+}
+
+fn skycompass<S: AsRef<std::ffi::OsStr>>(args: &[S]) -> Run {
+    let out = Command::new(env!("CARGO_BIN_EXE_skycompass"))
+        .args(args)
+        .env_remove("RUST_LOG")
+        .output()
+        .expect("run skycompass");
+    Run {
+        code: out.status.code(),
+        stdout: String::from_utf8_lossy(&out.stdout).into_owned(),
+        stderr: String::from_utf8_lossy(&out.stderr).into_owned(),
+    }
+}
+
+fn s(p: &Path) -> String {
+    p.display().to_string()
+}
+
+/// A simulated recording of a level camera turned by `step`° per frame, random sensor errors.
+fn simulate(dir: &Path, scale: u32, count: u32, step: f64, extra: &[&str]) {
+    let mut args: Vec<String> = [
+        "simulate",
+        "--out",
+        &s(dir),
+        "--scale",
+        &scale.to_string(),
+        "--count",
+        &count.to_string(),
+        "--heading-step",
+        &step.to_string(),
+        "--time",
+        TIME,
+        "--lat",
+        LAT,
+        "--lon",
+        LON,
+        "--sensor-errors",
+        "7",
+    ]
+    .iter()
+    .map(|a| a.to_string())
+    .collect();
+    args.extend(extra.iter().map(|a| a.to_string()));
+    let r = skycompass(&args);
+    assert_eq!(r.code, Some(0), "{}", r.stderr);
+}
+
+fn std_of(ev: &Value, model: &str, fov: f64, cal: Option<&str>) -> f64 {
+    ev["series"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|s| {
+            s["model"] == model
+                && (s["fov_deg"].as_f64().unwrap() - fov).abs() < 1e-9
+                && s["calibration"].as_str() == cal
+        })
+        .and_then(|s| s["std_deg"].as_f64())
+        .unwrap_or_else(|| panic!("no series {model} {fov} {cal:?}"))
+}
+
+#[test]
+fn calibrate_then_evaluate_a_recording() {
+    let dir = tempfile::tempdir().unwrap();
+    let sim = dir.path().join("sim");
+    simulate(&sim, 8, 72, 5.0, &["--recording", "rec.mcap"]);
+    let cal = dir.path().join("cal.npy");
+    let report = dir.path().join("report.json");
+    let r = skycompass(&[
+        "calibrate",
+        "--recording",
+        &s(&sim.join("rec.mcap")),
+        "--config",
+        &s(&sim.join("skycompass.toml")),
+        "--out",
+        &s(&cal),
+        "--report",
+        &s(&report),
+    ]);
+    assert_eq!(r.code, Some(0), "{}", r.stderr);
+    assert!(
+        r.stdout.contains("calibrated") && r.stdout.contains("72 frames"),
+        "{}",
+        r.stdout
+    );
+    let rep: Value = serde_json::from_str(&std::fs::read_to_string(&report).unwrap()).unwrap();
+    assert_eq!(rep["frames"], 72);
+    assert!(
+        rep["aop_rms_after_deg"].as_f64().unwrap()
+            < 0.3 * rep["aop_rms_before_deg"].as_f64().unwrap()
+    );
+    let cal_loaded = skycompass::calibration::Calibration::load(&cal).unwrap();
+    assert_eq!(
+        cal_loaded.units.len() as u64,
+        rep["units_calibrated"].as_u64().unwrap()
+    );
+
+    let out = dir.path().join("ev");
+    let r = skycompass(&[
+        "evaluate",
+        "--recording",
+        &s(&sim.join("rec.mcap")),
+        "--config",
+        &s(&sim.join("skycompass.toml")),
+        "--out",
+        &s(&out),
+        "--calibration",
+        &format!("field={}", s(&cal)),
+        "--calibration",
+        &format!("truth={}", s(&sim.join("calibration_true.npy"))),
+    ]);
+    assert_eq!(r.code, Some(0), "{}", r.stderr);
+    for t in [
+        "Table II",
+        "Table III",
+        "Table IV",
+        "improved-berry",
+        "FOV 51.8°",
+    ] {
+        assert!(r.stdout.contains(t), "{t}: {}", r.stdout);
+    }
+    let ev: Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("evaluation.json")).unwrap())
+            .unwrap();
+    assert_eq!(ev["frames"], 72);
+    let before = std_of(&ev, "improved-berry", 88.0, None);
+    let field = std_of(&ev, "improved-berry", 88.0, Some("field"));
+    let truth = std_of(&ev, "improved-berry", 88.0, Some("truth"));
+    println!("heading STD at 88°: uncalibrated {before:.3}°, field calibration {field:.3}°, true calibration {truth:.3}°");
+    assert!(field < 1.3 * truth.max(0.03), "{field} vs {truth}");
+    assert!(before > 3.0 * field, "{before} vs {field}");
+    assert_eq!(ev["similarity"].as_array().unwrap().len(), 3);
+    for name in ["heading_error.png", "aop_frame_0.png", "tables.txt"] {
+        assert!(out.join(name).exists(), "{name}");
+    }
+    let img = image::open(out.join("heading_error.png")).unwrap();
+    assert!(img.width() >= 800);
+}
+
+#[test]
+fn evaluate_a_folder_of_frames_with_a_csv() {
+    let dir = tempfile::tempdir().unwrap();
+    let sim = dir.path().join("sim");
+    simulate(&sim, 8, 8, 45.0, &[]);
+    let truth: Vec<Value> =
+        serde_json::from_str(&std::fs::read_to_string(sim.join("truth.json")).unwrap()).unwrap();
+    let mut csv = String::from("file,time,heading,pitch,roll\n");
+    for t in &truth {
+        csv += &format!(
+            "{},{},{},0,0\n",
+            t["file"].as_str().unwrap(),
+            t["time"].as_str().unwrap(),
+            t["heading_deg"]
+        );
+    }
+    std::fs::write(dir.path().join("refs.csv"), csv).unwrap();
+    let out = dir.path().join("ev");
+    let r = skycompass(&[
+        "evaluate",
+        "--frames",
+        &s(&sim),
+        "--attitude",
+        &s(&dir.path().join("refs.csv")),
+        "--config",
+        &s(&sim.join("skycompass.toml")),
+        "--out",
+        &s(&out),
+        "--fovs",
+        "69.1,88",
+    ]);
+    assert_eq!(r.code, Some(0), "{}", r.stderr);
+    let ev: Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("evaluation.json")).unwrap())
+            .unwrap();
+    assert_eq!(ev["frames"], 8);
+    assert!(std_of(&ev, "improved-berry", 69.1, None) < 2.0);
+}
+
+#[test]
+fn bad_input_is_refused_before_the_work() {
+    let dir = tempfile::tempdir().unwrap();
+    let cal = dir.path().join("cal.npy");
+    std::fs::write(&cal, b"previous calibration").unwrap();
+    let run_calibrate = |rec: &Path, cfg: &Path| {
+        skycompass(&[
+            "calibrate",
+            "--recording",
+            &s(rec),
+            "--config",
+            &s(cfg),
+            "--out",
+            &s(&cal),
+        ])
+    };
+
+    // Too few headings: 30 frames, all at the same heading.
+    let same = dir.path().join("same");
+    simulate(&same, 8, 30, 0.0, &["--recording", "rec.mcap"]);
+    let r = run_calibrate(&same.join("rec.mcap"), &same.join("skycompass.toml"));
+    assert_eq!(r.code, Some(2), "{}", r.stderr);
+    assert!(
+        r.stderr.contains("too few frames or headings") && r.stderr.contains("1 distinct"),
+        "{}",
+        r.stderr
+    );
+
+    // Too few frames.
+    let few = dir.path().join("few");
+    simulate(&few, 8, 12, 30.0, &["--recording", "rec.mcap"]);
+    let r = run_calibrate(&few.join("rec.mcap"), &few.join("skycompass.toml"));
+    assert_eq!(r.code, Some(2));
+    assert!(r.stderr.contains("12 frames"), "{}", r.stderr);
+
+    // Frames that do not match the lens and sensor of the configuration.
+    let other = dir.path().join("other");
+    simulate(&other, 16, 1, 0.0, &[]);
+    let r = run_calibrate(&few.join("rec.mcap"), &other.join("skycompass.toml"));
+    assert_eq!(r.code, Some(2));
+    assert!(
+        r.stderr.contains("306×256") && r.stderr.contains("152×128"),
+        "{}",
+        r.stderr
+    );
+
+    // A recording without attitude.
+    let rec = dir.path().join("noatt.mcap");
+    let mut w = RecordingWriter::create(&rec).unwrap();
+    let cam = Camera::phx050s(8);
+    let img = render(&Scene::default(), &cam, 1).unwrap();
+    let t0: chrono::DateTime<chrono::Utc> = TIME.parse().unwrap();
+    for i in 0..3 {
+        w.write_frame(
+            t0 + chrono::Duration::milliseconds(100 * i),
+            &img,
+            &FrameMeta::default(),
+        )
+        .unwrap();
+    }
+    w.finish().unwrap();
+    let r = run_calibrate(&rec, &few.join("skycompass.toml"));
+    assert_eq!(r.code, Some(2));
+    assert!(
+        r.stderr.contains("no attitude reference on /ins/imu") && r.stderr.contains("--attitude"),
+        "{}",
+        r.stderr
+    );
+
+    // Nothing was written over the existing file.
+    assert_eq!(std::fs::read(&cal).unwrap(), b"previous calibration");
+}
+
+#[test]
+fn a_signal_stops_the_calibration_without_writing() {
+    let dir = tempfile::tempdir().unwrap();
+    let sim = dir.path().join("sim");
+    simulate(&sim, 2, 72, 5.0, &["--recording", "rec.mcap"]);
+    let cal = dir.path().join("cal.npy");
+    std::fs::write(&cal, b"previous calibration").unwrap();
+    let child = Command::new(env!("CARGO_BIN_EXE_skycompass"))
+        .args([
+            "calibrate",
+            "--recording",
+            &s(&sim.join("rec.mcap")),
+            "--config",
+            &s(&sim.join("skycompass.toml")),
+            "--out",
+            &s(&cal),
+        ])
+        .stderr(std::process::Stdio::piped())
+        .stdout(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    std::thread::sleep(std::time::Duration::from_millis(700));
+    let killed = Command::new("kill")
+        .args(["-TERM", &child.id().to_string()])
+        .status()
+        .unwrap();
+    assert!(killed.success());
+    let out = child.wait_with_output().unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(130), "{stderr}");
+    assert!(stderr.contains("interrupted"), "{stderr}");
+    assert_eq!(std::fs::read(&cal).unwrap(), b"previous calibration");
+}
