@@ -56,6 +56,7 @@ pub fn fit_atmosphere(
 
 /// One atmosphere for several frames, each with its own sun: the sum of their costs is
 /// minimized. Returns the parameters and each frame's fit statistics at them.
+#[allow(clippy::needless_range_loop)]
 pub fn fit_atmosphere_joint(
     frames: &[(&FitData, SunPos)],
     model: ModelKind,

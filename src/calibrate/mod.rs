@@ -405,6 +405,7 @@ fn atmosphere_data(
 }
 
 /// The theoretical doubled AOP of every unit (camera ζ-plane; zero where undefined).
+#[allow(clippy::needless_range_loop)]
 fn model_aop(
     geom: &UnitGeometry,
     cfg: &CalibrateConfig,
@@ -439,7 +440,7 @@ fn model_aop(
             _ => berry_field(&sun, &atmos, z_l),
         };
         let norm = w.norm();
-        if !(norm > 1e-12) || !norm.is_finite() {
+        if !norm.is_finite() || norm <= 1e-12 {
             continue;
         }
         let m_l = w / norm;
@@ -731,7 +732,7 @@ impl Calibrator {
                 };
                 let s = corr.apply(st.codes.map(|c| f64::from(c) * SCALE));
                 let pol2 = s[1] * s[1] + s[2] * s[2];
-                if !(pol2 > 0.0) || pol2 < atmos_floor2 * s[0] * s[0] {
+                if pol2.is_nan() || pol2 <= 0.0 || pol2 < atmos_floor2 * s[0] * s[0] {
                     continue;
                 }
                 let inv = 1.0 / pol2.sqrt();
@@ -952,7 +953,7 @@ fn solve_unit(
         return None;
     }
     let mean = buf.iter().map(|o| o.w).sum::<f64>() / buf.len() as f64;
-    if !(mean > 0.0) {
+    if mean.is_nan() || mean <= 0.0 {
         return None;
     }
     for o in buf.iter_mut() {

@@ -224,7 +224,7 @@ fn correction_matrix(
         hm[(k, 1)] = eta[k] * bet[k] * c;
         hm[(k, 2)] = eta[k] * bet[k] * s;
     }
-    if lam.iter().any(|l| !(l.abs() > 1e-9)) {
+    if lam.iter().any(|l| l.is_nan() || l.abs() <= 1e-9) {
         return None;
     }
     let g: Matrix3<f64> = hm.transpose() * hm;
@@ -308,7 +308,7 @@ fn accumulate(k: &[[f64; 5]; 2], obs: &[UnitObservation], normal: bool) -> (f64,
         let x = k[0][0] * v[0] + k[0][1] * v[1] + k[0][2] * v[2] + k[0][3] * v[3] + k[0][4];
         let y = k[1][0] * v[0] + k[1][1] * v[1] + k[1][2] * v[2] + k[1][3] * v[3] + k[1][4];
         let rho2 = x * x + y * y;
-        if !(rho2 > 1e-30) {
+        if rho2.is_nan() || rho2 <= 1e-30 {
             // No polarization left after the correction: the worst residual.
             cost += o.w;
             continue;
@@ -356,10 +356,8 @@ fn accumulate(k: &[[f64; 5]; 2], obs: &[UnitObservation], normal: bool) -> (f64,
                 t += 1;
             }
         }
-        for i in 0..5 {
-            g[i] = gx[i];
-            g[5 + i] = gy[i];
-        }
+        g[..5].copy_from_slice(&gx);
+        g[5..].copy_from_slice(&gy);
     }
     (cost, n, g)
 }
@@ -532,9 +530,10 @@ fn descend(
 /// Fits one unit's error parameters to its observations, starting from nominal (eq. 29),
 /// inside `cfg.bounds`, in the parameterisation of [`Reduced`]: the AOP-relevant part of all
 /// 20 parameters, the rest at nominal. Returns `None` without observations.
+#[allow(clippy::needless_range_loop)]
 pub fn fit_unit(obs: &[UnitObservation], cfg: &UnitFitConfig) -> Option<UnitFit> {
     let wsum: f64 = obs.iter().map(|o| o.w).sum();
-    if obs.is_empty() || !(wsum > 0.0) || !wsum.is_finite() {
+    if obs.is_empty() || !wsum.is_finite() || wsum <= 0.0 {
         return None;
     }
     let red = Reduced::new(&cfg.bounds);
