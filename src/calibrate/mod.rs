@@ -404,8 +404,85 @@ fn atmosphere_data(
     }
 }
 
+/// What the theoretical AOP of one frame needs, computed once per frame.
+#[derive(Debug, Clone, Copy)]
+struct FrameModel {
+    model: ModelKind,
+    sun: SunPos,
+    s_l: nalgebra::Vector3<f64>,
+    atmos: AtmosParams,
+    tilted: bool,
+    r: nalgebra::Matrix3<f64>,
+}
+
+impl FrameModel {
+    fn new(
+        cfg: &CalibrateConfig,
+        reference: &FrameReference,
+        model: ModelKind,
+        atmos: AtmosParams,
+    ) -> Self {
+        let sun = reference.sun_levelled(cfg.mount_yaw_offset_deg);
+        Self {
+            model,
+            sun,
+            s_l: sun.direction(),
+            atmos: model.effective(atmos),
+            tilted: !reference.tilt.is_level(),
+            r: levelling_rotation(cfg.mount_yaw_offset_deg, reference.tilt),
+        }
+    }
+
+    /// The theoretical doubled AOP of unit `i` (camera ζ-plane; zero where undefined).
+    #[inline]
+    fn at(&self, geom: &UnitGeometry, i: usize) -> C64 {
+        let zero = C64::new(0.0, 0.0);
+        let d_c = geom.dirs[i];
+        let (d_l, z_l) = if self.tilted {
+            let d = self.r * d_c;
+            match stereo(&d) {
+                Some(z) => (d, z),
+                None => return zero,
+            }
+        } else {
+            (d_c, geom.zeta[i])
+        };
+        let w = match self.model {
+            ModelKind::Rayleigh => rayleigh_field(&d_l, &self.s_l),
+            _ => berry_field(&self.sun, &self.atmos, z_l),
+        };
+        let norm = w.norm();
+        if !norm.is_finite() || norm <= 1e-12 {
+            return zero;
+        }
+        let m_l = w / norm;
+        if self.tilted {
+            match transfer_axial(&self.r.transpose(), &d_l, m_l) {
+                Some((_, m)) => m,
+                None => zero,
+            }
+        } else {
+            m_l
+        }
+    }
+
+    /// The theoretical doubled polarizer-frame AOP 2ψ_pol of unit `i` (NaN where undefined).
+    #[inline]
+    fn target(&self, geom: &UnitGeometry, i: usize, sign: f64) -> f32 {
+        let m = self.at(geom, i);
+        if m.norm_sqr() <= 0.0 {
+            return f32::NAN;
+        }
+        // ζ-plane → image angles → the polarizer frame of the raw channels.
+        let m_img = match &geom.image_to_zeta {
+            Some(t) => m * t[i].conj(),
+            None => m,
+        };
+        (sign * m_img.im).atan2(m_img.re) as f32
+    }
+}
+
 /// The theoretical doubled AOP of every unit (camera ζ-plane; zero where undefined).
-#[allow(clippy::needless_range_loop)]
 fn model_aop(
     geom: &UnitGeometry,
     cfg: &CalibrateConfig,
@@ -414,45 +491,9 @@ fn model_aop(
     atmos: AtmosParams,
     out: &mut Vec<C64>,
 ) {
-    let n = geom.len();
-    let tilt = reference.tilt;
-    let tilted = !tilt.is_level();
-    let sun = reference.sun_levelled(cfg.mount_yaw_offset_deg);
-    let atmos = model.effective(atmos);
-    let r = levelling_rotation(cfg.mount_yaw_offset_deg, tilt);
-    let rt = r.transpose();
-    let s_l = sun.direction();
+    let fm = FrameModel::new(cfg, reference, model, atmos);
     out.clear();
-    out.resize(n, C64::new(0.0, 0.0));
-    for i in 0..n {
-        let d_c = geom.dirs[i];
-        let (d_l, z_l) = if tilted {
-            let d = r * d_c;
-            match stereo(&d) {
-                Some(z) => (d, z),
-                None => continue,
-            }
-        } else {
-            (d_c, geom.zeta[i])
-        };
-        let w = match model {
-            ModelKind::Rayleigh => rayleigh_field(&d_l, &s_l),
-            _ => berry_field(&sun, &atmos, z_l),
-        };
-        let norm = w.norm();
-        if !norm.is_finite() || norm <= 1e-12 {
-            continue;
-        }
-        let m_l = w / norm;
-        out[i] = if tilted {
-            match transfer_axial(&rt, &d_l, m_l) {
-                Some((_, m)) => m,
-                None => C64::new(0.0, 0.0),
-            }
-        } else {
-            m_l
-        };
-    }
+    out.extend((0..geom.len()).map(|i| fm.at(geom, i)));
 }
 
 /// One observation as stored: the four channels (0..65535 of full scale) and the theoretical
@@ -718,33 +759,34 @@ impl Calibrator {
             .max(self.cfg.dop_floor)
             .powi(2);
         const SCALE: f64 = 1.0 / 65535.0;
-        let mut meas = Measurement::default();
-        let mut datas = Vec::with_capacity(self.frames);
-        for f in 0..self.frames {
-            meas.fit.clear();
-            meas.bright_x.clear();
-            meas.bright_y.clear();
-            meas.bright_s0.clear();
-            for i in 0..n {
-                let st = self.obs[i * cap + f];
-                let Some(corr) = folded[i].filter(|_| st.target.is_finite()) else {
-                    continue;
-                };
-                let s = corr.apply(st.codes.map(|c| f64::from(c) * SCALE));
-                let pol2 = s[1] * s[1] + s[2] * s[2];
-                if pol2.is_nan() || pol2 <= 0.0 || pol2 < atmos_floor2 * s[0] * s[0] {
-                    continue;
+        let datas: Vec<FitData> = (0..self.frames)
+            .into_par_iter()
+            .map_init(Measurement::default, |meas, f| {
+                meas.fit.clear();
+                meas.bright_x.clear();
+                meas.bright_y.clear();
+                meas.bright_s0.clear();
+                for i in 0..n {
+                    let st = self.obs[i * cap + f];
+                    let Some(corr) = folded[i].filter(|_| st.target.is_finite()) else {
+                        continue;
+                    };
+                    let s = corr.apply(st.codes.map(|c| f64::from(c) * SCALE));
+                    let pol2 = s[1] * s[1] + s[2] * s[2];
+                    if pol2.is_nan() || pol2 <= 0.0 || pol2 < atmos_floor2 * s[0] * s[0] {
+                        continue;
+                    }
+                    let inv = 1.0 / pol2.sqrt();
+                    let mut m = C64::new(s[1] * inv, sign * s[2] * inv);
+                    if let Some(t) = &self.geom.image_to_zeta {
+                        m *= t[i];
+                    }
+                    let z = self.geom.zeta[i];
+                    meas.fit.push(z.re, z.im, m.re, m.im);
                 }
-                let inv = 1.0 / pol2.sqrt();
-                let mut m = C64::new(s[1] * inv, sign * s[2] * inv);
-                if let Some(t) = &self.geom.image_to_zeta {
-                    m *= t[i];
-                }
-                let z = self.geom.zeta[i];
-                meas.fit.push(z.re, z.im, m.re, m.im);
-            }
-            datas.push(atmosphere_data(&self.cfg, &self.refs[f], &mut meas));
-        }
+                atmosphere_data(&self.cfg, &self.refs[f], meas)
+            })
+            .collect();
         let suns: Vec<SunPos> = self
             .refs
             .iter()
@@ -766,7 +808,7 @@ impl Calibrator {
                 .1
             }
             AtmosphereFit::PerFrame => datas
-                .iter()
+                .par_iter()
                 .zip(&suns)
                 .map(|(d, sun)| {
                     fit_atmosphere(
@@ -781,27 +823,24 @@ impl Calibrator {
                 })
                 .collect(),
         };
+        let models: Vec<FrameModel> = (0..self.frames)
+            .map(|f| FrameModel::new(c, &self.refs[f], c.model, fits[f].atmos))
+            .collect();
         let mut targets = vec![f32::NAN; self.obs.len()];
+        let frames = self.frames;
+        targets
+            .par_chunks_mut(cap)
+            .enumerate()
+            .with_min_len(64)
+            .for_each(|(i, row)| {
+                for (f, fm) in models.iter().enumerate().take(frames) {
+                    if self.obs[i * cap + f].target.is_finite() {
+                        row[f] = fm.target(&self.geom, i, sign);
+                    }
+                }
+            });
         let mut reports = self.reports.clone();
-        let mut model = Vec::with_capacity(n);
-        for f in 0..self.frames {
-            let fit = fits[f];
-            model_aop(&self.geom, c, &self.refs[f], c.model, fit.atmos, &mut model);
-            for i in 0..n {
-                let k = i * cap + f;
-                if !self.obs[k].target.is_finite() {
-                    continue;
-                }
-                let m = model[i];
-                if m.norm_sqr() > 0.0 {
-                    let m_img = match &self.geom.image_to_zeta {
-                        Some(t) => m * t[i].conj(),
-                        None => m,
-                    };
-                    targets[k] = (sign * m_img.im).atan2(m_img.re) as f32;
-                }
-            }
-            let r = &mut reports[f];
+        for (r, fit) in reports.iter_mut().zip(&fits) {
             r.a = fit.atmos.a;
             r.k1 = fit.atmos.k1;
             r.k2 = fit.atmos.k2;

@@ -380,7 +380,11 @@ fn evaluate(
     let theta = red.theta(u);
     let (k, d20) = correction_matrix(&theta, &[1.0; NPARAM], true)?;
     let (data_cost, nk, gk) = accumulate(&k, obs, true);
-    let cost = data_cost + prior * u.norm_squared();
+    // The common gain (mean of u₀…u₃) is invisible to the AOP: a firm prior holds it at
+    // nominal, so that the iteration does not crawl along it.
+    let mean_gain = 0.25 * (u[0] + u[1] + u[2] + u[3]);
+    let common = COMMON_GAIN_PRIOR * obs.len() as f64;
+    let cost = data_cost + prior * u.norm_squared() + common * mean_gain * mean_gain;
     let d: SMatrix<f64, 10, NFIT> = d20 * t;
     let gk = SVector::<f64, 10>::from_column_slice(&gk);
     let mut n: M8 = d.transpose() * nk * d;
@@ -388,6 +392,12 @@ fn evaluate(
     for j in 0..NFIT {
         n[(j, j)] += prior;
         g[j] += prior * u[j];
+    }
+    for j in 0..4 {
+        for k in 0..4 {
+            n[(j, k)] += common / 16.0;
+        }
+        g[j] += common * mean_gain / 4.0;
     }
     Some(Eval {
         data_cost,
@@ -448,6 +458,7 @@ fn descend(
     cfg: &UnitFitConfig,
 ) -> (V8, Eval, usize) {
     let mut mu = 1e-2;
+    let mut nu = 2.0;
     let mut iterations = 0;
     let mut free = [true; NFIT];
     let mut use_active_set = true;
@@ -491,16 +502,23 @@ fn descend(
                 mu *= 10.0;
                 continue;
             }
+            // Predicted reduction of the Gauss–Newton model: −2gᵀδ − δᵀNδ.
+            let delta = trial - u;
+            let predicted = -2.0 * cur.g.dot(&delta) - (delta.transpose() * cur.n * delta)[(0, 0)];
             match evaluate(red, t, &trial, obs, prior) {
                 Some(e) if e.cost < cur.cost => {
                     let gain = cur.cost - e.cost;
-                    if std::env::var("SKYCOMPASS_DEBUG_FIT").is_ok() {
-                        eprintln!("it {iterations} mu {mu:.1e} cost {:.3e} -> {:.3e} data {:.3e} moved {moved:.2e} u {:?}", cur.cost, e.cost, e.data_cost, trial.as_slice());
-                    }
-                    small_step = moved < 1e-6 || gain < 1e-4 * cur.cost;
+                    small_step = moved < 1e-6 || gain < STOP_GAIN * cur.cost;
                     u = trial;
                     cur = e;
-                    mu = (mu * 0.1).max(1e-9);
+                    // Nielsen's update: keep the damping that the model's accuracy earns.
+                    let rho = if predicted > 0.0 {
+                        gain / predicted
+                    } else {
+                        0.0
+                    };
+                    mu = (mu * (1.0 - (2.0 * rho - 1.0).powi(3)).max(1.0 / 3.0)).max(1e-9);
+                    nu = 2.0;
                     improved = true;
                     break;
                 }
@@ -508,7 +526,8 @@ fn descend(
                     if moved < 1e-9 {
                         break;
                     }
-                    mu *= 10.0;
+                    mu *= nu;
+                    nu *= 2.0;
                 }
             }
         }
@@ -526,6 +545,18 @@ fn descend(
     }
     (u, cur, iterations)
 }
+
+/// A step that lowers the cost by less than this fraction ends the descent: with noisy data
+/// the last few per mille come in a shallow curved valley at many iterations each, for AOP
+/// changes far below the noise.
+const STOP_GAIN: f64 = 1e-3;
+
+/// Weight per observation of the prior on the common gain.
+const COMMON_GAIN_PRIOR: f64 = 1e-2;
+
+/// A fit that leaves more than this RMS AOP residual (degrees) and explains less than three
+/// quarters of the initial cost is tried again from other starts.
+const STUCK_RMS_DEG: f64 = 2.5;
 
 /// Fits one unit's error parameters to its observations, starting from nominal (eq. 29),
 /// inside `cfg.bounds`, in the parameterisation of [`Reduced`]: the AOP-relevant part of all
@@ -565,7 +596,7 @@ pub fn fit_unit(obs: &[UnitObservation], cfg: &UnitFitConfig) -> Option<UnitFit>
     // An offset against its bound, or a fit that explains little, may be a side valley.
     let stuck = |u: &V8, e: &Eval| {
         (4..6).any(|j| u[j] <= red.lo[j] + 1e-9 || u[j] >= red.hi[j] - 1e-9)
-            || e.data_cost > 0.25 * start_cost
+            || (e.data_cost > 0.25 * start_cost && rms_deg(e.data_cost, wsum) > STUCK_RMS_DEG)
     };
     if best.as_ref().is_none_or(|(u, e)| stuck(u, e)) {
         consider(V8::zeros(), Some(start), &mut best, &mut iterations);
