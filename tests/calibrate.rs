@@ -389,3 +389,54 @@ fn bad_input_is_refused_before_the_work() {
     let msg = cal.solve(&Control::default()).unwrap_err().to_string();
     assert!(msg.contains("too few frames"), "{msg}");
 }
+
+/// The full-resolution case of the issue: 360 frames at 2448×2048, 88° FOV (about 126,000
+/// units), two passes. Not a CI test (it renders 360 full frames); run with
+/// `cargo test --release --test calibrate full_resolution_timing -- --ignored --nocapture`.
+#[test]
+#[ignore]
+fn full_resolution_timing() {
+    let mut cam = Camera::phx050s(1);
+    cam.render_limit_deg = 45.0;
+    cam.errors = SensorErrors::Random {
+        seed: 2023,
+        bounds: ErrorBounds::PAPER,
+    };
+    let mut cfg = CalibrateConfig::from_engine(&engine_config(&cam), ModelKind::ImprovedBerry);
+    cfg.fov_deg = 88.0;
+    let mut cal = Calibrator::new(cfg, 360).unwrap();
+    let mut frames_time = std::time::Duration::ZERO;
+    for h in 0..36 {
+        for f in 0..10 {
+            let heading = 10.0 * h as f64;
+            let img = render(
+                &scene(heading, ModelKind::ImprovedBerry),
+                &cam,
+                (h * 10 + f) as u64,
+            )
+            .unwrap();
+            let r = FrameReference {
+                sun: SUN,
+                heading_deg: heading,
+                tilt: Tilt::default(),
+            };
+            let t = std::time::Instant::now();
+            cal.add_frame(&img.as_frame().unwrap(), &r).unwrap();
+            frames_time += t.elapsed();
+        }
+    }
+    let t = std::time::Instant::now();
+    let out = cal.solve(&Control::default()).unwrap();
+    let solve_time = t.elapsed();
+    println!(
+        "full resolution: {} units × 360 frames on {} threads: adding frames {:.1} s, solving (2 passes) {:.1} s, total {:.1} s; {:.1} iterations per unit, AOP RMS {:.2}° → {:.2}°",
+        out.report.units_in_fov,
+        rayon::current_num_threads(),
+        frames_time.as_secs_f64(),
+        solve_time.as_secs_f64(),
+        (frames_time + solve_time).as_secs_f64(),
+        out.report.mean_iterations,
+        out.report.aop_rms_before_deg,
+        out.report.aop_rms_after_deg
+    );
+}
