@@ -301,3 +301,65 @@ fn a_signal_stops_the_calibration_without_writing() {
     assert!(stderr.contains("interrupted"), "{stderr}");
     assert_eq!(std::fs::read(&cal).unwrap(), b"previous calibration");
 }
+
+#[test]
+fn calibrate_a_recording_with_an_attitude_csv() {
+    use skycompass::calibration::ErrorBounds;
+    use skycompass::sim::SensorErrors;
+    use skycompass::sun::{sun_position, Atmosphere, Position};
+    let dir = tempfile::tempdir().unwrap();
+    // The configuration (sensor, lens, location) of the binned camera.
+    let cfgdir = dir.path().join("cfg");
+    simulate(&cfgdir, 8, 1, 0.0, &[]);
+    let mut cam = Camera::phx050s(8);
+    cam.errors = SensorErrors::Random {
+        seed: 7,
+        bounds: ErrorBounds::PAPER,
+    };
+    let pos = Position {
+        lat: LAT.parse().unwrap(),
+        lon: LON.parse().unwrap(),
+        alt: 0.0,
+    };
+    let rec = dir.path().join("rec.mcap");
+    let mut w = RecordingWriter::create(&rec).unwrap();
+    let t0: chrono::DateTime<chrono::Utc> = TIME.parse().unwrap();
+    let mut csv = String::from("time,heading,pitch,roll\n");
+    for i in 0..24 {
+        let t = t0 + chrono::Duration::milliseconds(500 * i);
+        let heading = 15.0 * i as f64;
+        let sun = sun_position(&t, &pos, Some(Atmosphere::default())).unwrap();
+        let img = render(
+            &Scene {
+                sun,
+                heading_deg: heading,
+                ..Scene::default()
+            },
+            &cam,
+            i as u64,
+        )
+        .unwrap();
+        w.write_frame(t, &img, &FrameMeta::default()).unwrap();
+        csv += &format!("{},{heading},0,0\n", t.to_rfc3339());
+    }
+    w.finish().unwrap();
+    std::fs::write(dir.path().join("att.csv"), csv).unwrap();
+    let cal = dir.path().join("cal.npy");
+    let r = skycompass(&[
+        "calibrate",
+        "--recording",
+        &s(&rec),
+        "--attitude",
+        &s(&dir.path().join("att.csv")),
+        "--config",
+        &s(&cfgdir.join("skycompass.toml")),
+        "--out",
+        &s(&cal),
+        "--threads",
+        "1",
+    ]);
+    assert_eq!(r.code, Some(0), "{}", r.stderr);
+    assert!(r.stdout.contains("24 frames (24 distinct"), "{}", r.stdout);
+    let c = skycompass::calibration::Calibration::load(&cal).unwrap();
+    assert!(c.units.len() > 1500);
+}

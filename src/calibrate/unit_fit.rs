@@ -43,11 +43,15 @@
 //! Residual per frame m: r_m = √w_m·sin(ψ̂_m − ψ_m^sim) (the wrapped AOP difference; bounded, so a
 //! frame where the model is off by a right angle cannot drag the fit), with w_m the unit's
 //! polarized intensity squared over its intensity (its inverse AOP noise variance under shot
-//! noise), normalised to mean one. Levenberg–Marquardt with the analytic Jacobian, through K:
-//! the normal equations are accumulated in K's ten coordinates over the frames and mapped to
-//! the twenty parameters with ∂K/∂y (analytic as well), so one iteration costs one pass over
-//! the frames with about 60 multiply-adds each. Bounds (Sec. IV-C) by projection with an active
-//! set. Nothing is allocated.
+//! noise), normalised to mean one. Levenberg–Marquardt (Nielsen's damping update) with the
+//! analytic Jacobian, through K: the normal equations are accumulated in K's ten coordinates
+//! over the frames and mapped to the fitted parameters with ∂K/∂y (analytic as well), so one
+//! iteration costs one pass over the frames with about 60 multiply-adds each. The start is a
+//! linear least-squares estimate of the offset differences and the rotation (large offsets make
+//! the AOP of weakly polarized light turn around, and a descent from nominal can end in a side
+//! valley); a fit that still ends against an offset bound, or explains little, is restarted from
+//! nominal and from offsets spread over their range, keeping the best. Bounds (Sec. IV-C) by
+//! projection with an active set. Nothing is allocated.
 
 use crate::calibration::{ErrorBounds, UnitErrors, NOMINAL_ALPHA};
 use nalgebra::{Matrix3, Matrix3x4, Matrix4, Matrix4x3, SMatrix, SVector};
