@@ -69,8 +69,9 @@ pub struct AopFigure {
     pub modelled: Vec<f32>,
 }
 
-/// Table II row: similarity coefficient of a model (eq. 28), the sun at its reference position
-/// and the atmosphere fitted per frame.
+/// Table II row: similarity coefficient of a model (eq. 28): the fraction of units within 10° of
+/// the model with the sun at its reference position and the atmosphere fitted per frame, over
+/// the uncorrected units of DOP ≥ 0.15 (an even subsample of at most 8,000 per frame).
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct SimilarityRow {
     /// Model.
