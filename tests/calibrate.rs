@@ -8,8 +8,8 @@ mod common;
 use skycompass::angles::heading_diff_deg;
 use skycompass::calibrate::unit_fit::{aop_error_deg, AopCombinations};
 use skycompass::calibrate::{
-    check_references, CalibrateConfig, CalibrateError, CalibrationOutcome, Calibrator, Control,
-    FrameReference,
+    check_references, AtmosphereFit, CalibrateConfig, CalibrateError, CalibrationOutcome,
+    Calibrator, Control, FrameReference,
 };
 use skycompass::calibration::{Calibration, ErrorBounds};
 use skycompass::engine::{Engine, EngineConfig, FrameContext};
@@ -289,6 +289,37 @@ fn rayleigh_calibration_on_a_berry_sky_is_worse() {
     );
     assert!(m_ray > 3.0 * m_imp, "{m_ray} vs {m_imp}");
     assert!(h_ray > 1.3 * h_imp, "{h_ray} vs {h_imp}");
+}
+
+#[test]
+fn a_per_frame_atmosphere_inherits_the_sensor_errors() {
+    // The paper's Step 2 fits [A, k1, k2] per frame; with the uncorrected sensor errors in the
+    // data a single frame's k1, k2 wander (the FOV hardly constrains them), and the units
+    // absorb the resulting model errors. One atmosphere for the sequence does not.
+    let mut cfg = config(ModelKind::ImprovedBerry);
+    cfg.atmosphere = AtmosphereFit::PerFrame;
+    let frames = improved_sky();
+    let mut cal = Calibrator::new(cfg, frames.len()).unwrap();
+    for (img, r) in frames {
+        cal.add_frame(&img.as_frame().unwrap(), r).unwrap();
+    }
+    let per_frame = cal.solve(&Control::default()).unwrap();
+    let k1: Vec<f64> = per_frame
+        .report
+        .frames_detail
+        .iter()
+        .map(|f| f.k1)
+        .collect();
+    let spread = quantile(&k1, 0.9) - quantile(&k1, 0.1);
+    let (h_seq, _) = heading_std(Some(&improved_outcome().calibration));
+    let (h_frame, _) = heading_std(Some(&per_frame.calibration));
+    println!(
+        "per-frame atmosphere: k1 from {:.2} to {:.2} (10–90 %), heading STD {h_frame:.3}°; one atmosphere for the sequence: {h_seq:.3}°",
+        quantile(&k1, 0.1),
+        quantile(&k1, 0.9)
+    );
+    assert!(spread > 0.2, "{spread}");
+    assert!(h_frame > 1.2 * h_seq, "{h_frame} vs {h_seq}");
 }
 
 #[test]
