@@ -8,7 +8,7 @@ use super::{parse_model, usage};
 use anyhow::Context;
 use clap::Args;
 use skycompass::calibrate::{
-    check_references, CalibrateConfig, CalibrateError, Calibrator, Control,
+    check_references, AtmosphereFit, CalibrateConfig, CalibrateError, Calibrator, Control,
 };
 use skycompass::sky::ModelKind;
 use std::path::PathBuf;
@@ -37,6 +37,19 @@ pub struct CalibrateArgs {
     /// Calibration passes (the atmosphere is refitted to the corrected AOP between passes).
     #[arg(long, default_value_t = 2, value_parser = clap::value_parser!(u32).range(1..=5))]
     passes: u32,
+    /// The atmosphere of the theoretical AOP: one for the whole sequence, or one per frame (the
+    /// paper's Step 2; the uncorrected sensor errors then bias it).
+    #[arg(long, value_enum, default_value_t = Atmosphere::Sequence)]
+    atmosphere: Atmosphere,
+}
+
+/// `--atmosphere`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+enum Atmosphere {
+    /// One [A, k1, k2] fitted to all frames jointly.
+    Sequence,
+    /// [A, k1, k2] per frame.
+    PerFrame,
 }
 
 /// Runs `skycompass calibrate`.
@@ -50,6 +63,10 @@ pub fn run(args: CalibrateArgs) -> anyhow::Result<()> {
         .map_err(|e| usage(e.to_string()))?;
     let mut cfg = CalibrateConfig::from_engine(&engine_cfg, args.model);
     cfg.passes = args.passes as usize;
+    cfg.atmosphere = match args.atmosphere {
+        Atmosphere::Sequence => AtmosphereFit::Sequence,
+        Atmosphere::PerFrame => AtmosphereFit::PerFrame,
+    };
     // Every check before the long part: enough frames and headings for 20 parameters.
     let states = check_references(
         &data.references,
