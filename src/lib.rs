@@ -11,11 +11,13 @@
 //! position, [`sim`] the simulator, [`frame_file`] and [`npy`] the file formats.
 
 pub mod angles;
+pub mod calibrate;
 pub mod calibration;
 pub mod config;
 pub mod daemon;
 pub mod daemon_config;
 pub mod engine;
+pub mod evaluate;
 pub mod frame_file;
 pub mod frames;
 pub mod measure;
