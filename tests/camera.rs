@@ -170,8 +170,10 @@ fn an_roi_in_12_bit_packed_offsets_the_lens_and_solves() {
     let truth = 301.0;
     let frame = sky_frame(sun, truth, PixelFormat::Mono12p);
     let fake = FakePhx050s::start("127.0.0.1", "SKY0002", vec![frame]).expect("fake camera");
+    // Named by its user-defined name (DeviceUserID) this time.
+    fake.set_user_id("roof-cam");
     let dir = tempfile::tempdir().unwrap();
-    let mut cfg = camera_config("SKY0002", pos);
+    let mut cfg = camera_config("roof-cam", pos);
     cfg.source.camera.pixel_format = "Mono12p".into();
     // A centred 1600×1600 window: 88° of sky still fits inside it.
     cfg.source.camera.roi = vec![424, 224, 1600, 1600];
@@ -180,6 +182,7 @@ fn an_roi_in_12_bit_packed_offsets_the_lens_and_solves() {
     let (_, json_tcp, http) = d.addrs();
     let connected = d.wait_log("camera connected", Duration::from_secs(20));
     assert_eq!(field(&connected, "roi"), "1600x1600+424+224", "{connected}");
+    assert_eq!(field(&connected, "serial"), "SKY0002", "{connected}");
     let rebuilt = d.wait_log("engine rebuilt", Duration::from_secs(20));
     println!("{rebuilt}");
     let att = att_lines(json_tcp, 20, 30);
