@@ -556,6 +556,9 @@ struct RawMessage {
     seq: u64,
     channel: Arc<Channel<'static>>,
     data: Vec<u8>,
+    /// An image message already decoded straight out of the decompressed chunk (its pixels
+    /// copied once; `data` is then empty).
+    image: Option<cdr::ImageMsg>,
 }
 
 impl PartialEq for RawMessage {
@@ -576,6 +579,9 @@ impl Ord for RawMessage {
 }
 
 /// Undecoded messages in log-time order, ending with the file's problem if it has one.
+/// A message collected from a chunk: log time, channel, bytes, and the image when it is one.
+type Collected = (u64, Arc<Channel<'static>>, Vec<u8>, Option<cdr::ImageMsg>);
+
 struct RawMessages<'r> {
     reader: &'r RecordingReader,
     file: Option<File>,
@@ -649,8 +655,8 @@ impl<'r> RawMessages<'r> {
         result
     }
 
-    fn push(&mut self, messages: Vec<(u64, Arc<Channel<'static>>, Vec<u8>)>) {
-        for (time, channel, data) in messages {
+    fn push(&mut self, messages: Vec<Collected>) {
+        for (time, channel, data, image) in messages {
             let seq = self.taken;
             self.taken += 1;
             self.heap.push(Reverse(RawMessage {
@@ -658,6 +664,7 @@ impl<'r> RawMessages<'r> {
                 seq,
                 channel,
                 data,
+                image,
             }));
         }
     }
@@ -668,7 +675,7 @@ impl<'r> RawMessages<'r> {
         opcode: u8,
         body: &[u8],
         offset: u64,
-        out: &mut Vec<(u64, Arc<Channel<'static>>, Vec<u8>)>,
+        out: &mut Vec<Collected>,
     ) -> Result<(), RecordingError> {
         if !matches!(opcode, op::SCHEMA | op::CHANNEL | op::MESSAGE) {
             return Ok(());
@@ -694,7 +701,18 @@ impl<'r> RawMessages<'r> {
                         ),
                     )
                 })?;
-                out.push((header.log_time, channel, data.into_owned()));
+                // Images are decoded here, while their bytes still sit in the decompressed chunk:
+                // the pixels are copied once, straight into the image. Anything that does not
+                // decode is kept whole and reported when it is read.
+                let image = (channel.topic == IMAGE_TOPIC && channel.message_encoding == "cdr")
+                    .then(|| cdr::decode_image(&data).ok())
+                    .flatten();
+                let data = if image.is_some() {
+                    Vec::new()
+                } else {
+                    data.into_owned()
+                };
+                out.push((header.log_time, channel, data, image));
                 Ok(())
             }
             _ => Ok(()),
@@ -973,9 +991,12 @@ impl Messages<'_> {
     ) -> Result<RecordedFrame, RecordingError> {
         self.check_cdr(m, "sensor_msgs/msg/Image")?;
         let time = self.time(m)?;
-        // The message's bytes become the image's: decoded in place.
-        let msg = cdr::decode_image_owned(std::mem::take(&mut m.data))
-            .map_err(|e| self.message_error(m, e.to_string()))?;
+        // Decoded when it was taken out of its chunk, or now, in place.
+        let msg = match m.image.take() {
+            Some(msg) => msg,
+            None => cdr::decode_image_owned(std::mem::take(&mut m.data))
+                .map_err(|e| self.message_error(m, e.to_string()))?,
+        };
         let bytes_per_pixel: u64 = match msg.encoding.as_str() {
             "mono8" | "8UC1" => 1,
             "mono16" | "16UC1" => 2,
