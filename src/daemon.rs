@@ -13,7 +13,6 @@ use crate::config::Config;
 use crate::daemon_config::{parse_addr, SourceKind};
 use crate::engine::{Engine, FrameContext, HeadingSolution, SolveFailure};
 use crate::frames::Tilt;
-use crate::measure::Readout;
 use crate::metrics::{Metrics, SourceState, Stage};
 use crate::pipeline::{start_acquisition, EndReason, Message};
 use crate::position::{listen_nmea_udp_addr, InputKind, LiveInputs};
@@ -132,16 +131,10 @@ pub fn engine_for(cfg: &Config, geometry: Option<SourceGeometry>) -> Result<Engi
     if let Some(g) = geometry {
         engine_cfg.width = g.width;
         engine_cfg.height = g.height;
-        engine_cfg.readout = Some(Readout {
-            sensor_width: g.sensor_width,
-            sensor_height: g.sensor_height,
-            offset_x: g.offset_x,
-            offset_y: g.offset_y,
-            reverse_x: g.reverse_x,
-            reverse_y: g.reverse_y,
-        });
+        let r = g.readout;
+        engine_cfg.readout = Some(r);
         engine_cfg.layout =
-            MosaicLayout::for_readout(cfg.polarizer.angle_direction, g.reverse_x, g.reverse_y);
+            MosaicLayout::for_readout(cfg.polarizer.angle_direction, r.reverse_x, r.reverse_y);
     }
     Ok(Engine::new(engine_cfg, calibration.as_ref())?)
 }
@@ -613,18 +606,19 @@ pub fn record(
                 format: frame.format,
                 data: frame.take_bytes(),
             };
+            let readout = frame.geometry.map(|g| g.readout);
             let meta = FrameMeta {
                 exposure_us: frame.exposure_us,
                 gain_db: frame.gain_db,
                 device_timestamp_ns: frame.device_timestamp_ns,
                 camera_serial: serial.clone(),
                 frame_id: frame.device_frame_id,
-                reverse_x: frame.geometry.is_some_and(|g| g.reverse_x),
-                reverse_y: frame.geometry.is_some_and(|g| g.reverse_y),
-                sensor_width: frame.geometry.map(|g| g.sensor_width),
-                sensor_height: frame.geometry.map(|g| g.sensor_height),
-                offset_x: frame.geometry.map(|g| g.offset_x),
-                offset_y: frame.geometry.map(|g| g.offset_y),
+                reverse_x: readout.is_some_and(|r| r.reverse_x),
+                reverse_y: readout.is_some_and(|r| r.reverse_y),
+                sensor_width: readout.map(|r| r.sensor_width),
+                sensor_height: readout.map(|r| r.sensor_height),
+                offset_x: readout.map(|r| r.offset_x),
+                offset_y: readout.map(|r| r.offset_y),
             };
             let written = writer.write_frame(frame.capture_time, &image, &meta);
             if engine.is_some() && frame.geometry.is_some() && frame.geometry != engine_geometry {

@@ -7,8 +7,10 @@
 //! 127.0.0.1 and run one at a time (a lock below).
 #![cfg(feature = "camera")]
 
+mod common;
 mod daemon_support;
 
+use common::{s, skycompass};
 use daemon_support::*;
 use skycompass::config::{Config, LocationSection};
 use skycompass::daemon_config::{ExposureMode, LogFormat, SourceKind};
@@ -389,18 +391,16 @@ fn record_from_the_camera_keeps_frames_headings_and_the_camera_description() {
     cfg.source.camera.roi = vec![424, 224, 1600, 1600];
     let path = write_config(dir.path(), &cfg);
     let out = dir.path().join("camera.mcap");
-    let status = std::process::Command::new(env!("CARGO_BIN_EXE_skycompass"))
-        .args(["record", "--frames", "12", "--config"])
-        .arg(&path)
-        .arg("--out")
-        .arg(&out)
-        .output()
-        .unwrap();
-    assert!(
-        status.status.success(),
-        "{}",
-        String::from_utf8_lossy(&status.stderr)
-    );
+    let r = skycompass([
+        "record",
+        "--frames",
+        "12",
+        "--config",
+        &s(&path),
+        "--out",
+        &s(&out),
+    ]);
+    assert_eq!(r.code, Some(0), "{}", r.stderr);
     drop(fake);
     let reader = skycompass::recording::Recording::open(&out).unwrap();
     let (mut frames, mut headings) = (0, Vec::new());
@@ -443,19 +443,18 @@ fn record_from_the_camera_keeps_frames_headings_and_the_camera_description() {
     assert_eq!(meta.metadata["reverse_x"], "true");
 
     // Replayed, the mirrored window is read back through the recorded readout.
-    let replay = std::process::Command::new(env!("CARGO_BIN_EXE_skycompass"))
-        .args(["run", "--fast", "--stdout", "--replay"])
-        .arg(&out)
-        .arg("--config")
-        .arg(&path)
-        .output()
-        .unwrap();
-    assert!(
-        replay.status.success(),
-        "{}",
-        String::from_utf8_lossy(&replay.stderr)
-    );
-    let lines: Vec<serde_json::Value> = String::from_utf8_lossy(&replay.stdout)
+    let replay = skycompass([
+        "run",
+        "--fast",
+        "--stdout",
+        "--replay",
+        &s(&out),
+        "--config",
+        &s(&path),
+    ]);
+    assert_eq!(replay.code, Some(0), "{}", replay.stderr);
+    let lines: Vec<serde_json::Value> = replay
+        .stdout
         .lines()
         .filter_map(|l| serde_json::from_str(l).ok())
         .collect();

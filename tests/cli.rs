@@ -1,51 +1,16 @@
 //! The `skycompass` binary end to end: simulate frames, solve them, and refuse bad input with
 //! clear messages and the documented exit codes.
 
+mod common;
+
+use common::{s, skycompass};
 use serde_json::Value;
 use skycompass::angles::heading_diff_deg;
 use std::path::{Path, PathBuf};
-use std::process::Command;
 
 const TIME: &str = "2026-06-21T09:00:00Z";
 const LAT: &str = "48.1";
 const LON: &str = "11.6";
-
-struct Run {
-    code: Option<i32>,
-    stdout: String,
-    stderr: String,
-}
-
-impl Run {
-    /// The stdout lines as JSON objects.
-    fn lines(&self) -> Vec<Value> {
-        self.stdout
-            .lines()
-            .map(|l| serde_json::from_str(l).unwrap_or_else(|e| panic!("bad JSON line {l:?}: {e}")))
-            .collect()
-    }
-}
-
-fn skycompass<I, S>(args: I) -> Run
-where
-    I: IntoIterator<Item = S>,
-    S: AsRef<std::ffi::OsStr>,
-{
-    let out = Command::new(env!("CARGO_BIN_EXE_skycompass"))
-        .args(args)
-        .env_remove("RUST_LOG")
-        .output()
-        .expect("run skycompass");
-    Run {
-        code: out.status.code(),
-        stdout: String::from_utf8_lossy(&out.stdout).into_owned(),
-        stderr: String::from_utf8_lossy(&out.stderr).into_owned(),
-    }
-}
-
-fn s(p: &Path) -> String {
-    p.display().to_string()
-}
 
 /// Simulates `count` frames at scale 4 with the test's time and place; returns the frames.
 fn simulate(dir: &Path, count: u32, extra: &[&str]) -> Vec<PathBuf> {

@@ -1,8 +1,10 @@
 //! The daemon end to end: the real binary replays the bundled recording and publishes over
 //! real loopback sockets; floods, reloads, bad input and signals.
 
+mod common;
 mod daemon_support;
 
+use common::{s, skycompass};
 use daemon_support::*;
 use std::net::{TcpStream, UdpSocket};
 use std::time::Duration;
@@ -346,18 +348,8 @@ fn record_writes_frames_attitude_and_headings_that_read_back() {
     cfg.source.replay.speed = skycompass::daemon_config::ReplaySpeed::Fast;
     let p = write_config(dir.path(), &cfg);
     let out = dir.path().join("copy.mcap");
-    let status = std::process::Command::new(env!("CARGO_BIN_EXE_skycompass"))
-        .args(["record", "--config"])
-        .arg(&p)
-        .arg("--out")
-        .arg(&out)
-        .output()
-        .unwrap();
-    assert!(
-        status.status.success(),
-        "{}",
-        String::from_utf8_lossy(&status.stderr)
-    );
+    let r = skycompass(["record", "--config", &s(&p), "--out", &s(&out)]);
+    assert_eq!(r.code, Some(0), "{}", r.stderr);
     let truth = fixture_truth();
     let reader = skycompass::recording::Recording::open(&out).unwrap();
     let (mut frames, mut imus, mut headings) = (0, 0, Vec::new());

@@ -2,6 +2,9 @@
 //! frame folders: the files they write, the numbers in them, and the refusals of bad input
 //! before any long computation.
 
+mod common;
+
+use common::{s, skycompass};
 use serde_json::Value;
 use skycompass::recording::{FrameMeta, RecordingWriter};
 use skycompass::sim::{render, Camera, Scene};
@@ -11,29 +14,6 @@ use std::process::Command;
 const TIME: &str = "2026-06-21T09:00:00Z";
 const LAT: &str = "45.7261";
 const LON: &str = "126.6236";
-
-struct Run {
-    code: Option<i32>,
-    stdout: String,
-    stderr: String,
-}
-
-fn skycompass<S: AsRef<std::ffi::OsStr>>(args: &[S]) -> Run {
-    let out = Command::new(env!("CARGO_BIN_EXE_skycompass"))
-        .args(args)
-        .env_remove("RUST_LOG")
-        .output()
-        .expect("run skycompass");
-    Run {
-        code: out.status.code(),
-        stdout: String::from_utf8_lossy(&out.stdout).into_owned(),
-        stderr: String::from_utf8_lossy(&out.stderr).into_owned(),
-    }
-}
-
-fn s(p: &Path) -> String {
-    p.display().to_string()
-}
 
 /// A simulated recording of a level camera turned by `step`° per frame, random sensor errors.
 fn simulate(dir: &Path, scale: u32, count: u32, step: f64, extra: &[&str]) {
@@ -85,7 +65,7 @@ fn calibrate_then_evaluate_a_recording() {
     simulate(&sim, 8, 72, 5.0, &["--recording", "rec.mcap"]);
     let cal = dir.path().join("cal.npy");
     let report = dir.path().join("report.json");
-    let r = skycompass(&[
+    let r = skycompass([
         "calibrate",
         "--recording",
         &s(&sim.join("rec.mcap")),
@@ -115,7 +95,7 @@ fn calibrate_then_evaluate_a_recording() {
     );
 
     let out = dir.path().join("ev");
-    let r = skycompass(&[
+    let r = skycompass([
         "evaluate",
         "--recording",
         &s(&sim.join("rec.mcap")),
@@ -174,7 +154,7 @@ fn evaluate_a_folder_of_frames_with_a_csv() {
     }
     std::fs::write(dir.path().join("refs.csv"), csv).unwrap();
     let out = dir.path().join("ev");
-    let r = skycompass(&[
+    let r = skycompass([
         "evaluate",
         "--frames",
         &s(&sim),
@@ -201,7 +181,7 @@ fn bad_input_is_refused_before_the_work() {
     let cal = dir.path().join("cal.npy");
     std::fs::write(&cal, b"previous calibration").unwrap();
     let run_calibrate = |rec: &Path, cfg: &Path| {
-        skycompass(&[
+        skycompass([
             "calibrate",
             "--recording",
             &s(rec),
@@ -345,7 +325,7 @@ fn calibrate_a_recording_with_an_attitude_csv() {
     w.finish().unwrap();
     std::fs::write(dir.path().join("att.csv"), csv).unwrap();
     let cal = dir.path().join("cal.npy");
-    let r = skycompass(&[
+    let r = skycompass([
         "calibrate",
         "--recording",
         &s(&rec),

@@ -87,21 +87,21 @@ impl FrameMeta {
     /// The frame's readout geometry for a `width`×`height` frame, when it is not simply the
     /// full, unmirrored sensor.
     pub fn geometry(&self, width: u32, height: u32) -> Option<crate::source::SourceGeometry> {
-        let g = crate::source::SourceGeometry {
+        let readout = crate::measure::Readout {
             sensor_width: self.sensor_width.unwrap_or(width),
             sensor_height: self.sensor_height.unwrap_or(height),
-            width,
-            height,
             offset_x: self.offset_x.unwrap_or(0),
             offset_y: self.offset_y.unwrap_or(0),
             reverse_x: self.reverse_x,
             reverse_y: self.reverse_y,
         };
-        let plain = !g.reverse_x
-            && !g.reverse_y
-            && (g.sensor_width, g.sensor_height) == (width, height)
-            && (g.offset_x, g.offset_y) == (0, 0);
-        (!plain).then_some(g)
+        (readout != crate::measure::Readout::full(width, height)).then_some(
+            crate::source::SourceGeometry {
+                width,
+                height,
+                readout,
+            },
+        )
     }
 }
 

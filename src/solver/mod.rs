@@ -253,15 +253,7 @@ fn refine_from(
     if give_up_rms_deg < 90.0 && ne.n > 0 {
         let limit = give_up_rms_deg.to_radians().sin().powi(2) * ne.n as f64;
         if ne.cost > limit {
-            return Err(Fit {
-                params: x,
-                cost: ne.cost,
-                n: ne.n,
-                similar: ne.similar,
-                var_chi: f64::NAN,
-                iterations: 0,
-                converged: false,
-            });
+            return Err(fit_at(x, &ne, &free, 0, false));
         }
     }
     let mut mu = 1e-4;
@@ -326,15 +318,20 @@ fn refine_from(
             }
         }
     }
-    Ok(Fit {
+    Ok(fit_at(x, &ne, &free, iterations, converged))
+}
+
+/// The fit at `x`, whose normal equations are `ne`.
+fn fit_at(x: Params, ne: &Normal, free: &[bool; NP], iterations: usize, converged: bool) -> Fit {
+    Fit {
         params: x,
         cost: ne.cost,
         n: ne.n,
         similar: ne.similar,
-        var_chi: chi_variance(&ne, &free),
+        var_chi: chi_variance(ne, free),
         iterations,
         converged,
-    })
+    }
 }
 
 /// Coarse global search over `data` (a subsample): the best grid points of up to three

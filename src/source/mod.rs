@@ -33,22 +33,12 @@ pub trait LentBytes: Send {
 /// than the configuration (a camera reports its region of interest and mirroring).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct SourceGeometry {
-    /// Full sensor width, raw pixels.
-    pub sensor_width: u32,
-    /// Full sensor height, raw pixels.
-    pub sensor_height: u32,
     /// Frame width, raw pixels.
     pub width: u32,
     /// Frame height, raw pixels.
     pub height: u32,
-    /// ROI column offset in the (mirrored) full image (GenICam OffsetX).
-    pub offset_x: u32,
-    /// ROI row offset in the (mirrored) full image (GenICam OffsetY).
-    pub offset_y: u32,
-    /// The readout is mirrored horizontally (GenICam ReverseX).
-    pub reverse_x: bool,
-    /// The readout is mirrored vertically (GenICam ReverseY).
-    pub reverse_y: bool,
+    /// How the frame maps onto the full sensor: ROI and mirroring.
+    pub readout: crate::measure::Readout,
 }
 
 /// One raw frame travelling through the pipeline. Its pixel buffer is reused.
@@ -195,11 +185,6 @@ pub trait FrameSource: Send {
     /// no image buffers of their own).
     fn lends_buffers(&self) -> bool {
         false
-    }
-    /// The frames' geometry as the source reports it after `start`, when it knows better
-    /// than the configuration.
-    fn geometry(&self) -> Option<SourceGeometry> {
-        None
     }
     /// Metadata worth logging and recording (model, serial, firmware, applied settings),
     /// known after `start`.

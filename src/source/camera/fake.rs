@@ -373,7 +373,7 @@ struct Content {
 struct Shared {
     content: Mutex<Content>,
     served: AtomicU64,
-    offsets: Mutex<Option<FakeCamera>>,
+    registers: Mutex<Option<FakeCamera>>,
 }
 
 /// A running simulated PHX050S-P on a local address.
@@ -447,7 +447,7 @@ unsafe extern "C" fn fill(
     // SAFETY: the device sized its buffer for the payload of the current width, height and
     // pixel format, which is `len`.
     let out = unsafe { std::slice::from_raw_parts_mut(ptr, len) };
-    let regs = shared.offsets.lock().ok().and_then(|c| c.clone());
+    let regs = shared.registers.lock().ok().and_then(|c| c.clone());
     let read = |addr: u64| {
         regs.as_ref()
             .and_then(|c| c.read_register(addr as u32))
@@ -561,7 +561,7 @@ impl FakePhx050s {
                 reference_exposure_us: None,
             }),
             served: AtomicU64::new(0),
-            offsets: Mutex::new(Some(camera.clone())),
+            registers: Mutex::new(Some(camera.clone())),
         });
         // SAFETY: the callback reads `shared` through the pointer; `Drop` removes the callback
         // and stops the device before the last `Arc` goes.
@@ -649,7 +649,7 @@ impl Drop for FakePhx050s {
                 std::ptr::null_mut(),
             );
         }
-        if let Ok(mut o) = self.shared.offsets.lock() {
+        if let Ok(mut o) = self.shared.registers.lock() {
             *o = None;
         }
     }

@@ -9,9 +9,11 @@
 //! backoff, and acquisition resumes without restarting the daemon.
 
 use super::{
-    bright_level, describe_found, region, select_device, AutoExposure, Backoff, DeviceEntry,
+    bright_level, bright_level_of, describe_found, region, select_device, AutoExposure, Backoff,
+    DeviceEntry,
 };
 use crate::daemon_config::{CameraSection, ExposureMode};
+use crate::measure::Readout;
 use crate::metrics::{Metrics, SourceState};
 use crate::pixel::PixelFormat;
 use crate::source::{Frame, FrameSource, LentBytes, Next, SourceError, SourceGeometry};
@@ -150,7 +152,6 @@ pub struct CameraSource {
     metadata: Vec<(String, String)>,
     geometry: Option<SourceGeometry>,
     incomplete: u64,
-    losses: u64,
 }
 
 impl CameraSource {
@@ -183,18 +184,7 @@ impl CameraSource {
             metadata: Vec::new(),
             geometry: None,
             incomplete: 0,
-            losses: 0,
         }
-    }
-
-    /// Frames dropped because packets were missing.
-    pub fn incomplete_frames(&self) -> u64 {
-        self.incomplete
-    }
-
-    /// Times the camera was lost.
-    pub fn losses(&self) -> u64 {
-        self.losses
     }
 
     fn set_state(&self, s: SourceState) {
@@ -426,14 +416,16 @@ impl CameraSource {
                 .push(("unsupported".into(), unsupported.join("; ")));
         }
         self.geometry = Some(SourceGeometry {
-            sensor_width: sw.max(0) as u32,
-            sensor_height: sh.max(0) as u32,
             width: w,
             height: h,
-            offset_x: ox,
-            offset_y: oy,
-            reverse_x: reverse[0],
-            reverse_y: reverse[1],
+            readout: Readout {
+                sensor_width: sw.max(0) as u32,
+                sensor_height: sh.max(0) as u32,
+                offset_x: ox,
+                offset_y: oy,
+                reverse_x: reverse[0],
+                reverse_y: reverse[1],
+            },
         });
         self.exposure_us = exposure_us;
         self.conn = Some(Connection {
@@ -452,7 +444,6 @@ impl CameraSource {
     /// Drops the connection after a loss, counting it.
     fn lose(&mut self, why: &str) {
         if let Some(conn) = self.conn.take() {
-            self.losses += 1;
             if let Some(m) = &self.metrics {
                 m.inc_source_restarts();
             }
@@ -530,19 +521,16 @@ impl CameraSource {
 /// PFNC Mono12p keeps bits 7..0 there and bits 11..8 in the low nibble of the second.
 fn packed_bright_level(data: &[u8], width: usize, height: usize, format: PixelFormat) -> f64 {
     let row = width / 2 * 3;
-    let mut samples = Vec::with_capacity((width / 16 + 1) * (height / 8 + 1));
-    for y in (0..height).step_by(8) {
-        for p in (0..width / 2).step_by(8) {
+    let samples = (0..height).step_by(8).flat_map(move |y| {
+        (0..width / 2).step_by(8).filter_map(move |p| {
             let i = y * row + p * 3;
-            if let Some(b) = data.get(i..i + 2) {
-                samples.push(match format {
-                    PixelFormat::Mono12Packed => b[0],
-                    _ => ((u16::from(b[1] & 0x0f) << 8 | u16::from(b[0])) >> 4) as u8,
-                });
-            }
-        }
-    }
-    bright_level(&samples, samples.len(), 1, 1, 8, 1)
+            data.get(i..i + 2).map(|b| match format {
+                PixelFormat::Mono12Packed => b[0],
+                _ => ((u16::from(b[1] & 0x0f) << 8 | u16::from(b[0])) >> 4) as u8,
+            })
+        })
+    });
+    bright_level_of(samples)
 }
 
 impl FrameSource for CameraSource {
@@ -698,10 +686,6 @@ impl FrameSource for CameraSource {
 
     fn lends_buffers(&self) -> bool {
         true
-    }
-
-    fn geometry(&self) -> Option<SourceGeometry> {
-        self.geometry
     }
 
     fn metadata(&self) -> Vec<(String, String)> {

@@ -193,32 +193,38 @@ pub fn bright_level(
     stride: usize,
 ) -> f64 {
     let stride = stride.max(1);
-    let mut hist = [0u32; 256];
-    let mut n = 0u32;
     let shift = bits.saturating_sub(8);
-    for y in (0..height).step_by(stride) {
-        for x in (0..width).step_by(stride) {
+    let samples = (0..height).step_by(stride).flat_map(move |y| {
+        (0..width).step_by(stride).filter_map(move |x| {
             let i = (y * width + x) * bytes_per_pixel;
-            let v = match bytes_per_pixel {
-                1 => data.get(i).copied().map(u32::from),
+            match bytes_per_pixel {
+                1 => data.get(i).copied(),
                 _ => data
                     .get(i..i + 2)
-                    .map(|b| u32::from(u16::from_le_bytes([b[0], b[1]])) >> shift),
-            };
-            if let Some(v) = v {
-                hist[v.min(255) as usize] += 1;
-                n += 1;
+                    .map(|b| (u16::from_le_bytes([b[0], b[1]]) >> shift).min(255) as u8),
             }
-        }
+        })
+    });
+    bright_level_of(samples)
+}
+
+/// The level (fraction of full scale) that [`BRIGHT_FRACTION`] of `samples` (the top 8
+/// significant bits of each sampled pixel) reach; NaN without samples.
+pub fn bright_level_of(samples: impl Iterator<Item = u8>) -> f64 {
+    let mut hist = [0u32; 256];
+    let mut n = 0u32;
+    for v in samples {
+        hist[usize::from(v)] += 1;
+        n += 1;
     }
     if n == 0 {
         return f64::NAN;
     }
-    let above = (f64::from(n) * BRIGHT_FRACTION).ceil() as u32;
+    let above = ((f64::from(n) * BRIGHT_FRACTION).ceil() as u32).max(1);
     let mut count = 0u32;
     for v in (0..256).rev() {
         count += hist[v];
-        if count >= above.max(1) {
+        if count >= above {
             return (v as f64 + 0.5) / 256.0;
         }
     }
