@@ -66,9 +66,18 @@ fn stage_benches(c: &mut Criterion) {
     let mut g = c.benchmark_group("stages_fov88");
     g.sample_size(30);
     g.bench_function("measure_decode_stokes", |b| {
-        b.iter(|| measure(black_box(&frame), &geom, &cfg.layout, &cfg.filter, &mut m))
+        b.iter(|| {
+            measure(
+                black_box(&frame),
+                &geom,
+                &cfg.layout,
+                &cfg.filter,
+                &cfg.noise,
+                &mut m,
+            )
+        })
     });
-    measure(&frame, &geom, &cfg.layout, &cfg.filter, &mut m);
+    measure(&frame, &geom, &cfg.layout, &cfg.filter, &cfg.noise, &mut m);
     let p = skycompass::solver::Params {
         chi: 0.3,
         beta: 0.6,

@@ -12,8 +12,8 @@ use crate::calibration::{Calibration, CalibrationError};
 use crate::daemon_config::{
     InputsSection, LoggingSection, PipelineSection, PublishSection, SourceSection,
 };
-use crate::engine::EngineConfig;
-use crate::measure::{Readout, UnitFilter};
+use crate::engine::{EngineConfig, IntegrityConfig};
+use crate::measure::{Readout, SensorNoise, UnitFilter};
 use crate::optics::{Lens, FE185C057HA_FOCAL_LENGTH_M, MAX_SENSOR_SIDE_PX, PHX050S_PIXEL_PITCH_M};
 use crate::pixel::PixelFormat;
 use crate::sky::{AtmosParams, ModelKind};
@@ -155,6 +155,10 @@ pub struct SensorSection {
     pub reverse_x: bool,
     /// The camera mirrors its readout vertically (GenICam ReverseY).
     pub reverse_y: bool,
+    /// Electrons at full scale (the shot noise), at the gain in use.
+    pub full_well_e: f64,
+    /// Read noise, electrons RMS.
+    pub read_noise_e: f64,
 }
 
 impl Default for SensorSection {
@@ -166,6 +170,8 @@ impl Default for SensorSection {
             pixel_format: None,
             reverse_x: false,
             reverse_y: false,
+            full_well_e: d.noise.full_well_e,
+            read_noise_e: d.noise.read_noise_e,
         }
     }
 }
@@ -417,6 +423,8 @@ pub struct SolverSection {
     pub search: SearchSection,
     /// `[solver.start]`.
     pub start: StartSection,
+    /// 1-σ of the prior that holds k1, k2 near 1 where the FOV cannot resolve them.
+    pub k_prior_sigma: f64,
 }
 
 impl Default for SolverSection {
@@ -426,6 +434,7 @@ impl Default for SolverSection {
             model: d.model,
             max_iterations: d.max_iterations,
             subsample_units: d.subsample_units,
+            k_prior_sigma: d.k_prior_sigma,
             bounds: BoundsSection::default(),
             search: SearchSection::default(),
             start: StartSection::default(),
@@ -519,6 +528,14 @@ pub struct QualitySection {
     /// Smallest brightness contrast between the two halves of the sky for a safe half-turn
     /// choice.
     pub ambiguity_min_contrast: f64,
+    /// Huber threshold of the fit's loss, in standard deviations of a unit's AOP noise.
+    pub huber_threshold: f64,
+    /// Largest disagreement of the fitted and the computed sun elevation beyond 3σ, degrees.
+    pub sun_elevation_tolerance_deg: f64,
+    /// Smallest share of the FOV's units that must not be dark.
+    pub min_lit_fraction: f64,
+    /// Smallest similarity (eq. 28 over the FOV) of a valid solution.
+    pub min_similarity: f64,
 }
 
 impl Default for QualitySection {
@@ -530,6 +547,10 @@ impl Default for QualitySection {
             min_units: d.min_units,
             max_residual_deg: d.max_residual_deg,
             ambiguity_min_contrast: d.ambiguity_min_contrast,
+            huber_threshold: d.huber_threshold,
+            sun_elevation_tolerance_deg: d.integrity.sun_elevation_tolerance_deg,
+            min_lit_fraction: d.integrity.min_lit_fraction,
+            min_similarity: d.integrity.min_similarity,
         }
     }
 }
@@ -786,6 +807,43 @@ impl Config {
             10.0,
             false,
         )?;
+        check_in(
+            "quality.huber_threshold",
+            q.huber_threshold,
+            0.5,
+            1e6,
+            false,
+        )?;
+        check_in(
+            "quality.sun_elevation_tolerance_deg",
+            q.sun_elevation_tolerance_deg,
+            0.0,
+            90.0,
+            false,
+        )?;
+        check_in(
+            "quality.min_lit_fraction",
+            q.min_lit_fraction,
+            0.0,
+            1.0,
+            false,
+        )?;
+        check_in("quality.min_similarity", q.min_similarity, 0.0, 1.0, false)?;
+        check_in(
+            "sensor.full_well_e",
+            self.sensor.full_well_e,
+            1.0,
+            1e9,
+            false,
+        )?;
+        check_in(
+            "sensor.read_noise_e",
+            self.sensor.read_noise_e,
+            0.0,
+            1e6,
+            false,
+        )?;
+        check_in("solver.k_prior_sigma", sv.k_prior_sigma, 0.0, 100.0, false)?;
 
         if let Some(file) = &self.calibration.file {
             if file.as_os_str().is_empty() {
@@ -839,6 +897,7 @@ impl Config {
                 .collect(),
             subsample_units: sv.subsample_units,
             max_iterations: sv.max_iterations,
+            k_prior_sigma: sv.k_prior_sigma,
             ..SolverConfig::default()
         };
         Ok(EngineConfig {
@@ -862,6 +921,16 @@ impl Config {
             filter: UnitFilter {
                 dop_floor: self.quality.dop_floor,
                 dark_floor: self.quality.dark_floor,
+            },
+            noise: SensorNoise {
+                full_well_e: self.sensor.full_well_e,
+                read_noise_e: self.sensor.read_noise_e,
+            },
+            huber_threshold: self.quality.huber_threshold,
+            integrity: IntegrityConfig {
+                sun_elevation_tolerance_deg: self.quality.sun_elevation_tolerance_deg,
+                min_lit_fraction: self.quality.min_lit_fraction,
+                min_similarity: self.quality.min_similarity,
             },
             min_units: self.quality.min_units,
             max_residual_deg: self.quality.max_residual_deg,

@@ -9,7 +9,7 @@ use crate::angles::{wrap_360, wrap_pi};
 use crate::calibration::Calibration;
 use crate::frames::{bearing_from_chi, Tilt};
 use crate::measure::{
-    self, GeometryError, Measurement, Readout, Rejections, UnitFilter, UnitGeometry,
+    self, GeometryError, Measurement, Readout, Rejections, SensorNoise, UnitFilter, UnitGeometry,
 };
 use crate::optics::Lens;
 use crate::pixel::RawFrame;
@@ -37,6 +37,14 @@ pub struct EngineConfig {
     pub mount_yaw_offset_deg: f64,
     /// Unit rejection thresholds.
     pub filter: UnitFilter,
+    /// The sensor's noise, which weights every unit by what its AOP is worth.
+    pub noise: SensorNoise,
+    /// Huber threshold of the fit's loss on the normalised AOP residual (in standard
+    /// deviations of the unit's noise): units further off (a cloud edge, a reflection, an
+    /// antenna) count linearly, not quadratically.
+    pub huber_threshold: f64,
+    /// Integrity checks of every solution.
+    pub integrity: IntegrityConfig,
     /// Fewest usable units for a solution.
     pub min_units: usize,
     /// Largest RMS AOP residual of a solution, degrees.
@@ -61,11 +69,40 @@ impl Default for EngineConfig {
             layout: MosaicLayout::default(),
             mount_yaw_offset_deg: 0.0,
             filter: UnitFilter::default(),
+            noise: SensorNoise::default(),
+            huber_threshold: 3.0,
+            integrity: IntegrityConfig::default(),
             min_units: 200,
             max_residual_deg: 15.0,
             ambiguity_min_contrast: 0.02,
             solver: SolverConfig::default(),
             readout: None,
+        }
+    }
+}
+
+/// The checks that keep a solution the data cannot support from being published as valid.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct IntegrityConfig {
+    /// Largest disagreement between the fitted sun elevation and the computed one (SPA, in
+    /// the levelled frame) beyond three of the fit's standard deviations, degrees. Catches
+    /// a wrong time, position or tilt, or optics that do not match the frames.
+    pub sun_elevation_tolerance_deg: f64,
+    /// Smallest share of the FOV's units that must not be dark (below the dark floor): a
+    /// lens or sensor size that does not match the frames leaves most of the FOV dark.
+    pub min_lit_fraction: f64,
+    /// Smallest similarity (eq. 28, over every unit of the FOV) of a valid solution: a sky
+    /// that the model explains this badly (a flipped polarizer sense, mirrored frames, thick
+    /// cloud) gives no heading.
+    pub min_similarity: f64,
+}
+
+impl Default for IntegrityConfig {
+    fn default() -> Self {
+        Self {
+            sun_elevation_tolerance_deg: 20.0,
+            min_lit_fraction: 0.5,
+            min_similarity: 0.5,
         }
     }
 }
@@ -114,6 +151,29 @@ pub enum SolveFailure {
         /// Allowed.
         limit_deg: f64,
     },
+    /// The fitted sun elevation disagrees with the computed one.
+    SunElevation {
+        /// Fitted, degrees.
+        fitted_deg: f64,
+        /// Computed (SPA, in the levelled frame), degrees.
+        expected_deg: f64,
+        /// Largest allowed disagreement, degrees.
+        tolerance_deg: f64,
+    },
+    /// Most of the FOV is dark: the lens or sensor configuration does not match the frames.
+    Geometry {
+        /// Share of the FOV's units above the dark floor.
+        lit_fraction: f64,
+        /// Required.
+        required: f64,
+    },
+    /// The model explains too little of the FOV.
+    Similarity {
+        /// Share of the FOV's units within 10° of the model.
+        similarity: f64,
+        /// Required.
+        required: f64,
+    },
     /// The sun position could not be computed.
     SunPosition {
         /// Why.
@@ -158,6 +218,32 @@ impl std::fmt::Display for SolveFailure {
                 f,
                 "no usable sky: the best fit leaves {residual_rms_deg:.1}° RMS AOP residual (limit {limit_deg}°)"
             ),
+            SolveFailure::SunElevation {
+                fitted_deg,
+                expected_deg,
+                tolerance_deg,
+            } => write!(
+                f,
+                "integrity: the fitted sun elevation {fitted_deg:.1}° disagrees with the computed {expected_deg:.1}° by more than {tolerance_deg:.1}° (wrong time, position or tilt, or optics that do not match the frames)"
+            ),
+            SolveFailure::Geometry {
+                lit_fraction,
+                required,
+            } => write!(
+                f,
+                "integrity: only {:.0} % of the FOV is lit ({:.0} % needed): the lens or sensor size does not match the frames",
+                100.0 * lit_fraction,
+                100.0 * required
+            ),
+            SolveFailure::Similarity {
+                similarity,
+                required,
+            } => write!(
+                f,
+                "integrity: the sky model explains only {:.0} % of the FOV within 10° ({:.0} % needed): polarizer sense, mirroring or a heavily clouded sky",
+                100.0 * similarity,
+                100.0 * required
+            ),
             SolveFailure::SunPosition { message } => write!(f, "sun position: {message}"),
             SolveFailure::Decode { message } => write!(f, "undecodable frame: {message}"),
             SolveFailure::NoFrame {
@@ -198,6 +284,8 @@ pub struct HeadingSolution {
     pub sun_bearing_alt_deg: Option<f64>,
     /// Fitted sun elevation, degrees.
     pub sun_elevation_deg: Option<f64>,
+    /// 1-σ of the fitted sun elevation, degrees.
+    pub sun_elevation_std_deg: Option<f64>,
     /// Sun azimuth used for the heading (SPA or given), degrees.
     pub sun_azimuth_deg: Option<f64>,
     /// Sun elevation from SPA (or given), degrees.
@@ -211,7 +299,8 @@ pub struct HeadingSolution {
     pub k2: Option<f64>,
     /// RMS AOP residual (as the angle whose sine is the RMS of sin Δ), degrees.
     pub residual_rms_deg: Option<f64>,
-    /// Fraction of used units within 10° of the model (eq. 28).
+    /// Fraction of the FOV's units within 10° of the model (eq. 28; a unit that could not be
+    /// used counts as not similar).
     pub similarity: Option<f64>,
     /// Units that entered the fit.
     pub units_used: usize,
@@ -243,6 +332,7 @@ impl HeadingSolution {
             sun_bearing_deg: None,
             sun_bearing_alt_deg: None,
             sun_elevation_deg: None,
+            sun_elevation_std_deg: None,
             sun_azimuth_deg: None,
             sun_elevation_expected_deg: None,
             a: None,
@@ -403,8 +493,10 @@ impl Engine {
             &self.geom,
             &self.cfg.layout,
             &self.cfg.filter,
+            &self.cfg.noise,
             &mut self.meas,
         );
+        self.meas.fit.huber = self.cfg.huber_threshold;
         if let Some(tilt) = ctx.tilt.filter(|t| !t.is_level()) {
             measure::level(&mut self.meas, self.cfg.mount_yaw_offset_deg, tilt);
         }
@@ -414,6 +506,20 @@ impl Engine {
     fn solve_measured(&mut self, ctx: &FrameContext) -> HeadingSolution {
         let used = self.meas.fit.len();
         let rejected = self.meas.rejected;
+        let in_fov = self.geom.len().max(1);
+        let lit = 1.0 - rejected.dark as f64 / in_fov as f64;
+        let need_lit = self.cfg.integrity.min_lit_fraction;
+        if lit < need_lit {
+            self.prior = None;
+            return HeadingSolution::failed(
+                SolveFailure::Geometry {
+                    lit_fraction: lit,
+                    required: need_lit,
+                },
+                used,
+                rejected,
+            );
+        }
         if used < self.cfg.min_units {
             self.prior = None;
             let cause = if rejected.total() == 0 {
@@ -519,6 +625,7 @@ impl Engine {
         self.prior = Some(best.params);
         self.prior_rms_deg = rms;
 
+        let similarity = best.similar as f64 / in_fov as f64;
         let yaw = self.cfg.mount_yaw_offset_deg;
         let bearing = |chi: f64| wrap_360(bearing_from_chi(chi).to_degrees() - yaw);
         let sun_bearing = bearing(best.params.chi);
@@ -539,13 +646,14 @@ impl Engine {
             sun_bearing_deg: Some(sun_bearing),
             sun_bearing_alt_deg: Some(sun_bearing_alt),
             sun_elevation_deg: Some(best.params.beta.to_degrees()),
+            sun_elevation_std_deg: Some(best.var_beta.sqrt().to_degrees()),
             sun_azimuth_deg: None,
             sun_elevation_expected_deg: None,
             a: Some(best.params.atmos.a),
             k1: Some(best.params.atmos.k1),
             k2: Some(best.params.atmos.k2),
             residual_rms_deg: Some(rms),
-            similarity: Some(best.similarity()),
+            similarity: Some(similarity),
             units_used: used,
             units_rejected: rejected.total(),
             rejected,
@@ -572,6 +680,38 @@ impl Engine {
             out.heading_deg = Some(wrap_360(s.azimuth_deg - sun_bearing));
             out.heading_alt_deg = Some(wrap_360(s.azimuth_deg - sun_bearing_alt));
         }
+        if out.error.is_none() {
+            out.error = self.integrity(&out, sun.as_ref());
+        }
         out
+    }
+
+    /// The integrity checks of a solution (None: it passes).
+    fn integrity(&self, out: &HeadingSolution, sun: Option<&SunAngles>) -> Option<SolveFailure> {
+        let ic = &self.cfg.integrity;
+        let similarity = out.similarity.unwrap_or(0.0);
+        if similarity < ic.min_similarity {
+            return Some(SolveFailure::Similarity {
+                similarity,
+                required: ic.min_similarity,
+            });
+        }
+        if let (Some(s), Some(fitted), Some(std)) =
+            (sun, out.sun_elevation_deg, out.sun_elevation_std_deg)
+        {
+            // The fit's elevation is bounded: compare with the expected one clamped the same
+            // way (a sun below the lower bound is fitted at the bound).
+            let (lo, hi) = self.cfg.solver.bounds.beta;
+            let expected = s.elevation_deg.clamp(lo.to_degrees(), hi.to_degrees());
+            let tolerance = ic.sun_elevation_tolerance_deg + 3.0 * std.min(90.0);
+            if (fitted - expected).abs() > tolerance {
+                return Some(SolveFailure::SunElevation {
+                    fitted_deg: fitted,
+                    expected_deg: s.elevation_deg,
+                    tolerance_deg: tolerance,
+                });
+            }
+        }
+        None
     }
 }

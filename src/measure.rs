@@ -47,6 +47,91 @@ impl Default for UnitFilter {
     }
 }
 
+/// The sensor's temporal noise, which sets how much each unit's measured AOP is worth in the
+/// fit: shot noise, read noise and the quantisation of the frame's bit depth.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SensorNoise {
+    /// Electrons at full scale (the full-well capacity at unity gain; divided by the linear
+    /// analog gain when one is applied). Sets the shot noise.
+    pub full_well_e: f64,
+    /// Read noise, electrons RMS.
+    pub read_noise_e: f64,
+}
+
+impl Default for SensorNoise {
+    /// The Sony IMX250MZR of the PHX050S-P at 0 dB gain: about 10,500 e⁻ full well and
+    /// 2.5 e⁻ read noise.
+    fn default() -> Self {
+        Self {
+            full_well_e: 10_500.0,
+            read_noise_e: 2.5,
+        }
+    }
+}
+
+impl SensorNoise {
+    /// Variance of a pixel reading `c` (full scale) = a·c + b, as (a, b), for a frame whose
+    /// largest code is `max_code`.
+    pub fn variance_terms(&self, max_code: u16) -> (f64, f64) {
+        let fw = self.full_well_e.max(1.0);
+        let q = 1.0 / f64::from(max_code.max(1));
+        (1.0 / fw, (self.read_noise_e / fw).powi(2) + q * q / 12.0)
+    }
+}
+
+/// Each channel of unit (`row`, `col`) interpolated to the unit's centre, in mosaic position
+/// order, with the largest raw code read.
+///
+/// The four polarizers of a unit sit one pixel apart and so see four slightly different
+/// directions: read as they are, the sky's brightness gradient across the unit turns into
+/// spurious polarization (the instantaneous-FOV error of division-of-focal-plane sensors), a
+/// heading bias far above the noise near the sun and on binned sensors. A channel's pixel lies
+/// half a pixel off the centre diagonally, and the same channel's pixel of the diagonal
+/// neighbour unit 1.5 pixels off on the other side: 0.75·own + 0.25·neighbour is exact for
+/// any field that varies linearly across the two, at the cost of one more pixel read per
+/// channel. At the frame's edge the own pixel is used as it is.
+#[inline(always)]
+fn centred_unit<R: UnitReader>(reader: &R, row: u32, col: u32) -> ([f64; 4], u16) {
+    let own = reader.unit(row, col);
+    let (nr, nc) = (reader.unit_rows(), reader.unit_cols());
+    let down = (row + 1 < nr).then_some(row + 1);
+    let up = row.checked_sub(1);
+    let right = (col + 1 < nc).then_some(col + 1);
+    let left = col.checked_sub(1);
+    // Position p = (dy, dx): its diagonal partner unit lies toward (1 − 2dy, 1 − 2dx).
+    let partner = [(down, right), (down, left), (up, right), (up, left)];
+    let mut out = [0.0; 4];
+    let mut max = own[0].max(own[1]).max(own[2].max(own[3]));
+    for (p, (r, c)) in partner.into_iter().enumerate() {
+        out[p] = match (r, c) {
+            (Some(r), Some(c)) => {
+                let q = reader.unit(r, c)[p];
+                max = max.max(q);
+                0.75 * f64::from(own[p]) + 0.25 * f64::from(q)
+            }
+            _ => f64::from(own[p]),
+        };
+    }
+    (out, max)
+}
+
+/// Units per side of the square sensor tiles that group the units into the fit's clusters:
+/// about six tiles across the FOV.
+fn tile_units(table_rows: impl Iterator<Item = (u32, u32)>) -> u32 {
+    let (mut r0, mut r1, mut c0, mut c1) = (u32::MAX, 0, u32::MAX, 0);
+    for (r, c) in table_rows {
+        r0 = r0.min(r);
+        r1 = r1.max(r);
+        c0 = c0.min(c);
+        c1 = c1.max(c);
+    }
+    if r1 < r0 {
+        return 1;
+    }
+    let extent = (r1 - r0).max(c1 - c0) + 1;
+    extent.div_ceil(6).max(1)
+}
+
 /// How a delivered frame maps onto the full sensor: a camera's region of interest and its
 /// ReverseX / ReverseY readout mirroring. As in the GenICam SFNC, the image is mirrored first
 /// and the ROI then taken from the mirrored image. The lens intrinsics and the calibration
@@ -131,6 +216,9 @@ pub struct UnitGeometry {
     pub image_to_zeta: Option<Vec<C64>>,
     /// Folded per-unit corrections [F (row-major 3×4), g] (None: ideal sensor).
     pub correction: Option<Vec<[f32; 15]>>,
+    /// Index of the first unit of every sensor tile after the first: units are stored tile by
+    /// tile, and each tile is one cluster of the fit's cluster-robust covariance.
+    pub tile_starts: Vec<usize>,
 }
 
 /// Errors of building the unit geometry.
@@ -185,8 +273,13 @@ impl UnitGeometry {
         let (tw, th) = readout
             .map(|r| (r.sensor_width, r.sensor_height))
             .unwrap_or((width, height));
-        let table = UnitTable::build(lens, tw, th, fov_deg)?;
+        let mut table = UnitTable::build(lens, tw, th, fov_deg)?;
         let n = table.rays.len();
+        // Tile by tile, each tile row-major: neighbours on the sky stay neighbours in memory.
+        let t = tile_units(table.rays.iter().map(|r| (r.row, r.col)));
+        table
+            .rays
+            .sort_by_key(|r| (r.row / t, r.col / t, r.row, r.col));
         let mut g = Self {
             width,
             height,
@@ -198,7 +291,9 @@ impl UnitGeometry {
             zeta: Vec::with_capacity(n),
             image_to_zeta: (!lens.is_rotationally_symmetric()).then(|| Vec::with_capacity(n)),
             correction: calibration.map(|_| Vec::with_capacity(n)),
+            tile_starts: Vec::new(),
         };
+        let mut tile = None;
         for ray in &table.rays {
             let (row, col) = match readout {
                 None => (ray.row, ray.col),
@@ -212,6 +307,11 @@ impl UnitGeometry {
                 row: ray.row,
                 col: ray.col,
             })?;
+            let this_tile = (ray.row / t, ray.col / t);
+            if tile.is_some_and(|p| p != this_tile) {
+                g.tile_starts.push(g.rows.len());
+            }
+            tile = Some(this_tile);
             g.rows.push(row);
             g.cols.push(col);
             g.dirs.push(ray.dir);
@@ -289,11 +389,13 @@ impl Measurement {
 
 /// Measures every unit of `geom` in `frame` into `out` (camera frame). The frame must have the
 /// geometry's size; the caller checks.
+/// Each used unit's weight is 1/σ² of its measured AOP under `noise`.
 pub fn measure(
     frame: &RawFrame<'_>,
     geom: &UnitGeometry,
     layout: &MosaicLayout,
     filter: &UnitFilter,
+    noise: &SensorNoise,
     out: &mut Measurement,
 ) {
     out.clear();
@@ -308,6 +410,7 @@ pub fn measure(
         position_of,
         sign: layout.e_vector_sign,
         filter,
+        variance: noise.variance_terms(max),
         max,
         out,
     });
@@ -319,6 +422,8 @@ struct MeasureUnits<'a> {
     position_of: [usize; 4],
     sign: f64,
     filter: &'a UnitFilter,
+    /// Pixel variance a·c + b (full scale).
+    variance: (f64, f64),
     max: u16,
     out: &'a mut Measurement,
 }
@@ -332,10 +437,12 @@ impl UnitVisitor for MeasureUnits<'_> {
             position_of: [p0, p45, p90, p135],
             sign,
             filter,
+            variance: (va, vb),
             max,
             out,
         } = self;
         let scale = 1.0 / f64::from(max);
+        let mut next_tile = geom.tile_starts.iter().peekable();
         let dark = filter.dark_floor;
         let floor2 = filter.dop_floor * filter.dop_floor;
         let n = geom.len();
@@ -343,16 +450,29 @@ impl UnitVisitor for MeasureUnits<'_> {
         let cols = &geom.cols[..n];
         let zeta = &geom.zeta[..n];
         for i in 0..n {
-            let q = reader.unit(rows[i], cols[i]);
-            let saturated = q[0].max(q[1]).max(q[2].max(q[3])) >= max;
+            if next_tile.peek().is_some_and(|&&t| t == i) {
+                next_tile.next();
+                out.fit.mark_cluster();
+            }
+            let (q, brightest) = centred_unit(&reader, rows[i], cols[i]);
+            let saturated = brightest >= max;
             let (c0, c45, c90, c135) = (
-                f64::from(q[p0]) * scale,
-                f64::from(q[p45]) * scale,
-                f64::from(q[p90]) * scale,
-                f64::from(q[p135]) * scale,
+                q[p0] * scale,
+                q[p45] * scale,
+                q[p90] * scale,
+                q[p135] * scale,
             );
-            let (s0, s1, s2) = match &geom.correction {
-                None => (0.5 * (c0 + c45 + c90 + c135), c0 - c90, c45 - c135),
+            // Stokes and the variances of s1, s2 and their covariance.
+            let v = [c0, c45, c90, c135].map(|c| va * c.max(0.0) + vb);
+            let (s0, s1, s2, v11, v22, v12) = match &geom.correction {
+                None => (
+                    0.5 * (c0 + c45 + c90 + c135),
+                    c0 - c90,
+                    c45 - c135,
+                    v[0] + v[2],
+                    v[1] + v[3],
+                    0.0,
+                ),
                 Some(c) => {
                     let f = &c[i];
                     let row = |r: usize| {
@@ -362,7 +482,12 @@ impl UnitVisitor for MeasureUnits<'_> {
                             + f64::from(f[4 * r + 3]) * c135
                             + f64::from(f[12 + r])
                     };
-                    (row(0), row(1), row(2))
+                    let cov = |a: usize, b: usize| {
+                        (0..4)
+                            .map(|k| f64::from(f[4 * a + k]) * f64::from(f[4 * b + k]) * v[k])
+                            .sum::<f64>()
+                    };
+                    (row(0), row(1), row(2), cov(1, 1), cov(2, 2), cov(1, 2))
                 }
             };
             if s0 < dark {
@@ -387,7 +512,11 @@ impl UnitVisitor for MeasureUnits<'_> {
             if let Some(t) = &geom.image_to_zeta {
                 m *= t[i];
             }
-            out.fit.push(z.re, z.im, m.re, m.im);
+            // ψ = ½·atan2(s2, s1): var ψ = (s2²·v11 + s1²·v22 − 2·s1·s2·v12) / (4·P⁴).
+            let var_psi =
+                (s2 * s2 * v11 + s1 * s1 * v22 - 2.0 * s1 * s2 * v12) / (4.0 * pol2 * pol2);
+            let w = if var_psi > 0.0 { 1.0 / var_psi } else { 0.0 };
+            out.fit.push_weighted(z.re, z.im, m.re, m.im, w);
         }
     }
 }
@@ -397,26 +526,12 @@ impl UnitVisitor for MeasureUnits<'_> {
 /// samples' positions. Units that would land at the nadir are dropped.
 pub fn level(out: &mut Measurement, mount_yaw_offset_deg: f64, tilt: Tilt) {
     let r = levelling_rotation(mount_yaw_offset_deg, tilt);
-    let n = out.fit.len();
-    let mut kept = 0;
-    for i in 0..n {
-        let z = C64::new(out.fit.x[i], out.fit.y[i]);
-        let d = crate::frames::inverse_stereo(z);
-        let m = C64::new(out.fit.mre[i], out.fit.mim[i]);
-        if let Some((d2, m2)) = transfer_axial(&r, &d, m) {
-            if let Some(z2) = stereo(&d2) {
-                out.fit.x[kept] = z2.re;
-                out.fit.y[kept] = z2.im;
-                out.fit.mre[kept] = m2.re;
-                out.fit.mim[kept] = m2.im;
-                kept += 1;
-            }
-        }
-    }
-    out.fit.x.truncate(kept);
-    out.fit.y.truncate(kept);
-    out.fit.mre.truncate(kept);
-    out.fit.mim.truncate(kept);
+    out.fit.retain_map(|x, y, mre, mim| {
+        let d = crate::frames::inverse_stereo(C64::new(x, y));
+        let (d2, m2) = transfer_axial(&r, &d, C64::new(mre, mim))?;
+        let z2 = stereo(&d2)?;
+        Some([z2.re, z2.im, m2.re, m2.im])
+    });
     for i in 0..out.bright_x.len() {
         let d = crate::frames::inverse_stereo(C64::new(out.bright_x[i], out.bright_y[i]));
         if let Some(z2) = stereo(&(r * d)) {
@@ -432,31 +547,41 @@ mod tests {
     use crate::pixel::{PixelFormat, RawImage};
     use crate::stokes::AngleDirection;
 
-    /// A 64×48 mosaic whose every unit carries light of DOP 0.4 at polarizer angle ψ_pol(col),
-    /// except for a saturated unit, a dark unit and an unpolarized unit.
+    /// Centres of the 3×3-unit blocks that are saturated, dark and unpolarized.
+    const BLOCKS: [(u32, u32); 3] = [(4, 5), (10, 14), (16, 24)];
+
+    /// A 64×48 mosaic of light of DOP 0.4 whose polarizer angle ψ_pol grows by 1° per raw
+    /// pixel column (each pixel at its own column, as on the sensor), except for a saturated,
+    /// a dark and an unpolarized block of 3×3 units. Returns ψ_pol at every unit's centre.
     fn mosaic(format: PixelFormat, layout: &MosaicLayout) -> (RawImage, Vec<f64>) {
         let (w, h) = (64u32, 48u32);
         let max = f64::from(format.max_value());
         let mut px = vec![0u16; (w * h) as usize];
+        let psi_at = |x: f64| (x - 40.0).to_radians();
         let mut psis = Vec::new();
         for r in 0..h / 2 {
             for c in 0..w / 2 {
-                let psi = (f64::from(c) * 5.5 - 80.0).to_radians();
-                psis.push(psi);
-                let (i, d) = match (r, c) {
-                    (3, 4) => (3.0, 0.4),   // saturates
-                    (5, 6) => (0.004, 0.4), // dark
-                    (7, 8) => (0.6, 0.0),   // unpolarized
-                    _ => (0.6, 0.4),
+                psis.push(psi_at(2.0 * f64::from(c) + 0.5));
+                let near = |(br, bc): (u32, u32)| r.abs_diff(br) <= 1 && c.abs_diff(bc) <= 1;
+                let (i, d) = if near(BLOCKS[0]) {
+                    (3.0, 0.0) // saturates
+                } else if near(BLOCKS[1]) {
+                    (0.004, 0.4) // dark
+                } else if near(BLOCKS[2]) {
+                    (0.6, 0.0) // unpolarized
+                } else {
+                    (0.6, 0.4)
                 };
-                let ch = [0.0f64, 45.0, 90.0, 135.0]
-                    .map(|a| 0.5 * i * (1.0 + d * (2.0 * (psi - a.to_radians())).cos()));
-                let q = layout.to_positions(ch.map(|v| (v * max).round().min(max) as u16));
-                let (x, y) = (2 * c as usize, 2 * r as usize);
-                px[y * w as usize + x] = q[0];
-                px[y * w as usize + x + 1] = q[1];
-                px[(y + 1) * w as usize + x] = q[2];
-                px[(y + 1) * w as usize + x + 1] = q[3];
+                for (p, (dy, dx)) in [(0usize, 0usize), (0, 1), (1, 0), (1, 1)]
+                    .into_iter()
+                    .enumerate()
+                {
+                    let (x, y) = (2 * c as usize + dx, 2 * r as usize + dy);
+                    let a = [0.0f64, 45.0, 90.0, 135.0][layout.channel_of_position[p]];
+                    let psi = psi_at(x as f64);
+                    let v = 0.5 * i * (1.0 + d * (2.0 * (psi - a.to_radians())).cos());
+                    px[y * w as usize + x] = (v * max).round().min(max) as u16;
+                }
             }
         }
         (RawImage::from_u16(w, h, format, &px).unwrap(), psis)
@@ -487,29 +612,46 @@ mod tests {
                 let (img, psis) = mosaic(format, &layout);
                 let frame = img.as_frame().unwrap();
                 let mut m = Measurement::with_capacity(geom.len());
-                measure(&frame, &geom, &layout, &UnitFilter::default(), &mut m);
-                assert_eq!(
-                    m.rejected,
-                    Rejections {
-                        saturated: 1,
-                        dark: 1,
-                        low_dop: 1
-                    },
-                    "{format:?}"
+                measure(
+                    &frame,
+                    &geom,
+                    &layout,
+                    &UnitFilter::default(),
+                    &SensorNoise::default(),
+                    &mut m,
                 );
-                assert_eq!(m.fit.len(), geom.len() - 3);
-                // The used units in order; their measured ψ_C = sign·ψ_pol.
+                // Each block's centre is rejected for its reason (its edges may be too: they
+                // read pixels of the blocks' neighbours, and the neighbours theirs).
+                let r = m.rejected;
+                assert!(
+                    r.saturated >= 1 && r.dark >= 1 && r.low_dop >= 1,
+                    "{format:?}: {r:?}"
+                );
+                assert_eq!(m.fit.len() + r.total(), geom.len(), "{format:?}");
+                let used: std::collections::HashMap<(u64, u64), usize> = (0..m.fit.len())
+                    .map(|k| ((m.fit.x[k].to_bits(), m.fit.y[k].to_bits()), k))
+                    .collect();
+                // The used units' measured ψ_C = sign·ψ_pol at the unit's centre, away from
+                // the frame's edge and the blocks.
                 let tol = if format == PixelFormat::Mono8 {
                     1.5
                 } else {
                     0.05
                 };
-                let mut k = 0;
                 for i in 0..geom.len() {
                     let (r, c) = (geom.rows[i], geom.cols[i]);
-                    if [(3, 4), (5, 6), (7, 8)].contains(&(r, c)) {
+                    let k = used.get(&(geom.zeta[i].re.to_bits(), geom.zeta[i].im.to_bits()));
+                    if BLOCKS.contains(&(r, c)) {
+                        assert!(k.is_none(), "{format:?}: block centre ({r}, {c}) was used");
+                    }
+                    let edge = r == 0 || c == 0 || r == 23 || c == 31;
+                    let near = BLOCKS
+                        .iter()
+                        .any(|&(br, bc)| r.abs_diff(br) <= 2 && c.abs_diff(bc) <= 2);
+                    if edge || near {
                         continue;
                     }
+                    let k = *k.unwrap_or_else(|| panic!("{format:?}: unit ({r}, {c}) unused"));
                     let got = 0.5 * m.fit.mim[k].atan2(m.fit.mre[k]);
                     let want = layout.e_vector_sign * psis[(r * 32 + c) as usize];
                     let err = crate::angles::wrap_axial(got - want).to_degrees();
@@ -517,7 +659,6 @@ mod tests {
                         err.abs() < tol,
                         "{format:?} {dir:?} unit ({r}, {c}): {err}°"
                     );
-                    k += 1;
                 }
             }
         }

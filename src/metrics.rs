@@ -24,6 +24,12 @@ pub enum FailReason {
     ResidualTooLarge,
     /// [`SolveFailure::SunPosition`].
     SunPosition,
+    /// [`SolveFailure::SunElevation`]: an integrity failure.
+    SunElevation,
+    /// [`SolveFailure::Geometry`]: an integrity failure.
+    Geometry,
+    /// [`SolveFailure::Similarity`]: an integrity failure.
+    Similarity,
     /// [`SolveFailure::Decode`]: the frame's pixels could not be decoded.
     Decode,
     /// [`SolveFailure::NoFrame`]: a status report while no frames arrive.
@@ -32,11 +38,14 @@ pub enum FailReason {
 
 impl FailReason {
     /// Every reason, in label order.
-    pub const ALL: [FailReason; 6] = [
+    pub const ALL: [FailReason; 9] = [
         FailReason::FrameSize,
         FailReason::TooFewUnits,
         FailReason::ResidualTooLarge,
         FailReason::SunPosition,
+        FailReason::SunElevation,
+        FailReason::Geometry,
+        FailReason::Similarity,
         FailReason::Decode,
         FailReason::NoFrame,
     ];
@@ -48,6 +57,9 @@ impl FailReason {
             FailReason::TooFewUnits => "too_few_units",
             FailReason::ResidualTooLarge => "residual_too_large",
             FailReason::SunPosition => "sun_position",
+            FailReason::SunElevation => "sun_elevation",
+            FailReason::Geometry => "geometry",
+            FailReason::Similarity => "similarity",
             FailReason::Decode => "decode",
             FailReason::NoFrame => "no_frame",
         }
@@ -60,6 +72,9 @@ impl FailReason {
             SolveFailure::TooFewUnits { .. } => FailReason::TooFewUnits,
             SolveFailure::ResidualTooLarge { .. } => FailReason::ResidualTooLarge,
             SolveFailure::SunPosition { .. } => FailReason::SunPosition,
+            SolveFailure::SunElevation { .. } => FailReason::SunElevation,
+            SolveFailure::Geometry { .. } => FailReason::Geometry,
+            SolveFailure::Similarity { .. } => FailReason::Similarity,
             SolveFailure::Decode { .. } => FailReason::Decode,
             SolveFailure::NoFrame { .. } => FailReason::NoFrame,
         }

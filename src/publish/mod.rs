@@ -618,6 +618,7 @@ pub(crate) mod testutil {
             sun_bearing_deg: valid.then_some(40.0),
             sun_bearing_alt_deg: valid.then_some(220.0),
             sun_elevation_deg: valid.then_some(35.5),
+            sun_elevation_std_deg: valid.then_some(0.5),
             sun_azimuth_deg: valid.then_some(150.0),
             sun_elevation_expected_deg: valid.then_some(35.0),
             a: None,

@@ -349,63 +349,79 @@ pub fn render(scene: &Scene, cam: &Camera, noise_seed: u64) -> Result<RawImage, 
         }
         (x * max).round().clamp(0.0, max) as u16
     };
+    // The sky one raw pixel sees: its intensity, DOP and polarizer-frame E-vector angle, or
+    // None where the lens sees nothing. `occluded` where an opaque occluder blocks it.
+    let sky_at = |u: f64, v: f64| -> Option<(f64, f64, f64, bool)> {
+        let d = cam.lens.unproject(u, v).ok()?;
+        if d.z < render_cos || d.z < lens_cos {
+            return None;
+        }
+        if cam.occluders.iter().any(|o| o.contains(&d)) {
+            return Some((0.0, 0.0, 0.0, true));
+        }
+        let d_l = r * d;
+        let gamma_cos = d_l.dot(&s_l);
+        let zenith_cos = d_l.z;
+        let mut intensity = cam.exposure * cie_clear_sky(zenith_cos, gamma_cos, s_l.z);
+        if gamma_cos >= sun_cos {
+            intensity = 1e3;
+        }
+        let (dop, psi_pol) = match stereo(&d_l) {
+            Some(z_l) => {
+                let wfield = match scene.model {
+                    ModelKind::Rayleigh => rayleigh_field(&d_l, &s_l),
+                    _ => berry_field(&sun, &atmos, z_l),
+                };
+                let dop = (wfield.norm() * scene.dop_max).clamp(0.0, 1.0);
+                let m_l = if wfield.norm() > 0.0 {
+                    wfield / wfield.norm()
+                } else {
+                    C64::new(1.0, 0.0)
+                };
+                // Back into the camera's ζ-plane, then to image angles.
+                let m_c = match transfer_axial(&rt, &d_l, m_l) {
+                    Some((_, m)) => m,
+                    None => m_l,
+                };
+                let mut psi_zeta = 0.5 * m_c.arg();
+                if !symmetric {
+                    if let Some(zc) = stereo(&d) {
+                        let img_az = (v - cy).atan2(u - cx);
+                        psi_zeta -= zc.arg() - img_az;
+                    }
+                }
+                (dop, psi_zeta * inv_sign)
+            }
+            None => (0.0, 0.0),
+        };
+        Some((intensity, dop, psi_pol, false))
+    };
     for row in 0..cam.height / 2 {
         for col in 0..cam.width / 2 {
-            let (u, v) = (2.0 * f64::from(col) + 0.5, 2.0 * f64::from(row) + 0.5);
-            let Ok(d) = cam.lens.unproject(u, v) else {
-                continue;
-            };
-            if d.z < render_cos || d.z < lens_cos {
+            // Every pixel at its own view direction: the unit's four polarizers see four
+            // slightly different directions, as on the real sensor.
+            let (x0, y0) = (2 * col as usize, 2 * row as usize);
+            if sky_at(2.0 * f64::from(col) + 0.5, 2.0 * f64::from(row) + 0.5).is_none() {
                 continue;
             }
             let errors = cam.errors.unit(row, col);
-            let channels = if cam.occluders.iter().any(|o| o.contains(&d)) {
-                // Opaque and unlit: only the sensor's own offset and noise remain.
-                errors.response(0.0, 0.0, 0.0)
-            } else {
-                let d_l = r * d;
-                let gamma_cos = d_l.dot(&s_l);
-                let zenith_cos = d_l.z;
-                let mut intensity = cam.exposure * cie_clear_sky(zenith_cos, gamma_cos, s_l.z);
-                if gamma_cos >= sun_cos {
-                    intensity = 1e3;
-                }
-                let (dop, psi_pol) = match stereo(&d_l) {
-                    Some(z_l) => {
-                        let wfield = match scene.model {
-                            ModelKind::Rayleigh => rayleigh_field(&d_l, &s_l),
-                            _ => berry_field(&sun, &atmos, z_l),
-                        };
-                        let dop = (wfield.norm() * scene.dop_max).clamp(0.0, 1.0);
-                        let m_l = if wfield.norm() > 0.0 {
-                            wfield / wfield.norm()
-                        } else {
-                            C64::new(1.0, 0.0)
-                        };
-                        // Back into the camera's ζ-plane, then to image angles.
-                        let m_c = match transfer_axial(&rt, &d_l, m_l) {
-                            Some((_, m)) => m,
-                            None => m_l,
-                        };
-                        let mut psi_zeta = 0.5 * m_c.arg();
-                        if !symmetric {
-                            if let Some(zc) = stereo(&d) {
-                                let img_az = (v - cy).atan2(u - cx);
-                                psi_zeta -= zc.arg() - img_az;
-                            }
-                        }
-                        (dop, psi_zeta * inv_sign)
-                    }
-                    None => (0.0, 0.0),
+            for (p, (dy, dx)) in [(0usize, 0usize), (0, 1), (1, 0), (1, 1)]
+                .into_iter()
+                .enumerate()
+            {
+                let (u, v) = ((x0 + dx) as f64, (y0 + dy) as f64);
+                let Some((intensity, dop, psi_pol, occluded)) = sky_at(u, v) else {
+                    continue;
                 };
-                errors.response(intensity, dop, psi_pol)
-            };
-            let positions = cam.layout.to_positions(channels);
-            let (x0, y0) = (2 * col as usize, 2 * row as usize);
-            px[y0 * w + x0] = noise(positions[0], &mut rng);
-            px[y0 * w + x0 + 1] = noise(positions[1], &mut rng);
-            px[(y0 + 1) * w + x0] = noise(positions[2], &mut rng);
-            px[(y0 + 1) * w + x0 + 1] = noise(positions[3], &mut rng);
+                let channels = if occluded {
+                    // Opaque and unlit: only the sensor's own offset and noise remain.
+                    errors.response(0.0, 0.0, 0.0)
+                } else {
+                    errors.response(intensity, dop, psi_pol)
+                };
+                let value = cam.layout.to_positions(channels)[p];
+                px[(y0 + dy) * w + x0 + dx] = noise(value, &mut rng);
+            }
         }
     }
     Ok(RawImage::from_u16(cam.width, cam.height, cam.format, &px)?)

@@ -8,7 +8,7 @@
 mod lanes;
 pub mod residuals;
 
-pub use residuals::{FitData, Normal, Params, NP};
+pub use residuals::{FitData, Normal, Params, MAX_CLUSTERS, NP};
 
 use crate::sky::{AtmosParams, ModelKind};
 use nalgebra::{Matrix5, Vector5};
@@ -55,10 +55,12 @@ pub struct SolverConfig {
     pub subsample_units: usize,
     /// Iteration limit of a refinement.
     pub max_iterations: usize,
-    /// Weight per unit of the prior that pulls k1 and k2 toward Berry's 1 (improved model
-    /// only): where the AOP in the FOV cannot tell the anti-sun scales apart (a high sun, a
-    /// narrow FOV) they stay near 1 instead of wandering to a bound and dragging χ along.
-    pub k_prior_weight: f64,
+    /// 1-σ of the Gaussian prior that holds k1 and k2 near Berry's 1 (improved model only;
+    /// 0 or ∞: no prior). Its information 1/σ² is fixed, not multiplied by the number of
+    /// units, so it decides only the directions of (A, k1, k2) that the AOP in the FOV does
+    /// not resolve (a high sun, a narrow FOV): there the anti-sun scales stay near 1 instead
+    /// of wandering to a bound, and wherever the data resolve them, they move freely.
+    pub k_prior_sigma: f64,
 }
 
 impl Default for SolverConfig {
@@ -74,7 +76,7 @@ impl Default for SolverConfig {
                 .collect(),
             subsample_units: 4000,
             max_iterations: 30,
-            k_prior_weight: 1e-3,
+            k_prior_sigma: 0.3,
         }
     }
 }
@@ -119,14 +121,20 @@ impl SolverConfig {
 pub struct Fit {
     /// Fitted parameters.
     pub params: Params,
-    /// Σ sin²Δ at the solution.
+    /// The objective at the solution (weighted, robust; see [`residuals::cost`]).
     pub cost: f64,
+    /// Σ sin²Δ at the solution, unweighted.
+    pub sumsq: f64,
     /// Units that contributed.
     pub n: usize,
     /// Units with |Δ| < 10°.
     pub similar: usize,
-    /// Variance of χ from the fit (σ²·(JᵀJ)⁻¹), radians².
+    /// Variance of χ, radians²: the larger of the model-based covariance (reduced χ² times
+    /// the inverse information) and the cluster-robust (sandwich) covariance over the fit's
+    /// clusters, which also counts residual structure the model does not explain.
     pub var_chi: f64,
+    /// Variance of the sun elevation β, radians², the same way.
+    pub var_beta: f64,
     /// Iterations used.
     pub iterations: usize,
     /// Whether the step size fell below the tolerance.
@@ -139,7 +147,7 @@ impl Fit {
         if self.n == 0 {
             return 90.0;
         }
-        (self.cost / self.n as f64)
+        (self.sumsq / self.n as f64)
             .sqrt()
             .min(1.0)
             .asin()
@@ -159,15 +167,40 @@ impl Fit {
 /// Normal equations of the data plus the prior on k1, k2.
 fn normal_with_prior(data: &FitData, p: &Params, cfg: &SolverConfig) -> Normal {
     let mut ne = residuals::normal_equations(data, p);
-    if cfg.model == ModelKind::ImprovedBerry && cfg.k_prior_weight > 0.0 {
-        let w = cfg.k_prior_weight * ne.n as f64;
+    add_prior(&mut ne, p, cfg);
+    ne
+}
+
+/// Information of the k prior (0: none).
+fn k_prior_information(cfg: &SolverConfig) -> f64 {
+    let s = cfg.k_prior_sigma;
+    if cfg.model == ModelKind::ImprovedBerry && s > 0.0 && s.is_finite() {
+        1.0 / (s * s)
+    } else {
+        0.0
+    }
+}
+
+fn add_prior(ne: &mut Normal, p: &Params, cfg: &SolverConfig) {
+    let w = k_prior_information(cfg);
+    if w > 0.0 {
         for (i, k) in [(3, p.atmos.k1), (4, p.atmos.k2)] {
             ne.jtj[i][i] += w;
             ne.jtr[i] += w * (k - 1.0);
             ne.cost += w * (k - 1.0) * (k - 1.0);
         }
     }
-    ne
+}
+
+/// Objective of the data plus the prior.
+fn cost_with_prior(data: &FitData, p: &Params, cfg: &SolverConfig) -> f64 {
+    let w = k_prior_information(cfg);
+    let prior = if w > 0.0 {
+        w * ((p.atmos.k1 - 1.0).powi(2) + (p.atmos.k2 - 1.0).powi(2))
+    } else {
+        0.0
+    };
+    residuals::cost(data, p) + prior
 }
 
 /// Solves the damped normal equations for the free parameters.
@@ -195,13 +228,17 @@ fn lm_step(ne: &Normal, free: &[bool; NP], mu: f64) -> Option<[f64; NP]> {
     out.iter().all(|v| v.is_finite()).then_some(out)
 }
 
-/// Variance of χ from the normal equations at a solution.
-fn chi_variance(ne: &Normal, free: &[bool; NP]) -> f64 {
+/// Variances of χ and β at a solution whose normal equations are `ne`: the larger of the
+/// model-based covariance s²·B⁻¹ (B the information JᵀΩWJ with the prior, s² the reduced χ²)
+/// and the cluster-robust sandwich B⁻¹·M·B⁻¹, M = G/(G−1)·Σ_g g_g·g_gᵀ over the G clusters'
+/// scores g_g. The sandwich sees what the model-based form cannot: residuals that are
+/// correlated across the sky because the sky is not quite the model.
+fn variances(ne: &Normal, free: &[bool; NP]) -> (f64, f64) {
     let nfree = free.iter().filter(|f| **f).count();
     if ne.n <= nfree {
-        return f64::INFINITY;
+        return (f64::INFINITY, f64::INFINITY);
     }
-    let sigma2 = ne.cost / (ne.n - nfree) as f64;
+    let s2 = ne.wsumsq / (ne.n - nfree) as f64;
     let mut a = Matrix5::<f64>::zeros();
     for i in 0..NP {
         for j in 0..NP {
@@ -215,10 +252,32 @@ fn chi_variance(ne: &Normal, free: &[bool; NP]) -> f64 {
             a[(i, i)] = 1.0;
         }
     }
-    match a.try_inverse() {
-        Some(inv) if inv[(0, 0)] > 0.0 => sigma2 * inv[(0, 0)],
-        _ => f64::INFINITY,
-    }
+    let Some(inv) = a.try_inverse() else {
+        return (f64::INFINITY, f64::INFINITY);
+    };
+    let g = ne.clusters;
+    let sandwich = if g > nfree {
+        let mut m = Matrix5::<f64>::zeros();
+        for score in &ne.scores[..g] {
+            let v = Vector5::from_fn(|i, _| if free[i] { score[i] } else { 0.0 });
+            m += v * v.transpose();
+        }
+        let cov = inv * m * inv * (g as f64 / (g - 1) as f64);
+        Some(cov)
+    } else {
+        None
+    };
+    let pick = |i: usize| {
+        let model = s2 * inv[(i, i)];
+        let robust = sandwich.map_or(0.0, |c| c[(i, i)]);
+        let v = model.max(robust);
+        if v > 0.0 && v.is_finite() {
+            v
+        } else {
+            f64::INFINITY
+        }
+    };
+    (pick(0), pick(1))
 }
 
 /// Levenberg–Marquardt refinement from `start` over every unit of `data`.
@@ -252,7 +311,7 @@ fn refine_from(
     let mut ne = normal_with_prior(data, &x, cfg);
     if give_up_rms_deg < 90.0 && ne.n > 0 {
         let limit = give_up_rms_deg.to_radians().sin().powi(2) * ne.n as f64;
-        if ne.cost > limit {
+        if ne.sumsq > limit {
             return Err(fit_at(x, &ne, &free, 0, false));
         }
     }
@@ -323,12 +382,15 @@ fn refine_from(
 
 /// The fit at `x`, whose normal equations are `ne`.
 fn fit_at(x: Params, ne: &Normal, free: &[bool; NP], iterations: usize, converged: bool) -> Fit {
+    let (var_chi, var_beta) = variances(ne, free);
     Fit {
         params: x,
         cost: ne.cost,
+        sumsq: ne.sumsq,
         n: ne.n,
         similar: ne.similar,
-        var_chi: chi_variance(ne, free),
+        var_chi,
+        var_beta,
         iterations,
         converged,
     }
@@ -348,7 +410,7 @@ pub fn coarse_search(data: &FitData, cfg: &SolverConfig) -> (Vec<Params>, Params
         for s in 0..steps {
             let chi = -PI + (s as f64 + 0.5) * 2.0 * PI / steps as f64;
             let p = cfg.clamp(Params { chi, beta, atmos });
-            let c = residuals::cost(data, &p);
+            let c = cost_with_prior(data, &p, cfg);
             grid.push((c, p));
             if c < best.0 {
                 best = (c, p);
@@ -493,7 +555,7 @@ mod tests {
         };
         let data = disc_data(&truth, (44f64.to_radians() / 2.0).tan());
         let cfg = SolverConfig {
-            k_prior_weight: 0.0,
+            k_prior_sigma: 0.0,
             ..SolverConfig::default()
         };
         // Where the last turn rate leads, half a degree off: refined, as without the guard.
@@ -545,7 +607,7 @@ mod tests {
                 // Exact data determine k1, k2: no prior, so the truth is the exact minimum.
                 let cfg = SolverConfig {
                     model,
-                    k_prior_weight: 0.0,
+                    k_prior_sigma: 0.0,
                     ..SolverConfig::default()
                 };
                 let (fit, alt) = solve_cold(&data, &cfg);

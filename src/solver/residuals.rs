@@ -16,8 +16,13 @@ use crate::sky::{neutral_points, AtmosParams, SunPos};
 /// Number of unknowns.
 pub const NP: usize = 5;
 
-/// Structure-of-arrays input of the fit: the units' ζ and measured doubled angles.
-#[derive(Debug, Clone, Default)]
+/// Most clusters of units a fit keeps score sums for (see [`FitData::mark_cluster`]).
+pub const MAX_CLUSTERS: usize = 64;
+
+/// Structure-of-arrays input of the fit: the units' ζ, measured doubled angles and weights,
+/// and the clusters (contiguous runs of units that lie together on the sky) whose score sums
+/// give the cluster-robust covariance of the fit.
+#[derive(Debug, Clone)]
 pub struct FitData {
     /// Re ζ.
     pub x: Vec<f64>,
@@ -27,6 +32,19 @@ pub struct FitData {
     pub mre: Vec<f64>,
     /// Im e^{2iψ_m}.
     pub mim: Vec<f64>,
+    /// Weight of each unit: 1/σ², σ the standard deviation of its measured AOP in radians
+    /// (1 for unit weights).
+    pub w: Vec<f64>,
+    /// Start index of every cluster after the first (ascending; the first starts at 0).
+    pub cluster_starts: Vec<usize>,
+    /// Huber threshold of the loss on the normalised residual √w·sin Δ (∞: least squares).
+    pub huber: f64,
+}
+
+impl Default for FitData {
+    fn default() -> Self {
+        Self::with_capacity(0)
+    }
 }
 
 impl FitData {
@@ -37,6 +55,9 @@ impl FitData {
             y: Vec::with_capacity(n),
             mre: Vec::with_capacity(n),
             mim: Vec::with_capacity(n),
+            w: Vec::with_capacity(n),
+            cluster_starts: Vec::with_capacity(MAX_CLUSTERS),
+            huber: f64::INFINITY,
         }
     }
 
@@ -50,31 +71,100 @@ impl FitData {
         self.x.is_empty()
     }
 
-    /// Removes all units, keeping the allocation.
+    /// Removes all units, keeping the allocation (and the loss).
     pub fn clear(&mut self) {
         self.x.clear();
         self.y.clear();
         self.mre.clear();
         self.mim.clear();
+        self.w.clear();
+        self.cluster_starts.clear();
     }
 
-    /// About `target` units spread evenly over the data (every ⌊n/target⌋-th), contiguous.
+    /// Starts a new cluster at the next unit pushed (ignored past [`MAX_CLUSTERS`] and for an
+    /// empty cluster).
+    pub fn mark_cluster(&mut self) {
+        let n = self.len();
+        let last = self.cluster_starts.last().copied().unwrap_or(0);
+        if n > last && self.cluster_starts.len() + 1 < MAX_CLUSTERS {
+            self.cluster_starts.push(n);
+        }
+    }
+
+    /// Index ranges of the clusters.
+    pub fn clusters(&self) -> impl Iterator<Item = std::ops::Range<usize>> + '_ {
+        let n = self.len();
+        let starts = std::iter::once(0).chain(self.cluster_starts.iter().map(move |&s| s.min(n)));
+        let ends = self
+            .cluster_starts
+            .iter()
+            .map(move |&s| s.min(n))
+            .chain(std::iter::once(n));
+        starts.zip(ends).filter(|(a, b)| b > a).map(|(a, b)| a..b)
+    }
+
+    /// About `target` units spread evenly over the data (every ⌊n/target⌋-th), contiguous,
+    /// with the same weights, loss and clusters.
     pub fn subsample(&self, target: usize) -> FitData {
         let stride = (self.len() / target.max(1)).max(1);
         let mut out = FitData::with_capacity(self.len() / stride + 1);
+        out.huber = self.huber;
+        let mut next = self.cluster_starts.iter().peekable();
         for i in (0..self.len()).step_by(stride) {
-            out.push(self.x[i], self.y[i], self.mre[i], self.mim[i]);
+            while next.peek().is_some_and(|&&s| s <= i) {
+                next.next();
+                out.mark_cluster();
+            }
+            out.push_weighted(self.x[i], self.y[i], self.mre[i], self.mim[i], self.w[i]);
         }
         out
     }
 
-    /// Appends one unit.
+    /// Appends one unit of weight 1.
     #[inline]
     pub fn push(&mut self, x: f64, y: f64, mre: f64, mim: f64) {
+        self.push_weighted(x, y, mre, mim, 1.0);
+    }
+
+    /// Appends one unit of weight `w`.
+    #[inline]
+    pub fn push_weighted(&mut self, x: f64, y: f64, mre: f64, mim: f64, w: f64) {
         self.x.push(x);
         self.y.push(y);
         self.mre.push(mre);
         self.mim.push(mim);
+        self.w.push(w);
+    }
+
+    /// Keeps the units for which `keep` returns a replacement (x, y, mre, mim), in order,
+    /// dropping the rest and moving the cluster starts with them.
+    pub fn retain_map(&mut self, mut keep: impl FnMut(f64, f64, f64, f64) -> Option<[f64; 4]>) {
+        let n = self.len();
+        let mut kept = 0;
+        let mut ci = 0;
+        for i in 0..n {
+            while ci < self.cluster_starts.len() && self.cluster_starts[ci] == i {
+                self.cluster_starts[ci] = kept;
+                ci += 1;
+            }
+            if let Some([x, y, mre, mim]) = keep(self.x[i], self.y[i], self.mre[i], self.mim[i]) {
+                self.x[kept] = x;
+                self.y[kept] = y;
+                self.mre[kept] = mre;
+                self.mim[kept] = mim;
+                self.w[kept] = self.w[i];
+                kept += 1;
+            }
+        }
+        for s in &mut self.cluster_starts[ci..] {
+            *s = kept;
+        }
+        self.x.truncate(kept);
+        self.y.truncate(kept);
+        self.mre.truncate(kept);
+        self.mim.truncate(kept);
+        self.w.truncate(kept);
+        self.cluster_starts.dedup();
     }
 }
 
@@ -159,7 +249,8 @@ impl Consts {
     }
 }
 
-/// Sum of squared residuals Σ sin²Δ over all units.
+/// The fit's objective over all units: Σ ρ(w·sin²Δ), ρ the Huber loss of the data's threshold
+/// on the normalised residual (plain Σ w·sin²Δ without one).
 pub fn cost(data: &FitData, p: &Params) -> f64 {
     let k = Consts::new(p);
     #[cfg(target_arch = "x86_64")]
@@ -174,6 +265,18 @@ pub fn cost(data: &FitData, p: &Params) -> f64 {
 #[target_feature(enable = "avx2")]
 unsafe fn cost_avx2(k: &Consts, data: &FitData) -> f64 {
     cost_run::<F64x4>(k, data)
+}
+
+/// Huber loss ρ and IRLS weight ω of squared normalised residuals `e2` for threshold `c`
+/// (c = ∞: ρ = e², ω = 1).
+#[inline(always)]
+fn huber<V: Lane>(e2: V, c: f64) -> (V, V) {
+    let s = V::splat;
+    let inside = V::gt(s(c * c), e2);
+    let e = e2.sqrt();
+    let rho = V::select(inside, e2, s(2.0 * c) * e - s(c * c));
+    let omega = V::select(inside, s(1.0), s(c).div(e.max(s(1e-300))));
+    (rho, omega)
 }
 
 /// c = w·conj(M) (unnormalised e^{2iΔ}) and the four factors F₁…F₄ of one group of units.
@@ -200,19 +303,27 @@ fn doubled_residual<V: Lane>(k: &Consts, x: V, y: V, mre: V, mim: V) -> (V, V, [
 }
 
 #[inline(always)]
-fn cost_unit<V: Lane>(k: &Consts, x: V, y: V, mre: V, mim: V) -> V {
+fn cost_unit<V: Lane>(k: &Consts, x: V, y: V, mre: V, mim: V, w: V, c: f64) -> V {
     let (cre, cim, _) = doubled_residual(k, x, y, mre, mim);
     let nn = (cre * cre + cim * cim).sqrt();
     // A unit at a model singularity contributes nothing.
     let ok = nn.gt(V::splat(1e-300));
     let c2 = V::select(ok, cre.div(nn), V::splat(1.0));
-    V::splat(0.5) * (V::splat(1.0) - c2)
+    let r2 = V::splat(0.5) * (V::splat(1.0) - c2);
+    huber(w * r2, c).0
 }
 
 #[inline(always)]
 fn cost_run<V: Lane>(k: &Consts, data: &FitData) -> f64 {
     let n = data.len();
-    let (x, y, mre, mim) = (&data.x[..n], &data.y[..n], &data.mre[..n], &data.mim[..n]);
+    let (x, y, mre, mim, wt) = (
+        &data.x[..n],
+        &data.y[..n],
+        &data.mre[..n],
+        &data.mim[..n],
+        &data.w[..n],
+    );
+    let c = data.huber;
     let w = V::WIDTH;
     let full = n / w * w;
     let mut acc = V::splat(0.0);
@@ -224,28 +335,54 @@ fn cost_run<V: Lane>(k: &Consts, data: &FitData) -> f64 {
                 V::load(&y[b..]),
                 V::load(&mre[b..]),
                 V::load(&mim[b..]),
+                V::load(&wt[b..]),
+                c,
             );
     }
     let mut total = acc.sum();
     for i in full..n {
-        total += cost_unit::<f64>(k, x[i], y[i], mre[i], mim[i]);
+        total += cost_unit::<f64>(k, x[i], y[i], mre[i], mim[i], wt[i], c);
     }
     total
 }
 
-/// Normal equations of one Gauss–Newton step.
-#[derive(Debug, Clone, Copy, Default)]
+/// Normal equations of one Gauss–Newton step, with the score sums of every cluster.
+#[derive(Debug, Clone, Copy)]
 pub struct Normal {
-    /// JᵀJ.
+    /// JᵀΩWJ (W the unit weights, Ω the robust loss's IRLS weights).
     pub jtj: [[f64; NP]; NP],
-    /// Jᵀr.
+    /// JᵀΩWr.
     pub jtr: [f64; NP],
-    /// Σ r².
+    /// The objective Σ ρ(w·r²) (see [`cost`]).
     pub cost: f64,
+    /// Σ ω·w·r²: the weighted residual sum of the IRLS step.
+    pub wsumsq: f64,
+    /// Σ r² unweighted (the RMS residual's sum).
+    pub sumsq: f64,
     /// Units with |Δ| < 10° (the paper's similarity count).
     pub similar: usize,
     /// Units that contributed.
     pub n: usize,
+    /// JᵀΩWr of each cluster (the first `clusters` rows).
+    pub scores: [[f64; NP]; MAX_CLUSTERS],
+    /// Number of clusters.
+    pub clusters: usize,
+}
+
+impl Default for Normal {
+    fn default() -> Self {
+        Self {
+            jtj: [[0.0; NP]; NP],
+            jtr: [0.0; NP],
+            cost: 0.0,
+            wsumsq: 0.0,
+            sumsq: 0.0,
+            similar: 0,
+            n: 0,
+            scores: [[0.0; NP]; MAX_CLUSTERS],
+            clusters: 0,
+        }
+    }
 }
 
 /// cos 20°: |Δ| < 10° ⇔ cos 2Δ > cos 20°.
@@ -268,9 +405,32 @@ unsafe fn normal_avx2(k: &Consts, data: &FitData) -> Normal {
     normal_run::<F64x4>(k, data)
 }
 
-/// One group's contribution: Jacobian rows, residual r = sin Δ, r², and 1 where |Δ| < 10°.
+/// One group's contribution.
+struct UnitTerms<V> {
+    /// Jacobian rows.
+    j: [V; NP],
+    /// Residual r = sin Δ.
+    r: V,
+    /// r².
+    r2: V,
+    /// 1 where |Δ| < 10°.
+    similar: V,
+    /// ω·w: the unit's weight in this step.
+    wt: V,
+    /// ρ(w·r²).
+    rho: V,
+}
+
 #[inline(always)]
-fn normal_unit<V: Lane>(k: &Consts, x: V, y: V, mre: V, mim: V) -> ([V; NP], V, V, V) {
+fn normal_unit<V: Lane>(
+    k: &Consts,
+    x: V,
+    y: V,
+    mre: V,
+    mim: V,
+    w: V,
+    huber_c: f64,
+) -> UnitTerms<V> {
     let s = V::splat;
     let (cre, cim, f) = doubled_residual(k, x, y, mre, mim);
     // |F_j|², and |c| = Π|F_j| (|M| = 1).
@@ -327,7 +487,15 @@ fn normal_unit<V: Lane>(k: &Consts, x: V, y: V, mre: V, mim: V) -> ([V; NP], V, 
     ];
     let r2 = V::select(ok, r * r, one);
     let similar = V::select(V::and(ok, cre.gt(s(COS_20) * norm)), one, zero);
-    (j, r, r2, similar)
+    let (rho, omega) = huber(w * r2, huber_c);
+    UnitTerms {
+        j,
+        r,
+        r2,
+        similar,
+        wt: omega * w,
+        rho,
+    }
 }
 
 /// Index pairs (a, b), a ≤ b, of the upper triangle of JᵀJ.
@@ -352,6 +520,8 @@ struct Sums<V> {
     jtj: [V; UPPER.len()],
     jtr: [V; NP],
     cost: V,
+    wsumsq: V,
+    sumsq: V,
     similar: V,
 }
 
@@ -362,37 +532,31 @@ impl<V: Lane> Sums<V> {
             jtj: [z; UPPER.len()],
             jtr: [z; NP],
             cost: z,
+            wsumsq: z,
+            sumsq: z,
             similar: z,
         }
     }
 
     #[inline(always)]
-    fn add(&mut self, (j, r, r2, s): ([V; NP], V, V, V)) {
+    fn add(&mut self, t: UnitTerms<V>) {
+        let jw = t.j.map(|v| v * t.wt);
         for (q, &(a, b)) in UPPER.iter().enumerate() {
-            self.jtj[q] = self.jtj[q] + j[a] * j[b];
+            self.jtj[q] = self.jtj[q] + jw[a] * t.j[b];
         }
-        for (acc, ja) in self.jtr.iter_mut().zip(j) {
-            *acc = *acc + ja * r;
+        for (acc, ja) in self.jtr.iter_mut().zip(jw) {
+            *acc = *acc + ja * t.r;
         }
-        self.cost = self.cost + r2;
-        self.similar = self.similar + s;
+        self.cost = self.cost + t.rho;
+        self.wsumsq = self.wsumsq + t.wt * t.r2;
+        self.sumsq = self.sumsq + t.r2;
+        self.similar = self.similar + t.similar;
     }
 
-    fn into_normal(self, tail: Sums<f64>, n: usize) -> Normal {
-        let mut out = Normal {
-            n,
-            ..Normal::default()
-        };
-        for (q, &(a, b)) in UPPER.iter().enumerate() {
-            let v = self.jtj[q].sum() + tail.jtj[q];
-            out.jtj[a][b] = v;
-            out.jtj[b][a] = v;
-        }
-        for a in 0..NP {
-            out.jtr[a] = self.jtr[a].sum() + tail.jtr[a];
-        }
-        out.cost = self.cost.sum() + tail.cost;
-        out.similar = (self.similar.sum() + tail.similar).round() as usize;
+    /// Takes the score sums of the cluster just finished out of the running sums.
+    fn take_jtr(&mut self) -> [f64; NP] {
+        let out = self.jtr.map(|v| v.sum());
+        self.jtr = [V::splat(0.0); NP];
         out
     }
 }
@@ -400,24 +564,54 @@ impl<V: Lane> Sums<V> {
 #[inline(always)]
 fn normal_run<V: Lane>(k: &Consts, data: &FitData) -> Normal {
     let n = data.len();
-    let (x, y, mre, mim) = (&data.x[..n], &data.y[..n], &data.mre[..n], &data.mim[..n]);
+    let (x, y, mre, mim, wt) = (
+        &data.x[..n],
+        &data.y[..n],
+        &data.mre[..n],
+        &data.mim[..n],
+        &data.w[..n],
+    );
+    let c = data.huber;
     let w = V::WIDTH;
-    let full = n / w * w;
     let mut sums = Sums::<V>::new();
-    for b in (0..full).step_by(w) {
-        sums.add(normal_unit(
-            k,
-            V::load(&x[b..]),
-            V::load(&y[b..]),
-            V::load(&mre[b..]),
-            V::load(&mim[b..]),
-        ));
-    }
     let mut tail = Sums::<f64>::new();
-    for i in full..n {
-        tail.add(normal_unit::<f64>(k, x[i], y[i], mre[i], mim[i]));
+    let mut out = Normal {
+        n,
+        ..Normal::default()
+    };
+    for (g, range) in data.clusters().enumerate().take(MAX_CLUSTERS) {
+        let full = range.start + range.len() / w * w;
+        for b in (range.start..full).step_by(w) {
+            sums.add(normal_unit(
+                k,
+                V::load(&x[b..]),
+                V::load(&y[b..]),
+                V::load(&mre[b..]),
+                V::load(&mim[b..]),
+                V::load(&wt[b..]),
+                c,
+            ));
+        }
+        for i in full..range.end {
+            tail.add(normal_unit::<f64>(k, x[i], y[i], mre[i], mim[i], wt[i], c));
+        }
+        let (a, b) = (sums.take_jtr(), tail.take_jtr());
+        for q in 0..NP {
+            out.scores[g][q] = a[q] + b[q];
+            out.jtr[q] += a[q] + b[q];
+        }
+        out.clusters = g + 1;
     }
-    sums.into_normal(tail, n)
+    for (q, &(a, b)) in UPPER.iter().enumerate() {
+        let v = sums.jtj[q].sum() + tail.jtj[q];
+        out.jtj[a][b] = v;
+        out.jtj[b][a] = v;
+    }
+    out.cost = sums.cost.sum() + tail.cost;
+    out.wsumsq = sums.wsumsq.sum() + tail.wsumsq;
+    out.sumsq = sums.sumsq.sum() + tail.sumsq;
+    out.similar = (sums.similar.sum() + tail.similar).round() as usize;
+    out
 }
 
 #[cfg(test)]

@@ -1,0 +1,376 @@
+#!/usr/bin/env python3
+"""An independent renderer of raw PHX050S-P frames, for testing skycompass against skies it did
+not make.
+
+Written from the physics and the conventions of DESIGN.md, not from the engine's code: every raw
+pixel is rendered at its own view direction (so the four polarizers of a unit see four slightly
+different directions, as on the real sensor), with Poisson shot noise, Gaussian read noise and
+the frame's quantisation. Sky models:
+
+- ``rayleigh``: single scattering, E ∝ d × s, DOP = dop_max·sin²γ/(1 + cos²γ);
+- ``improved-berry``: the four-singularity field of DESIGN.md §3 (free A, k1, k2);
+- ``twisted-berry``: an improved-Berry sky whose neutral points are turned off the solar meridian
+  (a sky no fitted model contains: an asymmetric aerosol layer);
+- ``pan`` and ``queen``: pyskylumos's Pan et al. (2023) and QuEEN models, with its CIE radiance.
+
+Radiance is the CIE standard clear sky (type 12) with the sun disc saturating.
+
+For the Berry family the script also computes the Cramér–Rao bound of the sun bearing from the
+per-pixel Fisher information of its own noise model, with each unit's intensity and DOP as
+nuisance parameters (an estimator that fits the AOP only), over the units in the FOV.
+
+Usage: render_sky.py SPEC.json OUTDIR. SPEC holds {"frames": [{...}, ...]}, see `FrameSpec`.
+Writes OUTDIR/NAME.pgm for every frame and OUTDIR/truth.json with, per frame, the true sun
+bearing relative to forward (δ = α☉ − H, DESIGN.md §1), the heading and, where computed, the
+bound.
+"""
+
+import json
+import math
+import sys
+from pathlib import Path
+
+import numpy as np
+
+FULL_W, FULL_H = 2448, 2048
+F_FULL = 1.8e-3 / 3.45e-6  # equidistant focal length, raw pixels
+LENS_LIMIT_DEG = 92.5
+SUN_RADIUS_DEG = 2.5
+
+
+def lens(binning):
+    """Sensor size and equidistant intrinsics of the PHX050S-P binned by `binning`."""
+    w, h = FULL_W // binning // 2 * 2, FULL_H // binning // 2 * 2
+    c = lambda x: (x + 0.5) / binning - 0.5  # noqa: E731
+    return w, h, F_FULL / binning, c(1223.5), c(1023.5)
+
+
+def pixel_directions(w, h, f, cx, cy, per_unit=False):
+    """Unit view directions (camera frame: x along u, y along v, z up) of every raw pixel (or,
+    with `per_unit`, of the centre of the pixel's polarization unit: an idealised sensor)."""
+    v, u = np.mgrid[0:h, 0:w].astype(np.float64)
+    if per_unit:
+        v, u = v // 2 * 2 + 0.5, u // 2 * 2 + 0.5
+    du, dv = u - cx, v - cy
+    r = np.hypot(du, dv)
+    theta = r / f
+    phi = np.arctan2(dv, du)
+    st = np.sin(theta)
+    return np.stack([st * np.cos(phi), st * np.sin(phi), np.cos(theta)], axis=-1), theta
+
+
+def sun_vector(sun_az_deg, sun_el_deg, heading_deg):
+    """Sun direction in the level camera frame (DESIGN.md §1)."""
+    d = math.radians(sun_az_deg - heading_deg)
+    b = math.radians(sun_el_deg)
+    return np.array([-math.cos(b) * math.sin(d), -math.cos(b) * math.cos(d), math.sin(b)])
+
+
+def stereo(d):
+    return (d[..., 0] + 1j * d[..., 1]) / (1.0 + d[..., 2])
+
+
+def rayleigh(d, s, dop_max):
+    """E-vector angle in the camera frame (from +x toward +y) and DOP of single scattering."""
+    e = np.cross(d, s)
+    # Local meridian basis at d: e_theta (away from the zenith) and e_phi.
+    phi, e_t, e_p = meridian_basis(d)
+    a = np.arctan2((e * e_p).sum(-1), (e * e_t).sum(-1))
+    cg = np.clip((d * s).sum(-1), -1, 1)
+    dop = dop_max * (1 - cg**2) / (1 + cg**2)
+    return phi + a, dop
+
+
+def berry(d, s, a, k1, k2, dop_max, twist_deg=0.0):
+    """E-vector angle (ζ-plane = image angle for a symmetric lens) and DOP of the improved
+    Berry sky, DESIGN.md §3 as printed (with the positive normalisation). `twist_deg` turns the
+    Babinet and Brewster points about the zenith off the solar meridian by ± that angle."""
+    z = stereo(d)
+    zs = complex(s[0], s[1]) / (1 + s[2])
+    rho, chi = abs(zs), math.atan2(zs.imag, zs.real)
+    t = math.radians(twist_deg)
+    z1 = np.exp(1j * (chi + t)) * (rho + a) / (1 - a * rho)
+    z2 = np.exp(1j * (chi - t)) * (rho - a) / (1 + a * rho)
+    z3 = -k1 / np.conj(z1)
+    z4 = -k2 / np.conj(z2)
+    num = (z - z1) * (z - z2) * (z - z3) * (z - z4)
+    wf = -4 * np.exp(-2j * chi) * num / ((1 + abs(z) ** 2) ** 2 * abs(z1 - z3) * abs(z2 - z4))
+    return 0.5 * np.angle(wf), dop_max * np.clip(abs(wf), 0, 1)
+
+
+def cie_clear(d, s):
+    """CIE standard clear sky (type 12) relative to the zenith."""
+    cz = np.clip(d[..., 2], 1e-3, 1)
+    cg = np.clip((d * s).sum(-1), -1, 1)
+    g = np.arccos(cg)
+    zs = math.acos(min(max(s[2], -1), 1))
+    grad = lambda c: 1 - np.exp(-0.32 / c)  # noqa: E731
+    ind = lambda x, c: 1 + 10 * (np.exp(-3 * x) - math.exp(-3 * math.pi / 2)) + 0.45 * c**2  # noqa: E731
+    return ind(g, cg) * grad(cz) / (ind(zs, math.cos(zs)) * grad(1.0))
+
+
+def world_az_alt(d, heading_deg):
+    """World azimuth (clockwise from north) and altitude of camera-frame directions."""
+    alt = np.degrees(np.arcsin(np.clip(d[..., 2], -1, 1)))
+    az = heading_deg + np.degrees(np.arctan2(-d[..., 0], -d[..., 1]))
+    return np.mod(az, 360.0), alt
+
+
+def pyskylumos_sky(kind, d, sun_az, sun_el, heading, dop_max):
+    """AOP (camera frame) and DOP of pyskylumos's Pan or QuEEN model and its CIE radiance.
+
+    pyskylumos's fixed world chart is turned into the camera frame by the transform that makes
+    its own Rayleigh model agree with `rayleigh` above (checked to 1e-6 rad)."""
+    import warnings
+
+    from astropy.coordinates import AltAz, EarthLocation, SkyCoord
+    from astropy.time import Time
+    from astropy import units as u
+    from pyskylumos.sky_models.Pan import Pan
+    from pyskylumos.sky_models.QuEEN import QuEEN
+    from pyskylumos.sky_models.Rayleigh import Rayleigh
+
+    warnings.simplefilter("ignore")
+    up = d[..., 2] > 0.02
+    az, alt = world_az_alt(d[up], heading)
+    az2, alt2 = az[None, :], alt[None, :]
+    t = Time("2026-06-21T10:00:00")
+    loc = EarthLocation(lat=45 * u.deg, lon=7 * u.deg)
+    sun = SkyCoord(az=sun_az * u.deg, alt=sun_el * u.deg, frame=AltAz(obstime=t, location=loc))
+    s = sun_vector(sun_az, sun_el, heading)
+
+    def chart_to_camera(aop_chart):
+        # ψ_C = (H − 90°) − ψ_chart or (H − 90°) + ψ_chart, whichever matches physics.
+        return math.radians(heading - 90.0) - aop_chart
+
+    ray = Rayleigh(t, loc, alt2, az2)
+    out = ray.simulate_sky(cie_sky_type=12, sun_position=sun)
+    ref, _ = rayleigh(d[up], s, 1.0)
+    diff = np.angle(np.exp(2j * (chart_to_camera(np.asarray(out[1]).ravel()) - ref))) / 2
+    if np.nanmax(abs(diff)) > 1e-6:
+        raise SystemExit(f"pyskylumos world chart does not match physics: {np.nanmax(abs(diff))}")
+
+    if kind == "pan":
+        model = Pan(t, loc, az2, alt2, out_of_range="ignore")
+    else:
+        model = QuEEN(t, loc, az2, alt2, dop_max=dop_max, out_of_range="ignore")
+    res = model.simulate_sky(cie_sky_type=12, sun_position=sun)
+    dop_v, aop_v, rad_v = (np.asarray(res[i]).ravel() for i in range(3))
+    if kind == "pan":
+        aop_v = aop_v + np.radians(az)  # local meridian → world chart (pyskylumos docs)
+        dop_v = dop_v * dop_max
+    psi = np.zeros(d.shape[:-1])
+    dop = np.zeros(d.shape[:-1])
+    rad = np.zeros(d.shape[:-1])
+    psi[up] = chart_to_camera(aop_v)
+    dop[up] = np.nan_to_num(np.clip(dop_v, 0, 1))
+    zen = ray.simulate_sky(cie_sky_type=12, sun_position=sun)  # radiance scale at the zenith
+    rad[up] = np.nan_to_num(rad_v)
+    zenith = float(np.nanmax(np.asarray(zen[2]).ravel()[np.argmax(alt)]))
+    return psi, dop, rad / max(zenith, 1e-12)
+
+
+def unit_fisher_psi(i, p, psi, a, b, max_code):
+    """Fisher information on ψ of one unit (per unit arrays), with its intensity I and DOP p as
+    nuisance parameters, for pixel variance a·μ + b (full scale)."""
+    alphas = np.radians([0.0, 45.0, 90.0, 135.0])
+    g = np.zeros(psi.shape + (4, 3))
+    var = np.zeros(psi.shape + (4,))
+    for k, al in enumerate(alphas):
+        c, s = np.cos(2 * psi - 2 * al), np.sin(2 * psi - 2 * al)
+        mu = 0.5 * i * (1 + p * c)
+        g[..., k, 0] = 0.5 * (1 + p * c)
+        g[..., k, 1] = 0.5 * i * c
+        g[..., k, 2] = -i * p * s
+        var[..., k] = a * mu + b
+    f = np.einsum("...ki,...kj,...k->...ij", g, g, 1 / var)
+    fnn = f[..., :2, :2]
+    fnp = f[..., :2, 2]
+    sol = np.linalg.solve(fnn, fnp[..., None])[..., 0]
+    return f[..., 2, 2] - (fnp * sol).sum(-1)
+
+
+def astropy_sun(time, lat, lon):
+    """The sun's azimuth and elevation (degrees, no refraction) from astropy's ephemeris."""
+    from astropy.coordinates import AltAz, EarthLocation, get_sun
+    from astropy.time import Time
+    from astropy import units as u
+
+    t = Time(time)
+    frame = AltAz(obstime=t, location=EarthLocation(lat=lat * u.deg, lon=lon * u.deg))
+    sun = get_sun(t).transform_to(frame)
+    return float(sun.az.deg), float(sun.alt.deg)
+
+
+def tilt_matrix(pitch_deg, roll_deg):
+    """Camera → level rotation: pitched about the camera's x axis, rolled about its y axis."""
+    p, r = math.radians(pitch_deg), math.radians(roll_deg)
+    rx = np.array([[1, 0, 0], [0, math.cos(p), -math.sin(p)], [0, math.sin(p), math.cos(p)]])
+    ry = np.array([[math.cos(r), 0, math.sin(r)], [0, 1, 0], [-math.sin(r), 0, math.cos(r)]])
+    return ry @ rx
+
+
+def meridian_basis(d):
+    phi = np.arctan2(d[..., 1], d[..., 0])
+    theta = np.arccos(np.clip(d[..., 2], -1, 1))
+    e_t = np.stack([np.cos(theta) * np.cos(phi), np.cos(theta) * np.sin(phi), -np.sin(theta)], -1)
+    e_p = np.stack([-np.sin(phi), np.cos(phi), np.zeros_like(phi)], -1)
+    return phi, e_t, e_p
+
+
+def transport(psi_level, d_level, rot):
+    """An E-vector angle at level-frame directions, as seen by the camera (level = rot·camera)."""
+    phi, e_t, e_p = meridian_basis(d_level)
+    a = psi_level - phi
+    e = np.cos(a)[..., None] * e_t + np.sin(a)[..., None] * e_p
+    e_c = e @ rot  # rotᵀ·e for row vectors
+    d_c = d_level @ rot
+    phi_c, et_c, ep_c = meridian_basis(d_c)
+    return phi_c + np.arctan2((e_c * ep_c).sum(-1), (e_c * et_c).sum(-1))
+
+
+_MEAN_CACHE = {}
+
+
+def render(spec):
+    key = json.dumps({k: v for k, v in spec.items() if k not in ("name", "seed")}, sort_keys=True)
+    if key not in _MEAN_CACHE:
+        _MEAN_CACHE.clear()
+        _MEAN_CACHE[key] = render_mean(spec)
+    mean, max_code, out = _MEAN_CACHE[key]
+    fw = float(spec.get("full_well_e", 10500.0))
+    read = float(spec.get("read_noise_e", 2.5))
+    rng = np.random.default_rng(int(spec.get("seed", 1)))
+    electrons = rng.poisson(np.clip(mean, 0, 2.0) * fw) + rng.normal(0, read, mean.shape)
+    codes = np.clip(np.round(electrons / fw * max_code), 0, max_code).astype(np.uint16)
+    if spec.get("mirror_x"):
+        codes = codes[:, ::-1]
+    return codes, max_code, dict(out)
+
+
+def render_mean(spec):
+    """The noise-free mean of every pixel (full scale), the largest code and the truth."""
+    binning = int(spec.get("binning", 4))
+    w, h, f, cx, cy = lens(binning)
+    dirs, theta = pixel_directions(w, h, f, cx, cy, spec.get("sampling") == "unit")
+    heading = float(spec["heading_deg"])
+    if "time" in spec:
+        sun_az, sun_el = astropy_sun(spec["time"], float(spec["lat"]), float(spec["lon"]))
+    else:
+        sun_az, sun_el = float(spec["sun_azimuth_deg"]), float(spec["sun_elevation_deg"])
+    s = sun_vector(sun_az, sun_el, heading)
+    rot = tilt_matrix(float(spec.get("pitch_deg", 0.0)), float(spec.get("roll_deg", 0.0)))
+    tilted = not np.allclose(rot, np.eye(3))
+    cam_dirs = dirs
+    if tilted:
+        dirs = dirs @ rot.T
+    model = spec.get("model", "improved-berry")
+    dop_max = float(spec.get("dop_max", 0.7))
+    a, k1, k2 = (float(spec.get(k, v)) for k, v in (("A", 0.2), ("k1", 1.0), ("k2", 1.0)))
+    if model == "rayleigh":
+        psi, dop = rayleigh(dirs, s, dop_max)
+        rad = cie_clear(dirs, s)
+    elif model in ("improved-berry", "twisted-berry"):
+        psi, dop = berry(dirs, s, a, k1, k2, dop_max, float(spec.get("twist_deg", 0.0)))
+        rad = cie_clear(dirs, s)
+    elif model in ("pan", "queen"):
+        psi, dop, rad = pyskylumos_sky(model, dirs, sun_az, sun_el, heading, dop_max)
+    else:
+        raise SystemExit(f"unknown model {model}")
+    if tilted:
+        psi = transport(psi, dirs, rot)
+    exposure = float(spec.get("exposure", 0.4))
+    intensity = exposure * rad
+    sun_cos = math.cos(math.radians(SUN_RADIUS_DEG))
+    intensity = np.where((dirs * s).sum(-1) >= sun_cos, 1e3, intensity)
+    intensity = np.where(theta <= math.radians(LENS_LIMIT_DEG), intensity, 0.0)
+    intensity = np.where(dirs[..., 2] > 0.0, intensity, 0.0)  # the ground is dark
+    # The mosaic (DESIGN.md §4): row 0 = [90°, 45°], row 1 = [135°, 0°]; the camera reports
+    # ψ_pol = −ψ_C (its angles run counter-clockwise as displayed).
+    sense = -1.0 if spec.get("polarizer_flipped") else 1.0
+    psi_pol = -sense * psi
+    v, u = np.mgrid[0:h, 0:w]
+    alpha = np.where(v % 2 == 0, np.where(u % 2 == 0, 90.0, 45.0), np.where(u % 2 == 0, 135.0, 0.0))
+    mean = 0.5 * intensity * (1 + dop * np.cos(2 * psi_pol - 2 * np.radians(alpha)))
+    bits = int(spec.get("bits", 8))
+    max_code = (1 << bits) - 1
+    fw = float(spec.get("full_well_e", 10500.0))
+    read = float(spec.get("read_noise_e", 2.5))
+    del cam_dirs
+    out = {"heading_deg": heading, "sun_azimuth_deg": sun_az, "sun_elevation_deg": sun_el}
+    out["sun_bearing_deg"] = (sun_az - heading) % 360.0
+    out["spec"] = {"A": a, "k1": k1, "k2": k2, "model": model}
+    if model == "improved-berry" and not tilted and spec.get("crb", True):
+        spec = dict(spec, sun_azimuth_deg=sun_az, sun_elevation_deg=sun_el)
+        out["crb_bearing_deg"] = crb(spec, w, h, f, cx, cy, s, (a, k1, k2), exposure, fw, read, max_code)
+    return mean, max_code, out
+
+
+def crb(spec, w, h, f, cx, cy, s, atmos, exposure, fw, read, max_code):
+    """Cramér–Rao bound (degrees) of the sun bearing δ from the units in the FOV, the unknowns
+    being δ, the sun elevation, A, k1, k2 and every unit's intensity and DOP."""
+    fov = float(spec.get("fov_deg", 88.0))
+    rows, cols = np.mgrid[0 : h // 2, 0 : w // 2]
+    u, v = 2 * cols + 0.5, 2 * rows + 0.5
+    r = np.hypot(u - cx, v - cy)
+    th = r / f
+    keep = th <= math.radians(fov / 2)
+    ph = np.arctan2(v - cy, u - cx)[keep]
+    th = th[keep]
+    d = np.stack([np.sin(th) * np.cos(ph), np.sin(th) * np.sin(ph), np.cos(th)], -1)
+    dop_max = float(spec.get("dop_max", 0.7))
+    sun_az, sun_el = float(spec["sun_azimuth_deg"]), float(spec["sun_elevation_deg"])
+    heading = float(spec["heading_deg"])
+
+    def field(par):
+        dh, de, a, k1, k2 = par
+        ss = sun_vector(sun_az, sun_el + de, heading - dh)
+        return berry(d, ss, a, k1, k2, dop_max)
+
+    p0 = np.array([0.0, 0.0, *atmos])
+    psi, dop = field(p0)
+    intensity = exposure * cie_clear(d, s)
+    ok = ((d * s).sum(-1) < math.cos(math.radians(SUN_RADIUS_DEG + 1))) & (dop > 0.03)
+    ok &= 0.5 * intensity * (1 + dop) < 0.98  # not saturated
+    steps = np.array([1e-5, 1e-5, 1e-5, 1e-5, 1e-5])
+    grads = []
+    for i, hstep in enumerate(steps):
+        pp, pm = p0.copy(), p0.copy()
+        pp[i] += hstep
+        pm[i] -= hstep
+        dpsi = np.angle(np.exp(2j * (field(pp)[0] - field(pm)[0]))) / 2
+        grads.append(dpsi / (2 * hstep))
+    g = np.stack(grads, -1)[ok]
+    q = 1.0 / max_code
+    info = unit_fisher_psi(intensity[ok], dop[ok], psi[ok], 1.0 / fw, (read / fw) ** 2 + q * q / 12, max_code)
+    j = np.einsum("n,ni,nj->ij", info, g, g)
+    cov = np.linalg.inv(j)
+    # δ = α − H: the bearing's variance is the heading's; δ and the elevation are in degrees.
+    return math.sqrt(cov[0, 0])  # the parameters are in degrees
+
+
+def write_pgm(path, codes, max_code):
+    h, w = codes.shape
+    with open(path, "wb") as fh:
+        fh.write(f"P5\n{w} {h}\n{max_code}\n".encode())
+        if max_code < 256:
+            fh.write(codes.astype(np.uint8).tobytes())
+        else:
+            fh.write(codes.astype(">u2").tobytes())
+
+
+def main():
+    spec = json.loads(Path(sys.argv[1]).read_text())
+    out_dir = Path(sys.argv[2])
+    out_dir.mkdir(parents=True, exist_ok=True)
+    truth = {}
+    for fr in spec["frames"]:
+        codes, max_code, t = render(fr)
+        name = fr["name"]
+        write_pgm(out_dir / f"{name}.pgm", codes, max_code)
+        truth[name] = t
+    (out_dir / "truth.json").write_text(json.dumps(truth, indent=1))
+
+
+if __name__ == "__main__":
+    main()
