@@ -800,7 +800,19 @@ impl Config {
             .map_err(|(key, detail)| invalid(&key, detail))?;
         if let Some(l) = &self.location {
             check_in("location.lat", l.lat, -90.0, 90.0, false)?;
-            check_in("location.lon", l.lon, -180.0, 360.0, false)?;
+            if l.lon.is_finite() && l.lon > 180.0 && l.lon <= 360.0 {
+                return Err(invalid(
+                    "location.lon",
+                    format!(
+                        "location.lon = {}: longitudes are in [-180, 180] degrees east; write {} \
+                         for {}° east",
+                        l.lon,
+                        l.lon - 360.0,
+                        l.lon
+                    ),
+                ));
+            }
+            check_in("location.lon", l.lon, -180.0, 180.0, false)?;
             check_in("location.alt", l.alt, -1000.0, 100_000.0, false)?;
         }
         Ok(())

@@ -77,6 +77,8 @@ pub fn make_source(cfg: &Config) -> Result<Box<dyn FrameSource>, DaemonError> {
                 speed: r.speed,
                 rate_hz: r.rate_hz,
                 looping: r.looping,
+                use_attitude: r.use_recorded_attitude,
+                attitude_max_gap_s: Some(cfg.inputs.attitude_max_gap_s),
             })))
         }
         SourceKind::Simulator => {
@@ -365,8 +367,11 @@ fn process_loop(
 ) -> RunSummary {
     let static_position = cfg.position();
     let max_age = Duration::from_secs_f64(cfg.inputs.max_age_s);
-    let use_recorded = cfg.source.replay.use_recorded_attitude;
-    let use_live = cfg.inputs.use_attitude_for_tilt;
+    let tilt_from = TiltFrom {
+        recorded: cfg.source.replay.use_recorded_attitude,
+        live: cfg.inputs.use_attitude_for_tilt && !cfg.inputs.attitude_udp.is_empty(),
+        max_gap_s: Some(cfg.inputs.attitude_max_gap_s),
+    };
     let print = cfg.publish.stdout;
     let mut ready = false;
     let (mut count, mut solved) = (0u64, 0u64);
@@ -435,31 +440,25 @@ fn process_loop(
         metrics.set_source_state(SourceState::Streaming);
         metrics.observe_stage(Stage::Queue, frame.arrival.elapsed().as_secs_f64());
 
-        let tilt = frame
-            .attitude
-            .filter(|_| use_recorded)
-            .map(|a| (a.roll_deg, a.pitch_deg))
-            .or_else(|| {
-                use_live
-                    .then(|| inputs.attitude(max_age))
-                    .flatten()
-                    .map(|(_, pitch, roll)| (roll, pitch))
-            })
-            .map(|(roll_deg, pitch_deg)| Tilt {
-                roll_deg,
-                pitch_deg,
-            });
+        let attitude = tilt_from.attitude(&frame, inputs);
         let ctx = FrameContext {
             time: Some(frame.capture_time),
             position: inputs.position(max_age).or(static_position),
-            tilt,
+            tilt: attitude.as_ref().ok().copied().flatten().map(|a| Tilt {
+                roll_deg: a.roll_deg,
+                pitch_deg: a.pitch_deg,
+            }),
             sun: None,
         };
         let t0 = Instant::now();
-        let solution = match frame.raw() {
+        let mut solution = match frame.raw() {
             Ok(raw) => engine.process(&raw, &ctx),
             Err(e) => undecodable(e.to_string()),
         };
+        // Solved as level although tilt is configured: published, but not as valid.
+        if let (Err(message), None) = (attitude, &solution.error) {
+            solution.error = Some(SolveFailure::Attitude { message });
+        }
         metrics.observe_stage(Stage::MeasureFit, t0.elapsed().as_secs_f64());
         count += 1;
         metrics.record_solution(&solution);
@@ -488,6 +487,44 @@ fn process_loop(
     }
 }
 
+/// Where a frame's attitude comes from.
+#[derive(Debug, Clone, Copy)]
+struct TiltFrom {
+    /// The source's own (a recording's `/ins/imu`, the simulator's truth).
+    recorded: bool,
+    /// The live `$PASHR` input.
+    live: bool,
+    /// `inputs.attitude_max_gap_s`.
+    max_gap_s: Option<f64>,
+}
+
+impl TiltFrom {
+    /// The frame's attitude at its capture time: the source's, else the live input's
+    /// (interpolated, waiting briefly for the sample after the frame). `Ok(None)` when no
+    /// attitude is configured or the source carries none; `Err` when one is expected and
+    /// none covers the frame.
+    fn attitude(&self, frame: &crate::source::Frame, inputs: &LiveInputs) -> AttitudeResult {
+        if self.recorded {
+            if let Some(a) = frame.attitude {
+                return Ok(Some(a));
+            }
+        }
+        if self.live {
+            return inputs
+                .attitude_at(frame.capture_time, self.max_gap_s)
+                .map(Some)
+                .map_err(|e| format!("live $PASHR: {}", e));
+        }
+        match frame.attitude_gap.as_ref().filter(|_| self.recorded) {
+            Some(why) => Err(format!("recorded /ins/imu: {why}")),
+            None => Ok(None),
+        }
+    }
+}
+
+/// A frame's attitude, none, or why the expected one is missing.
+type AttitudeResult = Result<Option<crate::source::Attitude>, String>;
+
 fn undecodable(message: String) -> HeadingSolution {
     HeadingSolution::failed_with(SolveFailure::Decode { message })
 }
@@ -501,6 +538,9 @@ pub struct RecordSummary {
     pub frames: u64,
     /// Attitude samples written.
     pub attitudes: u64,
+    /// Frames written without an attitude sample although one was expected (live `$PASHR`
+    /// configured, or a replayed `/ins/imu`), for want of samples either side of them.
+    pub attitudes_missing: u64,
     /// Heading solutions written.
     pub headings: u64,
     /// Frames the pipeline dropped because writing fell behind.
@@ -508,7 +548,8 @@ pub struct RecordSummary {
 }
 
 /// Records the configured source into an MCAP file at `out`: raw frames, the attitude
-/// reference (the source's own, or the live `[inputs]` attitude) on `/ins/imu`, and, when
+/// reference at each frame's capture time (the source's own, or the live `[inputs]` `$PASHR`
+/// interpolated to it) on `/ins/imu`, stamped with that time, and, when
 /// `solve` is set, the engine's solution of every frame on `/skycompass/heading`. Stops after
 /// `max_frames` frames, at the end of the stream, or when `control.stop` is set; the file is
 /// finished in every case.
@@ -559,10 +600,17 @@ pub fn record(
     let mut engine_geometry: Option<SourceGeometry> = None;
     let max_age = Duration::from_secs_f64(cfg.inputs.max_age_s);
     let static_position = cfg.position();
+    // The source's own attitude, else the live one interpolated to each frame's capture time.
+    let tilt_from = TiltFrom {
+        recorded: true,
+        live: !cfg.inputs.attitude_udp.is_empty(),
+        max_gap_s: Some(cfg.inputs.attitude_max_gap_s),
+    };
     let mut summary = RecordSummary {
         end: EndReason::Stopped,
         frames: 0,
         attitudes: 0,
+        attitudes_missing: 0,
         headings: 0,
         dropped: 0,
     };
@@ -584,15 +632,14 @@ pub fn record(
                 Err(RecvTimeoutError::Timeout) => continue,
                 Err(RecvTimeoutError::Disconnected) => return Ok(()),
             };
-            let attitude = frame.attitude.or_else(|| {
-                inputs
-                    .attitude(max_age)
-                    .map(|(h, p, r)| crate::source::Attitude {
-                        heading_deg: h,
-                        pitch_deg: p,
-                        roll_deg: r,
-                    })
-            });
+            let attitude = match tilt_from.attitude(&frame, &inputs) {
+                Ok(a) => a,
+                Err(why) => {
+                    tracing::debug!(frame = frame.index, "no attitude sample recorded: {why}");
+                    summary.attitudes_missing += 1;
+                    None
+                }
+            };
             if let Some(a) = attitude {
                 writer
                     .write_imu(frame.capture_time, a.heading_deg, a.pitch_deg, a.roll_deg)

@@ -243,6 +243,10 @@ pub struct InputsSection {
     pub max_age_s: f64,
     /// Use the live attitude's roll and pitch for tilt compensation.
     pub use_attitude_for_tilt: bool,
+    /// Longest time between a frame and the attitude samples either side of it, seconds, for
+    /// every attitude reference (live `$PASHR`, a recording's `/ins/imu`, an attitude CSV);
+    /// 0: 1.5 sample intervals, at most 0.1 s.
+    pub attitude_max_gap_s: f64,
 }
 
 impl Default for InputsSection {
@@ -252,6 +256,7 @@ impl Default for InputsSection {
             attitude_udp: String::new(),
             max_age_s: 5.0,
             use_attitude_for_tilt: true,
+            attitude_max_gap_s: 0.0,
         }
     }
 }
@@ -374,6 +379,16 @@ pub fn validate(
             format!(
                 "publish.stale_after_s = {}: must be positive",
                 publish.stale_after_s
+            ),
+        );
+    }
+    let gap = inputs.attitude_max_gap_s;
+    if !(gap.is_finite() && (0.0..=10.0).contains(&gap)) {
+        return bad(
+            "inputs.attitude_max_gap_s",
+            format!(
+                "inputs.attitude_max_gap_s = {gap}: must be in [0, 10] seconds (0: from the \
+                 sample rate)"
             ),
         );
     }

@@ -124,6 +124,12 @@ pub enum SolveFailure {
         /// Why.
         message: String,
     },
+    /// Tilt compensation is configured but no attitude covers the frame's capture time: the
+    /// frame was solved as level and its heading is not trusted.
+    Attitude {
+        /// Why there is none.
+        message: String,
+    },
     /// No frame has arrived for a while (the camera is lost or stalled): a status report
     /// without a frame behind it.
     NoFrame {
@@ -160,6 +166,7 @@ impl std::fmt::Display for SolveFailure {
             ),
             SolveFailure::SunPosition { message } => write!(f, "sun position: {message}"),
             SolveFailure::Decode { message } => write!(f, "undecodable frame: {message}"),
+            SolveFailure::Attitude { message } => write!(f, "attitude: {message}"),
             SolveFailure::NoFrame {
                 seconds,
                 source_state,

@@ -7,10 +7,12 @@
 //! [`pixel`] (raw mosaic formats) → [`stokes`] (polarization units, Stokes) → [`calibration`]
 //! (per-unit sensor errors) → [`optics`] (lens, per-unit view directions) → [`measure`]
 //! (a frame's usable units) → [`sky`] (polarization models) → [`solver`] (the fit) →
-//! [`engine`] (heading). [`frames`] and [`angles`] hold the conventions, [`sun`] the solar
+//! [`engine`] (heading). [`frames`] and [`angles`] hold the conventions, [`attitude`] the
+//! attitude reference at a frame's capture time, [`sun`] the solar
 //! position, [`sim`] the simulator, [`frame_file`] and [`npy`] the file formats.
 
 pub mod angles;
+pub mod attitude;
 pub mod calibrate;
 pub mod calibration;
 pub mod config;

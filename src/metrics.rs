@@ -28,17 +28,20 @@ pub enum FailReason {
     Decode,
     /// [`SolveFailure::NoFrame`]: a status report while no frames arrive.
     NoFrame,
+    /// [`SolveFailure::Attitude`]: tilt configured, no attitude at the frame's time.
+    Attitude,
 }
 
 impl FailReason {
     /// Every reason, in label order.
-    pub const ALL: [FailReason; 6] = [
+    pub const ALL: [FailReason; 7] = [
         FailReason::FrameSize,
         FailReason::TooFewUnits,
         FailReason::ResidualTooLarge,
         FailReason::SunPosition,
         FailReason::Decode,
         FailReason::NoFrame,
+        FailReason::Attitude,
     ];
 
     /// The label value.
@@ -50,6 +53,7 @@ impl FailReason {
             FailReason::SunPosition => "sun_position",
             FailReason::Decode => "decode",
             FailReason::NoFrame => "no_frame",
+            FailReason::Attitude => "attitude",
         }
     }
 
@@ -62,6 +66,7 @@ impl FailReason {
             SolveFailure::SunPosition { .. } => FailReason::SunPosition,
             SolveFailure::Decode { .. } => FailReason::Decode,
             SolveFailure::NoFrame { .. } => FailReason::NoFrame,
+            SolveFailure::Attitude { .. } => FailReason::Attitude,
         }
     }
 }

@@ -2,18 +2,23 @@
 //!
 //! [`listen_nmea_udp`] binds a UDP socket and feeds every sentence of every datagram into
 //! [`LiveInputs`]: GGA with a fix (quality > 0) and RMC with status `A` update the position
-//! (GGA sets the altitude, RMC keeps the last one); `$PASHR` updates heading, pitch and roll
-//! (except when its IMU flag says there is no inertial solution). Other sentences are ignored;
-//! HDT is not used. Refused sentences count in `skycompass_input_errors_total` and are logged at
+//! (GGA sets the altitude, RMC keeps the last one); `$PASHR` adds a heading, pitch and roll
+//! sample to a short [`AttitudeHistory`] (except when its IMU flag says there is no inertial
+//! solution), stamped with the sentence's own UTC time on the host's date (the host clock when
+//! the sentence has no time or its time is more than [`MAX_CLOCK_OFFSET_S`] from the host
+//! clock, which stamps the frames); [`LiveInputs::attitude_at`] interpolates it to a frame's
+//! capture time. Other sentences are ignored; HDT is not used. Refused sentences count in `skycompass_input_errors_total` and are logged at
 //! most once per 10 s per listener; the listener never stops on bad input.
 
+use crate::attitude::{AttitudeHistory, NoAttitude};
 use crate::metrics::{InputSource, Metrics};
 use crate::nmea::{self, Sentence};
 use crate::publish::PublishError;
+use crate::source::Attitude;
 use crate::sun::Position;
 use chrono::{DateTime, NaiveDate, NaiveTime, Utc};
 use std::net::SocketAddr;
-use std::sync::{Arc, Mutex, MutexGuard};
+use std::sync::{Arc, Condvar, Mutex, MutexGuard};
 use std::time::{Duration, Instant};
 use tokio::net::UdpSocket;
 use tokio::task::JoinHandle;
@@ -40,7 +45,18 @@ pub struct AttitudeFix {
     pub roll_deg: f64,
     /// When it was received (host monotonic clock).
     pub received: Instant,
+    /// The UTC time it is for (see the module documentation).
+    pub time: DateTime<Utc>,
 }
+
+/// A `$PASHR` time further than this from the host clock is not used, seconds.
+pub const MAX_CLOCK_OFFSET_S: f64 = 1.0;
+/// Attitude samples kept, seconds.
+const ATTITUDE_HISTORY_S: i64 = 10;
+/// Most attitude samples kept.
+const ATTITUDE_HISTORY_MAX: usize = 4096;
+/// Allowance for the transport of a sample after its time, when waiting for it.
+const ATTITUDE_TRANSPORT: Duration = Duration::from_millis(20);
 
 #[derive(Debug, Default)]
 struct Inner {
@@ -48,12 +64,43 @@ struct Inner {
     last_alt: Option<f64>,
     last_date: Option<NaiveDate>,
     attitude: Option<AttitudeFix>,
+    history: AttitudeHistory,
 }
 
 /// The latest live inputs, shared between the listeners and the pipeline.
 #[derive(Debug, Default)]
 pub struct LiveInputs {
     inner: Mutex<Inner>,
+    /// Notified when an attitude sample arrives.
+    attitude_arrived: Condvar,
+}
+
+/// The UTC time of a sentence's `hhmmss.sss` received at `received`: on the date that puts it
+/// nearest the host clock, a leap second clamped; `received` when there is no time or it is
+/// more than [`MAX_CLOCK_OFFSET_S`] away.
+pub fn sentence_time(time: Option<NaiveTime>, received: DateTime<Utc>) -> DateTime<Utc> {
+    let Some(time) = time else {
+        return received;
+    };
+    let day = received.date_naive();
+    let best = [day.pred_opt(), Some(day), day.succ_opt()]
+        .into_iter()
+        .flatten()
+        .map(|d| crate::sun::clamp_leap_second(d.and_time(time).and_utc()))
+        .min_by_key(|t| {
+            (*t - received)
+                .num_microseconds()
+                .map_or(i64::MAX, i64::abs)
+        });
+    match best {
+        Some(t)
+            if ((t - received).num_microseconds().unwrap_or(i64::MAX).abs() as f64)
+                <= MAX_CLOCK_OFFSET_S * 1e6 =>
+        {
+            t
+        }
+        _ => received,
+    }
 }
 
 /// Which sentences a listener takes.
@@ -128,6 +175,36 @@ impl LiveInputs {
         self.lock().attitude
     }
 
+    /// The attitude at `time` (a frame's capture time on the host clock), interpolated between
+    /// the samples either side of it within the gap limit (`max_gap_s`; None or 0: from the
+    /// sample rate). While no sample at or after `time` has arrived and one still can (the host
+    /// clock is less than the gap limit and a transport allowance past `time`), waits for it.
+    pub fn attitude_at(
+        &self,
+        time: DateTime<Utc>,
+        max_gap_s: Option<f64>,
+    ) -> Result<Attitude, NoAttitude> {
+        let mut g = self.lock();
+        let gap = g.history.max_gap(max_gap_s);
+        let window = gap + ATTITUDE_TRANSPORT;
+        let left = (time + chrono::Duration::from_std(window).unwrap_or_default() - Utc::now())
+            .to_std()
+            .unwrap_or_default()
+            .min(window);
+        let deadline = Instant::now() + left;
+        while !g.history.is_empty() && !g.history.reaches(time) {
+            let now = Instant::now();
+            if now >= deadline {
+                break;
+            }
+            g = match self.attitude_arrived.wait_timeout(g, deadline - now) {
+                Ok((g, _)) => g,
+                Err(e) => e.into_inner().0,
+            };
+        }
+        g.history.at(time, gap)
+    }
+
     /// Applies one parsed sentence received now.
     pub fn apply(&self, s: &Sentence, kind: InputKind) -> Update {
         let now = Instant::now();
@@ -179,18 +256,33 @@ impl LiveInputs {
                 Update::Position
             }
             Sentence::Pashr {
+                time,
                 heading_deg,
                 roll_deg,
                 pitch_deg,
                 imu_status,
                 ..
             } if kind.attitude() && imu_status != Some(0) => {
+                let time = sentence_time(time, Utc::now());
                 g.attitude = Some(AttitudeFix {
                     heading_deg,
                     pitch_deg,
                     roll_deg,
                     received: now,
+                    time,
                 });
+                g.history.push(
+                    time,
+                    Attitude {
+                        heading_deg,
+                        pitch_deg,
+                        roll_deg,
+                    },
+                );
+                g.history
+                    .prune_before(time - chrono::Duration::seconds(ATTITUDE_HISTORY_S));
+                g.history.truncate_front(ATTITUDE_HISTORY_MAX);
+                self.attitude_arrived.notify_all();
                 Update::Attitude
             }
             _ => Update::None,
@@ -370,6 +462,84 @@ mod tests {
         assert_eq!(m.position_updates(), 3);
         std::thread::sleep(Duration::from_millis(5));
         assert!(inputs.position(Duration::from_millis(1)).is_none());
+    }
+
+    #[test]
+    fn sentence_times_take_the_host_date_and_clock() {
+        let at = |s: &str| DateTime::parse_from_rfc3339(s).unwrap().with_timezone(&Utc);
+        let hms = |h, m, s, ms| NaiveTime::from_hms_milli_opt(h, m, s, ms);
+        let received = at("2026-06-21T12:00:00.080Z");
+        assert_eq!(
+            sentence_time(hms(12, 0, 0, 30), received),
+            at("2026-06-21T12:00:00.030Z")
+        );
+        // Just after midnight, a sentence of the day before.
+        assert_eq!(
+            sentence_time(hms(23, 59, 59, 990), at("2026-06-22T00:00:00.010Z")),
+            at("2026-06-21T23:59:59.990Z")
+        );
+        // A leap second is clamped to the end of second 59.
+        let leap = NaiveTime::from_hms_milli_opt(23, 59, 59, 1_500);
+        assert_eq!(
+            sentence_time(leap, at("2016-12-31T23:59:59.900Z")).to_rfc3339(),
+            "2016-12-31T23:59:59.999999999+00:00"
+        );
+        // No time, or a clock that disagrees with the host's: the receive time.
+        assert_eq!(sentence_time(None, received), received);
+        assert_eq!(sentence_time(hms(11, 58, 0, 0), received), received);
+    }
+
+    #[test]
+    fn live_attitude_is_interpolated_to_the_frame_time_and_waited_for() {
+        let inputs = Arc::new(LiveInputs::new());
+        let m = Metrics::new();
+        let pashr = |t: DateTime<Utc>, heading: f64| {
+            with_checksum(&format!(
+                "PASHR,{},{heading:.2},T,0.00,4.00,0.0,0.1,0.1,0.2,1,1",
+                t.format("%H%M%S%.3f")
+            ))
+        };
+        // Whole milliseconds, as $PASHR gives them.
+        let now_ms = || DateTime::from_timestamp_millis(Utc::now().timestamp_millis()).unwrap();
+        let frame = now_ms() - chrono::Duration::milliseconds(200);
+        // 100 Hz at 40°/s: 0.4° a sample, the frame between two of them.
+        for k in 0..5 {
+            let t = frame - chrono::Duration::milliseconds(35 - 10 * k);
+            handle_datagram(
+                pashr(t, 100.0 + 0.4 * k as f64).as_bytes(),
+                &inputs,
+                &m,
+                InputKind::Attitude,
+            );
+        }
+        // Samples at -35, -25, -15, -5, +5 ms: the frame is half way between the last two.
+        let a = inputs.attitude_at(frame, None).unwrap();
+        assert!((a.heading_deg - 101.4).abs() < 1e-6, "{a:?}");
+        assert!((a.pitch_deg - 4.0).abs() < 1e-9);
+        // Long after the last sample: none, and no wait for one.
+        let t0 = Instant::now();
+        let e = inputs
+            .attitude_at(frame + chrono::Duration::milliseconds(100), None)
+            .unwrap_err();
+        assert!(e.detail.contains("no sample after"), "{e}");
+        assert!(t0.elapsed() < Duration::from_millis(5));
+        // A frame just captured waits for the sample after it.
+        let frame = now_ms();
+        let feeder = {
+            let inputs = inputs.clone();
+            let first = pashr(frame - chrono::Duration::milliseconds(4), 200.0);
+            let second = pashr(frame + chrono::Duration::milliseconds(6), 201.0);
+            std::thread::spawn(move || {
+                let m = Metrics::new();
+                handle_datagram(first.as_bytes(), &inputs, &m, InputKind::Attitude);
+                std::thread::sleep(Duration::from_millis(8));
+                handle_datagram(second.as_bytes(), &inputs, &m, InputKind::Attitude);
+            })
+        };
+        std::thread::sleep(Duration::from_millis(2));
+        let a = inputs.attitude_at(frame, Some(0.05)).unwrap();
+        feeder.join().unwrap();
+        assert!((a.heading_deg - 200.4).abs() < 0.002, "{a:?}");
     }
 
     /// Waits until `cond` holds (at most 5 s).

@@ -2,7 +2,7 @@
 //! `solar-positioning` crate. Azimuth is clockwise from true north, elevation is the apparent,
 //! refraction-corrected value (DESIGN.md §1).
 
-use chrono::{DateTime, Datelike, Utc};
+use chrono::{DateTime, Datelike, Timelike, Utc};
 use solar_positioning::{delta_t, Location, RefractionCorrection, SolarPositions};
 
 /// Observer position on the WGS-84 ellipsoid.
@@ -63,6 +63,17 @@ pub enum SunError {
     },
 }
 
+/// `t` with a leap second (chrono's second 59 with 1e9 ns or more, as `23:59:60` parses) clamped
+/// to the last nanosecond of second 59. UTC leap seconds have no place in the solar position's
+/// time scale, and chrono's arithmetic treats them unevenly.
+pub fn clamp_leap_second(t: DateTime<Utc>) -> DateTime<Utc> {
+    if t.nanosecond() >= 1_000_000_000 {
+        t.with_nanosecond(999_999_999).unwrap_or(t)
+    } else {
+        t
+    }
+}
+
 /// Topocentric sun position by SPA with ΔT estimated for the date and refraction corrected for
 /// `atmosphere` (or none when `None`).
 pub fn sun_position(
@@ -89,6 +100,7 @@ pub fn sun_position_with_delta_t(
     atmosphere: Option<Atmosphere>,
     delta_t_s: f64,
 ) -> Result<SunAngles, SunError> {
+    let time = &clamp_leap_second(*time);
     let err = |reason: String| SunError::Invalid {
         time: *time,
         lat: pos.lat,
@@ -103,9 +115,15 @@ pub fn sun_position_with_delta_t(
         ),
         None => None,
     };
+    // A longitude in (180, 360] east is the same meridian west of Greenwich.
+    let longitude = if pos.lon > 180.0 && pos.lon <= 360.0 {
+        pos.lon - 360.0
+    } else {
+        pos.lon
+    };
     let location = Location {
         latitude: pos.lat,
-        longitude: pos.lon,
+        longitude,
     };
     let p = SolarPositions::new()
         .at(time, location, pos.alt, delta_t_s, refraction)
@@ -119,6 +137,29 @@ pub fn sun_position_with_delta_t(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// `23:59:60` gives the sun of the second before it; 200° east is 160° west.
+    #[test]
+    fn leap_seconds_and_longitudes_past_180() {
+        let leap = chrono::DateTime::parse_from_rfc3339("2016-12-31T23:59:60.5Z")
+            .unwrap()
+            .with_timezone(&Utc);
+        assert!(leap.nanosecond() >= 1_000_000_000);
+        let clamped = clamp_leap_second(leap);
+        assert_eq!(clamped.to_rfc3339(), "2016-12-31T23:59:59.999999999+00:00");
+        let before: DateTime<Utc> = "2016-12-31T23:59:59.999999999Z".parse().unwrap();
+        let pos = Position {
+            lat: -33.9,
+            lon: 200.0,
+            alt: 0.0,
+        };
+        let west = Position { lon: -160.0, ..pos };
+        let a = sun_position(&leap, &pos, None).unwrap();
+        let b = sun_position(&before, &west, None).unwrap();
+        assert!(a.azimuth_deg.is_finite());
+        assert!((a.azimuth_deg - b.azimuth_deg).abs() < 1e-9);
+        assert!((a.elevation_deg - b.elevation_deg).abs() < 1e-9);
+    }
 
     /// The example of the SPA paper (Reda & Andreas 2004, Table A5.1): 17 Oct 2003 12:30:30 at
     /// UTC−7, Golden CO, ΔT = 67 s, 820 hPa, 11 °C → zenith 50.11162°, azimuth 194.34024°.

@@ -141,6 +141,7 @@ pub fn run(args: CalibrateArgs) -> anyhow::Result<()> {
             m.insert("seconds_total".into(), elapsed.as_secs_f64().into());
             m.insert("seconds_frames".into(), t_frames.as_secs_f64().into());
             m.insert("threads".into(), pool.current_num_threads().into());
+            m.insert("input".into(), data.summary_json());
         }
         let text = serde_json::to_string_pretty(&json).context("serializing the report")?;
         write_atomically(path, |tmp| {
@@ -167,6 +168,7 @@ pub fn run(args: CalibrateArgs) -> anyhow::Result<()> {
         (elapsed - t_frames).as_secs_f64(),
         pool.current_num_threads()
     );
+    println!("{}", data.describe());
     println!("wrote {}", args.out.display());
     Ok(())
 }

@@ -6,19 +6,19 @@ use super::{parse_finite, parse_lat, parse_lon, usage};
 use anyhow::Context;
 use chrono::{DateTime, Utc};
 use clap::Args;
+use skycompass::attitude::AttitudeHistory;
 use skycompass::calibrate::FrameReference;
 use skycompass::config::Config;
 use skycompass::frame_file::load_frame;
 use skycompass::frames::Tilt;
 use skycompass::pixel::RawImage;
-use skycompass::recording::{RecordedMessage, Recording};
+use skycompass::recording::{RecordedMessage, Recording, TimeSource};
+use skycompass::source::Attitude;
 use skycompass::sun::{sun_position, Atmosphere, Position};
+use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
-
-/// Largest time between a frame and its attitude sample, seconds.
-const MAX_ATTITUDE_AGE_S: f64 = 1.0;
 
 /// Options shared by `calibrate` and `evaluate`.
 #[derive(Debug, Args)]
@@ -37,10 +37,18 @@ pub struct DatasetArgs {
     #[arg(long, value_name = "DIR", requires = "attitude")]
     pub frames: Option<PathBuf>,
     /// CSV of the attitude reference: time (RFC 3339),heading,pitch,roll in degrees for a
-    /// recording (the sample nearest each frame, within 1 s, is used; overrides /ins/imu), or
-    /// file,time,heading[,pitch,roll] for a folder of frames.
+    /// recording (interpolated to each frame's capture time like /ins/imu, which it overrides),
+    /// or file,time,heading[,pitch,roll] for a folder of frames.
     #[arg(long, value_name = "FILE.csv")]
     pub attitude: Option<PathBuf>,
+    /// Longest time between a frame and the attitude samples either side of it, seconds
+    /// (overrides inputs.attitude_max_gap_s; default 1.5 sample intervals, at most 0.1 s).
+    /// Frames without both are skipped and counted.
+    #[arg(long, value_name = "S", value_parser = parse_positive)]
+    pub max_attitude_gap: Option<f64>,
+    /// Refuse the input when a frame has no attitude reference, instead of skipping it.
+    #[arg(long)]
+    pub strict: bool,
     /// Configuration (sensor, lens, FOV, location); without it the bundled defaults.
     #[arg(long, value_name = "PATH")]
     pub config: Option<PathBuf>,
@@ -71,9 +79,80 @@ pub struct Dataset {
     source: Source,
     /// The configuration with the options applied.
     pub config: Config,
-    /// Frame references in order.
+    /// Frame references in order (of the frames used).
     pub references: Vec<FrameReference>,
+    /// For a recording: whether each of its frames, in file order, is used.
+    used: Vec<bool>,
+    /// Frames skipped for want of an attitude reference, with the reason of the first.
+    pub skipped: Skipped,
+    /// For a recording: how many frames took their time from each clock.
+    pub time_sources: BTreeMap<TimeSource, usize>,
+    /// The attitude gap limit applied, seconds (a recording).
+    pub max_attitude_gap_s: Option<f64>,
     bits: Option<u32>,
+}
+
+/// Frames of a recording without an attitude reference at their capture time.
+#[derive(Debug, Clone, Default)]
+pub struct Skipped {
+    /// How many.
+    pub count: usize,
+    /// Why the first was skipped.
+    pub first: Option<String>,
+}
+
+impl Dataset {
+    /// One line on where the frame times and attitudes came from and what was skipped, for
+    /// the commands' output.
+    pub fn describe(&self) -> String {
+        let mut parts = Vec::new();
+        if !self.time_sources.is_empty() {
+            let times: Vec<String> = self
+                .time_sources
+                .iter()
+                .map(|(s, n)| format!("{n} from {}", s.label()))
+                .collect();
+            parts.push(format!("frame times: {}", times.join(", ")));
+        }
+        if let Some(g) = self.max_attitude_gap_s {
+            parts.push(format!(
+                "attitude interpolated to each frame (gap limit {g:.3} s)"
+            ));
+        }
+        if self.skipped.count > 0 {
+            parts.push(format!(
+                "{} frames skipped without attitude (first: {})",
+                self.skipped.count,
+                self.skipped.first.as_deref().unwrap_or("")
+            ));
+        }
+        format!("{} frames used; {}", self.len(), parts.join("; "))
+    }
+
+    /// The same as JSON: `frames`, `frames_skipped_no_attitude`, `first_skipped`,
+    /// `frame_time_sources` (counts by `header.stamp` / `log time`), `attitude_max_gap_s`.
+    pub fn summary_json(&self) -> serde_json::Value {
+        let sources: serde_json::Map<String, serde_json::Value> = self
+            .time_sources
+            .iter()
+            .map(|(s, n)| (s.label().to_string(), (*n).into()))
+            .collect();
+        serde_json::json!({
+            "frames": self.len(),
+            "frames_skipped_no_attitude": self.skipped.count,
+            "first_skipped": self.skipped.first,
+            "frame_time_sources": sources,
+            "attitude_max_gap_s": self.max_attitude_gap_s,
+        })
+    }
+}
+
+/// Parses a positive number of seconds.
+fn parse_positive(s: &str) -> Result<f64, String> {
+    match parse_finite(s)? {
+        v if v > 0.0 => Ok(v),
+        v => Err(format!("{v} is not a positive number of seconds")),
+    }
 }
 
 /// A run interrupted by a signal (exit code 130).
@@ -106,14 +185,6 @@ pub fn check_stop(stop: &AtomicBool) -> anyhow::Result<()> {
     }
 }
 
-#[derive(Debug, Clone, Copy)]
-struct AttitudeSample {
-    time: DateTime<Utc>,
-    heading: f64,
-    pitch: f64,
-    roll: f64,
-}
-
 fn split_csv(line: &str) -> Vec<String> {
     line.split(',').map(|s| s.trim().to_string()).collect()
 }
@@ -133,7 +204,7 @@ fn parse_csv_time(v: &str, path: &Path, line: usize) -> anyhow::Result<DateTime<
 }
 
 /// Reads an attitude CSV: header line, then time,heading,pitch,roll.
-fn read_attitude_csv(path: &Path) -> anyhow::Result<Vec<AttitudeSample>> {
+fn read_attitude_csv(path: &Path) -> anyhow::Result<AttitudeHistory> {
     let text = std::fs::read_to_string(path)
         .with_context(|| format!("reading the attitude file {}", path.display()))?;
     let mut lines = text
@@ -152,30 +223,21 @@ fn read_attitude_csv(path: &Path) -> anyhow::Result<Vec<AttitudeSample>> {
         )));
     };
     let (p, r) = (find("pitch"), find("roll"));
-    let mut out = Vec::new();
+    let mut out = AttitudeHistory::new();
     for (n, l) in lines {
         let v = split_csv(l);
         let get = |i: usize| v.get(i).map(String::as_str).unwrap_or("");
-        out.push(AttitudeSample {
-            time: parse_csv_time(get(t), path, n + 1)?,
-            heading: parse_num(get(h), "heading", path, n + 1)?,
-            pitch: p.map_or(Ok(0.0), |i| parse_num(get(i), "pitch", path, n + 1))?,
-            roll: r.map_or(Ok(0.0), |i| parse_num(get(i), "roll", path, n + 1))?,
-        });
+        let time = parse_csv_time(get(t), path, n + 1)?;
+        out.push(
+            time,
+            Attitude {
+                heading_deg: parse_num(get(h), "heading", path, n + 1)?,
+                pitch_deg: p.map_or(Ok(0.0), |i| parse_num(get(i), "pitch", path, n + 1))?,
+                roll_deg: r.map_or(Ok(0.0), |i| parse_num(get(i), "roll", path, n + 1))?,
+            },
+        );
     }
-    out.sort_by_key(|s| s.time);
     Ok(out)
-}
-
-fn nearest(samples: &[AttitudeSample], t: DateTime<Utc>) -> Option<AttitudeSample> {
-    samples
-        .iter()
-        .min_by_key(|s| (s.time - t).num_microseconds().map_or(i64::MAX, i64::abs))
-        .copied()
-        .filter(|s| {
-            ((s.time - t).num_microseconds().unwrap_or(i64::MAX).abs() as f64)
-                <= MAX_ATTITUDE_AGE_S * 1e6
-        })
 }
 
 impl Dataset {
@@ -226,6 +288,10 @@ impl Dataset {
             _ => None,
         };
         let mut references = Vec::new();
+        let mut used = Vec::new();
+        let mut skipped = Skipped::default();
+        let mut time_sources = BTreeMap::new();
+        let mut max_attitude_gap_s = None;
         let mut size = None;
         let source = if let Some(path) = &args.recording {
             let reader = Recording::open(path).map_err(|e| usage(e.to_string()))?;
@@ -243,45 +309,63 @@ impl Dataset {
                     path.display()
                 )));
             }
-            let mut last_imu: Option<AttitudeSample> = None;
+            // Every sample first, whatever the file order; then each frame's attitude at its
+            // capture time.
+            let mut imu = AttitudeHistory::new();
+            let mut frames = Vec::new();
             for msg in reader.messages() {
                 match msg.map_err(|e| usage(e.to_string()))? {
                     RecordedMessage::Imu(i) => {
-                        last_imu = Some(AttitudeSample {
-                            time: i.time,
-                            heading: i.heading_deg,
-                            pitch: i.pitch_deg,
-                            roll: i.roll_deg,
-                        });
+                        imu.push_quaternion(i.time, i.orientation);
                     }
                     RecordedMessage::Frame(f) => {
-                        let index = references.len();
-                        let att = match &csv {
-                            Some(s) => nearest(s, f.time),
-                            None => last_imu.filter(|a| {
-                                (f.time - a.time).num_milliseconds() as f64
-                                    <= MAX_ATTITUDE_AGE_S * 1e3
-                            }),
-                        };
-                        let Some(att) = att else {
-                            return Err(usage(format!(
-                                "{}: frame {index} at {} has no attitude sample within {MAX_ATTITUDE_AGE_S} s",
-                                path.display(),
-                                f.time
-                            )));
-                        };
+                        *time_sources.entry(f.time_source).or_insert(0) += 1;
                         size.get_or_insert((f.image.width, f.image.height));
-                        references.push(FrameReference {
-                            sun: sun_of(f.time)?,
-                            heading_deg: att.heading,
-                            tilt: Tilt {
-                                roll_deg: att.roll,
-                                pitch_deg: att.pitch,
-                            },
-                        });
+                        frames.push(f.time);
                     }
                     _ => {}
                 }
+            }
+            let history = csv.as_ref().unwrap_or(&imu);
+            let configured = args
+                .max_attitude_gap
+                .or(Some(config.inputs.attitude_max_gap_s));
+            let gap = history.max_gap(configured);
+            max_attitude_gap_s = Some(gap.as_secs_f64());
+            for (index, t) in frames.into_iter().enumerate() {
+                match history.at(t, gap) {
+                    Ok(att) => {
+                        references.push(FrameReference {
+                            sun: sun_of(t)?,
+                            heading_deg: att.heading_deg,
+                            tilt: Tilt {
+                                roll_deg: att.roll_deg,
+                                pitch_deg: att.pitch_deg,
+                            },
+                        });
+                        used.push(true);
+                    }
+                    Err(e) => {
+                        let why = format!("frame {index}: {e}");
+                        if args.strict {
+                            return Err(usage(format!(
+                                "{}: {why} (--strict; without it the frame is skipped)",
+                                path.display()
+                            )));
+                        }
+                        tracing::warn!("{}: {why}; skipped", path.display());
+                        skipped.first.get_or_insert(why);
+                        skipped.count += 1;
+                        used.push(false);
+                    }
+                }
+            }
+            if references.is_empty() {
+                return Err(usage(format!(
+                    "{}: no frame has an attitude reference at its capture time ({})",
+                    path.display(),
+                    skipped.first.as_deref().unwrap_or("")
+                )));
             }
             Source::Recording(path.clone())
         } else {
@@ -344,6 +428,10 @@ impl Dataset {
             source,
             config,
             references,
+            used,
+            skipped,
+            time_sources,
+            max_attitude_gap_s,
             bits,
         })
     }
@@ -361,9 +449,16 @@ impl Dataset {
         match &self.source {
             Source::Recording(path) => {
                 let reader = Recording::open(path).map_err(|e| usage(e.to_string()))?;
-                let mut index = 0;
+                let (mut in_file, mut index) = (0, 0);
                 for msg in reader.messages() {
                     if let RecordedMessage::Frame(fr) = msg.map_err(|e| usage(e.to_string()))? {
+                        let Some(&use_it) = self.used.get(in_file) else {
+                            break;
+                        };
+                        in_file += 1;
+                        if !use_it {
+                            continue;
+                        }
                         let Some(r) = self.references.get(index) else {
                             break;
                         };

@@ -102,9 +102,13 @@ pub fn run(args: EvaluateArgs) -> anyhow::Result<()> {
     pb.finish_and_clear();
     let evaluation = ev.finish();
 
-    let text = evaluation.to_text();
+    let text = format!("{}\n\n{}", data.describe(), evaluation.to_text());
     print!("{text}");
-    let json = serde_json::to_string_pretty(&evaluation).context("serializing the evaluation")?;
+    let mut json = serde_json::to_value(&evaluation).context("serializing the evaluation")?;
+    if let Some(m) = json.as_object_mut() {
+        m.insert("input".into(), data.summary_json());
+    }
+    let json = serde_json::to_string_pretty(&json).context("serializing the evaluation")?;
     let write_text = |name: &str, body: String| -> anyhow::Result<()> {
         let path = args.out.join(name);
         write_atomically(&path, |tmp| {
@@ -131,6 +135,13 @@ pub fn run(args: EvaluateArgs) -> anyhow::Result<()> {
                 Some(c) => format!("{} CAL {}", s.model.name(), c),
                 None => s.model.name().to_string(),
             };
+            let fig = |v: Option<f64>| v.map_or_else(|| "-".to_string(), |v| format!("{v:.3}"));
+            let label = format!(
+                "{label}  MEAN {} RMS {} STD {}",
+                fig(s.mean_deg),
+                fig(s.rms_deg),
+                fig(s.std_deg)
+            );
             (label, s.errors.clone())
         })
         .collect();

@@ -159,10 +159,11 @@ pub fn main() -> ExitCode {
     }
 }
 
-/// Parses an RFC 3339 time (any offset) into UTC.
+/// Parses an RFC 3339 time (any offset) into UTC. A leap second (`23:59:60`) is clamped to
+/// the last instant of second 59.
 pub fn parse_time(s: &str) -> Result<DateTime<Utc>, String> {
     DateTime::parse_from_rfc3339(s)
-        .map(|t| t.with_timezone(&Utc))
+        .map(|t| skycompass::sun::clamp_leap_second(t.with_timezone(&Utc)))
         .map_err(|e| format!("{s:?} is not an RFC 3339 time like 2026-06-21T09:00:00Z: {e}"))
 }
 
@@ -207,11 +208,13 @@ pub fn parse_lat(s: &str) -> Result<f64, String> {
     }
 }
 
-/// Parses a longitude in degrees.
+/// Parses a longitude in degrees east; (180, 360] is normalised into (-180, 0].
 pub fn parse_lon(s: &str) -> Result<f64, String> {
     let v = parse_finite(s)?;
-    if (-180.0..=360.0).contains(&v) {
+    if (-180.0..=180.0).contains(&v) {
         Ok(v)
+    } else if v > 180.0 && v <= 360.0 {
+        Ok(v - 360.0)
     } else {
         Err(format!("longitude {v} must be in [-180, 360] degrees"))
     }

@@ -38,6 +38,7 @@ pub fn run(args: RecordArgs) -> anyhow::Result<()> {
         out = %args.out.display(),
         frames = s.frames,
         attitudes = s.attitudes,
+        attitudes_missing = s.attitudes_missing,
         headings = s.headings,
         dropped = s.dropped,
         end = ?s.end,

@@ -224,7 +224,7 @@ pub fn heading_error_plot(series: &[(String, Vec<Option<f64>>)], clip_deg: f64) 
             }
         }
         // Legend.
-        let lx = (left + pw) as i64 - 330;
+        let lx = left as i64 + 16;
         let ly = 8 + 16 * k as i64;
         for dx in 0..24 {
             for dy in 0..4 {

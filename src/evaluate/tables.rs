@@ -1,6 +1,6 @@
 //! The tables of the paper's Sec. IV for a sequence of frames with reference headings.
 
-use super::heading_error_std;
+use super::{heading_error_mean, heading_error_rms, heading_error_std};
 use crate::angles::heading_diff_deg;
 use crate::calibrate::{analyse_frame, CalibrateConfig, FrameAnalysis, FrameReference};
 use crate::calibration::Calibration;
@@ -44,6 +44,10 @@ pub struct HeadingSeries {
     pub errors: Vec<Option<f64>>,
     /// STD of eq. (27), degrees.
     pub std_deg: Option<f64>,
+    /// Mean error, degrees (what the STD removes).
+    pub mean_deg: Option<f64>,
+    /// RMS error, degrees.
+    pub rms_deg: Option<f64>,
     /// Frames without a heading.
     pub failed: usize,
 }
@@ -179,11 +183,32 @@ impl Evaluation {
                 let _ = writeln!(t);
             }
         }
+        let _ = writeln!(
+            t,
+            "\nHeading error mean, RMS and STD (eq. 27, about the mean), degrees"
+        );
+        let _ = writeln!(
+            t,
+            "  {:<16} {:>9} {:<16} {:>10} {:>10} {:>10}",
+            "model", "FOV", "calibration", "mean", "RMS", "STD"
+        );
+        for s in &self.series {
+            let _ = writeln!(
+                t,
+                "  {:<16} {:>9} {:<16} {:>10} {:>10} {:>10}",
+                s.model.name(),
+                format!("{}°", s.fov_deg),
+                s.calibration.as_deref().unwrap_or("none"),
+                fmt(s.mean_deg),
+                fmt(s.rms_deg),
+                fmt(s.std_deg)
+            );
+        }
         let failed: usize = self.series.iter().map(|s| s.failed).sum();
         if failed > 0 {
             let _ = writeln!(
                 t,
-                "\n({failed} frame solutions without a heading are left out of the STDs)"
+                "\n({failed} frame solutions without a heading are left out of these figures)"
             );
         }
         t
@@ -235,6 +260,8 @@ impl Evaluator {
             calibration,
             errors: Vec::new(),
             std_deg: None,
+            mean_deg: None,
+            rms_deg: None,
             failed: 0,
         };
         for &model in &cfg.models {
@@ -387,6 +414,8 @@ impl Evaluator {
         let mut series: Vec<HeadingSeries> = self.runs.into_iter().map(|r| r.series).collect();
         for s in &mut series {
             s.std_deg = heading_error_std(&s.errors);
+            s.mean_deg = heading_error_mean(&s.errors);
+            s.rms_deg = heading_error_rms(&s.errors);
         }
         let mut similarity = self.similarity;
         for r in &mut similarity {

@@ -11,7 +11,13 @@
 //! | [`IMU_TOPIC`] | `sensor_msgs/msg/Imu` | CDR | the attitude reference as an ENU quaternion (REP 103) |
 //! | [`HEADING_TOPIC`] | JSON | JSON | the daemon's own output, any JSON value |
 //!
-//! Log time and publish time are the capture time in nanoseconds since the Unix epoch.
+//! Log time and publish time are the capture time in nanoseconds since the Unix epoch, and so
+//! is every `header.stamp`. Reading, a frame's or attitude sample's time is its `header.stamp`
+//! (another tool may log a message later than its capture); only a zero stamp falls back to
+//! the log time ([`TimeSource`]). `/ins/imu` orientations are ENU (REP 103) with the body
+//! x forward, y left, z up; a `header.frame_id` ending in `_ned` marks a NED orientation of a
+//! forward-right-down body, which is converted ([`ned_frd_to_enu_flu`]). Samples without
+//! orientation (`orientation_covariance[0] = -1`) are passed over.
 //!
 //! [`RecordingWriter`] writes, [`Recording::open`] reads ([`RecordingReader`]); [`cdr`] holds
 //! the message encoder/decoder. Attitude is converted with [`attitude_to_quaternion`] and
@@ -29,7 +35,7 @@ use thiserror::Error;
 
 pub use reader::{
     Messages, RecordedFrame, RecordedImu, RecordedMessage, Recording, RecordingReader,
-    RecordingSummary,
+    RecordingSummary, TimeSource,
 };
 pub use writer::{RecordingOptions, RecordingStats, RecordingWriter};
 
@@ -237,6 +243,39 @@ pub(crate) fn ns_to_time(ns: u64) -> Option<DateTime<Utc>> {
     DateTime::from_timestamp(secs, (ns % 1_000_000_000) as u32)
 }
 
+/// Whether an `/ins/imu` `header.frame_id` names a NED frame (ends in `_ned`, any case).
+pub fn is_ned_frame(frame_id: &str) -> bool {
+    frame_id.to_ascii_lowercase().ends_with("_ned")
+}
+
+/// Hamilton product `a ⊗ b` of quaternions `[x, y, z, w]`.
+fn quaternion_product(a: [f64; 4], b: [f64; 4]) -> [f64; 4] {
+    let [ax, ay, az, aw] = a;
+    let [bx, by, bz, bw] = b;
+    [
+        aw * bx + ax * bw + ay * bz - az * by,
+        aw * by - ax * bz + ay * bw + az * bx,
+        aw * bz + ax * by - ay * bx + az * bw,
+        aw * bw - ax * bx - ay * by - az * bz,
+    ]
+}
+
+/// Converts the orientation quaternion `[x, y, z, w]` of a forward-right-down body in a
+/// north-east-down frame (aerospace) into the one of the forward-left-up body in
+/// east-north-up (REP 103): `R_enu←flu = T · R_ned←frd · F`, where T swaps north and east and
+/// flips down (a half turn about (1, 1, 0)/√2) and F flips y and z (a half turn about x).
+pub fn ned_frd_to_enu_flu(q: [f64; 4]) -> [f64; 4] {
+    let h = std::f64::consts::FRAC_1_SQRT_2;
+    let t = [h, h, 0.0, 0.0];
+    let f = [1.0, 0.0, 0.0, 0.0];
+    let out = quaternion_product(quaternion_product(t, q), f);
+    if out[3] < 0.0 {
+        out.map(|v| -v)
+    } else {
+        out
+    }
+}
+
 /// Converts true heading, pitch and roll (degrees, aerospace convention) to the ROS ENU
 /// orientation quaternion `[x, y, z, w]` (REP 103).
 ///
@@ -398,6 +437,39 @@ mod tests {
             );
             assert!(close3(rotate(q, UP), enu(neg(z_frd)), 1e-12), "{h} {p} {r}");
         }
+    }
+
+    /// A NED/FRD quaternion from the aerospace Euler angles reads back as the same heading,
+    /// pitch and roll once converted.
+    #[test]
+    fn ned_orientations_convert_to_enu() {
+        for &(h, p, r) in &[
+            (0.0, 0.0, 0.0),
+            (37.0, 12.0, -25.0),
+            (200.0, -33.0, 71.0),
+            (300.0, 8.0, 3.0),
+        ] {
+            let (h, p, r): (f64, f64, f64) = (h, p, r);
+            let half = |a: f64| (0.5 * a.to_radians()).sin_cos();
+            let (sz, cz) = half(h);
+            let (sy, cy) = half(p);
+            let (sx, cx) = half(r);
+            // q = qz(h) ⊗ qy(p) ⊗ qx(r), the aerospace ZYX sequence.
+            let qz = [0.0, 0.0, sz, cz];
+            let qy = [0.0, sy, 0.0, cy];
+            let qx = [sx, 0.0, 0.0, cx];
+            let q_ned = quaternion_product(quaternion_product(qz, qy), qx);
+            let (h2, p2, r2) = quaternion_to_attitude(ned_frd_to_enu_flu(q_ned));
+            let dh = ((h2 - h + 180.0).rem_euclid(360.0) - 180.0).abs();
+            assert!(
+                dh < 1e-9 && (p2 - p).abs() < 1e-9 && (r2 - r).abs() < 1e-9,
+                "{h} {p} {r} -> {h2} {p2} {r2}"
+            );
+            // Read as ENU instead, the same numbers are another attitude.
+            let (h3, _, _) = quaternion_to_attitude(q_ned);
+            assert!(((h3 - h + 180.0).rem_euclid(360.0) - 180.0).abs() > 1.0);
+        }
+        assert!(is_ned_frame("imu_link_NED") && !is_ned_frame("base_link"));
     }
 
     #[test]

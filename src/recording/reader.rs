@@ -23,8 +23,8 @@ use mcap::{Channel, MAGIC};
 
 use super::cdr;
 use super::{
-    ns_to_time, quaternion_to_attitude, FrameMeta, MetadataRecord, RecordingError, HEADING_TOPIC,
-    IMAGE_TOPIC, IMU_TOPIC, METADATA_TOPIC,
+    is_ned_frame, ned_frd_to_enu_flu, ns_to_time, quaternion_to_attitude, FrameMeta,
+    MetadataRecord, RecordingError, HEADING_TOPIC, IMAGE_TOPIC, IMU_TOPIC, METADATA_TOPIC,
 };
 
 /// Entry point for reading: `Recording::open(path)`.
@@ -38,11 +38,35 @@ impl Recording {
     }
 }
 
+/// Which clock a message's [`time`](RecordedFrame::time) comes from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord)]
+pub enum TimeSource {
+    /// The ROS `header.stamp`: the capture or sample time the writer put in the message.
+    Stamp,
+    /// The MCAP log time, because the stamp is zero (when the message was logged, which can
+    /// be later than the capture).
+    LogTime,
+}
+
+impl TimeSource {
+    /// `header.stamp` or `log time`.
+    pub fn label(self) -> &'static str {
+        match self {
+            TimeSource::Stamp => "header.stamp",
+            TimeSource::LogTime => "log time",
+        }
+    }
+}
+
 /// One camera frame read back.
 #[derive(Debug, Clone, PartialEq)]
 pub struct RecordedFrame {
-    /// Capture time (the message's log time).
+    /// Capture time: the image's `header.stamp`, or its log time when the stamp is zero.
     pub time: DateTime<Utc>,
+    /// Where `time` comes from.
+    pub time_source: TimeSource,
+    /// The message's MCAP log time.
+    pub log_time: DateTime<Utc>,
     /// The raw mosaic: `Mono8` for 8-bit data; for 16-bit data `Mono12` when the metadata
     /// says 12 bits and no value exceeds 4095, else `Mono16`.
     pub image: RawImage,
@@ -56,15 +80,20 @@ pub struct RecordedFrame {
 /// One attitude sample read back.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct RecordedImu {
-    /// Sample time (the message's log time).
+    /// Sample time: the message's `header.stamp`, or its log time when the stamp is zero.
     pub time: DateTime<Utc>,
+    /// Where `time` comes from.
+    pub time_source: TimeSource,
+    /// The message's MCAP log time.
+    pub log_time: DateTime<Utc>,
     /// True heading of the forward axis, degrees clockwise from north, `[0, 360)`.
     pub heading_deg: f64,
     /// Pitch, degrees, positive nose up.
     pub pitch_deg: f64,
     /// Roll, degrees, positive right side down.
     pub roll_deg: f64,
-    /// The ENU orientation quaternion `[x, y, z, w]` as recorded.
+    /// The ENU orientation quaternion `[x, y, z, w]` (REP 103): as recorded, or converted from
+    /// NED when `header.frame_id` ends in `_ned`.
     pub orientation: [f64; 4],
 }
 
@@ -75,6 +104,12 @@ pub enum RecordedMessage {
     Frame(RecordedFrame),
     /// An attitude sample.
     Imu(RecordedImu),
+    /// An `/ins/imu` sample without orientation (`orientation_covariance[0] = -1`, legal in
+    /// ROS): nothing to use, nothing wrong.
+    ImuWithoutOrientation {
+        /// Sample time (stamp, or log time when the stamp is zero).
+        time: DateTime<Utc>,
+    },
     /// The daemon's output for a frame.
     Heading {
         /// Log time.
@@ -92,12 +127,15 @@ pub enum RecordedMessage {
 }
 
 impl RecordedMessage {
-    /// The message's log time.
+    /// The message's time: the capture or sample time of a frame or attitude sample (see
+    /// [`RecordedFrame::time`]), else the log time.
     pub fn time(&self) -> DateTime<Utc> {
         match self {
             RecordedMessage::Frame(f) => f.time,
             RecordedMessage::Imu(i) => i.time,
-            RecordedMessage::Heading { time, .. } | RecordedMessage::Other { time, .. } => *time,
+            RecordedMessage::ImuWithoutOrientation { time }
+            | RecordedMessage::Heading { time, .. }
+            | RecordedMessage::Other { time, .. } => *time,
         }
     }
 }
@@ -890,7 +928,7 @@ impl Messages<'_> {
                     self.decode_frame(m, meta).map(RecordedMessage::Frame)
                 }
                 METADATA_TOPIC if !unpaired_meta.contains(&i) => continue,
-                IMU_TOPIC => self.decode_imu(m).map(RecordedMessage::Imu),
+                IMU_TOPIC => self.decode_imu(m),
                 HEADING_TOPIC => self.decode_heading(m),
                 _ => self.time(m).map(|time| RecordedMessage::Other {
                     topic: m.channel.topic.clone(),
@@ -956,16 +994,43 @@ impl Messages<'_> {
         })
     }
 
-    fn decode_imu(&self, m: &RawMessage) -> Result<RecordedImu, RecordingError> {
+    /// The message's time: its `header.stamp`, or the log time when the stamp is zero.
+    fn stamp_time(
+        &self,
+        m: &RawMessage,
+        stamp: cdr::Time,
+    ) -> Result<(DateTime<Utc>, TimeSource), RecordingError> {
+        if stamp == cdr::Time::default() {
+            return Ok((self.time(m)?, TimeSource::LogTime));
+        }
+        let t = (stamp.nanosec < 1_000_000_000)
+            .then(|| DateTime::from_timestamp(i64::from(stamp.sec), stamp.nanosec))
+            .flatten()
+            .ok_or_else(|| {
+                self.message_error(
+                    m,
+                    format!(
+                        "header.stamp {}.{:09} s is not a valid time",
+                        stamp.sec, stamp.nanosec
+                    ),
+                )
+            })?;
+        Ok((t, TimeSource::Stamp))
+    }
+
+    fn decode_imu(&self, m: &RawMessage) -> Result<RecordedMessage, RecordingError> {
         self.check_cdr(m, "sensor_msgs/msg/Imu")?;
         let msg = cdr::decode_imu(&m.data).map_err(|e| self.message_error(m, e.to_string()))?;
+        let (time, time_source) = self.stamp_time(m, msg.header.stamp)?;
         if msg.orientation_covariance[0] == -1.0 {
-            return Err(self.message_error(
-                m,
-                "the sample has no orientation (orientation_covariance[0] = -1)".into(),
-            ));
+            return Ok(RecordedMessage::ImuWithoutOrientation { time });
         }
-        let (heading_deg, pitch_deg, roll_deg) = quaternion_to_attitude(msg.orientation);
+        let orientation = if is_ned_frame(&msg.header.frame_id) {
+            ned_frd_to_enu_flu(msg.orientation)
+        } else {
+            msg.orientation
+        };
+        let (heading_deg, pitch_deg, roll_deg) = quaternion_to_attitude(orientation);
         if heading_deg.is_nan() || pitch_deg.is_nan() || roll_deg.is_nan() {
             return Err(self.message_error(
                 m,
@@ -975,13 +1040,15 @@ impl Messages<'_> {
                 ),
             ));
         }
-        Ok(RecordedImu {
-            time: self.time(m)?,
+        Ok(RecordedMessage::Imu(RecordedImu {
+            time,
+            time_source,
+            log_time: self.time(m)?,
             heading_deg,
             pitch_deg,
             roll_deg,
-            orientation: msg.orientation,
-        })
+            orientation,
+        }))
     }
 
     fn decode_frame(
@@ -990,13 +1057,14 @@ impl Messages<'_> {
         meta: Option<MetadataRecord>,
     ) -> Result<RecordedFrame, RecordingError> {
         self.check_cdr(m, "sensor_msgs/msg/Image")?;
-        let time = self.time(m)?;
+        let log_time = self.time(m)?;
         // Decoded when it was taken out of its chunk, or now, in place.
         let msg = match m.image.take() {
             Some(msg) => msg,
             None => cdr::decode_image_owned(std::mem::take(&mut m.data))
                 .map_err(|e| self.message_error(m, e.to_string()))?,
         };
+        let (time, time_source) = self.stamp_time(m, msg.header.stamp)?;
         let bytes_per_pixel: u64 = match msg.encoding.as_str() {
             "mono8" | "8UC1" => 1,
             "mono16" | "16UC1" => 2,
@@ -1084,6 +1152,8 @@ impl Messages<'_> {
             .and_then(|n| PixelFormat::from_name(n).ok());
         Ok(RecordedFrame {
             time,
+            time_source,
+            log_time,
             image,
             meta: meta.map(|r| r.meta),
             camera_format,
@@ -1267,6 +1337,7 @@ mod tests {
                     headings += 1;
                 }
                 RecordedMessage::Other { topic, .. } => panic!("unexpected topic {topic}"),
+                RecordedMessage::ImuWithoutOrientation { .. } => panic!("{m:?}"),
             }
         }
         assert_eq!((frames, imus, headings), (5, 3, 2));
@@ -1748,7 +1819,10 @@ mod tests {
             assert_eq!((f.image.width, f.image.height), (6, 4));
             assert_eq!(f.image.as_frame().unwrap().to_u16(), values16);
             assert_eq!(f.meta, None);
-            assert_eq!(f.time, DateTime::from_timestamp_nanos(1_000));
+            // The capture time is the header stamp (1 s 2 ns), not the log time.
+            assert_eq!(f.time, DateTime::from_timestamp_nanos(1_000_000_002));
+            assert_eq!(f.time_source, crate::recording::TimeSource::Stamp);
+            assert_eq!(f.log_time, DateTime::from_timestamp_nanos(1_000));
             let Err(e) = &items[1] else {
                 panic!("{:?}", items[1]);
             };
@@ -1896,10 +1970,74 @@ mod tests {
         assert!((s.heading_deg - 45.0).abs() < 1e-9);
         assert!((s.pitch_deg - 5.0).abs() < 1e-9);
         assert!((s.roll_deg + 5.0).abs() < 1e-9);
-        let e = items[1].as_ref().unwrap_err().to_string();
-        assert!(e.contains("no orientation"), "{e}");
+        // A zero stamp: the log time.
+        assert_eq!(s.time_source, crate::recording::TimeSource::LogTime);
+        assert_eq!(s.time, DateTime::from_timestamp_nanos(1));
+        // Without orientation: passed over, not an error.
+        assert_eq!(
+            items[1].as_ref().unwrap(),
+            &RecordedMessage::ImuWithoutOrientation {
+                time: DateTime::from_timestamp_nanos(2)
+            }
+        );
         let e = items[2].as_ref().unwrap_err().to_string();
         assert!(e.contains(IMU_TOPIC) && e.contains("CDR field"), "{e}");
+    }
+
+    /// The header stamp is the sample's time; a NED frame is converted to ENU.
+    #[test]
+    fn imu_stamps_and_ned_frames() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("ned.mcap");
+        let enu = ImuMsg {
+            header: Header {
+                stamp: Time {
+                    sec: 1_750_507_200,
+                    nanosec: 250_000_000,
+                },
+                frame_id: "base_link".into(),
+            },
+            orientation: attitude_to_quaternion(300.0, 8.0, 3.0),
+            ..ImuMsg::default()
+        };
+        // The same attitude as a NED quaternion of a forward-right-down body.
+        let mut ned = enu.clone();
+        ned.header.frame_id = "imu_link_ned".into();
+        let q = enu.orientation;
+        // Inverse of ned_frd_to_enu_flu: both half turns are their own inverses.
+        let h = std::f64::consts::FRAC_1_SQRT_2;
+        let mul = |a: [f64; 4], b: [f64; 4]| {
+            let [ax, ay, az, aw] = a;
+            let [bx, by, bz, bw] = b;
+            [
+                aw * bx + ax * bw + ay * bz - az * by,
+                aw * by - ax * bz + ay * bw + az * bx,
+                aw * bz + ax * by - ay * bx + az * bw,
+                aw * bw - ax * bx - ay * by - az * bz,
+            ]
+        };
+        ned.orientation = mul(mul([-h, -h, 0.0, 0.0], q), [-1.0, 0.0, 0.0, 0.0]);
+        let log = 1_750_507_260_000_000_000; // a minute after the stamp
+        write_foreign(
+            &path,
+            true,
+            &[
+                (IMU_TOPIC, log, cdr::encode_imu(&enu)),
+                (IMU_TOPIC, log + 1, cdr::encode_imu(&ned)),
+            ],
+        );
+        let items: Vec<_> = Recording::open(&path).unwrap().messages().collect();
+        for item in &items {
+            let Ok(RecordedMessage::Imu(s)) = item else {
+                panic!("{item:?}");
+            };
+            assert_eq!(s.time_source, crate::recording::TimeSource::Stamp);
+            assert_eq!(s.time.timestamp_millis(), 1_750_507_200_250);
+            assert_eq!(s.log_time.timestamp(), 1_750_507_260);
+            assert!((s.heading_deg - 300.0).abs() < 1e-9, "{s:?}");
+            assert!((s.pitch_deg - 8.0).abs() < 1e-9, "{s:?}");
+            assert!((s.roll_deg - 3.0).abs() < 1e-9, "{s:?}");
+        }
     }
 
     #[test]

@@ -67,8 +67,11 @@ pub struct Frame {
     pub device_timestamp_ns: Option<u64>,
     /// The camera's frame counter (gaps mean frames the camera sent that did not arrive).
     pub device_frame_id: Option<u64>,
-    /// The attitude reference at this frame, when the source carries one.
+    /// The attitude reference at this frame's capture time, when the source carries one.
     pub attitude: Option<Attitude>,
+    /// Why `attitude` is missing although the source carries an attitude reference (a
+    /// recording with `/ins/imu` but no samples either side of this frame).
+    pub attitude_gap: Option<String>,
     /// Region of interest and mirroring, when the source reports them (a camera); `None`
     /// means the configuration's `[sensor]`.
     pub geometry: Option<SourceGeometry>,
@@ -91,6 +94,7 @@ impl Frame {
             device_timestamp_ns: None,
             device_frame_id: None,
             attitude: None,
+            attitude_gap: None,
             geometry: None,
         }
     }

@@ -1,12 +1,21 @@
 //! Replay of a recording (MCAP, `/camera/image_raw` with `/ins/imu`): at the recorded pace,
 //! as fast as the pipeline takes frames, or at a fixed rate; optionally looping. A reader
-//! thread decodes ahead of the pipeline; frames keep their recorded capture times, so the sun
-//! position is the one of the recording.
+//! thread decodes ahead of the pipeline; frames keep their recorded capture times
+//! (`header.stamp`), so the sun position is the one of the recording.
+//!
+//! The recorded attitude of a frame is interpolated to its capture time between the
+//! `/ins/imu` samples either side of it ([`AttitudeHistory`]): the reader holds a frame back
+//! until a sample at or after its time has been read, the file has been read [`LOOKAHEAD`]
+//! (log time) past it, [`MAX_HELD`] frames wait, or the file ends — so samples written after
+//! their frame still count.
 
 use super::{Attitude, Frame, FrameSource, Next, SourceError};
+use crate::attitude::AttitudeHistory;
 use crate::daemon_config::ReplaySpeed;
 use crate::recording::{RecordedFrame, RecordedMessage, Recording};
-use crossbeam_channel::{bounded, Receiver, RecvTimeoutError};
+use chrono::{DateTime, Utc};
+use crossbeam_channel::{bounded, Receiver, RecvTimeoutError, Sender};
+use std::collections::VecDeque;
 use std::path::PathBuf;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
@@ -24,11 +33,28 @@ pub struct ReplaySettings {
     pub rate_hz: f64,
     /// Start again at the end.
     pub looping: bool,
+    /// Give frames the recording's `/ins/imu` attitude.
+    pub use_attitude: bool,
+    /// The attitude gap limit, seconds (None or 0: from the sample rate).
+    pub attitude_max_gap_s: Option<f64>,
 }
+
+/// How far (log time) the reader reads past a frame for its later attitude sample.
+pub const LOOKAHEAD: std::time::Duration = std::time::Duration::from_millis(500);
+/// Most frames held back for their later attitude sample.
+pub const MAX_HELD: usize = 8;
+/// Samples kept before the oldest held frame, seconds.
+const HISTORY_S: i64 = 10;
+/// Most samples kept.
+const HISTORY_MAX: usize = 100_000;
+
+/// A frame's recorded attitude, or why it has none (when the recording has an attitude
+/// reference).
+type FrameAttitude = Result<Option<Attitude>, String>;
 
 /// What the reader thread hands over.
 enum Item {
-    Frame(Box<RecordedFrame>, Option<Attitude>),
+    Frame(Box<RecordedFrame>, FrameAttitude),
     /// The end of one pass through the file.
     EndOfPass,
     Error(String),
@@ -65,41 +91,116 @@ impl ReplaySource {
     }
 }
 
+/// The reader thread's settings.
+struct PassSettings {
+    looping: bool,
+    /// The recording has `/ins/imu` and the replay uses it.
+    attitude: bool,
+    max_gap_s: Option<f64>,
+}
+
+/// One pass's frames waiting for their attitude, and the samples.
+struct Pass {
+    history: AttitudeHistory,
+    held: VecDeque<Box<RecordedFrame>>,
+    /// The latest log time read.
+    read_to: Option<DateTime<Utc>>,
+}
+
+impl Pass {
+    /// Sends the held frames whose attitude is settled (all with `all`); false when the
+    /// receiver is gone.
+    fn release(&mut self, s: &PassSettings, tx: &Sender<Item>, all: bool) -> bool {
+        while let Some(f) = self.held.front() {
+            let read_past = self.read_to.is_some_and(|t| {
+                t >= f.log_time + chrono::Duration::from_std(LOOKAHEAD).unwrap_or_default()
+            });
+            let settled = !s.attitude
+                || all
+                || self.history.reaches(f.time)
+                || read_past
+                || self.held.len() > MAX_HELD;
+            if !settled {
+                return true;
+            }
+            let Some(f) = self.held.pop_front() else {
+                return true;
+            };
+            let attitude = if s.attitude {
+                let gap = self.history.max_gap(s.max_gap_s);
+                self.history
+                    .at(f.time, gap)
+                    .map(Some)
+                    .map_err(|e| e.to_string())
+            } else {
+                Ok(None)
+            };
+            if let Some(next) = self.held.front() {
+                self.history
+                    .prune_before(next.time.min(f.time) - chrono::Duration::seconds(HISTORY_S));
+            }
+            self.history.truncate_front(HISTORY_MAX);
+            if tx.send(Item::Frame(f, attitude)).is_err() {
+                return false;
+            }
+        }
+        true
+    }
+}
+
 fn read_passes(
     reader: crate::recording::RecordingReader,
-    looping: bool,
-    tx: crossbeam_channel::Sender<Item>,
+    settings: PassSettings,
+    tx: Sender<Item>,
     stop: Arc<AtomicBool>,
 ) {
+    let mut first_pass = true;
     loop {
-        let mut attitude: Option<Attitude> = None;
+        let mut pass = Pass {
+            history: AttitudeHistory::new(),
+            held: VecDeque::new(),
+            read_to: None,
+        };
         let mut frames = 0u64;
         for msg in reader.messages() {
             if stop.load(Ordering::SeqCst) {
                 return;
             }
-            let item = match msg {
+            match msg {
                 Ok(RecordedMessage::Imu(i)) => {
-                    attitude = Some(Attitude {
-                        heading_deg: i.heading_deg,
-                        pitch_deg: i.pitch_deg,
-                        roll_deg: i.roll_deg,
-                    });
-                    continue;
+                    pass.history.push_quaternion(i.time, i.orientation);
+                    pass.read_to = pass.read_to.max(Some(i.log_time));
                 }
                 Ok(RecordedMessage::Frame(f)) => {
+                    if first_pass && frames == 0 {
+                        tracing::info!(
+                            time_source = f.time_source.label(),
+                            "replay: frame times from {}",
+                            f.time_source.label()
+                        );
+                    }
                     frames += 1;
-                    Item::Frame(Box::new(f), attitude)
+                    pass.read_to = pass.read_to.max(Some(f.log_time));
+                    pass.held.push_back(Box::new(f));
                 }
                 Ok(_) => continue,
-                Err(e) => Item::Error(e.to_string()),
-            };
-            let is_error = matches!(item, Item::Error(_));
-            if tx.send(item).is_err() || is_error {
+                Err(e) => {
+                    // Frames read before the error keep the samples known so far.
+                    if pass.release(&settings, &tx, true) {
+                        let _ = tx.send(Item::Error(e.to_string()));
+                    }
+                    return;
+                }
+            }
+            if !pass.release(&settings, &tx, false) {
                 return;
             }
         }
-        if tx.send(Item::EndOfPass).is_err() || !looping || frames == 0 {
+        if !pass.release(&settings, &tx, true) {
+            return;
+        }
+        first_pass = false;
+        if tx.send(Item::EndOfPass).is_err() || !settings.looping || frames == 0 {
             return;
         }
     }
@@ -115,13 +216,22 @@ impl FrameSource for ReplaySource {
             source_name: self.name(),
             message: e.to_string(),
         })?;
+        let has_attitude = self.settings.use_attitude
+            && reader.has_attitude().map_err(|e| SourceError::Open {
+                source_name: self.name(),
+                message: e.to_string(),
+            })?;
+        let settings = PassSettings {
+            looping: self.settings.looping,
+            attitude: has_attitude,
+            max_gap_s: self.settings.attitude_max_gap_s,
+        };
         let (tx, rx) = bounded(2);
         self.stop.store(false, Ordering::SeqCst);
         let stop = self.stop.clone();
-        let looping = self.settings.looping;
         let handle = std::thread::Builder::new()
             .name("replay-reader".into())
-            .spawn(move || read_passes(reader, looping, tx, stop))
+            .spawn(move || read_passes(reader, settings, tx, stop))
             .map_err(|e| SourceError::Open {
                 source_name: self.name(),
                 message: format!("reader thread: {e}"),
@@ -205,7 +315,10 @@ impl FrameSource for ReplaySource {
         frame.device_frame_id = meta.frame_id;
         // A camera's ROI and mirroring, as recorded: the engine reads the frame back through it.
         frame.geometry = meta.geometry(frame.width, frame.height);
-        frame.attitude = attitude;
+        (frame.attitude, frame.attitude_gap) = match attitude {
+            Ok(a) => (a, None),
+            Err(why) => (None, Some(why)),
+        };
         Ok(Next::Frame)
     }
 

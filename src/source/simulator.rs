@@ -112,6 +112,7 @@ impl FrameSource for SimulatorSource {
         frame.gain_db = None;
         frame.device_timestamp_ns = None;
         frame.attitude = Some(*att);
+        frame.attitude_gap = None;
         Ok(Next::Frame)
     }
 

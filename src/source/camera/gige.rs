@@ -20,7 +20,6 @@ use crate::source::{Frame, FrameSource, LentBytes, Next, SourceError, SourceGeom
 use aravis::glib::prelude::Cast;
 use aravis::prelude::*;
 use aravis::{Buffer, BufferStatus, Camera, GvStream, GvStreamPacketResend, GvStreamSocketBuffer};
-use chrono::{DateTime, Utc};
 use crossbeam_channel::{unbounded, Receiver, Sender};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex};
@@ -643,20 +642,18 @@ impl FrameSource for CameraSource {
         }
         conn.last_frame = Instant::now();
         conn.frames += 1;
-        let capture_ns = buffer.system_timestamp();
-        frame.capture_time = DateTime::<Utc>::from_timestamp_nanos(capture_ns as i64);
-        if capture_ns == 0 {
-            frame.capture_time = Utc::now();
-        }
+        let exposure_us = conn.applied.exposure_us.and(self.exposure_us);
+        frame.capture_time = super::capture_time(buffer.system_timestamp(), exposure_us);
         frame.arrival = Instant::now();
         frame.width = w as u32;
         frame.height = h as u32;
         frame.format = format;
         frame.device_timestamp_ns = Some(buffer.timestamp());
         frame.device_frame_id = Some(buffer.frame_id());
-        frame.exposure_us = conn.applied.exposure_us.and(self.exposure_us);
+        frame.exposure_us = exposure_us;
         frame.gain_db = conn.applied.gain_db;
         frame.attitude = None;
+        frame.attitude_gap = None;
         frame.geometry = self.geometry;
         frame.lent = Some(Box::new(LentBuffer {
             buffer: Some(buffer),

@@ -231,9 +231,48 @@ pub fn bright_level_of(samples: impl Iterator<Item = u8>) -> f64 {
     0.0
 }
 
+/// A frame's capture time: the middle of its exposure, on the host clock.
+///
+/// aravis stamps a buffer with the host's real-time clock (`system_ns`, nanoseconds since the
+/// Unix epoch) when the frame's GVSP leader arrives. The PHX050S-P's global shutter sends the
+/// leader when the exposure has ended and the readout starts, so the host stamp is the end of
+/// the exposure plus the network's latency (well under a millisecond on a direct link); the
+/// middle of the exposure is half the exposure time earlier. At 50°/s of turn an uncorrected
+/// 5 ms exposure puts the attitude reference of a recording 0.125° off. The camera's own
+/// timestamp counts from its power-up on a clock of its own (or from a PTP master the host does
+/// not have to be synchronised to), so it is recorded but not used for the time. Without a host
+/// stamp (0), the time is now.
+pub fn capture_time(system_ns: u64, exposure_us: Option<f64>) -> chrono::DateTime<chrono::Utc> {
+    let arrival = match i64::try_from(system_ns) {
+        Ok(ns) if ns > 0 => chrono::DateTime::from_timestamp_nanos(ns),
+        _ => chrono::Utc::now(),
+    };
+    let half = exposure_us
+        .filter(|e| e.is_finite() && *e > 0.0 && *e <= 10_000_000.0)
+        .map_or(0, |e| (e * 500.0).round() as i64);
+    arrival - chrono::Duration::nanoseconds(half)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn capture_time_is_the_middle_of_the_exposure() {
+        let arrival = 1_750_507_200_123_456_789u64;
+        let t = capture_time(arrival, Some(5000.0));
+        assert_eq!(t.timestamp_nanos_opt(), Some(arrival as i64 - 2_500_000));
+        assert_eq!(
+            capture_time(arrival, None).timestamp_nanos_opt(),
+            Some(arrival as i64)
+        );
+        assert_eq!(
+            capture_time(arrival, Some(f64::NAN)).timestamp_nanos_opt(),
+            Some(arrival as i64)
+        );
+        let now = chrono::Utc::now();
+        assert!((capture_time(0, None) - now).num_seconds().abs() < 5);
+    }
 
     fn entry(serial: &str, model: &str, addr: &str, mac: &str) -> DeviceEntry {
         DeviceEntry {
