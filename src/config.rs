@@ -1071,6 +1071,16 @@ mod tests {
                 "location.lat = 91",
             ),
             (
+                "[location]\nlat = 21.3\nlon = 202.2\n",
+                "location.lon",
+                "write -157.8",
+            ),
+            (
+                "[inputs]\nattitude_max_gap_s = -1.0\n",
+                "inputs.attitude_max_gap_s",
+                "must be in [0, 10]",
+            ),
+            (
                 "[lens]\nf = -3.0\n",
                 "lens.f",
                 "lens.f: lens parameter f = -3 must be a positive",

@@ -113,6 +113,65 @@ fn simulated_sequence_solves_to_the_true_headings() {
         num(&truth[1], "heading_deg"),
     );
     assert!(err.abs() < 0.5, "{err}");
+
+    // A leap second and a longitude written east past 180°: the same sun, the same heading.
+    let leap = skycompass([
+        "solve",
+        "--config",
+        &cfg,
+        "--time",
+        "2026-06-21T08:59:60Z",
+        "--lat",
+        LAT,
+        "--lon",
+        "371.6",
+        &s(&frames[1]),
+    ]);
+    assert_eq!(leap.code, Some(2), "371.6° is refused: {}", leap.stderr);
+    let leap = skycompass([
+        "solve",
+        "--config",
+        &cfg,
+        "--time",
+        "2026-06-21T08:59:60Z",
+        "--lat",
+        LAT,
+        "--lon",
+        "-348.4",
+        &s(&frames[1]),
+    ]);
+    assert_eq!(leap.code, Some(2), "{}", leap.stderr);
+    let leap = skycompass([
+        "solve",
+        "--time",
+        "2026-06-21T08:59:60Z",
+        "--lat",
+        "-33.9",
+        "--lon",
+        "208.8",
+        "--config",
+        &cfg,
+        &s(&frames[1]),
+    ]);
+    assert_eq!(leap.code, Some(0), "{}", leap.stderr);
+    let west = skycompass([
+        "solve",
+        "--time",
+        "2026-06-21T08:59:59.999999999Z",
+        "--lat",
+        "-33.9",
+        "--lon",
+        "-151.2",
+        "--config",
+        &cfg,
+        &s(&frames[1]),
+    ]);
+    let (a, b) = (&leap.lines()[0], &west.lines()[0]);
+    assert!(a["heading_deg"].as_f64().is_some(), "{a}");
+    assert!(
+        (num(a, "heading_deg") - num(b, "heading_deg")).abs() < 1e-9,
+        "{a} {b}"
+    );
 }
 
 #[test]

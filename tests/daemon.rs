@@ -429,3 +429,33 @@ fn systemd_gets_ready_and_watchdog_notifications() {
     assert!(stopping, "no STOPPING=1");
     assert_eq!(status.code(), Some(0));
 }
+
+/// Live tilt configured but no `$PASHR` covering the frames: every frame is published with
+/// status invalid and the reason, not as a level solution that looks valid.
+#[test]
+fn frames_without_the_configured_live_attitude_are_published_degraded() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut cfg = fixture_config(None, 20.0);
+    cfg.source.replay.looping = false;
+    cfg.source.replay.speed = skycompass::daemon_config::ReplaySpeed::Fast;
+    cfg.source.replay.use_recorded_attitude = false;
+    cfg.inputs.attitude_udp = "127.0.0.1:0".into();
+    cfg.inputs.use_attitude_for_tilt = true;
+    let p = write_config(dir.path(), &cfg);
+    let r = skycompass(["run", "--config", &s(&p), "--stdout"]);
+    assert_eq!(r.code, Some(0), "{}", r.stderr);
+    let lines = r.lines();
+    assert_eq!(lines.len(), 20);
+    for v in &lines {
+        assert_eq!(v["status"], "invalid", "{v}");
+        assert!(v["heading"].is_null(), "{v}");
+        let e = v["error"].as_str().unwrap_or_default();
+        assert!(
+            e.starts_with("attitude: live $PASHR: no attitude at")
+                && e.contains("no attitude samples"),
+            "{e}"
+        );
+        // The sky itself was solved.
+        assert!(v["residual_rms"].as_f64().is_some_and(|r| r < 5.0), "{v}");
+    }
+}
