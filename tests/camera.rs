@@ -496,3 +496,96 @@ fn auto_exposure_brings_an_overexposed_sky_below_saturation() {
     d.signal("TERM");
     assert_eq!(d.wait_exit(Duration::from_secs(10)), 0);
 }
+
+/// `record` with a live `$PASHR` at 100 Hz during a 40°/s turn: each frame's `/ins/imu`
+/// sample is the attitude at the frame's capture time (interpolated between the sentences
+/// either side of it, by their own UTC times), not the latest sentence received.
+#[test]
+fn record_stamps_the_live_attitude_at_each_frames_capture_time() {
+    use std::sync::atomic::{AtomicBool, Ordering};
+    use std::sync::Arc;
+    let _g = gige_lock();
+    let (pos, sun) = sunny_place();
+    let frame = sky_frame(sun, 10.0, PixelFormat::Mono8);
+    let fake = FakePhx050s::start("127.0.0.1", "SKY0007", vec![frame]).expect("fake camera");
+    let port = std::net::UdpSocket::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap()
+        .port();
+    let dir = tempfile::tempdir().unwrap();
+    let mut cfg = camera_config("SKY0007", pos);
+    cfg.inputs.attitude_udp = format!("127.0.0.1:{port}");
+    let path = write_config(dir.path(), &cfg);
+    // The INS: heading 100° + 40°/s from t0, pitch 2°, at every 10 ms of its UTC clock.
+    let t0 = chrono::Utc::now();
+    let truth = move |t: chrono::DateTime<chrono::Utc>| {
+        100.0 + 40.0 * (t - t0).num_microseconds().unwrap() as f64 * 1e-6
+    };
+    let stop = Arc::new(AtomicBool::new(false));
+    let sender = {
+        let stop = stop.clone();
+        std::thread::spawn(move || {
+            let sock = std::net::UdpSocket::bind("127.0.0.1:0").unwrap();
+            let mut sent = 0u64;
+            let start = chrono::DateTime::from_timestamp_millis(t0.timestamp_millis()).unwrap();
+            while !stop.load(Ordering::Relaxed) {
+                // The INS's own clock ticks evenly; the datagram leaves when the host gets to it.
+                let ms = start + chrono::Duration::milliseconds(10 * sent as i64);
+                if let Ok(wait) = (ms - chrono::Utc::now()).to_std() {
+                    std::thread::sleep(wait);
+                }
+                let body = format!(
+                    "PASHR,{},{:.2},T,0.00,2.00,0.0,0.1,0.1,0.2,1,1",
+                    ms.format("%H%M%S%.3f"),
+                    truth(ms).rem_euclid(360.0)
+                );
+                let line = format!("${body}*{:02X}\r\n", skycompass::nmea::checksum(&body));
+                let _ = sock.send_to(line.as_bytes(), ("127.0.0.1", port));
+                sent += 1;
+            }
+            sent
+        })
+    };
+    let out = dir.path().join("live.mcap");
+    let r = skycompass([
+        "record",
+        "--config",
+        &s(&path),
+        "--out",
+        &s(&out),
+        "--frames",
+        "12",
+        "--no-solve",
+    ]);
+    stop.store(true, Ordering::Relaxed);
+    let sent = sender.join().unwrap();
+    assert_eq!(r.code, Some(0), "{}", r.stderr);
+    assert!(fake.frames_served() >= 12);
+    let reader = skycompass::recording::Recording::open(&out).unwrap();
+    let (mut frames, mut worst) = (Vec::new(), 0.0f64);
+    let mut imus = Vec::new();
+    for m in reader.messages() {
+        match m.unwrap() {
+            skycompass::recording::RecordedMessage::Frame(f) => frames.push(f.time),
+            skycompass::recording::RecordedMessage::Imu(i) => {
+                // Sentences carry 0.01° and 1 ms; interpolation adds nothing on a steady turn.
+                let want = truth(i.time).rem_euclid(360.0);
+                worst = worst.max(skycompass::angles::heading_diff_deg(i.heading_deg, want).abs());
+                assert!((i.pitch_deg - 2.0).abs() < 1e-6, "{i:?}");
+                imus.push(i.time);
+            }
+            _ => {}
+        }
+    }
+    println!(
+        "record with live $PASHR ({sent} sentences): {} frames, {} attitude samples, worst \
+         error at the frame times {worst:.4}°",
+        frames.len(),
+        imus.len()
+    );
+    assert_eq!(frames.len(), 12);
+    // Every frame has its sample, stamped with the frame's capture time.
+    assert_eq!(imus, frames);
+    assert!(worst < 0.02, "{worst}°");
+}
