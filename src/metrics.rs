@@ -34,11 +34,13 @@ pub enum FailReason {
     Decode,
     /// [`SolveFailure::NoFrame`]: a status report while no frames arrive.
     NoFrame,
+    /// [`SolveFailure::Attitude`]: tilt configured, no attitude at the frame's time.
+    Attitude,
 }
 
 impl FailReason {
     /// Every reason, in label order.
-    pub const ALL: [FailReason; 9] = [
+    pub const ALL: [FailReason; 10] = [
         FailReason::FrameSize,
         FailReason::TooFewUnits,
         FailReason::ResidualTooLarge,
@@ -48,6 +50,7 @@ impl FailReason {
         FailReason::Similarity,
         FailReason::Decode,
         FailReason::NoFrame,
+        FailReason::Attitude,
     ];
 
     /// The label value.
@@ -62,6 +65,7 @@ impl FailReason {
             FailReason::Similarity => "similarity",
             FailReason::Decode => "decode",
             FailReason::NoFrame => "no_frame",
+            FailReason::Attitude => "attitude",
         }
     }
 
@@ -77,6 +81,7 @@ impl FailReason {
             SolveFailure::Similarity { .. } => FailReason::Similarity,
             SolveFailure::Decode { .. } => FailReason::Decode,
             SolveFailure::NoFrame { .. } => FailReason::NoFrame,
+            SolveFailure::Attitude { .. } => FailReason::Attitude,
         }
     }
 }

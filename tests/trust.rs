@@ -105,16 +105,20 @@ fn num(v: &Value, key: &str) -> Option<f64> {
 
 /// An improved-Berry sky of the renderer.
 fn berry_frame(name: &str, geometry: usize, seed: u64, extra: Value) -> Value {
-    let el = [22.0, 34.0, 46.0, 28.0, 40.0, 52.0][geometry % 6];
+    let g = geometry % 6;
+    let el = [22.0, 34.0, 46.0, 28.0, 40.0, 52.0][g];
+    let a = [0.15, 0.2, 0.25, 0.3, 0.18, 0.22][g];
+    let k1 = [1.4, 1.2, 0.9, 1.6, 1.1, 1.3][g];
+    let k2 = [0.8, 0.9, 1.2, 0.7, 1.0, 1.1][g];
     let mut v = json!({
         "name": name,
         "model": "improved-berry",
         "sun_azimuth_deg": 140.0 + 23.0 * geometry as f64,
         "sun_elevation_deg": el,
         "heading_deg": (37.0 + 71.0 * geometry as f64) % 360.0,
-        "A": [0.15, 0.2, 0.25, 0.3, 0.18, 0.22][geometry % 6],
-        "k1": [1.4, 1.2, 0.9, 1.6, 1.1, 1.3][geometry % 6],
-        "k2": [0.8, 0.9, 1.2, 0.7, 1.0, 1.1][geometry % 6],
+        "A": a,
+        "k1": k1,
+        "k2": k2,
         "dop_max": 0.7,
         "seed": seed,
     });
