@@ -5,9 +5,16 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 scripts/install-deps.sh
 venv=target/interop-venv
-if [ ! -x "$venv/bin/python" ] || ! "$venv/bin/python" -c "import mcap, mcap_ros2, rosbags, numpy, pynmea2" 2>/dev/null; then
+if [ ! -x "$venv/bin/python" ] || ! "$venv/bin/python" -c "import mcap, mcap_ros2, rosbags, numpy, pynmea2, scipy, astropy, pyskylumos" 2>/dev/null; then
     python3 -m venv "$venv"
-    "$venv/bin/pip" install --quiet --disable-pip-version-check mcap mcap-ros2-support rosbags numpy pynmea2
+    "$venv/bin/pip" install --quiet --disable-pip-version-check mcap mcap-ros2-support rosbags numpy pynmea2 \
+        scipy 'astropy>=8,<9'
+    # pyskylumos (the independent sky renderer of tests/trust.rs) declares Python ≥ 3.12 for
+    # its PEP 695 type aliases alone; bookworm has 3.11, so the aliases become assignments.
+    "$venv/bin/pip" install --quiet --disable-pip-version-check --no-deps --ignore-requires-python pyskylumos==0.1.3
+    site=$("$venv/bin/python" -c "import sysconfig; print(sysconfig.get_paths()['purelib'])")
+    sed -i 's/^type \([A-Za-z_]*\) = /\1 = /' "$site/pyskylumos/_types.py"
+    "$venv/bin/python" -c "import pyskylumos.sky_models.Pan, pyskylumos.sky_models.QuEEN"
 fi
 export SKYCOMPASS_PYTHON="$PWD/$venv/bin/python"
 cargo fmt --all -- --check

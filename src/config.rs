@@ -536,6 +536,8 @@ pub struct QualitySection {
     pub min_lit_fraction: f64,
     /// Smallest similarity (eq. 28 over the FOV) of a valid solution.
     pub min_similarity: f64,
+    /// Largest reduced χ² of the noise-weighted residual of a valid solution.
+    pub max_residual_chi2: f64,
 }
 
 impl Default for QualitySection {
@@ -551,6 +553,7 @@ impl Default for QualitySection {
             sun_elevation_tolerance_deg: d.integrity.sun_elevation_tolerance_deg,
             min_lit_fraction: d.integrity.min_lit_fraction,
             min_similarity: d.integrity.min_similarity,
+            max_residual_chi2: d.integrity.max_residual_chi2,
         }
     }
 }
@@ -830,6 +833,13 @@ impl Config {
         )?;
         check_in("quality.min_similarity", q.min_similarity, 0.0, 1.0, false)?;
         check_in(
+            "quality.max_residual_chi2",
+            q.max_residual_chi2,
+            0.0,
+            1e9,
+            true,
+        )?;
+        check_in(
             "sensor.full_well_e",
             self.sensor.full_well_e,
             1.0,
@@ -943,6 +953,7 @@ impl Config {
                 sun_elevation_tolerance_deg: self.quality.sun_elevation_tolerance_deg,
                 min_lit_fraction: self.quality.min_lit_fraction,
                 min_similarity: self.quality.min_similarity,
+                max_residual_chi2: self.quality.max_residual_chi2,
             },
             min_units: self.quality.min_units,
             max_residual_deg: self.quality.max_residual_deg,

@@ -95,6 +95,10 @@ pub struct IntegrityConfig {
     /// that the model explains this badly (a flipped polarizer sense, mirrored frames, thick
     /// cloud) gives no heading.
     pub min_similarity: f64,
+    /// Largest reduced χ² of the noise-weighted residual: structure the model leaves far
+    /// above the sensor's noise (optics that do not match the frames, a sky unlike the model)
+    /// gives no heading.
+    pub max_residual_chi2: f64,
 }
 
 impl Default for IntegrityConfig {
@@ -103,6 +107,7 @@ impl Default for IntegrityConfig {
             sun_elevation_tolerance_deg: 20.0,
             min_lit_fraction: 0.5,
             min_similarity: 0.5,
+            max_residual_chi2: 5.0,
         }
     }
 }
@@ -173,6 +178,13 @@ pub enum SolveFailure {
         similarity: f64,
         /// Required.
         required: f64,
+    },
+    /// The residual holds far more structure than the sensor's noise explains.
+    ResidualStructure {
+        /// Reduced χ² of the noise-weighted residual.
+        chi2: f64,
+        /// Allowed.
+        limit: f64,
     },
     /// The sun position could not be computed.
     SunPosition {
@@ -250,6 +262,10 @@ impl std::fmt::Display for SolveFailure {
                 100.0 * similarity,
                 100.0 * required
             ),
+            SolveFailure::ResidualStructure { chi2, limit } => write!(
+                f,
+                "integrity: the fit leaves {chi2:.1}× the residual the sensor's noise explains (limit {limit}): optics that do not match the frames, or a sky unlike the model"
+            ),
             SolveFailure::SunPosition { message } => write!(f, "sun position: {message}"),
             SolveFailure::Decode { message } => write!(f, "undecodable frame: {message}"),
             SolveFailure::Attitude { message } => write!(f, "attitude: {message}"),
@@ -306,6 +322,9 @@ pub struct HeadingSolution {
     pub k2: Option<f64>,
     /// RMS AOP residual (as the angle whose sine is the RMS of sin Δ), degrees.
     pub residual_rms_deg: Option<f64>,
+    /// Reduced χ² of the noise-weighted AOP residual: about 1 where the sky model explains
+    /// the sky to the sensor's noise, larger by the structure it leaves.
+    pub residual_chi2: Option<f64>,
     /// Fraction of the FOV's units within 10° of the model (eq. 28; a unit that could not be
     /// used counts as not similar).
     pub similarity: Option<f64>,
@@ -346,6 +365,7 @@ impl HeadingSolution {
             k1: None,
             k2: None,
             residual_rms_deg: None,
+            residual_chi2: None,
             similarity: None,
             units_used: used,
             units_rejected: rejected.total(),
@@ -418,6 +438,29 @@ pub fn sun_side(m: &Measurement, chi: f64) -> SunSide {
     // Brightness change over ±1 standard deviation of the coordinate, relative to the mean.
     let contrast = 2.0 * slope * (sxx / nf).sqrt() / mean;
     SunSide { contrast, t }
+}
+
+/// Share of a frame's units (sampled on a grid of about 48 × 48) whose intensity is above
+/// `dark_floor` (full scale).
+fn frame_lit_fraction(frame: &RawFrame<'_>, dark_floor: f64) -> f64 {
+    let (rows, cols) = (frame.unit_rows(), frame.unit_cols());
+    if rows == 0 || cols == 0 {
+        return 0.0;
+    }
+    let max = f64::from(frame.format().max_value());
+    let (sr, sc) = ((rows / 48).max(1), (cols / 48).max(1));
+    let (mut lit, mut all) = (0usize, 0usize);
+    for r in (0..rows).step_by(sr as usize) {
+        for c in (0..cols).step_by(sc as usize) {
+            let q = frame.unit(r, c);
+            let s0 = q.iter().map(|&v| f64::from(v)).sum::<f64>() * 0.5 / max;
+            all += 1;
+            if s0 >= dark_floor {
+                lit += 1;
+            }
+        }
+    }
+    lit as f64 / all as f64
 }
 
 /// The heading engine.
@@ -504,6 +547,21 @@ impl Engine {
             &mut self.meas,
         );
         self.meas.fit.huber = self.cfg.huber_threshold;
+        // A FOV that is mostly dark while the frame elsewhere is lit: the lens or the sensor
+        // size does not match the frames (a dark frame is night, or a lens cap).
+        let lit = 1.0 - self.meas.rejected.dark as f64 / self.geom.len().max(1) as f64;
+        let need = self.cfg.integrity.min_lit_fraction;
+        if lit < need && frame_lit_fraction(frame, self.cfg.filter.dark_floor) > lit + 0.2 {
+            self.prior = None;
+            return HeadingSolution::failed(
+                SolveFailure::Geometry {
+                    lit_fraction: lit,
+                    required: need,
+                },
+                self.meas.fit.len(),
+                self.meas.rejected,
+            );
+        }
         if let Some(tilt) = ctx.tilt.filter(|t| !t.is_level()) {
             measure::level(&mut self.meas, self.cfg.mount_yaw_offset_deg, tilt);
         }
@@ -514,19 +572,6 @@ impl Engine {
         let used = self.meas.fit.len();
         let rejected = self.meas.rejected;
         let in_fov = self.geom.len().max(1);
-        let lit = 1.0 - rejected.dark as f64 / in_fov as f64;
-        let need_lit = self.cfg.integrity.min_lit_fraction;
-        if lit < need_lit {
-            self.prior = None;
-            return HeadingSolution::failed(
-                SolveFailure::Geometry {
-                    lit_fraction: lit,
-                    required: need_lit,
-                },
-                used,
-                rejected,
-            );
-        }
         if used < self.cfg.min_units {
             self.prior = None;
             let cause = if rejected.total() == 0 {
@@ -660,6 +705,7 @@ impl Engine {
             k1: Some(best.params.atmos.k1),
             k2: Some(best.params.atmos.k2),
             residual_rms_deg: Some(rms),
+            residual_chi2: Some(best.chi2),
             similarity: Some(similarity),
             units_used: used,
             units_rejected: rejected.total(),
@@ -701,6 +747,12 @@ impl Engine {
             return Some(SolveFailure::Similarity {
                 similarity,
                 required: ic.min_similarity,
+            });
+        }
+        if let Some(chi2) = out.residual_chi2.filter(|c| *c > ic.max_residual_chi2) {
+            return Some(SolveFailure::ResidualStructure {
+                chi2,
+                limit: ic.max_residual_chi2,
             });
         }
         if let (Some(s), Some(fitted), Some(std)) =

@@ -79,40 +79,119 @@ impl SensorNoise {
     }
 }
 
-/// Each channel of unit (`row`, `col`) interpolated to the unit's centre, in mosaic position
-/// order, with the largest raw code read.
-///
-/// The four polarizers of a unit sit one pixel apart and so see four slightly different
-/// directions: read as they are, the sky's brightness gradient across the unit turns into
-/// spurious polarization (the instantaneous-FOV error of division-of-focal-plane sensors), a
-/// heading bias far above the noise near the sun and on binned sensors. A channel's pixel lies
-/// half a pixel off the centre diagonally, and the same channel's pixel of the diagonal
-/// neighbour unit 1.5 pixels off on the other side: 0.75·own + 0.25·neighbour is exact for
-/// any field that varies linearly across the two, at the cost of one more pixel read per
-/// channel. At the frame's edge the own pixel is used as it is.
-#[inline(always)]
-fn centred_unit<R: UnitReader>(reader: &R, row: u32, col: u32) -> ([f64; 4], u16) {
-    let own = reader.unit(row, col);
-    let (nr, nc) = (reader.unit_rows(), reader.unit_cols());
-    let down = (row + 1 < nr).then_some(row + 1);
-    let up = row.checked_sub(1);
-    let right = (col + 1 < nc).then_some(col + 1);
-    let left = col.checked_sub(1);
-    // Position p = (dy, dx): its diagonal partner unit lies toward (1 − 2dy, 1 − 2dx).
-    let partner = [(down, right), (down, left), (up, right), (up, left)];
-    let mut out = [0.0; 4];
-    let mut max = own[0].max(own[1]).max(own[2].max(own[3]));
-    for (p, (r, c)) in partner.into_iter().enumerate() {
-        out[p] = match (r, c) {
-            (Some(r), Some(c)) => {
-                let q = reader.unit(r, c)[p];
-                max = max.max(q);
-                0.75 * f64::from(own[p]) + 0.25 * f64::from(q)
-            }
-            _ => f64::from(own[p]),
-        };
+/// Where each channel's pixel sits relative to its unit's centre, (Δu, Δv) in raw pixels, for
+/// the channels [0°, 45°, 90°, 135°] under `layout`.
+pub fn channel_offsets(layout: &MosaicLayout) -> [[f64; 2]; 4] {
+    let mut out = [[0.0; 2]; 4];
+    for (p, &c) in layout.channel_of_position.iter().enumerate() {
+        out[c] = [(p % 2) as f64 - 0.5, (p / 2) as f64 - 0.5];
     }
-    (out, max)
+    out
+}
+
+/// The sky's brightness gradient at every unit of `geom`, (∂s0/∂u, ∂s0/∂v) in full scale per
+/// raw pixel, from the neighbouring units' intensities (central differences over two units on
+/// either side in three rows; over the nearest units, or one-sided, at an edge or beside
+/// saturated units; zero without a neighbour), into `grad`; `s0` is scratch.
+///
+/// The four polarizers of a unit sit one pixel apart and see four slightly different
+/// directions: read as one point, the brightness gradient across the unit turns into spurious
+/// polarization (the instantaneous-FOV error of division-of-focal-plane sensors), a heading
+/// bias far above the noise near the sun and on binned sensors. To first order in the
+/// gradients, a channel read at offset o from the centre carries ½·∇s0·o more than at the
+/// centre — the gradients of s1 and s2 cancel in the diagonal pairs of the mosaic — so
+/// subtracting that from every channel (see [`channel_offsets`]) removes the error, before the
+/// calibration and with each pixel's own errors untouched.
+pub fn intensity_gradients<R: UnitReader>(
+    reader: &R,
+    geom: &UnitGeometry,
+    max: u16,
+    s0: &mut Vec<f64>,
+    grad: &mut Vec<[f64; 2]>,
+) {
+    let n = geom.len();
+    let scale = 0.5 / f64::from(max.max(1));
+    s0.clear();
+    for i in 0..n {
+        let q = reader.unit(geom.rows[i], geom.cols[i]);
+        let saturated = q.iter().any(|&c| c >= max);
+        s0.push(if saturated {
+            f64::NAN
+        } else {
+            q.iter().map(|&c| f64::from(c)).sum::<f64>() * scale
+        });
+    }
+    grad.clear();
+    let at = |j: u32| -> Option<f64> { s0.get(j as usize).copied().filter(|v| v.is_finite()) };
+    for (i, nb) in geom.neighbours.iter().enumerate() {
+        let own = s0[i];
+        // Over four pixels (two units) on either side, in three neighbouring rows (columns):
+        // a sensor's pixel-to-pixel gain differences average out of the gradient, which the
+        // sky's smooth brightness does not need finer.
+        let wide = |first: usize| {
+            let (mut sum, mut count) = (0.0, 0);
+            for k in first..first + 3 {
+                if let (Some(lo), Some(hi)) = (at(nb[k]), at(nb[k + 3])) {
+                    sum += hi - lo;
+                    count += 1;
+                }
+            }
+            (count > 0).then(|| sum / (8.0 * f64::from(count)))
+        };
+        let near = |lo: u32, hi: u32| match (at(lo), at(hi)) {
+            (Some(a), Some(b)) => (b - a) / 4.0,
+            (None, Some(b)) if own.is_finite() => (b - own) / 2.0,
+            (Some(a), None) if own.is_finite() => (own - a) / 2.0,
+            _ => 0.0,
+        };
+        let gu = wide(0).unwrap_or_else(|| near(nb[12], nb[13]));
+        let gv = wide(6).unwrap_or_else(|| near(nb[14], nb[15]));
+        grad.push([gu, gv]);
+    }
+}
+
+/// Offsets (Δrow, Δcol) of the neighbours [`intensity_gradients`] reads: two units left and
+/// right in three rows, two up and down in three columns, then the four nearest.
+pub const NEIGHBOUR_OFFSETS: [(i64, i64); 16] = [
+    (-1, -2),
+    (0, -2),
+    (1, -2),
+    (-1, 2),
+    (0, 2),
+    (1, 2),
+    (-2, -1),
+    (-2, 0),
+    (-2, 1),
+    (2, -1),
+    (2, 0),
+    (2, 1),
+    (0, -1),
+    (0, 1),
+    (-1, 0),
+    (1, 0),
+];
+
+/// For units at (`rows[i]`, `cols[i]`), the indices of their neighbours at
+/// [`NEIGHBOUR_OFFSETS`] among them (`u32::MAX` where there is none).
+fn neighbour_table(rows: &[u32], cols: &[u32]) -> Vec<[u32; 16]> {
+    let index: std::collections::HashMap<(u32, u32), u32> = rows
+        .iter()
+        .zip(cols)
+        .enumerate()
+        .map(|(i, (&r, &c))| ((r, c), i as u32))
+        .collect();
+    rows.iter()
+        .zip(cols)
+        .map(|(&r, &c)| {
+            NEIGHBOUR_OFFSETS.map(|(dr, dc)| {
+                let (r, c) = (i64::from(r) + dr, i64::from(c) + dc);
+                match (u32::try_from(r), u32::try_from(c)) {
+                    (Ok(r), Ok(c)) => index.get(&(r, c)).copied().unwrap_or(u32::MAX),
+                    _ => u32::MAX,
+                }
+            })
+        })
+        .collect()
 }
 
 /// Units per side of the square sensor tiles that group the units into the fit's clusters:
@@ -219,6 +298,9 @@ pub struct UnitGeometry {
     /// Index of the first unit of every sensor tile after the first: units are stored tile by
     /// tile, and each tile is one cluster of the fit's cluster-robust covariance.
     pub tile_starts: Vec<usize>,
+    /// Indices of each unit's neighbours at [`NEIGHBOUR_OFFSETS`] in the delivered frame
+    /// (`u32::MAX`: not in the table).
+    pub neighbours: Vec<[u32; 16]>,
 }
 
 /// Errors of building the unit geometry.
@@ -292,6 +374,7 @@ impl UnitGeometry {
             image_to_zeta: (!lens.is_rotationally_symmetric()).then(|| Vec::with_capacity(n)),
             correction: calibration.map(|_| Vec::with_capacity(n)),
             tile_starts: Vec::new(),
+            neighbours: Vec::new(),
         };
         let mut tile = None;
         for ray in &table.rays {
@@ -337,6 +420,7 @@ impl UnitGeometry {
                 c.push(packed);
             }
         }
+        g.neighbours = neighbour_table(&g.rows, &g.cols);
         Ok(g)
     }
 
@@ -364,6 +448,10 @@ pub struct Measurement {
     pub bright_s0: Vec<f64>,
     /// Why units were rejected.
     pub rejected: Rejections,
+    /// Scratch: every unit's raw intensity.
+    unit_s0: Vec<f64>,
+    /// Every unit's brightness gradient (see [`intensity_gradients`]).
+    pub gradient: Vec<[f64; 2]>,
 }
 
 impl Measurement {
@@ -375,6 +463,8 @@ impl Measurement {
             bright_y: Vec::with_capacity(n),
             bright_s0: Vec::with_capacity(n),
             rejected: Rejections::default(),
+            unit_s0: Vec::with_capacity(n),
+            gradient: Vec::with_capacity(n),
         }
     }
 
@@ -408,6 +498,7 @@ pub fn measure(
     frame.dispatch(MeasureUnits {
         geom,
         position_of,
+        offsets: channel_offsets(layout),
         sign: layout.e_vector_sign,
         filter,
         variance: noise.variance_terms(max),
@@ -420,6 +511,7 @@ pub fn measure(
 struct MeasureUnits<'a> {
     geom: &'a UnitGeometry,
     position_of: [usize; 4],
+    offsets: [[f64; 2]; 4],
     sign: f64,
     filter: &'a UnitFilter,
     /// Pixel variance a·c + b (full scale).
@@ -435,6 +527,7 @@ impl UnitVisitor for MeasureUnits<'_> {
         let Self {
             geom,
             position_of: [p0, p45, p90, p135],
+            offsets,
             sign,
             filter,
             variance: (va, vb),
@@ -442,6 +535,9 @@ impl UnitVisitor for MeasureUnits<'_> {
             out,
         } = self;
         let scale = 1.0 / f64::from(max);
+        let mut unit_s0 = std::mem::take(&mut out.unit_s0);
+        let mut gradient = std::mem::take(&mut out.gradient);
+        intensity_gradients(&reader, geom, max, &mut unit_s0, &mut gradient);
         let mut next_tile = geom.tile_starts.iter().peekable();
         let dark = filter.dark_floor;
         let floor2 = filter.dop_floor * filter.dop_floor;
@@ -454,13 +550,18 @@ impl UnitVisitor for MeasureUnits<'_> {
                 next_tile.next();
                 out.fit.mark_cluster();
             }
-            let (q, brightest) = centred_unit(&reader, rows[i], cols[i]);
-            let saturated = brightest >= max;
+            let q = reader.unit(rows[i], cols[i]);
+            let saturated = q[0].max(q[1]).max(q[2].max(q[3])) >= max;
+            // Each channel at the unit's centre (see `intensity_gradients`).
+            let [gu, gv] = gradient[i];
+            let at_centre = |k: usize, code: u16| {
+                f64::from(code) * scale - 0.5 * (gu * offsets[k][0] + gv * offsets[k][1])
+            };
             let (c0, c45, c90, c135) = (
-                q[p0] * scale,
-                q[p45] * scale,
-                q[p90] * scale,
-                q[p135] * scale,
+                at_centre(0, q[p0]),
+                at_centre(1, q[p45]),
+                at_centre(2, q[p90]),
+                at_centre(3, q[p135]),
             );
             // Stokes and the variances of s1, s2 and their covariance.
             let v = [c0, c45, c90, c135].map(|c| va * c.max(0.0) + vb);
@@ -518,6 +619,8 @@ impl UnitVisitor for MeasureUnits<'_> {
             let w = if var_psi > 0.0 { 1.0 / var_psi } else { 0.0 };
             out.fit.push_weighted(z.re, z.im, m.re, m.im, w);
         }
+        out.unit_s0 = unit_s0;
+        out.gradient = gradient;
     }
 }
 
@@ -647,7 +750,7 @@ mod tests {
                     let edge = r == 0 || c == 0 || r == 23 || c == 31;
                     let near = BLOCKS
                         .iter()
-                        .any(|&(br, bc)| r.abs_diff(br) <= 2 && c.abs_diff(bc) <= 2);
+                        .any(|&(br, bc)| r.abs_diff(br) <= 3 && c.abs_diff(bc) <= 3);
                     if edge || near {
                         continue;
                     }
@@ -662,5 +765,70 @@ mod tests {
                 }
             }
         }
+    }
+
+    /// DESIGN.md §4 forms the Stokes parameters from a unit's four pixels as they are. The four
+    /// polarizers sit one pixel apart, so a brightness gradient across the unit reads as
+    /// polarization: here 2 % of the centre's brightness per pixel turns light of DOP 0.3 at
+    /// 20° by more than half a degree. With each channel brought to the unit's centre by the
+    /// neighbours' brightness gradient, it is measured exactly.
+    #[test]
+    fn a_brightness_gradient_across_a_unit_is_not_read_as_polarization() {
+        let (w, h) = (64u32, 48u32);
+        let format = PixelFormat::Mono16;
+        let max = f64::from(format.max_value());
+        let layout = MosaicLayout::default();
+        let psi = 20f64.to_radians();
+        let intensity = |x: f64, y: f64| 0.3 * (1.0 + 0.02 * (x - 32.0) + 0.005 * (y - 24.0));
+        let mut px = vec![0u16; (w * h) as usize];
+        for y in 0..h as usize {
+            for x in 0..w as usize {
+                let p = (y % 2) * 2 + x % 2;
+                let a = [0.0f64, 45.0, 90.0, 135.0][layout.channel_of_position[p]].to_radians();
+                let i = intensity(x as f64, y as f64);
+                let v = 0.5 * i * (1.0 + 0.3 * (2.0 * (psi - a)).cos());
+                px[y * w as usize + x] = (v * max).round() as u16;
+            }
+        }
+        let img = RawImage::from_u16(w, h, format, &px).unwrap();
+        let lens = Lens::Equidistant {
+            f: 40.0,
+            cx: 31.5,
+            cy: 23.5,
+        };
+        let geom = UnitGeometry::build(&lens, w, h, 179.0, None).unwrap();
+        let mut m = Measurement::with_capacity(geom.len());
+        let frame = img.as_frame().unwrap();
+        let noise = SensorNoise::default();
+        measure(
+            &frame,
+            &geom,
+            &layout,
+            &UnitFilter::default(),
+            &noise,
+            &mut m,
+        );
+        assert_eq!(m.fit.len(), geom.len());
+        let want = layout.e_vector_sign * psi;
+        let mut worst = 0f64;
+        let mut worst_naive = 0f64;
+        for i in 0..geom.len() {
+            let (r, c) = (geom.rows[i], geom.cols[i]);
+            if r == 0 || c == 0 || r == h / 2 - 1 || c == w / 2 - 1 {
+                continue;
+            }
+            let k = (0..m.fit.len())
+                .find(|&k| m.fit.x[k] == geom.zeta[i].re && m.fit.y[k] == geom.zeta[i].im)
+                .unwrap();
+            let got = 0.5 * m.fit.mim[k].atan2(m.fit.mre[k]);
+            worst = worst.max(crate::angles::wrap_axial(got - want).to_degrees().abs());
+            // The four pixels as they are.
+            let q = layout.to_channels(frame.unit(r, c)).map(f64::from);
+            let naive = 0.5 * (layout.e_vector_sign * (q[1] - q[3])).atan2(q[0] - q[2]);
+            worst_naive =
+                worst_naive.max(crate::angles::wrap_axial(naive - want).to_degrees().abs());
+        }
+        assert!(worst < 0.05, "at the centre: {worst}°");
+        assert!(worst_naive > 0.5, "as they are: {worst_naive}°");
     }
 }

@@ -30,6 +30,8 @@ pub enum FailReason {
     Geometry,
     /// [`SolveFailure::Similarity`]: an integrity failure.
     Similarity,
+    /// [`SolveFailure::ResidualStructure`]: an integrity failure.
+    ResidualStructure,
     /// [`SolveFailure::Decode`]: the frame's pixels could not be decoded.
     Decode,
     /// [`SolveFailure::NoFrame`]: a status report while no frames arrive.
@@ -40,7 +42,7 @@ pub enum FailReason {
 
 impl FailReason {
     /// Every reason, in label order.
-    pub const ALL: [FailReason; 10] = [
+    pub const ALL: [FailReason; 11] = [
         FailReason::FrameSize,
         FailReason::TooFewUnits,
         FailReason::ResidualTooLarge,
@@ -48,6 +50,7 @@ impl FailReason {
         FailReason::SunElevation,
         FailReason::Geometry,
         FailReason::Similarity,
+        FailReason::ResidualStructure,
         FailReason::Decode,
         FailReason::NoFrame,
         FailReason::Attitude,
@@ -63,6 +66,7 @@ impl FailReason {
             FailReason::SunElevation => "sun_elevation",
             FailReason::Geometry => "geometry",
             FailReason::Similarity => "similarity",
+            FailReason::ResidualStructure => "residual_structure",
             FailReason::Decode => "decode",
             FailReason::NoFrame => "no_frame",
             FailReason::Attitude => "attitude",
@@ -79,6 +83,7 @@ impl FailReason {
             SolveFailure::SunElevation { .. } => FailReason::SunElevation,
             SolveFailure::Geometry { .. } => FailReason::Geometry,
             SolveFailure::Similarity { .. } => FailReason::Similarity,
+            SolveFailure::ResidualStructure { .. } => FailReason::ResidualStructure,
             SolveFailure::Decode { .. } => FailReason::Decode,
             SolveFailure::NoFrame { .. } => FailReason::NoFrame,
             SolveFailure::Attitude { .. } => FailReason::Attitude,

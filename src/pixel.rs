@@ -338,6 +338,25 @@ pub trait UnitReader: Copy {
     fn unit_rows(&self) -> u32;
 }
 
+/// A frame reads its own units, matching its format on every call: for code that reads a few
+/// units (or is not worth a [`UnitVisitor`]); the per-frame loops dispatch once instead.
+impl UnitReader for RawFrame<'_> {
+    #[inline]
+    fn unit(&self, row: u32, col: u32) -> [u16; 4] {
+        RawFrame::unit(self, row, col)
+    }
+
+    #[inline]
+    fn unit_cols(&self) -> u32 {
+        RawFrame::unit_cols(self)
+    }
+
+    #[inline]
+    fn unit_rows(&self) -> u32 {
+        RawFrame::unit_rows(self)
+    }
+}
+
 /// A computation over a frame that is generic in the [`UnitReader`], run by
 /// [`RawFrame::dispatch`] with the reader matching the frame's format.
 pub trait UnitVisitor {

@@ -312,10 +312,10 @@ fn sigma_covers_the_error_on_skies_the_fit_does_not_contain() {
     let models = [
         ("pan", json!({})),
         ("queen", json!({})),
-        // Neutral points turned 6° off the solar meridian: an asymmetric sky.
+        // The Brewster point at its own distance below the sun: Berry's one A cannot.
         (
-            "twisted-berry",
-            json!({"twist_deg": 6.0, "A": 0.25, "k1": 1.3, "k2": 0.8}),
+            "two-scale-berry",
+            json!({"A": 0.3, "A_below": 0.15, "k1": 1.3, "k2": 0.8}),
         ),
     ];
     for (mi, (model, extra)) in models.iter().enumerate() {

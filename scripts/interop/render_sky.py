@@ -9,8 +9,10 @@ the frame's quantisation. Sky models:
 
 - ``rayleigh``: single scattering, E ∝ d × s, DOP = dop_max·sin²γ/(1 + cos²γ);
 - ``improved-berry``: the four-singularity field of DESIGN.md §3 (free A, k1, k2);
+- ``two-scale-berry``: an improved-Berry sky whose Brewster point lies at its own distance below
+  the sun (``A_below``), as in real skies, where Berry's model has one A for both;
 - ``twisted-berry``: an improved-Berry sky whose neutral points are turned off the solar meridian
-  (a sky no fitted model contains: an asymmetric aerosol layer);
+  (``twist_deg``: an asymmetric aerosol layer);
 - ``pan`` and ``queen``: pyskylumos's Pan et al. (2023) and QuEEN models, with its CIE radiance.
 
 Radiance is the CIE standard clear sky (type 12) with the sun disc saturating.
@@ -81,16 +83,19 @@ def rayleigh(d, s, dop_max):
     return phi + a, dop
 
 
-def berry(d, s, a, k1, k2, dop_max, twist_deg=0.0):
+def berry(d, s, a, k1, k2, dop_max, twist_deg=0.0, a_below=None):
     """E-vector angle (ζ-plane = image angle for a symmetric lens) and DOP of the improved
     Berry sky, DESIGN.md §3 as printed (with the positive normalisation). `twist_deg` turns the
-    Babinet and Brewster points about the zenith off the solar meridian by ± that angle."""
+    Babinet and Brewster points about the zenith off the solar meridian by ± that angle;
+    `a_below` puts the Brewster point at its own distance 2·atan(a_below) below the sun (as
+    real skies do) instead of Berry's one A for both."""
     z = stereo(d)
     zs = complex(s[0], s[1]) / (1 + s[2])
     rho, chi = abs(zs), math.atan2(zs.imag, zs.real)
     t = math.radians(twist_deg)
+    b = a if a_below is None else a_below
     z1 = np.exp(1j * (chi + t)) * (rho + a) / (1 - a * rho)
-    z2 = np.exp(1j * (chi - t)) * (rho - a) / (1 + a * rho)
+    z2 = np.exp(1j * (chi - t)) * (rho - b) / (1 + b * rho)
     z3 = -k1 / np.conj(z1)
     z4 = -k2 / np.conj(z2)
     num = (z - z1) * (z - z2) * (z - z3) * (z - z4)
@@ -270,8 +275,10 @@ def render_mean(spec):
     if model == "rayleigh":
         psi, dop = rayleigh(dirs, s, dop_max)
         rad = cie_clear(dirs, s)
-    elif model in ("improved-berry", "twisted-berry"):
-        psi, dop = berry(dirs, s, a, k1, k2, dop_max, float(spec.get("twist_deg", 0.0)))
+    elif model in ("improved-berry", "twisted-berry", "two-scale-berry"):
+        a_below = spec.get("A_below") if model == "two-scale-berry" else None
+        twist = float(spec.get("twist_deg", 0.0)) if model == "twisted-berry" else 0.0
+        psi, dop = berry(dirs, s, a, k1, k2, dop_max, twist, a_below)
         rad = cie_clear(dirs, s)
     elif model in ("pan", "queen"):
         psi, dop, rad = pyskylumos_sky(model, dirs, sun_az, sun_el, heading, dop_max)

@@ -280,6 +280,10 @@ pub struct FrameAnalysis {
     /// Usable units.
     pub valid_units: usize,
     meas: Measurement,
+    /// Scratch of the brightness gradients.
+    unit_s0: Vec<f64>,
+    /// Every unit's brightness gradient (see [`crate::measure::intensity_gradients`]).
+    gradient: Vec<[f64; 2]>,
 }
 
 /// Reads one frame's units (correcting them with `geom`'s calibration when it has one), fits
@@ -320,16 +324,24 @@ fn measure_units(
     let floor2 = cfg.dop_floor * cfg.dop_floor;
     let atmos_floor2 = cfg.atmosphere_dop_floor.max(cfg.dop_floor).powi(2);
     let mut valid_units = 0;
+    // Each channel at the unit's centre, as the engine reads it.
+    crate::measure::intensity_gradients(frame, geom, max, &mut out.unit_s0, &mut out.gradient);
+    let offsets = crate::measure::channel_offsets(&cfg.layout);
     for i in 0..n {
-        let q = cfg
+        let raw = cfg
             .layout
             .to_channels(frame.unit(geom.rows[i], geom.cols[i]));
         // A channel at the sensor's maximum, or at zero (a negative offset clipped), no longer
         // follows the linear error model.
-        let saturated = q.iter().any(|&c| c >= max || c == 0);
-        out.codes[i] =
-            q.map(|c| ((u32::from(c) * 65535 + u32::from(max) / 2) / u32::from(max)) as u16);
-        let c = q.map(|c| f64::from(c) * scale);
+        let saturated = raw.iter().any(|&c| c >= max || c == 0);
+        let [gu, gv] = out.gradient[i];
+        let mut k = 0;
+        let c = raw.map(|code| {
+            let v = f64::from(code) * scale - 0.5 * (gu * offsets[k][0] + gv * offsets[k][1]);
+            k += 1;
+            v
+        });
+        out.codes[i] = c.map(|v| (v * 65535.0).round().clamp(0.0, 65535.0) as u16);
         let (s0, s1, s2) = match &geom.correction {
             None => (0.5 * (c[0] + c[1] + c[2] + c[3]), c[0] - c[2], c[1] - c[3]),
             Some(corr) => {

@@ -624,6 +624,7 @@ pub(crate) mod testutil {
             a: None,
             k1: None,
             k2: None,
+            residual_chi2: None,
             residual_rms_deg: valid.then_some(1.5),
             similarity: valid.then_some(0.97),
             units_used: if valid { 5000 } else { 12 },

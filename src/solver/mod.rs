@@ -135,6 +135,9 @@ pub struct Fit {
     pub var_chi: f64,
     /// Variance of the sun elevation β, radians², the same way.
     pub var_beta: f64,
+    /// Reduced χ² of the weighted residual, Σ ω·w·r² / (n − free): about 1 where the model
+    /// explains the sky to the noise, larger by the share of structure it leaves.
+    pub chi2: f64,
     /// Iterations used.
     pub iterations: usize,
     /// Whether the step size fell below the tolerance.
@@ -383,7 +386,14 @@ fn refine_from(
 /// The fit at `x`, whose normal equations are `ne`.
 fn fit_at(x: Params, ne: &Normal, free: &[bool; NP], iterations: usize, converged: bool) -> Fit {
     let (var_chi, var_beta) = variances(ne, free);
+    let nfree = free.iter().filter(|f| **f).count();
+    let chi2 = if ne.n > nfree {
+        ne.wsumsq / (ne.n - nfree) as f64
+    } else {
+        f64::INFINITY
+    };
     Fit {
+        chi2,
         params: x,
         cost: ne.cost,
         sumsq: ne.sumsq,
