@@ -105,7 +105,12 @@ fn main() {
             })
         };
         let (c0, w0) = (cpu_seconds(), Instant::now());
-        let s = run(cfg, None, control, &|| {}, &|| {}).expect("run");
+        let hooks = skycompass::daemon::Hooks {
+            ready: &|| {},
+            alive: &|| {},
+            status: &|_| {},
+        };
+        let s = run(cfg, None, &Default::default(), control, &hooks).expect("run");
         let (wall, cpu) = (w0.elapsed().as_secs_f64(), cpu_seconds() - c0);
         let steady = stopper.join().expect("stopper");
         (s, wall, cpu, steady)
@@ -135,7 +140,10 @@ fn main() {
     let client = std::thread::spawn(move || {
         let deadline = Instant::now() + Duration::from_secs(10);
         let stream = loop {
-            if let Ok(s) = TcpStream::connect(("127.0.0.1", port)) {
+            if let Ok(mut s) = TcpStream::connect(("127.0.0.1", port)) {
+                // The gpsd protocol: nothing but VERSION until the client watches.
+                use std::io::Write;
+                let _ = s.write_all(b"?WATCH={\"enable\":true,\"json\":true};\n");
                 break s;
             }
             assert!(Instant::now() < deadline, "no JSON listener");

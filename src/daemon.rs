@@ -10,12 +10,14 @@
 //! ```
 
 use crate::config::Config;
-use crate::daemon_config::{parse_addr, SourceKind};
+use crate::daemon_config::{parse_addr, NmeaMode, SourceKind};
 use crate::engine::{Engine, FrameContext, HeadingSolution, SolveFailure};
 use crate::frames::Tilt;
 use crate::metrics::{Metrics, SourceState, Stage};
+use crate::nmea::ThsMode;
 use crate::pipeline::{start_acquisition, EndReason, Message};
 use crate::position::{listen_nmea_udp_addr, InputKind, LiveInputs};
+use crate::publish::nmea_out::NmeaStyle;
 use crate::publish::{self, HeadingReport, Health, PublishConfig};
 use crate::source::replay::{ReplaySettings, ReplaySource};
 use crate::source::simulator::{SimulatorSettings, SimulatorSource};
@@ -139,13 +141,30 @@ pub fn engine_for(cfg: &Config, geometry: Option<SourceGeometry>) -> Result<Engi
     Ok(Engine::new(engine_cfg, calibration.as_ref())?)
 }
 
-/// Makes the configured source and starts it on an acquisition thread, with pool buffers
-/// sized for the configured sensor.
+/// Checks what the configured source needs before anything is bound or started: a replay's
+/// recording can be opened for reading, a simulator has its place and time, the camera
+/// feature is built in. Returns the source, not yet started.
+pub fn prepare_source(cfg: &Config) -> Result<Box<dyn FrameSource>, DaemonError> {
+    if cfg.source.kind == SourceKind::Replay {
+        if let Some(path) = &cfg.source.replay.path {
+            std::fs::File::open(path).map_err(|e| {
+                DaemonError::Source(format!(
+                    "source.replay.path = {}: cannot be opened: {e}",
+                    path.display()
+                ))
+            })?;
+        }
+    }
+    make_source(cfg)
+}
+
+/// Starts `source` on an acquisition thread, with pool buffers sized for the configured
+/// sensor.
 fn start_source(
+    source: Box<dyn FrameSource>,
     cfg: &Config,
     metrics: &Arc<Metrics>,
 ) -> Result<crate::pipeline::Acquisition, DaemonError> {
-    let source = make_source(cfg)?;
     let description = source.describe();
     let frame_bytes = crate::pixel::PixelFormat::Mono16
         .buffer_len(cfg.sensor.width, cfg.sensor.height)
@@ -179,12 +198,24 @@ pub fn publish_config(cfg: &Config) -> Result<PublishConfig, DaemonError> {
             udp.push(s);
         }
     }
+    let talker = p.nmea_talker.parse().map_err(|detail: String| {
+        DaemonError::Config(crate::config::ConfigError::Invalid {
+            origin: None,
+            key: "publish.nmea_talker".into(),
+            detail: format!("publish.nmea_talker: {detail}"),
+        })
+    })?;
+    let mode = match (p.nmea_mode, cfg.source.kind) {
+        (NmeaMode::Autonomous, _) | (NmeaMode::Auto, SourceKind::Camera) => ThsMode::Autonomous,
+        (NmeaMode::Simulator, _) | (NmeaMode::Auto, _) => ThsMode::Simulator,
+    };
     Ok(PublishConfig {
         nmea_udp: udp,
         nmea_tcp: addr("publish.nmea_tcp", &p.nmea_tcp)?,
         json_tcp: addr("publish.json_tcp", &p.json_tcp)?,
         http: addr("publish.http", &p.http)?,
         stale_after_s: p.stale_after_s,
+        nmea: NmeaStyle { talker, mode },
         ..PublishConfig::default()
     })
 }
@@ -198,15 +229,75 @@ pub struct Control {
     pub reload: Arc<AtomicBool>,
 }
 
-/// Runs the daemon until the stream ends or `control.stop` is set. `config_path` is re-read on
-/// reload. Calls `on_ready` once the source has delivered its first frame (systemd READY=1)
-/// and `on_alive` from the processing loop (systemd WATCHDOG=1).
+/// What the command line sets over the configuration file; applied again to the file
+/// re-read on reload, so that a reload neither loses them nor reports them as changes.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct RunOverrides {
+    /// Replay this recording (`--replay`).
+    pub replay: Option<PathBuf>,
+    /// Replay as fast as processing takes frames (`--fast`).
+    pub fast: bool,
+    /// Print every frame's ATT line on standard output (`--stdout`).
+    pub stdout: bool,
+}
+
+impl RunOverrides {
+    /// Applies the overrides to `cfg`.
+    pub fn apply(&self, cfg: &mut Config) {
+        if let Some(path) = &self.replay {
+            cfg.source.kind = SourceKind::Replay;
+            cfg.source.replay.path = Some(path.clone());
+        }
+        if self.fast {
+            cfg.source.replay.speed = crate::daemon_config::ReplaySpeed::Fast;
+        }
+        if self.stdout {
+            cfg.publish.stdout = true;
+        }
+    }
+}
+
+/// How the daemon tells its supervisor (systemd) how it is doing.
+pub struct Hooks<'a> {
+    /// Once the configuration is loaded and every listener is up (systemd `READY=1`).
+    pub ready: &'a (dyn Fn() + Sync),
+    /// From the processing loop, at least every 250 ms (systemd `WATCHDOG=1`).
+    pub alive: &'a (dyn Fn() + Sync),
+    /// A one-line state of the source ("waiting for camera", "streaming", …) whenever it
+    /// changes (systemd `STATUS=`).
+    pub status: &'a (dyn Fn(&str) + Sync),
+}
+
+/// The one-line status of a source of `kind` in `state`; `streamed`: it has delivered frames.
+pub fn status_text(kind: SourceKind, state: SourceState, streamed: bool) -> String {
+    let what = match kind {
+        SourceKind::Camera => "camera",
+        SourceKind::Replay => "replay",
+        SourceKind::Simulator => "simulator",
+    };
+    match state {
+        SourceState::Starting | SourceState::Lost if kind == SourceKind::Camera && !streamed => {
+            "waiting for camera".into()
+        }
+        SourceState::Lost => format!("{what} lost; reconnecting"),
+        SourceState::Starting => format!("{what} starting"),
+        SourceState::Streaming => format!("{what} streaming"),
+        SourceState::Stalled => format!("{what} stalled: no frames"),
+        SourceState::Finished => format!("{what} finished"),
+    }
+}
+
+/// Runs the daemon until the stream ends or `control.stop` is set. The whole configuration
+/// (engine, calibration, source, addresses) is checked before any socket is bound.
+/// `config_path` is re-read on reload, with `overrides` applied to it. `hooks.ready` comes once
+/// the listeners are up, before the first frame: a camera that is not there yet is waited for
+/// (and reported through `hooks.status`).
 pub fn run(
     cfg: Config,
     config_path: Option<PathBuf>,
+    overrides: &RunOverrides,
     control: Arc<Control>,
-    on_ready: &(dyn Fn() + Sync),
-    on_alive: &(dyn Fn() + Sync),
+    hooks: &Hooks<'_>,
 ) -> Result<RunSummary, DaemonError> {
     let metrics = Arc::new(Metrics::new());
     let health = Arc::new(Health::new());
@@ -218,12 +309,10 @@ pub fn run(
         .build()
         .map_err(DaemonError::Runtime)?;
 
-    // Outputs and live inputs first, so that a bad address fails before the source starts.
-    let publisher = runtime.block_on(publish::start(
-        publish_config(&cfg)?,
-        metrics.clone(),
-        health.clone(),
-    ))?;
+    // Everything that can be checked, before any socket is bound: a bad configuration fails
+    // once, with its reason, instead of after the listeners came up.
+    let publish_cfg = publish_config(&cfg)?;
+    let mut input_addrs = Vec::new();
     for (key, value, kind) in [
         (
             "inputs.position_udp",
@@ -237,28 +326,13 @@ pub fn run(
         ),
     ] {
         if let Some(addr) = parse_addr(key, value).map_err(DaemonError::Source)? {
-            let (_task, bound) = runtime.block_on(listen_nmea_udp_addr(
-                addr,
-                inputs.clone(),
-                metrics.clone(),
-                kind,
-            ))?;
-            tracing::info!(addr = %bound, input = ?kind, "listening for NMEA input");
+            input_addrs.push((addr, kind));
         }
     }
-    let bound = publisher.local_addrs();
-    let show = |a: Option<std::net::SocketAddr>| a.map(|a| a.to_string()).unwrap_or_default();
-    tracing::info!(
-        nmea_udp = ?cfg.publish.nmea_udp,
-        nmea_tcp = %show(bound.nmea_tcp),
-        json_tcp = %show(bound.json_tcp),
-        http = %show(bound.http),
-        "publishing"
-    );
-
     let engine_cfg = cfg.engine_config()?;
     let calibration = cfg.load_calibration()?;
     let engine = Engine::new(engine_cfg.clone(), calibration.as_ref())?;
+    let source = prepare_source(&cfg)?;
     tracing::info!(
         units = engine.units_in_fov(),
         fov_deg = engine_cfg.fov_deg,
@@ -267,9 +341,31 @@ pub fn run(
         "engine ready"
     );
 
+    let publisher =
+        runtime.block_on(publish::start(publish_cfg, metrics.clone(), health.clone()))?;
+    for (addr, kind) in input_addrs {
+        let (_task, bound) = runtime.block_on(listen_nmea_udp_addr(
+            addr,
+            inputs.clone(),
+            metrics.clone(),
+            kind,
+        ))?;
+        tracing::info!(addr = %bound, input = kind.label(), "listening for NMEA input");
+    }
+    let bound = publisher.local_addrs();
+    tracing::info!(
+        nmea_udp = %cfg.publish.nmea_udp.join(","),
+        nmea_tcp = %publish::show(bound.nmea_tcp),
+        json_tcp = %publish::show(bound.json_tcp),
+        http = %publish::show(bound.http),
+        "publishing"
+    );
+
     health.set_source_state(SourceState::Starting);
     metrics.set_source_state(SourceState::Starting);
-    let acquisition = start_source(&cfg, &metrics)?;
+    let acquisition = start_source(source, &cfg, &metrics)?;
+    (hooks.ready)();
+    tracing::info!("configuration loaded and listeners up; service ready");
 
     // Reloads are built off the processing thread and handed over whole.
     let (reload_tx, reload_rx) = bounded::<(Config, Engine)>(1);
@@ -282,25 +378,40 @@ pub fn run(
                 process_loop(
                     &cfg,
                     engine,
-                    &acquisition.frames,
-                    &acquisition.returns,
-                    &reload_rx,
-                    &inputs,
-                    &metrics,
-                    &health,
-                    &publisher,
-                    on_ready,
-                    on_alive,
+                    &Loop {
+                        frames: &acquisition.frames,
+                        returns: &acquisition.returns,
+                        reloads: &reload_rx,
+                        inputs: &inputs,
+                        metrics: &metrics,
+                        health: &health,
+                        publisher: &publisher,
+                        alive: hooks.alive,
+                    },
                 )
             })
             .map_err(|e| DaemonError::Thread(format!("processing thread: {e}")))?;
-        // The controlling thread: signals and reloads.
+        // The controlling thread: signals, reloads and the source's state for the supervisor.
+        let mut reported: Option<SourceState> = None;
+        let mut streamed = false;
         while !processing.is_finished() {
+            let state = metrics.source_state();
+            streamed |= state == SourceState::Streaming;
+            if reported != Some(state) {
+                reported = Some(state);
+                let text = status_text(cfg.source.kind, state, streamed);
+                (hooks.status)(&text);
+                if state == SourceState::Streaming {
+                    tracing::info!(status = %text, "source state");
+                } else {
+                    tracing::warn!(status = %text, "source state: {text}");
+                }
+            }
             if control.stop.load(Ordering::SeqCst) {
                 stop_flag.store(true, Ordering::SeqCst);
             }
             if control.reload.swap(false, Ordering::SeqCst) {
-                match reload_engine(config_path.as_deref(), &cfg) {
+                match reload_engine(config_path.as_deref(), overrides, &cfg) {
                     Ok(e) => {
                         if reload_tx.try_send(e).is_err() {
                             tracing::warn!("a reload is already pending; this one is skipped");
@@ -325,50 +436,186 @@ pub fn run(
     Ok(summary)
 }
 
-/// Re-reads the configuration and builds an engine from its tuning keys. Keys that need a
-/// restart (source, pipeline, publishers, inputs) are reported and left as they run.
-fn reload_engine(path: Option<&Path>, running: &Config) -> Result<(Config, Engine), DaemonError> {
+/// The keys whose values differ between two configurations (`lens.f`, `optics.fov_deg`, …).
+pub fn changed_keys(old: &Config, new: &Config) -> Vec<String> {
+    fn walk(prefix: &str, a: &serde_json::Value, b: &serde_json::Value, out: &mut Vec<String>) {
+        use serde_json::Value::Object;
+        match (a, b) {
+            (Object(x), Object(y)) => {
+                let mut keys: Vec<&String> = x.keys().chain(y.keys()).collect();
+                keys.sort();
+                keys.dedup();
+                let null = serde_json::Value::Null;
+                for k in keys {
+                    let key = if prefix.is_empty() {
+                        k.clone()
+                    } else {
+                        format!("{prefix}.{k}")
+                    };
+                    walk(
+                        &key,
+                        x.get(k).unwrap_or(&null),
+                        y.get(k).unwrap_or(&null),
+                        out,
+                    );
+                }
+            }
+            _ if a != b => out.push(prefix.to_string()),
+            _ => {}
+        }
+    }
+    let value = |c: &Config| serde_json::to_value(c).unwrap_or_default();
+    let mut out = Vec::new();
+    walk("", &value(old), &value(new), &mut out);
+    out
+}
+
+/// Re-reads the configuration (with the command line's `overrides`) and builds an engine from
+/// its tuning keys. Keys that need a restart (source, pipeline, publishers, inputs, logging)
+/// are named in a warning and left as they run; the log line says what changed.
+fn reload_engine(
+    path: Option<&Path>,
+    overrides: &RunOverrides,
+    running: &Config,
+) -> Result<(Config, Engine), DaemonError> {
     let path = path.ok_or_else(|| {
-        DaemonError::Source("no configuration file to reload (started with the defaults)".into())
+        DaemonError::Source("no configuration file to reload (started without one)".into())
     })?;
-    let new = Config::load(path)?;
-    if new.source != running.source
-        || new.pipeline != running.pipeline
-        || new.publish != running.publish
-        || new.inputs != running.inputs
-    {
+    let mut new = Config::load(path)?;
+    overrides.apply(&mut new);
+    let changed = changed_keys(running, &new);
+    let restart: Vec<&str> = changed
+        .iter()
+        .map(String::as_str)
+        .filter(|k| {
+            ["source.", "pipeline.", "publish.", "inputs.", "logging."]
+                .iter()
+                .any(|p| k.starts_with(p))
+        })
+        .collect();
+    if !restart.is_empty() {
         tracing::warn!(
-            "{}: source, pipeline, publish and inputs changes take effect at the next restart",
-            path.display()
+            keys = %restart.join(", "),
+            "{}: {} take effect at the next restart",
+            path.display(),
+            restart.join(", ")
         );
     }
     let engine_cfg = new.engine_config()?;
     let calibration = new.load_calibration()?;
     let engine = Engine::new(engine_cfg, calibration.as_ref())?;
-    tracing::info!(path = %path.display(), units = engine.units_in_fov(), "configuration reloaded");
+    let applied: Vec<&str> = changed
+        .iter()
+        .map(String::as_str)
+        .filter(|k| !restart.contains(k))
+        .collect();
+    let what = if applied.is_empty() {
+        "nothing changed".to_string()
+    } else {
+        format!("changed {}", applied.join(", "))
+    };
+    tracing::info!(path = %path.display(), changed = %applied.join(","), units = engine.units_in_fov(), "configuration reloaded: {what}");
     Ok((new, engine))
 }
 
-#[allow(clippy::too_many_arguments)]
-fn process_loop(
-    cfg: &Config,
-    mut engine: Engine,
-    frames: &Receiver<Message>,
-    returns: &crate::pipeline::FrameReturn,
-    reloads: &Receiver<(Config, Engine)>,
-    inputs: &LiveInputs,
-    metrics: &Metrics,
-    health: &Health,
-    publisher: &publish::Publisher,
-    on_ready: &(dyn Fn() + Sync),
-    on_alive: &(dyn Fn() + Sync),
-) -> RunSummary {
+/// What the processing loop works with, besides the configuration and the engine.
+struct Loop<'a> {
+    frames: &'a Receiver<Message>,
+    returns: &'a crate::pipeline::FrameReturn,
+    reloads: &'a Receiver<(Config, Engine)>,
+    inputs: &'a LiveInputs,
+    metrics: &'a Metrics,
+    health: &'a Health,
+    publisher: &'a publish::Publisher,
+    alive: &'a (dyn Fn() + Sync),
+}
+
+/// Frames without a heading in a row, by reason, for the log: a warning at the first, then at
+/// most one every [`FailureLog::EVERY`] while it lasts, and a line when solving recovers.
+#[derive(Debug, Default)]
+pub struct FailureLog {
+    /// Failed frames since the last heading, by reason label.
+    streak: std::collections::BTreeMap<&'static str, u64>,
+    /// The newest failure's message.
+    last_message: String,
+    /// When the last warning was logged.
+    last_warning: Option<Instant>,
+}
+
+impl FailureLog {
+    /// Interval between two warnings of one streak.
+    pub const EVERY: Duration = Duration::from_secs(10);
+
+    /// The reasons and their counts, most frequent first: `residual: 36, too_few_units: 40`.
+    pub fn reasons(&self) -> String {
+        let mut v: Vec<(&str, u64)> = self.streak.iter().map(|(k, n)| (*k, *n)).collect();
+        v.sort_by(|a, b| b.1.cmp(&a.1).then(a.0.cmp(b.0)));
+        v.iter()
+            .map(|(k, n)| format!("{k}: {n}"))
+            .collect::<Vec<_>>()
+            .join(", ")
+    }
+
+    /// Failed frames in the current streak.
+    pub fn failed(&self) -> u64 {
+        self.streak.values().sum()
+    }
+
+    /// Notes one frame's outcome, logging as described.
+    pub fn note(&mut self, solution: &HeadingSolution) {
+        let failure = match (&solution.error, solution.heading_deg) {
+            (None, Some(_)) => None,
+            (Some(e), _) => Some((crate::metrics::FailReason::of(e).label(), e.to_string())),
+            (None, None) => Some((
+                crate::metrics::FailReason::SunPosition.label(),
+                "no time or position for the sun".to_string(),
+            )),
+        };
+        match failure {
+            None => {
+                if self.failed() > 0 {
+                    tracing::info!(failed = self.failed(), reasons = %self.reasons(),
+                        "solving recovered after {} frames without a heading", self.failed());
+                }
+                *self = Self::default();
+            }
+            Some((label, message)) => {
+                *self.streak.entry(label).or_insert(0) += 1;
+                self.last_message = message;
+                if self.last_warning.is_none_or(|t| t.elapsed() >= Self::EVERY) {
+                    self.last_warning = Some(Instant::now());
+                    self.warn();
+                }
+            }
+        }
+    }
+
+    /// Logs the current streak, if there is one (also at the end of the stream).
+    pub fn warn(&self) {
+        if self.failed() > 0 {
+            tracing::warn!(failed = self.failed(), reasons = %self.reasons(), last = %self.last_message,
+                "no heading from the last {} frames ({}); last: {}", self.failed(), self.reasons(), self.last_message);
+        }
+    }
+}
+
+fn process_loop(cfg: &Config, mut engine: Engine, l: &Loop<'_>) -> RunSummary {
+    let Loop {
+        frames,
+        returns,
+        reloads,
+        inputs,
+        metrics,
+        health,
+        publisher,
+        alive,
+    } = *l;
     let static_position = cfg.position();
     let max_age = Duration::from_secs_f64(cfg.inputs.max_age_s);
     let use_recorded = cfg.source.replay.use_recorded_attitude;
     let use_live = cfg.inputs.use_attitude_for_tilt;
     let print = cfg.publish.stdout;
-    let mut ready = false;
+    let mut failures = FailureLog::default();
     let (mut count, mut solved) = (0u64, 0u64);
     let mut last_frame = Instant::now();
     let mut last_status = Instant::now();
@@ -376,7 +623,7 @@ fn process_loop(
     let mut tuning = cfg.clone();
     let mut engine_geometry: Option<SourceGeometry> = None;
     let end = loop {
-        on_alive();
+        alive();
         if let Ok((c, e)) = reloads.try_recv() {
             tuning = c;
             engine = e;
@@ -418,7 +665,8 @@ fn process_loop(
         if frame.geometry.is_some() && frame.geometry != engine_geometry {
             match engine_for(&tuning, frame.geometry) {
                 Ok(e) => {
-                    tracing::info!(geometry = ?frame.geometry, units = e.units_in_fov(), "engine rebuilt for the source's frame geometry");
+                    let geometry = frame.geometry.map(|g| g.to_string()).unwrap_or_default();
+                    tracing::info!(%geometry, units = e.units_in_fov(), "engine rebuilt for the source's frame geometry");
                     engine = e;
                 }
                 Err(e) => tracing::error!(
@@ -426,10 +674,6 @@ fn process_loop(
                 ),
             }
             engine_geometry = frame.geometry;
-        }
-        if !ready {
-            ready = true;
-            on_ready();
         }
         health.set_source_state(SourceState::Streaming);
         metrics.set_source_state(SourceState::Streaming);
@@ -463,6 +707,7 @@ fn process_loop(
         metrics.observe_stage(Stage::MeasureFit, t0.elapsed().as_secs_f64());
         count += 1;
         metrics.record_solution(&solution);
+        failures.note(&solution);
         if solution.heading_deg.is_some() && solution.error.is_none() {
             solved += 1;
         }
@@ -481,6 +726,7 @@ fn process_loop(
         publisher.publish(report);
         returns.give_back(frame);
     };
+    failures.warn();
     RunSummary {
         end,
         frames: count,
@@ -545,7 +791,7 @@ pub fn record(
     };
     let mut writer =
         RecordingWriter::create(out).map_err(|e| DaemonError::Source(e.to_string()))?;
-    let acquisition = start_source(&cfg, &metrics)?;
+    let acquisition = start_source(prepare_source(&cfg)?, &cfg, &metrics)?;
     if !acquisition.metadata.is_empty() {
         writer
             .write_metadata("skycompass.camera", &acquisition.metadata)

@@ -11,19 +11,32 @@ use std::path::PathBuf;
 #[serde(rename_all = "kebab-case")]
 pub enum SourceKind {
     /// Play a recording (`[source.replay]`).
-    #[default]
     Replay,
     /// Frames rendered by the simulator (`[source.simulator]`).
     Simulator,
-    /// The GigE Vision camera (`[source.camera]`).
+    /// The GigE Vision camera (`[source.camera]`), the default.
+    #[default]
     Camera,
+}
+
+/// The THS mode indicator of valid headings.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "kebab-case")]
+pub enum NmeaMode {
+    /// `A` for the camera, `S` (simulator) for the simulator and replays.
+    #[default]
+    Auto,
+    /// `A` whatever the source.
+    Autonomous,
+    /// `S` whatever the source.
+    Simulator,
 }
 
 /// `[source]`.
 #[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct SourceSection {
-    /// `replay` or `simulator`.
+    /// `camera`, `replay` or `simulator`.
     pub kind: SourceKind,
     /// `[source.replay]`.
     pub replay: ReplaySection,
@@ -203,8 +216,12 @@ impl Default for PipelineSection {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct PublishSection {
-    /// Where `$HETHS`/`$HEHDT` datagrams go.
+    /// Where the THS/HDT datagrams go.
     pub nmea_udp: Vec<String>,
+    /// Talker of the NMEA sentences (two upper-case letters or digits).
+    pub nmea_talker: String,
+    /// THS mode indicator of valid headings.
+    pub nmea_mode: NmeaMode,
     /// NMEA TCP listener ("" disables).
     pub nmea_tcp: String,
     /// gpsd-style JSON lines TCP listener ("" disables).
@@ -221,6 +238,8 @@ impl Default for PublishSection {
     fn default() -> Self {
         Self {
             nmea_udp: vec!["127.0.0.1:10110".into()],
+            nmea_talker: crate::nmea::Talker::DEFAULT.as_str().into(),
+            nmea_mode: NmeaMode::Auto,
             nmea_tcp: "127.0.0.1:10110".into(),
             json_tcp: "127.0.0.1:2948".into(),
             http: "127.0.0.1:9735".into(),
@@ -356,6 +375,9 @@ pub fn validate(
         if let Err(e) = parse_addr(&key, a) {
             return bad(&key, e);
         }
+    }
+    if let Err(e) = publish.nmea_talker.parse::<crate::nmea::Talker>() {
+        return bad("publish.nmea_talker", format!("publish.nmea_talker: {e}"));
     }
     for (key, v) in [
         ("publish.nmea_tcp", &publish.nmea_tcp),

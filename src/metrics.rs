@@ -249,6 +249,9 @@ pub struct Metrics {
     attitude_updates: AtomicU64,
     input_errors: [AtomicU64; InputSource::ALL.len()],
     publish_errors: [AtomicU64; Sink::ALL.len()],
+    tcp_clients_dropped: [AtomicU64; Sink::ALL.len()],
+    tcp_clients_refused: [AtomicU64; Sink::ALL.len()],
+    http_refused: AtomicU64,
     source_restarts: AtomicU64,
     heading_deg: Gauge,
     heading_std_deg: Gauge,
@@ -284,6 +287,9 @@ impl Metrics {
             attitude_updates: AtomicU64::new(0),
             input_errors: counters(),
             publish_errors: counters(),
+            tcp_clients_dropped: counters(),
+            tcp_clients_refused: counters(),
+            http_refused: AtomicU64::new(0),
             source_restarts: AtomicU64::new(0),
             heading_deg: Gauge::new(),
             heading_std_deg: Gauge::new(),
@@ -337,6 +343,30 @@ impl Metrics {
     /// A publisher failed to deliver (a send error, a dropped client).
     pub fn inc_publish_errors(&self, sink: Sink) {
         self.publish_errors[sink as usize].fetch_add(1, Relaxed);
+    }
+    /// A TCP client was dropped because its outgoing queue stayed full (it does not read).
+    pub fn inc_tcp_clients_dropped(&self, sink: Sink) {
+        self.tcp_clients_dropped[sink as usize].fetch_add(1, Relaxed);
+    }
+    /// A TCP client was refused because the listener had its most clients.
+    pub fn inc_tcp_clients_refused(&self, sink: Sink) {
+        self.tcp_clients_refused[sink as usize].fetch_add(1, Relaxed);
+    }
+    /// An HTTP connection was refused (too many in all or from its address).
+    pub fn inc_http_refused(&self) {
+        self.http_refused.fetch_add(1, Relaxed);
+    }
+    /// The counter `tcp_clients_dropped{sink}`.
+    pub fn tcp_clients_dropped(&self, sink: Sink) -> u64 {
+        self.tcp_clients_dropped[sink as usize].load(Relaxed)
+    }
+    /// The counter `tcp_clients_refused{sink}`.
+    pub fn tcp_clients_refused(&self, sink: Sink) -> u64 {
+        self.tcp_clients_refused[sink as usize].load(Relaxed)
+    }
+    /// The counter `http_refused`.
+    pub fn http_refused(&self) -> u64 {
+        self.http_refused.load(Relaxed)
     }
     /// The frame source was reopened.
     pub fn inc_source_restarts(&self) {
@@ -517,6 +547,28 @@ impl Metrics {
             "sink",
             &self.publish_errors,
             &mut Sink::ALL.iter().map(|s| s.label()),
+        );
+        labelled(
+            &mut o,
+            "tcp_clients_dropped_total",
+            "TCP clients dropped because their outgoing queue stayed full, by sink.",
+            "sink",
+            &self.tcp_clients_dropped,
+            &mut Sink::ALL.iter().map(|s| s.label()),
+        );
+        labelled(
+            &mut o,
+            "tcp_clients_refused_total",
+            "TCP clients refused because the listener was full, by sink.",
+            "sink",
+            &self.tcp_clients_refused,
+            &mut Sink::ALL.iter().map(|s| s.label()),
+        );
+        counter(
+            &mut o,
+            "http_refused_total",
+            "HTTP connections refused: too many in all or from one address.",
+            &self.http_refused,
         );
         counter(
             &mut o,

@@ -1,7 +1,8 @@
 //! NMEA 0183 in and out, without I/O.
 //!
-//! Out: `$HEHDT` (true heading) and `$HETHS` (true heading and status) with the heading in
-//! degrees to two decimals. In: [`parse`] reads GGA, RMC, HDT and the proprietary `$PASHR`
+//! Out: `HDT` (true heading) and `THS` (true heading and status) with the heading in degrees
+//! to two decimals, from a configurable [`Talker`] (default `IN`, integrated navigation, which
+//! gpsd decodes; it drops the `HE` talker). In: [`parse`] reads GGA, RMC, HDT and the proprietary `$PASHR`
 //! attitude sentence from any talker and reports everything else as [`Sentence::Other`].
 //!
 //! `$PASHR` (Trimble/Applanix/NovAtel/OxTS "RT300" attitude):
@@ -213,11 +214,73 @@ fn heading_field(heading_deg: f64) -> Option<f64> {
     Some(h)
 }
 
-/// `$HEHDT,hhh.hh,T*hh\r\n`: true heading, degrees, wrapped into [0, 360). A heading that is
+/// The two-character talker of the sentences we send.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Talker([u8; 2]);
+
+impl Talker {
+    /// `IN`: integrated navigation. gpsd (3.22) decodes HDT and THS from it.
+    pub const DEFAULT: Talker = Talker(*b"IN");
+
+    /// The talker as text.
+    pub fn as_str(&self) -> &str {
+        // Only ASCII upper-case letters and digits get in (see `FromStr`).
+        std::str::from_utf8(&self.0).unwrap_or("IN")
+    }
+}
+
+impl Default for Talker {
+    fn default() -> Self {
+        Self::DEFAULT
+    }
+}
+
+impl std::str::FromStr for Talker {
+    type Err = String;
+
+    /// Two upper-case ASCII letters or digits (`IN`, `HC`, `GP`, …).
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        match s.as_bytes() {
+            &[a, b]
+                if [a, b]
+                    .iter()
+                    .all(|c| c.is_ascii_uppercase() || c.is_ascii_digit()) =>
+            {
+                Ok(Talker([a, b]))
+            }
+            _ => Err(format!(
+                "\"{s}\" is not an NMEA talker: two upper-case letters or digits such as \"IN\""
+            )),
+        }
+    }
+}
+
+/// The THS mode indicator of a valid heading.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum ThsMode {
+    /// `A`: autonomous, a live measurement.
+    #[default]
+    Autonomous,
+    /// `S`: simulator (simulated or replayed data).
+    Simulator,
+}
+
+impl ThsMode {
+    fn letter(self) -> &'static str {
+        match self {
+            ThsMode::Autonomous => "A",
+            ThsMode::Simulator => "S",
+        }
+    }
+}
+
+/// `$ttHDT,hhh.hh,T*hh\r\n`: true heading, degrees, wrapped into [0, 360). A heading that is
 /// not finite leaves the field empty.
-pub fn hdt(heading_deg: f64) -> String {
+pub fn hdt(talker: Talker, heading_deg: f64) -> String {
     let mut s = String::with_capacity(24);
-    s.push_str("$HEHDT,");
+    s.push('$');
+    s.push_str(talker.as_str());
+    s.push_str("HDT,");
     if let Some(h) = heading_field(heading_deg) {
         let _ = write!(s, "{h:.2}");
     }
@@ -225,17 +288,24 @@ pub fn hdt(heading_deg: f64) -> String {
     finish(s)
 }
 
-/// `$HETHS,hhh.hh,A*hh\r\n`: true heading and status. Mode `A` (autonomous) when `valid` and
-/// the heading is known and finite, else `V` (not valid); the heading field is empty when
-/// `heading_deg` is None or not finite.
-pub fn ths(heading_deg: Option<f64>, valid: bool) -> String {
+/// `$ttTHS,hhh.hh,A*hh\r\n`: true heading and status. `mode` (`A` live, `S` simulated or
+/// replayed) when `valid` and the heading is known and finite, else `V` (not valid); the
+/// heading field is empty when `heading_deg` is None or not finite.
+pub fn ths(talker: Talker, heading_deg: Option<f64>, valid: bool, mode: ThsMode) -> String {
     let h = heading_deg.and_then(heading_field);
     let mut s = String::with_capacity(24);
-    s.push_str("$HETHS,");
+    s.push('$');
+    s.push_str(talker.as_str());
+    s.push_str("THS,");
     if let Some(h) = h {
         let _ = write!(s, "{h:.2}");
     }
-    s.push_str(if valid && h.is_some() { ",A" } else { ",V" });
+    s.push(',');
+    s.push_str(if valid && h.is_some() {
+        mode.letter()
+    } else {
+        "V"
+    });
     finish(s)
 }
 
@@ -713,24 +783,35 @@ mod tests {
 
     #[test]
     fn output_sentences() {
-        assert_eq!(hdt(123.454), "$HEHDT,123.45,T*1E\r\n");
-        assert_eq!(ths(Some(123.45), true), "$HETHS,123.45,A*1C\r\n");
-        assert_eq!(ths(None, false), "$HETHS,,V*14\r\n");
-        assert_eq!(ths(Some(10.0), false), "$HETHS,10.00,V*3B\r\n");
+        let he: Talker = "HE".parse().unwrap();
+        let a = ThsMode::Autonomous;
+        assert_eq!(hdt(he, 123.454), "$HEHDT,123.45,T*1E\r\n");
+        assert_eq!(ths(he, Some(123.45), true, a), "$HETHS,123.45,A*1C\r\n");
+        assert_eq!(ths(he, None, false, a), "$HETHS,,V*14\r\n");
+        assert_eq!(ths(he, Some(10.0), false, a), "$HETHS,10.00,V*3B\r\n");
+        // Checksums computed independently (Python) for the default talker and the simulator mode.
+        let t = Talker::DEFAULT;
+        assert_eq!(hdt(t, 123.454), "$INHDT,123.45,T*14\r\n");
+        let sim = ThsMode::Simulator;
+        assert_eq!(ths(t, Some(123.45), true, sim), "$INTHS,123.45,S*04\r\n");
+        assert_eq!(ths(t, Some(123.45), false, sim), "$INTHS,123.45,V*01\r\n");
+        for bad in ["", "H", "he", "HEX", "H-", "ÄB"] {
+            assert!(bad.parse::<Talker>().is_err(), "{bad}");
+        }
         // Wrapping and rounding stay in [0, 360).
-        assert!(hdt(359.999).starts_with("$HEHDT,0.00,T*"));
-        assert!(hdt(-90.0).starts_with("$HEHDT,270.00,T*"));
-        assert!(hdt(f64::NAN).starts_with("$HEHDT,,T*"));
-        assert!(ths(Some(f64::INFINITY), true).starts_with("$HETHS,,V*"));
+        assert!(hdt(t, 359.999).starts_with("$INHDT,0.00,T*"));
+        assert!(hdt(t, -90.0).starts_with("$INHDT,270.00,T*"));
+        assert!(hdt(t, f64::NAN).starts_with("$INHDT,,T*"));
+        assert!(ths(t, Some(f64::INFINITY), true, a).starts_with("$INTHS,,V*"));
         // Our output parses back with its checksum.
         for h in [0.0, 0.004, 45.5, 180.0, 359.99] {
-            let Sentence::Hdt { heading_deg } = parse(&hdt(h)).unwrap() else {
+            let Sentence::Hdt { heading_deg } = parse(&hdt(t, h)).unwrap() else {
                 panic!()
             };
             close(heading_deg, (h * 100.0f64).round() / 100.0);
             assert!(matches!(
-                parse(&ths(Some(h), true)).unwrap(),
-                Sentence::Other(a) if a == "HETHS"
+                parse(&ths(t, Some(h), true, a)).unwrap(),
+                Sentence::Other(x) if x == "INTHS"
             ));
         }
     }

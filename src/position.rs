@@ -68,6 +68,17 @@ pub enum InputKind {
 }
 
 impl InputKind {
+    /// `position`, `attitude` or `both`, for logs.
+    pub fn label(self) -> &'static str {
+        match self {
+            InputKind::Position => "position",
+            InputKind::Attitude => "attitude",
+            InputKind::Both => "both",
+        }
+    }
+}
+
+impl InputKind {
     fn position(self) -> bool {
         matches!(self, InputKind::Position | InputKind::Both)
     }
@@ -277,7 +288,7 @@ pub async fn listen_nmea_udp_addr(
     let local = socket
         .local_addr()
         .map_err(|e| PublishError::bind(what, bind, e))?;
-    tracing::info!(%local, ?kind, "listening for NMEA datagrams");
+    tracing::info!(%local, kind = kind.label(), "listening for NMEA datagrams");
     let task = tokio::spawn(async move {
         let mut buf = vec![0u8; 65536];
         let mut limit = crate::publish::nmea_out::RateLimit::new(Duration::from_secs(10));

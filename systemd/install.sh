@@ -6,6 +6,8 @@ cd "$(dirname "$0")/.."
 install -D -m 0755 target/release/skycompass /usr/local/bin/skycompass
 install -D -m 0644 systemd/skycompass.service /etc/systemd/system/skycompass.service
 install -D -m 0644 systemd/60-skycompass.conf /etc/sysctl.d/60-skycompass.conf
+# Where the unit's Documentation= points.
+install -D -m 0644 README.md /usr/share/doc/skycompass/README.md
 if [ ! -e /etc/skycompass/skycompass.toml ]; then
     install -D -m 0644 config/skycompass.toml /etc/skycompass/skycompass.toml
 fi

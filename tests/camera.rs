@@ -272,18 +272,18 @@ fn the_daemon_recovers_by_itself_when_the_camera_disappears_and_returns() {
         json.iter().any(|a| a["status"] != "valid"),
         "no invalid status while the camera is gone: {json:?}"
     );
-    // NMEA listeners get $HETHS with status V.
+    // NMEA listeners get $INTHS with status V.
     let deadline = Instant::now() + Duration::from_secs(5);
     let mut invalid_ths = None;
     while invalid_ths.is_none() && Instant::now() < deadline {
         invalid_ths = recv_nmea(&udp, 4, Duration::from_secs(2))
             .into_iter()
             .map(|s| nmea_fields(&s))
-            .find(|f| f[0] == "HETHS" && f[2] == "V");
+            .find(|f| f[0] == "INTHS" && f[2] == "V");
     }
     assert!(
         invalid_ths.is_some(),
-        "no $HETHS with status V while the camera is gone"
+        "no $INTHS with status V while the camera is gone"
     );
     let body = metrics_of(http);
     assert_eq!(

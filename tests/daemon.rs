@@ -48,7 +48,7 @@ fn replay_publishes_nmea_json_and_metrics_matching_the_truth() {
     println!("JSON: {} headings, worst error {worst:.3}°", att.len());
     assert!(worst < 0.3, "worst heading error {worst}°");
 
-    // NMEA over UDP: $HETHS (status A) and $HEHDT with valid checksums and CRLF.
+    // NMEA over UDP: $INTHS (mode S: replayed data) and $INHDT with valid checksums and CRLF.
     let sentences = recv_nmea(&udp, 20, Duration::from_secs(10));
     assert!(sentences.len() >= 20, "{sentences:?}");
     let (mut ths, mut hdt) = (0, 0);
@@ -62,11 +62,11 @@ fn replay_publishes_nmea_json_and_metrics_matching_the_truth() {
             "{s:?} matches no true heading"
         );
         match f[0].as_str() {
-            "HETHS" => {
-                assert_eq!(f[2], "A");
+            "INTHS" => {
+                assert_eq!(f[2], "S");
                 ths += 1;
             }
-            "HEHDT" => {
+            "INHDT" => {
                 assert_eq!(f[2], "T");
                 hdt += 1;
             }
@@ -83,7 +83,7 @@ fn replay_publishes_nmea_json_and_metrics_matching_the_truth() {
     let mut line = String::new();
     std::io::BufRead::read_line(&mut r, &mut line).unwrap();
     let f = nmea_fields(&line);
-    assert!(f[0] == "HETHS" || f[0] == "HEHDT", "{line:?}");
+    assert!(f[0] == "INTHS" || f[0] == "INHDT", "{line:?}");
 
     // Metrics count every frame; health is ok.
     let (code, body) = http_get(http, "/metrics");
@@ -333,7 +333,7 @@ fn bad_configurations_and_recordings_get_clear_errors() {
     assert_eq!(d.wait_exit(Duration::from_secs(20)), 0);
     assert!(!sentences.is_empty());
     for s in &sentences {
-        assert_eq!(nmea_fields(s), ["HETHS", "", "V"], "{s:?}");
+        assert_eq!(nmea_fields(s), ["INTHS", "", "V"], "{s:?}");
     }
     let v = d.wait_log("daemon stopped", Duration::from_secs(1));
     assert_eq!(field(&v, "solved"), "0");

@@ -73,11 +73,13 @@ fn published_nmea_parses_in_pynmea2() {
     let Some(py) = python() else { return };
     let headings = [0.0, 0.004, 45.5, 123.456, 359.994, 271.25];
     let mut text = String::new();
+    let t = skycompass::nmea::Talker::DEFAULT;
+    let a = skycompass::nmea::ThsMode::Autonomous;
     for h in headings {
-        text.push_str(&skycompass::nmea::ths(Some(h), true));
-        text.push_str(&skycompass::nmea::hdt(h));
+        text.push_str(&skycompass::nmea::ths(t, Some(h), true, a));
+        text.push_str(&skycompass::nmea::hdt(t, h));
     }
-    text.push_str(&skycompass::nmea::ths(None, false));
+    text.push_str(&skycompass::nmea::ths(t, None, false, a));
     let mut child = Command::new(&py)
         .arg(script("check_nmea.py"))
         .stdin(Stdio::piped())
@@ -108,7 +110,7 @@ fn published_nmea_parses_in_pynmea2() {
         assert_eq!(ths["status"], "A");
         assert_eq!(hdt["type"], "HDT");
         for p in [ths, hdt] {
-            assert_eq!(p["talker"], "HE");
+            assert_eq!(p["talker"], "IN");
             let got = p["heading"].as_f64().unwrap();
             assert!(
                 skycompass::angles::heading_diff_deg(got, *h).abs() <= 0.005,

@@ -40,7 +40,7 @@ pub fn run(args: RecordArgs) -> anyhow::Result<()> {
         attitudes = s.attitudes,
         headings = s.headings,
         dropped = s.dropped,
-        end = ?s.end,
+        end = %s.end,
         "recording finished"
     );
     match s.end {

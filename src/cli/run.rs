@@ -5,7 +5,7 @@ use anyhow::Context;
 use clap::Args;
 use signal_hook::consts::{SIGHUP, SIGINT, SIGTERM};
 use skycompass::config::Config;
-use skycompass::daemon::{self, Control};
+use skycompass::daemon::{self, Control, Hooks, RunOverrides};
 use std::path::PathBuf;
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::Arc;
@@ -17,9 +17,11 @@ const DEFAULT_CONFIG: &str = "/etc/skycompass/skycompass.toml";
 /// Arguments of `skycompass run`.
 #[derive(Debug, Args)]
 pub struct RunArgs {
-    /// Configuration file (TOML). SIGHUP re-reads its tuning keys.
-    #[arg(long, value_name = "PATH", default_value = DEFAULT_CONFIG)]
-    config: PathBuf,
+    /// Configuration file (TOML; default /etc/skycompass/skycompass.toml). SIGHUP re-reads its
+    /// tuning keys. With --replay and no --config, the default file is used when it exists and
+    /// the documented defaults otherwise.
+    #[arg(long, value_name = "PATH")]
+    config: Option<PathBuf>,
     /// Replay this recording instead of the configured source (sets source.kind = "replay").
     #[arg(long, value_name = "MCAP")]
     replay: Option<PathBuf>,
@@ -31,19 +33,35 @@ pub struct RunArgs {
     stdout: bool,
 }
 
+impl RunArgs {
+    fn overrides(&self) -> RunOverrides {
+        RunOverrides {
+            replay: self.replay.clone(),
+            fast: self.fast,
+            stdout: self.stdout,
+        }
+    }
+
+    /// The configuration file to read and re-read: `--config`, else the default one unless a
+    /// replay without it is asked for.
+    fn config_path(&self) -> Option<PathBuf> {
+        match &self.config {
+            Some(p) => Some(p.clone()),
+            None => {
+                let default = PathBuf::from(DEFAULT_CONFIG);
+                (self.replay.is_none() || default.exists()).then_some(default)
+            }
+        }
+    }
+}
+
 /// Loads the configuration for `run`, with the command-line overrides applied.
 pub fn load_config(args: &RunArgs) -> anyhow::Result<Config> {
-    let mut cfg = Config::load(&args.config).map_err(|e| super::usage(e.to_string()))?;
-    if let Some(path) = &args.replay {
-        cfg.source.kind = skycompass::daemon_config::SourceKind::Replay;
-        cfg.source.replay.path = Some(path.clone());
-    }
-    if args.fast {
-        cfg.source.replay.speed = skycompass::daemon_config::ReplaySpeed::Fast;
-    }
-    if args.stdout {
-        cfg.publish.stdout = true;
-    }
+    let mut cfg = match args.config_path() {
+        Some(path) => Config::load(&path).map_err(|e| super::usage(e.to_string()))?,
+        None => Config::bundled().map_err(|e| super::usage(e.to_string()))?,
+    };
+    args.overrides().apply(&mut cfg);
     Ok(cfg)
 }
 
@@ -59,16 +77,19 @@ pub fn run(args: RunArgs, cfg: Config) -> anyhow::Result<()> {
             .with_context(|| format!("installing the handler of signal {signal}"))?;
     }
 
-    // systemd: READY=1 once the source delivers, WATCHDOG=1 from the processing loop (at most
-    // twice per watchdog period).
+    // systemd: READY=1 once the configuration is loaded and the listeners are up, STATUS= with
+    // the source's state, WATCHDOG=1 from the processing loop (at most twice per watchdog
+    // period).
     let watchdog = sd_notify::watchdog_enabled().map(|period| period / 2);
     let last_ping = AtomicU64::new(0);
     let start = Instant::now();
-    let on_ready = || {
+    let ready = || {
         let _ = sd_notify::notify(&[sd_notify::NotifyState::Ready]);
-        tracing::info!("first frame processed; service ready");
     };
-    let on_alive = || {
+    let status = |text: &str| {
+        let _ = sd_notify::notify(&[sd_notify::NotifyState::Status(text)]);
+    };
+    let alive = || {
         if let Some(period) = watchdog {
             let now = start.elapsed().as_millis() as u64;
             if now.saturating_sub(last_ping.load(Ordering::Relaxed)) >= period.as_millis() as u64 {
@@ -77,18 +98,17 @@ pub fn run(args: RunArgs, cfg: Config) -> anyhow::Result<()> {
             }
         }
     };
-    let summary = daemon::run(
-        cfg,
-        Some(args.config.clone()),
-        control,
-        &on_ready,
-        &on_alive,
-    )?;
+    let hooks = Hooks {
+        ready: &ready,
+        alive: &alive,
+        status: &status,
+    };
+    let summary = daemon::run(cfg, args.config_path(), &args.overrides(), control, &hooks)?;
     let _ = sd_notify::notify(&[sd_notify::NotifyState::Stopping]);
     tracing::info!(
         frames = summary.frames,
         solved = summary.solved,
-        end = ?summary.end,
+        end = %summary.end,
         "daemon stopped"
     );
     match summary.end {

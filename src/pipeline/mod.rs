@@ -29,6 +29,16 @@ pub enum EndReason {
     Failed(String),
 }
 
+impl std::fmt::Display for EndReason {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            EndReason::Finished => f.write_str("finished"),
+            EndReason::Stopped => f.write_str("stopped"),
+            EndReason::Failed(why) => write!(f, "failed: {why}"),
+        }
+    }
+}
+
 /// What the processing thread receives.
 #[derive(Debug)]
 pub enum Message {
@@ -136,7 +146,7 @@ pub fn start_acquisition(
                 &metrics,
             );
             source.stop();
-            tracing::info!(source = %source.describe(), ?reason, "acquisition ended");
+            tracing::info!(source = %source.describe(), %reason, "acquisition ended");
             // The end marker must arrive even when the queue is full: wait for room.
             let _ = tx.send_timeout(Message::End(reason), Duration::from_secs(5));
         })

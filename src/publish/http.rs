@@ -1,230 +1,164 @@
-//! A minimal HTTP/1.1 server for `GET /metrics` (Prometheus text) and `GET /health` (JSON).
+//! `GET /metrics` (Prometheus text) and `GET /health` (JSON) over HTTP/1.1, served by hyper.
 //!
-//! One request per connection (`Connection: close`). The request head is capped at
-//! [`MAX_REQUEST`] bytes (431 beyond) and must arrive within [`READ_TIMEOUT`] (408 after);
-//! anything that is not a request line and headers is a 400, other paths are 404, other
-//! methods 405. Request bodies are not read. At most [`MAX_CONNECTIONS`] connections are
-//! served at once; more are closed at once.
+//! One request per connection (`Connection: close`). hyper parses the request: a head larger
+//! than [`MAX_REQUEST`] bytes gets 431, a malformed one 400; other paths are 404, other methods
+//! 405. The request head must arrive within [`HEAD_TIMEOUT`] of the connection opening, and a
+//! connection may stay open at most [`CONNECTION_TIMEOUT`] in all; slower clients are cut off.
+//! At most [`MAX_CONNECTIONS`] connections are served at once and at most [`MAX_PER_PEER`]
+//! from one IP address, so that one peer sending its request a byte at a time (slowloris)
+//! cannot starve the probes of others; connections beyond either cap are closed at once and
+//! counted (`skycompass_http_refused_total`), with at most one warning per 10 s.
 
+use super::nmea_out::RateLimit;
 use super::Shared;
-use std::net::SocketAddr;
+use http_body_util::Full;
+use hyper::body::{Bytes, Incoming};
+use hyper::header::{HeaderValue, ALLOW, CACHE_CONTROL, CONTENT_TYPE};
+use hyper::{Method, Request, Response, StatusCode};
+use hyper_util::rt::{TokioIo, TokioTimer};
+use std::collections::HashMap;
+use std::convert::Infallible;
+use std::net::{IpAddr, SocketAddr};
+use std::sync::{Arc, Mutex};
 use std::time::Duration;
-use tokio::io::{AsyncReadExt, AsyncWriteExt};
-use tokio::net::{TcpListener, TcpStream};
+use tokio::net::TcpListener;
 use tokio::task::JoinSet;
 
-/// Largest request head, bytes.
+/// Largest request head, bytes (hyper's smallest read buffer).
 pub const MAX_REQUEST: usize = 8 * 1024;
-/// Time allowed for the request head to arrive.
-pub const READ_TIMEOUT: Duration = Duration::from_secs(5);
-/// Time allowed for writing a response.
-pub const WRITE_TIMEOUT: Duration = Duration::from_secs(5);
+/// Time allowed for the request head to arrive, from the connection opening.
+pub const HEAD_TIMEOUT: Duration = Duration::from_secs(2);
+/// Longest a connection may stay open, response included.
+pub const CONNECTION_TIMEOUT: Duration = Duration::from_secs(10);
 /// Connections served at once.
 pub const MAX_CONNECTIONS: usize = 32;
+/// Connections served at once from one IP address.
+pub const MAX_PER_PEER: usize = 8;
 
-/// Limits of one server (the constants above, shorter in tests).
+/// Limits of one server (the constants above, other values in tests).
 #[derive(Debug, Clone, Copy)]
 pub(crate) struct Limits {
-    pub(crate) max_request: usize,
-    pub(crate) read_timeout: Duration,
+    pub(crate) head_timeout: Duration,
+    pub(crate) connection_timeout: Duration,
+    pub(crate) max_connections: usize,
+    pub(crate) max_per_peer: usize,
 }
 
 impl Default for Limits {
     fn default() -> Self {
         Self {
-            max_request: MAX_REQUEST,
-            read_timeout: READ_TIMEOUT,
+            head_timeout: HEAD_TIMEOUT,
+            connection_timeout: CONNECTION_TIMEOUT,
+            max_connections: MAX_CONNECTIONS,
+            max_per_peer: MAX_PER_PEER,
         }
     }
 }
 
-/// A response.
-#[derive(Debug, PartialEq)]
-pub(crate) struct Response {
-    pub(crate) status: u16,
-    pub(crate) content_type: &'static str,
-    pub(crate) body: String,
-    pub(crate) extra: &'static str,
+type Reply = Response<Full<Bytes>>;
+
+fn reply(status: StatusCode, content_type: &'static str, body: String) -> Reply {
+    let mut r = Response::new(Full::new(Bytes::from(body)));
+    *r.status_mut() = status;
+    let h = r.headers_mut();
+    h.insert(CONTENT_TYPE, HeaderValue::from_static(content_type));
+    h.insert(CACHE_CONTROL, HeaderValue::from_static("no-store"));
+    r
 }
 
-impl Response {
-    fn text(status: u16, body: &str) -> Self {
-        Self {
-            status,
-            content_type: "text/plain; charset=utf-8",
-            body: format!("{body}\n"),
-            extra: "",
-        }
-    }
-
-    fn to_bytes(&self, head_only: bool) -> Vec<u8> {
-        let reason = match self.status {
-            200 => "OK",
-            400 => "Bad Request",
-            404 => "Not Found",
-            405 => "Method Not Allowed",
-            408 => "Request Timeout",
-            431 => "Request Header Fields Too Large",
-            503 => "Service Unavailable",
-            _ => "Error",
-        };
-        let mut out = format!(
-            "HTTP/1.1 {} {reason}\r\nContent-Type: {}\r\nContent-Length: {}\r\nCache-Control: no-store\r\nConnection: close\r\n{}\r\n",
-            self.status,
-            self.content_type,
-            self.body.len(),
-            self.extra
-        )
-        .into_bytes();
-        if !head_only {
-            out.extend_from_slice(self.body.as_bytes());
-        }
-        out
-    }
+fn text(status: StatusCode, body: &str) -> Reply {
+    reply(status, "text/plain; charset=utf-8", format!("{body}\n"))
 }
 
-/// Why no request head could be read.
-#[derive(Debug, PartialEq)]
-pub(crate) enum ReadError {
-    /// More than the cap without an end of head.
-    TooLarge,
-    /// The client closed before the end of head (`partial`: it had sent something).
-    Closed { partial: bool },
-    /// A socket error.
-    Io,
-}
-
-/// Reads up to the blank line ending the head; returns the head without it.
-async fn read_head(stream: &mut TcpStream, max: usize) -> Result<Vec<u8>, ReadError> {
-    let mut head = Vec::with_capacity(1024);
-    let mut buf = [0u8; 1024];
-    loop {
-        let n = stream.read(&mut buf).await.map_err(|_| ReadError::Io)?;
-        if n == 0 {
-            return Err(ReadError::Closed {
-                partial: !head.is_empty(),
-            });
-        }
-        let from = head.len().saturating_sub(3);
-        head.extend_from_slice(&buf[..n]);
-        if let Some(end) = find_end(&head[from..]) {
-            head.truncate(from + end);
-            return Ok(head);
-        }
-        if head.len() > max {
-            return Err(ReadError::TooLarge);
-        }
+/// The response to a request.
+pub(crate) fn respond<B>(req: &Request<B>, shared: &Shared, stale: Duration) -> Reply {
+    if req.method() != Method::GET && req.method() != Method::HEAD {
+        let mut r = text(StatusCode::METHOD_NOT_ALLOWED, "method not allowed");
+        r.headers_mut()
+            .insert(ALLOW, HeaderValue::from_static("GET, HEAD"));
+        return r;
     }
-}
-
-/// Offset of the end of head (`\r\n\r\n` or a bare `\n\n`).
-fn find_end(b: &[u8]) -> Option<usize> {
-    (0..b.len()).find(|&i| b[i..].starts_with(b"\r\n\r\n") || b[i..].starts_with(b"\n\n"))
-}
-
-/// The response to a request head.
-pub(crate) fn respond(head: &[u8], shared: &Shared, stale: Duration) -> (Response, bool) {
-    let bad = || (Response::text(400, "bad request"), false);
-    let Ok(text) = std::str::from_utf8(head) else {
-        return bad();
-    };
-    let mut lines = text.split('\n').map(|l| l.strip_suffix('\r').unwrap_or(l));
-    let request_line = lines.next().unwrap_or("");
-    let parts: Vec<&str> = request_line.split(' ').collect();
-    let [method, target, version] = parts[..] else {
-        return bad();
-    };
-    let token = |s: &str| !s.is_empty() && s.bytes().all(|b| b.is_ascii_alphabetic());
-    if !token(method) || !target.starts_with('/') || !version.starts_with("HTTP/1.") {
-        return bad();
-    }
-    for h in lines {
-        match h.split_once(':') {
-            Some((name, _)) if !name.is_empty() && !name.contains(' ') => {}
-            _ => return bad(),
-        }
-    }
-    let head_only = method == "HEAD";
-    if method != "GET" && !head_only {
-        let mut r = Response::text(405, "method not allowed");
-        r.extra = "Allow: GET, HEAD\r\n";
-        return (r, false);
-    }
-    let path = target.split(['?', '#']).next().unwrap_or(target);
-    let r = match path {
-        "/metrics" => Response {
-            status: 200,
-            content_type: "text/plain; version=0.0.4; charset=utf-8",
-            body: shared.metrics.render(),
-            extra: "",
-        },
+    match req.uri().path() {
+        "/metrics" => reply(
+            StatusCode::OK,
+            "text/plain; version=0.0.4; charset=utf-8",
+            shared.metrics.render(),
+        ),
         "/health" => {
             let h = shared.health.report(stale);
-            let status = match h.status {
-                super::HealthStatus::Down => 503,
-                _ => 200,
+            let status = if h.status == super::HealthStatus::Ok {
+                StatusCode::OK
+            } else {
+                StatusCode::SERVICE_UNAVAILABLE
             };
             let mut body = serde_json::to_string(&h).unwrap_or_else(|_| "{}".into());
             body.push('\n');
-            Response {
-                status,
-                content_type: "application/json",
-                body,
-                extra: "",
-            }
+            reply(status, "application/json", body)
         }
-        _ => Response::text(404, "not found"),
-    };
-    (r, head_only)
+        _ => text(StatusCode::NOT_FOUND, "not found"),
+    }
 }
 
-/// Serves one connection.
+/// Open connections per peer address; a slot is given back when its [`PeerSlot`] drops.
+#[derive(Debug, Default)]
+struct Peers(Mutex<HashMap<IpAddr, usize>>);
+
+/// One connection's place in [`Peers`].
+struct PeerSlot(Arc<Peers>, IpAddr);
+
+impl Peers {
+    fn lock(&self) -> std::sync::MutexGuard<'_, HashMap<IpAddr, usize>> {
+        self.0.lock().unwrap_or_else(|e| e.into_inner())
+    }
+
+    /// A slot for `ip` unless it already holds `max`.
+    fn take(self: &Arc<Self>, ip: IpAddr, max: usize) -> Option<PeerSlot> {
+        let mut m = self.lock();
+        let n = m.entry(ip).or_insert(0);
+        if *n >= max {
+            return None;
+        }
+        *n += 1;
+        Some(PeerSlot(self.clone(), ip))
+    }
+}
+
+impl Drop for PeerSlot {
+    fn drop(&mut self) {
+        let mut m = self.0.lock();
+        if let Some(n) = m.get_mut(&self.1) {
+            *n -= 1;
+            if *n == 0 {
+                m.remove(&self.1);
+            }
+        }
+    }
+}
+
+/// Serves one connection with hyper.
 async fn handle(
-    mut stream: TcpStream,
-    peer: SocketAddr,
+    stream: tokio::net::TcpStream,
     shared: Shared,
     stale: Duration,
     limits: Limits,
+    _slot: PeerSlot,
 ) {
-    let read = tokio::time::timeout(
-        limits.read_timeout,
-        read_head(&mut stream, limits.max_request),
-    )
-    .await;
-    let (response, head_only) = match read {
-        Ok(Ok(head)) => respond(&head, &shared, stale),
-        Ok(Err(ReadError::TooLarge)) => {
-            tracing::debug!(%peer, "HTTP request head too large");
-            (Response::text(431, "request too large"), false)
-        }
-        Ok(Err(ReadError::Closed { partial: true })) => (Response::text(400, "bad request"), false),
-        Ok(Err(ReadError::Closed { partial: false } | ReadError::Io)) => return,
-        Err(_) => {
-            tracing::debug!(%peer, "HTTP request head timed out");
-            (Response::text(408, "request timeout"), false)
-        }
-    };
-    let bytes = response.to_bytes(head_only);
-    let write = async {
-        stream.write_all(&bytes).await?;
-        stream.shutdown().await
-    };
-    if tokio::time::timeout(WRITE_TIMEOUT, write).await.is_err() {
-        return;
+    let service = hyper::service::service_fn(move |req: Request<Incoming>| {
+        let r = respond(&req, &shared, stale);
+        async move { Ok::<_, Infallible>(r) }
+    });
+    let conn = hyper::server::conn::http1::Builder::new()
+        .timer(TokioTimer::new())
+        .header_read_timeout(limits.head_timeout)
+        .keep_alive(false)
+        .title_case_headers(true)
+        .max_buf_size(MAX_REQUEST)
+        .serve_connection(TokioIo::new(stream), service);
+    // Errors here are the client's (a malformed or slow request, a reset): hyper has already
+    // answered what can be answered.
+    if let Ok(Err(e)) = tokio::time::timeout(limits.connection_timeout, conn).await {
+        tracing::debug!(error = %e, "HTTP connection ended with an error");
     }
-    // Read what the client still sends for a moment so that closing does not reset the
-    // connection before the response is read; a client that keeps sending is cut off.
-    let drain = async {
-        let mut buf = [0u8; 4096];
-        let mut total = 0usize;
-        while let Ok(n) = stream.read(&mut buf).await {
-            total += n;
-            if n == 0 || total > 64 * 1024 {
-                break;
-            }
-        }
-    };
-    let _ = tokio::time::timeout(Duration::from_millis(500), drain).await;
 }
 
 /// Accepts connections until shutdown.
@@ -240,6 +174,8 @@ pub(crate) async fn serve_with(
     limits: Limits,
 ) {
     let mut conns = JoinSet::new();
+    let peers = Arc::new(Peers::default());
+    let mut refused_log = RateLimit::new(Duration::from_secs(10));
     let stop = Shared::stopped(shared.shutdown.clone());
     tokio::pin!(stop);
     loop {
@@ -248,11 +184,20 @@ pub(crate) async fn serve_with(
             Some(_) = conns.join_next(), if !conns.is_empty() => {}
             r = listener.accept() => match r {
                 Ok((stream, peer)) => {
-                    if conns.len() >= MAX_CONNECTIONS {
-                        tracing::warn!(%peer, "refusing HTTP connection: too many connections");
-                        continue;
+                    let slot = if conns.len() >= limits.max_connections {
+                        Err("too many connections")
+                    } else {
+                        peers.take(peer.ip(), limits.max_per_peer).ok_or("too many connections from this address")
+                    };
+                    match slot {
+                        Ok(slot) => {
+                            conns.spawn(handle(stream, shared.clone(), stale, limits, slot));
+                        }
+                        Err(why) => {
+                            shared.metrics.inc_http_refused();
+                            note_refused(&mut refused_log, peer, why);
+                        }
                     }
-                    conns.spawn(handle(stream, peer, shared.clone(), stale, limits));
                 }
                 Err(e) => {
                     tracing::warn!(error = %e, "HTTP accept failed");
@@ -268,5 +213,11 @@ pub(crate) async fn serve_with(
         .is_err()
     {
         conns.abort_all();
+    }
+}
+
+fn note_refused(limit: &mut RateLimit, peer: SocketAddr, why: &str) {
+    if let Some(suppressed) = limit.check() {
+        tracing::warn!(%peer, reason = why, suppressed, "refusing HTTP connection");
     }
 }

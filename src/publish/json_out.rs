@@ -1,7 +1,12 @@
-//! JSON lines over TCP in the manner of gpsd: a `VERSION` object on connect, then one `ATT`
-//! object per report. Client input (gpsd commands such as `?WATCH={…};`) is read and ignored.
+//! gpsd's JSON protocol (`gpsd_json(5)`, protocol 3.14 as gpsd 3.22 speaks it) over TCP: a
+//! `VERSION` object on connect and nothing more until the client sends
+//! `?WATCH={"enable":true,"json":true};`, answered with `DEVICES` and `WATCH`; then one `ATT`
+//! object per report until `?WATCH={"enable":false};`. `?POLL;` is answered with a `POLL`
+//! object (with the newest ATT in `att`), `?DEVICES;` with `DEVICES`, `?VERSION;` with
+//! `VERSION`, anything else with an `ERROR` object. Commands end at `;` or a line end; every
+//! object ends in CRLF, as gpsd's do.
 
-use super::{ClientKind, HeadingReport, Shared};
+use super::{ClientKind, ClientSession, HeadingReport, Shared};
 use crate::engine::SolveMode;
 use crate::metrics::Sink;
 use chrono::SecondsFormat;
@@ -14,6 +19,8 @@ use tokio::sync::broadcast;
 pub const PROTO_MAJOR: u32 = 3;
 /// gpsd protocol minor version announced in `VERSION`.
 pub const PROTO_MINOR: u32 = 14;
+/// The device path in `DEVICES` and `ATT`.
+pub const DEVICE: &str = "skycompass";
 
 /// The gpsd `VERSION` object.
 #[derive(Debug, Serialize)]
@@ -22,23 +29,29 @@ pub struct Version {
     pub class: &'static str,
     /// This crate's version.
     pub release: &'static str,
+    /// The same.
+    pub rev: &'static str,
     /// [`PROTO_MAJOR`].
     pub proto_major: u32,
     /// [`PROTO_MINOR`].
     pub proto_minor: u32,
 }
 
-/// The `ATT` object of one report. gpsd's ATT carries `heading`; the rest are ours.
+/// The `ATT` object of one report. gpsd's fields come first, in gpsd's order and with gpsd's
+/// names (`class`, `device`, `heading`, `time`; `heading` left out unless valid, as gpsd leaves
+/// out what it does not know), so that libgps, which stops reading an object at the first key
+/// it does not know, has them all; the rest are ours.
 #[derive(Debug, Serialize)]
 pub struct Att {
     /// Always `ATT`.
     pub class: &'static str,
-    /// Always `skycompass`.
+    /// Always [`DEVICE`].
     pub device: &'static str,
+    /// True heading, degrees; absent unless valid.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub heading: Option<f64>,
     /// Capture time, RFC 3339 with milliseconds, `Z`.
     pub time: String,
-    /// True heading, degrees; null unless valid.
-    pub heading: Option<f64>,
     /// 1-σ heading uncertainty, degrees.
     pub heading_std: Option<f64>,
     /// The half-turn alternative heading, degrees.
@@ -75,9 +88,9 @@ impl Att {
         let s = &r.solution;
         Self {
             class: "ATT",
-            device: "skycompass",
-            time: r.capture_time.to_rfc3339_opts(SecondsFormat::Millis, true),
+            device: DEVICE,
             heading: r.valid_heading(),
+            time: r.capture_time.to_rfc3339_opts(SecondsFormat::Millis, true),
             heading_std: s.heading_std_deg,
             heading_alt: s.heading_alt_deg,
             status: if r.is_valid() { "valid" } else { "invalid" },
@@ -99,7 +112,7 @@ impl Att {
 fn line<T: Serialize>(v: &T) -> String {
     // Serializing these plain structs cannot fail (non-finite floats become null).
     let mut s = serde_json::to_string(v).unwrap_or_else(|_| "{}".into());
-    s.push('\n');
+    s.push_str("\r\n");
     s
 }
 
@@ -108,6 +121,7 @@ pub fn version_line() -> String {
     line(&Version {
         class: "VERSION",
         release: env!("CARGO_PKG_VERSION"),
+        rev: env!("CARGO_PKG_VERSION"),
         proto_major: PROTO_MAJOR,
         proto_minor: PROTO_MINOR,
     })
@@ -118,7 +132,117 @@ pub fn att_line(r: &HeadingReport) -> String {
     line(&Att::of(r))
 }
 
-/// Serves JSON clients until shutdown.
+/// The `DEVICES` line: the one device, this sensor.
+fn devices_line(shared: &Shared) -> String {
+    let activated = shared.started.to_rfc3339_opts(SecondsFormat::Millis, true);
+    line(&serde_json::json!({
+        "class": "DEVICES",
+        "devices": [{
+            "class": "DEVICE",
+            "path": DEVICE,
+            "driver": "skycompass",
+            "activated": activated,
+        }],
+    }))
+}
+
+/// The `WATCH` line for the client's policy.
+fn watch_line(enable: bool) -> String {
+    line(&serde_json::json!({
+        "class": "WATCH",
+        "enable": enable,
+        "json": enable,
+        "nmea": false,
+        "raw": 0,
+        "scaled": false,
+        "timing": false,
+        "split24": false,
+        "pps": false,
+    }))
+}
+
+fn error_line(message: &str) -> String {
+    line(&serde_json::json!({ "class": "ERROR", "message": message }))
+}
+
+/// The `POLL` line: no fix (this is no GNSS receiver), the newest ATT in `att`.
+fn poll_line(shared: &Shared) -> String {
+    let latest = shared
+        .latest
+        .lock()
+        .unwrap_or_else(|e| e.into_inner())
+        .clone();
+    let att: Vec<Att> = latest.iter().map(|r| Att::of(r)).collect();
+    line(&serde_json::json!({
+        "class": "POLL",
+        "time": chrono::Utc::now().to_rfc3339_opts(SecondsFormat::Millis, true),
+        "active": att.len(),
+        "tpv": [],
+        "gst": [],
+        "sky": [],
+        "att": att,
+    }))
+}
+
+/// One gpsd client: watching or not.
+#[derive(Debug, Default)]
+pub(crate) struct GpsdSession {
+    watching: bool,
+}
+
+impl GpsdSession {
+    /// `?WATCH` with its optional JSON argument.
+    fn watch(&mut self, arg: &str, shared: &Shared) -> Vec<String> {
+        if arg.is_empty() {
+            return vec![watch_line(self.watching)];
+        }
+        let Some(arg) = arg.strip_prefix('=') else {
+            return vec![error_line("?WATCH takes =<JSON object>")];
+        };
+        let policy: serde_json::Value = match serde_json::from_str(arg) {
+            Ok(v @ serde_json::Value::Object(_)) => v,
+            _ => return vec![error_line(&format!("?WATCH: {arg} is not a JSON object"))],
+        };
+        let flag = |k: &str| policy.get(k).and_then(serde_json::Value::as_bool);
+        let enable = flag("enable").unwrap_or(true);
+        // JSON is the only report format here; a watch that turns it off watches nothing.
+        self.watching = enable && flag("json") != Some(false);
+        if self.watching {
+            vec![devices_line(shared), watch_line(true)]
+        } else {
+            vec![watch_line(false)]
+        }
+    }
+}
+
+impl ClientSession for GpsdSession {
+    fn greeting(&mut self) -> Option<String> {
+        Some(version_line())
+    }
+
+    fn report(&mut self, r: &HeadingReport) -> Option<String> {
+        self.watching.then(|| att_line(r))
+    }
+
+    fn command(&mut self, cmd: &str, shared: &Shared) -> Vec<String> {
+        let name_end = cmd
+            .find(|c: char| !(c.is_ascii_alphabetic() || c == '?'))
+            .unwrap_or(cmd.len());
+        let (name, arg) = cmd.split_at(name_end);
+        match name {
+            "?WATCH" => self.watch(arg.trim(), shared),
+            "?POLL" => vec![poll_line(shared)],
+            "?DEVICES" => vec![devices_line(shared)],
+            "?VERSION" => vec![version_line()],
+            _ => {
+                let shown: String = cmd.chars().take(64).collect();
+                vec![error_line(&format!("Unrecognized request '{shown}'"))]
+            }
+        }
+    }
+}
+
+/// Serves gpsd JSON clients until shutdown.
 pub(crate) async fn serve_tcp(
     listener: TcpListener,
     tx: broadcast::Sender<Arc<HeadingReport>>,
@@ -126,8 +250,7 @@ pub(crate) async fn serve_tcp(
 ) {
     let kind = ClientKind {
         sink: Sink::TcpJson,
-        greeting: Some(version_line),
-        render: att_line,
+        session: Arc::new(|| Box::new(GpsdSession::default())),
     };
     super::serve_clients(listener, tx, shared, kind).await;
 }
@@ -139,7 +262,16 @@ mod tests {
 
     #[test]
     fn att_fields() {
-        let v: serde_json::Value = serde_json::from_str(&att_line(&report(7, Some(12.5)))).unwrap();
+        let text = att_line(&report(7, Some(12.5)));
+        assert!(text.ends_with("}\r\n"), "{text:?}");
+        // libgps finds the class by this exact text and reads keys in order.
+        assert!(
+            text.starts_with(
+                "{\"class\":\"ATT\",\"device\":\"skycompass\",\"heading\":12.5,\"time\":"
+            ),
+            "{text}"
+        );
+        let v: serde_json::Value = serde_json::from_str(&text).unwrap();
         assert_eq!(v["class"], "ATT");
         assert_eq!(v["heading"], 12.5);
         assert_eq!(v["status"], "valid");
@@ -147,7 +279,7 @@ mod tests {
         assert_eq!(v["error"], serde_json::Value::Null);
         assert_eq!(v["time"], "2026-06-21T00:00:00.700Z");
         let v: serde_json::Value = serde_json::from_str(&att_line(&report(8, None))).unwrap();
-        assert_eq!(v["heading"], serde_json::Value::Null);
+        assert!(v.get("heading").is_none(), "{v}");
         assert_eq!(v["status"], "invalid");
         assert_eq!(v["mode"], serde_json::Value::Null);
         assert!(v["error"].as_str().unwrap().contains("usable units"));

@@ -1,5 +1,5 @@
-//! Publishers of headings on tokio: NMEA 0183 over UDP and TCP ([`nmea_out`]), gpsd-style JSON
-//! lines over TCP ([`json_out`]) and a minimal HTTP server for `/metrics` and `/health`
+//! Publishers of headings on tokio: NMEA 0183 over UDP and TCP ([`nmea_out`]), gpsd's JSON
+//! protocol over TCP ([`json_out`]) and `/metrics` and `/health` over HTTP on hyper
 //! ([`http`]).
 //!
 //! [`start`] binds every configured listener and spawns the tasks; the returned [`Publisher`]
@@ -7,10 +7,14 @@
 //! stops everything with [`Publisher::shutdown`].
 //!
 //! Every TCP client has its own bounded view of the report stream (a `tokio::sync::broadcast`
-//! receiver over a ring of [`PublishConfig::client_queue`] reports): a client that falls behind
-//! by more than the ring skips the stale reports (and keeps the newest), and a client whose
-//! socket accepts no bytes for [`PublishConfig::client_write_timeout_s`] is dropped with a log
-//! line. No client can hold up another or the sender.
+//! receiver over a ring of [`PublishConfig::client_queue`] reports, from which a client that
+//! falls behind skips to the newest) and its own bounded outgoing queue of
+//! [`PublishConfig::client_queue`] messages, written by a task of its own. A client whose
+//! queue stays full, or whose socket takes no bytes, for
+//! [`PublishConfig::client_write_timeout_s`] does not read: it is dropped, logged and counted
+//! (`skycompass_tcp_clients_dropped_total`). Accepted sockets get a small `SO_SNDBUF`
+//! ([`PublishConfig::tcp_send_buffer`]) so that the kernel holds few seconds of a client that
+//! does not read. No client can hold up another or the sender.
 
 pub mod http;
 pub mod json_out;
@@ -72,8 +76,10 @@ pub struct PublishConfig {
     /// Most clients per TCP listener; more are refused.
     pub max_clients: usize,
     /// `SO_SNDBUF` of accepted TCP clients, bytes (None: the system's default). Smaller
-    /// buffers detect a stuck client sooner.
+    /// buffers detect a client that does not read sooner.
     pub tcp_send_buffer: Option<u32>,
+    /// Talker and THS mode of the NMEA sentences.
+    pub nmea: nmea_out::NmeaStyle,
 }
 
 impl Default for PublishConfig {
@@ -88,7 +94,8 @@ impl Default for PublishConfig {
             client_queue: 64,
             client_write_timeout_s: 5.0,
             max_clients: 32,
-            tcp_send_buffer: None,
+            tcp_send_buffer: Some(16 * 1024),
+            nmea: nmea_out::NmeaStyle::default(),
         }
     }
 }
@@ -266,6 +273,12 @@ pub(crate) struct Shared {
     pub(crate) shutdown: watch::Receiver<bool>,
     pub(crate) write_timeout: Duration,
     pub(crate) max_clients: usize,
+    /// Capacity of each TCP client's outgoing queue, messages.
+    pub(crate) client_queue: usize,
+    /// The newest report (for `?POLL`).
+    pub(crate) latest: Arc<Mutex<Option<Arc<HeadingReport>>>>,
+    /// When the publishers started (the device's `activated` time).
+    pub(crate) started: DateTime<Utc>,
 }
 
 impl Shared {
@@ -289,6 +302,7 @@ pub struct Publisher {
     tasks: Vec<JoinHandle<()>>,
     metrics: Arc<Metrics>,
     health: Arc<Health>,
+    latest: Arc<Mutex<Option<Arc<HeadingReport>>>>,
 }
 
 /// How long [`Publisher::shutdown`] waits for the tasks before aborting them.
@@ -321,6 +335,9 @@ pub async fn start(
         shutdown: stop_rx,
         write_timeout: Duration::from_secs_f64(cfg.client_write_timeout_s),
         max_clients: cfg.max_clients.max(1),
+        client_queue: cfg.client_queue.max(1),
+        latest: Arc::new(Mutex::new(None)),
+        started: Utc::now(),
     };
     let mut addrs = BoundAddrs::default();
 
@@ -342,7 +359,11 @@ pub async fn start(
 
     let mut tasks = Vec::new();
     if udp.has_targets() {
-        tasks.push(tokio::spawn(udp.run(tx.subscribe(), shared.clone())));
+        tasks.push(tokio::spawn(udp.run(
+            tx.subscribe(),
+            shared.clone(),
+            cfg.nmea,
+        )));
     }
     if let Some((l, a)) = nmea_tcp {
         addrs.nmea_tcp = Some(a);
@@ -350,6 +371,7 @@ pub async fn start(
             l,
             tx.clone(),
             shared.clone(),
+            cfg.nmea,
         )));
     }
     if let Some((l, a)) = json_tcp {
@@ -365,7 +387,13 @@ pub async fn start(
         let stale = Duration::from_secs_f64(cfg.stale_after_s);
         tasks.push(tokio::spawn(http::serve(l, shared.clone(), stale)));
     }
-    tracing::info!(?addrs, udp_targets = ?cfg.nmea_udp, "publishers started");
+    tracing::info!(
+        nmea_udp = %list(&cfg.nmea_udp),
+        nmea_tcp = %show(addrs.nmea_tcp),
+        json_tcp = %show(addrs.json_tcp),
+        http = %show(addrs.http),
+        "publishers started"
+    );
     Ok(Publisher {
         tx,
         addrs,
@@ -373,7 +401,21 @@ pub async fn start(
         tasks,
         metrics,
         health,
+        latest: shared.latest.clone(),
     })
+}
+
+/// An address as text, "" for none.
+pub fn show(a: Option<SocketAddr>) -> String {
+    a.map(|a| a.to_string()).unwrap_or_default()
+}
+
+/// Addresses as a comma-separated list.
+pub fn list(a: &[SocketAddr]) -> String {
+    a.iter()
+        .map(|a| a.to_string())
+        .collect::<Vec<_>>()
+        .join(",")
 }
 
 /// Binds a TCP listener (`SO_REUSEADDR`, and `SO_SNDBUF`, inherited by accepted sockets, when
@@ -403,15 +445,26 @@ fn bind_tcp(
 /// Longest line a TCP client may send us; a longer one closes the connection.
 pub const MAX_CLIENT_LINE: usize = 4096;
 
+/// What one TCP client is sent: a greeting, the reports, and answers to its commands.
+pub(crate) trait ClientSession: Send {
+    /// Sent once on connect.
+    fn greeting(&mut self) -> Option<String>;
+    /// The bytes of one report for this client, if it wants it.
+    fn report(&mut self, r: &HeadingReport) -> Option<String>;
+    /// The answer to one command (a `;`- or newline-terminated piece of client input).
+    fn command(&mut self, cmd: &str, shared: &Shared) -> Vec<String>;
+}
+
+/// Makes a new client's session.
+pub(crate) type NewSession = Arc<dyn Fn() -> Box<dyn ClientSession> + Send + Sync>;
+
 /// How one kind of TCP client is served.
-#[derive(Debug, Clone, Copy)]
+#[derive(Clone)]
 pub(crate) struct ClientKind {
     /// Which sink, for metrics and logs.
     pub(crate) sink: Sink,
-    /// Sent once on connect.
-    pub(crate) greeting: Option<fn() -> String>,
-    /// The bytes of one report.
-    pub(crate) render: fn(&HeadingReport) -> String,
+    /// A new client's session.
+    pub(crate) session: NewSession,
 }
 
 /// Decrements `tcp_clients` however a client task ends (also when aborted).
@@ -424,7 +477,8 @@ impl Drop for ClientGuard {
 }
 
 /// Accepts clients until shutdown and serves each in its own task; on shutdown waits a little
-/// for the clients to close gracefully, then aborts the rest.
+/// for the clients to close gracefully, then aborts the rest. Refusals (the listener full) are
+/// counted and logged at most once per 10 s.
 pub(crate) async fn serve_clients(
     listener: TcpListener,
     tx: broadcast::Sender<Arc<HeadingReport>>,
@@ -433,6 +487,7 @@ pub(crate) async fn serve_clients(
 ) {
     let name = kind.sink.label();
     let mut clients = JoinSet::new();
+    let mut refused_log = nmea_out::RateLimit::new(Duration::from_secs(10));
     let stop = Shared::stopped(shared.shutdown.clone());
     tokio::pin!(stop);
     loop {
@@ -442,15 +497,18 @@ pub(crate) async fn serve_clients(
             r = listener.accept() => match r {
                 Ok((stream, peer)) => {
                     if clients.len() >= shared.max_clients {
-                        tracing::warn!(sink = name, %peer, max = shared.max_clients,
-                            "refusing TCP client: too many clients");
+                        shared.metrics.inc_tcp_clients_refused(kind.sink);
+                        if let Some(suppressed) = refused_log.check() {
+                            tracing::warn!(sink = name, %peer, max = shared.max_clients, suppressed,
+                                "refusing TCP client: too many clients");
+                        }
                         continue;
                     }
                     let _ = stream.set_nodelay(true);
                     shared.metrics.inc_tcp_clients();
                     tracing::info!(sink = name, %peer, "TCP client connected");
                     let guard = ClientGuard(shared.metrics.clone());
-                    clients.spawn(serve_client(stream, peer, tx.subscribe(), shared.clone(), kind, guard));
+                    clients.spawn(serve_client(stream, peer, tx.subscribe(), shared.clone(), kind.clone(), guard));
                 }
                 Err(e) => {
                     // Out of descriptors and the like: back off instead of spinning.
@@ -479,23 +537,89 @@ pub(crate) async fn serve_clients(
 enum ClientEnd {
     Shutdown,
     Gone(String),
+    /// It does not take what it is sent.
+    Lagging(String),
+    /// It broke the protocol.
     Dropped(String),
 }
 
-/// Writes `text` unless the socket takes no data for `wt`.
-async fn write_within(
-    wr: &mut tokio::net::tcp::OwnedWriteHalf,
-    text: String,
+/// Writes what the client's queue holds, each write within `wt`; ends when the queue closes
+/// (then shuts the socket down) or the client stops taking data.
+async fn write_queue(
+    mut wr: tokio::net::tcp::OwnedWriteHalf,
+    mut queue: tokio::sync::mpsc::Receiver<String>,
     wt: Duration,
-) -> Result<(), ClientEnd> {
-    match tokio::time::timeout(wt, wr.write_all(text.as_bytes())).await {
-        Ok(Ok(())) => Ok(()),
-        Ok(Err(e)) => Err(ClientEnd::Gone(format!("write failed: {e}"))),
-        Err(_) => Err(ClientEnd::Dropped(format!(
-            "lagging: socket took no data for {:.1} s",
-            wt.as_secs_f64()
-        ))),
+) -> ClientEnd {
+    while let Some(text) = queue.recv().await {
+        match tokio::time::timeout(wt, wr.write_all(text.as_bytes())).await {
+            Ok(Ok(())) => {}
+            Ok(Err(e)) => return ClientEnd::Gone(format!("write failed: {e}")),
+            Err(_) => {
+                return ClientEnd::Lagging(format!(
+                    "socket took no data for {:.1} s",
+                    wt.as_secs_f64()
+                ))
+            }
+        }
     }
+    let _ = tokio::time::timeout(Duration::from_millis(500), wr.shutdown()).await;
+    ClientEnd::Shutdown
+}
+
+/// The sending side of a client's bounded outgoing queue.
+struct Outgoing {
+    tx: tokio::sync::mpsc::Sender<String>,
+    full_since: Option<Instant>,
+    drop_after: Duration,
+}
+
+impl Outgoing {
+    /// Queues `text`; a queue that stays full for `drop_after` drops the client. A closed
+    /// queue (the writer ended) is left to the writer's own reason.
+    fn offer(&mut self, text: String) -> Result<(), ClientEnd> {
+        use tokio::sync::mpsc::error::TrySendError;
+        match self.tx.try_send(text) {
+            Ok(()) => {
+                self.full_since = None;
+                Ok(())
+            }
+            Err(TrySendError::Full(_)) => {
+                let since = *self.full_since.get_or_insert_with(Instant::now);
+                if since.elapsed() >= self.drop_after {
+                    Err(ClientEnd::Lagging(format!(
+                        "outgoing queue full for {:.1} s",
+                        since.elapsed().as_secs_f64()
+                    )))
+                } else {
+                    Ok(())
+                }
+            }
+            Err(TrySendError::Closed(_)) => Ok(()),
+        }
+    }
+}
+
+/// Splits client input into commands at `;` and line ends; `pending` keeps an unfinished one.
+/// Err when a command grows beyond [`MAX_CLIENT_LINE`].
+fn split_commands(pending: &mut Vec<u8>, input: &[u8]) -> Result<Vec<String>, ClientEnd> {
+    let mut out = Vec::new();
+    for &b in input {
+        if matches!(b, b';' | b'\n' | b'\r') {
+            let cmd = String::from_utf8_lossy(pending).trim().to_string();
+            pending.clear();
+            if !cmd.is_empty() {
+                out.push(cmd);
+            }
+        } else {
+            pending.push(b);
+            if pending.len() > MAX_CLIENT_LINE {
+                return Err(ClientEnd::Dropped(format!(
+                    "sent a line longer than {MAX_CLIENT_LINE} bytes"
+                )));
+            }
+        }
+    }
+    Ok(out)
 }
 
 async fn serve_client(
@@ -507,22 +631,36 @@ async fn serve_client(
     _guard: ClientGuard,
 ) {
     let name = kind.sink.label();
-    let (mut rd, mut wr) = stream.into_split();
+    let (mut rd, wr) = stream.into_split();
+    let (qtx, qrx) = tokio::sync::mpsc::channel(shared.client_queue);
+    let mut writer = tokio::spawn(write_queue(wr, qrx, shared.write_timeout));
+    let mut out = Outgoing {
+        tx: qtx,
+        full_since: None,
+        drop_after: shared.write_timeout,
+    };
+    let mut session = (kind.session)();
     let stop = Shared::stopped(shared.shutdown.clone());
     tokio::pin!(stop);
     let mut buf = [0u8; 1024];
-    let mut line_len = 0usize;
+    let mut pending = Vec::new();
     let mut reading = true;
-    let wt = shared.write_timeout;
-    let mut end = match kind.greeting {
-        Some(g) => write_within(&mut wr, g(), wt).await.err(),
-        None => None,
-    };
+    let mut end = session.greeting().and_then(|g| out.offer(g).err());
+    let mut writer_end = None;
     while end.is_none() {
         tokio::select! {
             _ = &mut stop => end = Some(ClientEnd::Shutdown),
+            w = &mut writer => {
+                let why = w.unwrap_or_else(|e| ClientEnd::Gone(format!("writer failed: {e}")));
+                writer_end = Some(());
+                end = Some(why);
+            }
             r = rx.recv() => match r {
-                Ok(report) => end = write_within(&mut wr, (kind.render)(&report), wt).await.err(),
+                Ok(report) => {
+                    if let Some(text) = session.report(&report) {
+                        end = out.offer(text).err();
+                    }
+                }
                 Err(broadcast::error::RecvError::Lagged(n)) => {
                     tracing::debug!(sink = name, %peer, skipped = n, "TCP client behind; skipped to newer reports");
                 }
@@ -531,25 +669,42 @@ async fn serve_client(
             r = rd.read(&mut buf), if reading => match r {
                 // Half-closed: the client may still read.
                 Ok(0) => reading = false,
-                Ok(n) => {
-                    for &b in &buf[..n] {
-                        line_len = if b == b'\n' { 0 } else { line_len + 1 };
+                Ok(n) => match split_commands(&mut pending, &buf[..n]) {
+                    Ok(cmds) => {
+                        for cmd in cmds {
+                            for text in session.command(&cmd, &shared) {
+                                if end.is_none() {
+                                    end = out.offer(text).err();
+                                }
+                            }
+                        }
                     }
-                    if line_len > MAX_CLIENT_LINE {
-                        end = Some(ClientEnd::Dropped(format!("sent a line longer than {MAX_CLIENT_LINE} bytes")));
-                    }
-                }
+                    Err(e) => end = Some(e),
+                },
                 Err(e) => end = Some(ClientEnd::Gone(format!("read failed: {e}"))),
             },
         }
     }
+    // Close the queue: the writer sends what is queued and shuts the socket down (shutdown),
+    // or is stopped (a client that is gone or dropped).
+    drop(out);
+    if writer_end.is_none() {
+        if matches!(end, Some(ClientEnd::Shutdown)) {
+            let _ = tokio::time::timeout(Duration::from_secs(1), &mut writer).await;
+        }
+        writer.abort();
+    }
     match end {
         Some(ClientEnd::Shutdown) | None => {
-            let _ = tokio::time::timeout(Duration::from_millis(500), wr.shutdown()).await;
-            tracing::debug!(sink = name, %peer, "TCP client closed at shutdown");
+            tracing::debug!(sink = name, %peer, "TCP client closed");
         }
         Some(ClientEnd::Gone(why)) => {
             tracing::info!(sink = name, %peer, reason = %why, "TCP client disconnected");
+        }
+        Some(ClientEnd::Lagging(why)) => {
+            shared.metrics.inc_publish_errors(kind.sink);
+            shared.metrics.inc_tcp_clients_dropped(kind.sink);
+            tracing::warn!(sink = name, %peer, reason = %why, "dropping TCP client: it does not read");
         }
         Some(ClientEnd::Dropped(why)) => {
             shared.metrics.inc_publish_errors(kind.sink);
@@ -573,8 +728,10 @@ impl Publisher {
         // past by as long as the recording is old.
         self.metrics
             .observe_stage(crate::metrics::Stage::CaptureToPublish, report.latency_s);
+        let report = Arc::new(report);
+        *self.latest.lock().unwrap_or_else(|e| e.into_inner()) = Some(report.clone());
         // No receiver (nothing configured, or no client yet) is not an error.
-        let _ = self.tx.send(Arc::new(report));
+        let _ = self.tx.send(report);
     }
 
     /// The bound addresses.

@@ -1,9 +1,10 @@
-//! NMEA 0183 out: `$HETHS` for every report and `$HEHDT` after it when the report is valid.
+//! NMEA 0183 out: `THS` for every report and `HDT` after it when the report is valid, from the
+//! configured talker ([`NmeaStyle`]).
 //!
 //! UDP: one datagram per sentence (THS first), to every configured target, from one socket
 //! per address family. TCP: every client gets the same sentences as one write per report.
 
-use super::{ClientKind, HeadingReport, PublishError, Shared};
+use super::{ClientKind, ClientSession, HeadingReport, PublishError, Shared};
 use crate::metrics::{Metrics, Sink, Stage};
 use crate::nmea;
 use std::net::{Ipv4Addr, Ipv6Addr, SocketAddr};
@@ -12,19 +13,48 @@ use std::time::{Duration, Instant};
 use tokio::net::{TcpListener, UdpSocket};
 use tokio::sync::broadcast;
 
-/// The sentences of one report, in order: THS (mode `A` or `V`), then HDT when valid.
-pub fn sentences(r: &HeadingReport) -> Vec<String> {
+/// How the sentences are written: the talker and the THS mode of a valid heading.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct NmeaStyle {
+    /// The talker (`IN` by default).
+    pub talker: nmea::Talker,
+    /// `A` for live data, `S` for simulated or replayed data.
+    pub mode: nmea::ThsMode,
+}
+
+/// The sentences of one report, in order: THS (the style's mode, or `V`), then HDT when valid.
+pub fn sentences(r: &HeadingReport, style: NmeaStyle) -> Vec<String> {
     let valid = r.is_valid();
-    let mut out = vec![nmea::ths(r.valid_heading(), valid)];
+    let mut out = vec![nmea::ths(
+        style.talker,
+        r.valid_heading(),
+        valid,
+        style.mode,
+    )];
     if let Some(h) = r.valid_heading() {
-        out.push(nmea::hdt(h));
+        out.push(nmea::hdt(style.talker, h));
     }
     out
 }
 
 /// The sentences of one report as one string (what a TCP client receives).
-pub fn render_tcp(r: &HeadingReport) -> String {
-    sentences(r).concat()
+pub fn render_tcp(r: &HeadingReport, style: NmeaStyle) -> String {
+    sentences(r, style).concat()
+}
+
+/// An NMEA TCP client: every report, client input ignored.
+struct NmeaSession(NmeaStyle);
+
+impl ClientSession for NmeaSession {
+    fn greeting(&mut self) -> Option<String> {
+        None
+    }
+    fn report(&mut self, r: &HeadingReport) -> Option<String> {
+        Some(render_tcp(r, self.0))
+    }
+    fn command(&mut self, _cmd: &str, _shared: &Shared) -> Vec<String> {
+        Vec::new()
+    }
 }
 
 /// Emits at most one warning per interval, counting what it held back.
@@ -122,7 +152,12 @@ impl UdpPublisher {
 
     /// Sends every report until shutdown. Send errors are counted and logged (at most one
     /// warning per 10 s); they never stop the sender.
-    pub(crate) async fn run(self, mut rx: broadcast::Receiver<Arc<HeadingReport>>, shared: Shared) {
+    pub(crate) async fn run(
+        self,
+        mut rx: broadcast::Receiver<Arc<HeadingReport>>,
+        shared: Shared,
+        style: NmeaStyle,
+    ) {
         let stop = Shared::stopped(shared.shutdown.clone());
         tokio::pin!(stop);
         let mut limit = RateLimit::new(Duration::from_secs(10));
@@ -139,7 +174,7 @@ impl UdpPublisher {
                 },
             };
             let t0 = Instant::now();
-            let lines = sentences(&report);
+            let lines = sentences(&report, style);
             for (socket, targets) in [&self.v4, &self.v6].into_iter().flatten() {
                 for target in targets {
                     for line in &lines {
@@ -173,11 +208,11 @@ pub(crate) async fn serve_tcp(
     listener: TcpListener,
     tx: broadcast::Sender<Arc<HeadingReport>>,
     shared: Shared,
+    style: NmeaStyle,
 ) {
     let kind = ClientKind {
         sink: Sink::TcpNmea,
-        greeting: None,
-        render: render_tcp,
+        session: Arc::new(move || Box::new(NmeaSession(style))),
     };
     super::serve_clients(listener, tx, shared, kind).await;
 }

@@ -56,11 +56,11 @@ async fn udp_sentences() {
         p.publish(report(1, None));
         p.publish(report(2, Some(359.999)));
         let expected = [
-            "$HETHS,123.46,A*1F\r\n".to_string(),
-            "$HEHDT,123.46,T*1D\r\n".to_string(),
-            "$HETHS,,V*14\r\n".to_string(),
-            sentence("HETHS,0.00,A"),
-            sentence("HEHDT,0.00,T"),
+            "$INTHS,123.46,A*15\r\n".to_string(),
+            "$INHDT,123.46,T*17\r\n".to_string(),
+            "$INTHS,,V*1E\r\n".to_string(),
+            sentence("INTHS,0.00,A"),
+            sentence("INHDT,0.00,T"),
         ];
         let mut buf = [0u8; 1500];
         for want in &expected {
@@ -110,7 +110,12 @@ async fn bind_errors_name_address_and_reason() {
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn nmea_tcp_clients() {
     bounded(async {
-        let (p, metrics, _) = start_with(local_config()).await;
+        let mut cfg = local_config();
+        cfg.nmea = nmea_out::NmeaStyle {
+            talker: "HC".parse().unwrap(),
+            mode: crate::nmea::ThsMode::Simulator,
+        };
+        let (p, metrics, _) = start_with(cfg).await;
         let addr = p.local_addrs().nmea_tcp.unwrap();
         let mut a = BufReader::new(TcpStream::connect(addr).await.unwrap());
         let mut b = BufReader::new(TcpStream::connect(addr).await.unwrap());
@@ -127,9 +132,9 @@ async fn nmea_tcp_clients() {
             assert_eq!(
                 lines,
                 [
-                    sentence("HETHS,10.00,A"),
-                    sentence("HEHDT,10.00,T"),
-                    sentence("HETHS,,V")
+                    sentence("HCTHS,10.00,S"),
+                    sentence("HCHDT,10.00,T"),
+                    sentence("HCTHS,,V")
                 ]
             );
         }
@@ -158,12 +163,23 @@ async fn nmea_tcp_clients() {
 async fn read_json(c: &mut BufReader<TcpStream>) -> serde_json::Value {
     let mut l = String::new();
     c.read_line(&mut l).await.unwrap();
-    assert!(l.ends_with('\n'), "{l:?}");
+    assert!(l.ends_with("}\r\n"), "{l:?}");
     serde_json::from_str(&l).unwrap()
 }
 
+/// Nothing arrives on `c` for a while.
+async fn silent(c: &mut BufReader<TcpStream>) {
+    let mut l = String::new();
+    let r = tokio::time::timeout(Duration::from_millis(200), c.read_line(&mut l)).await;
+    assert!(r.is_err(), "unexpected {l:?}");
+}
+
+async fn send(c: &mut BufReader<TcpStream>, text: &str) {
+    c.get_mut().write_all(text.as_bytes()).await.unwrap();
+}
+
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn json_tcp_clients() {
+async fn json_tcp_speaks_the_gpsd_protocol() {
     bounded(async {
         let (p, metrics, _) = start_with(local_config()).await;
         let addr = p.local_addrs().json_tcp.unwrap();
@@ -176,28 +192,66 @@ async fn json_tcp_clients() {
             assert_eq!(v["proto_major"], 3);
             assert_eq!(v["proto_minor"], 14);
         }
-        // gpsd clients send commands; they are read and ignored.
-        a.get_mut()
-            .write_all(b"?WATCH={\"enable\":true,\"json\":true};\n")
-            .await
-            .unwrap();
+        until("2 clients", || metrics.tcp_clients() == 2).await;
+        // Before ?WATCH nobody is sent reports.
+        p.publish(report(4, Some(1.0)));
+        silent(&mut a).await;
+        // ?WATCH enables: DEVICES, then WATCH, then ATT. A command may end at ';' alone.
+        send(&mut a, "?WATCH={\"enable\":true,\"json\":true};").await;
+        let v = read_json(&mut a).await;
+        assert_eq!(v["class"], "DEVICES");
+        assert_eq!(v["devices"][0]["class"], "DEVICE");
+        assert_eq!(v["devices"][0]["path"], "skycompass");
+        let v = read_json(&mut a).await;
+        assert_eq!(
+            (v["class"].as_str(), v["enable"].as_bool()),
+            (Some("WATCH"), Some(true))
+        );
+        assert_eq!(v["json"], true);
         p.publish(report(5, Some(271.25)));
         p.publish(report(6, None));
-        for c in [&mut a, &mut b] {
-            let v = read_json(c).await;
-            assert_eq!(v["class"], "ATT");
-            assert_eq!(v["device"], "skycompass");
-            assert_eq!(v["heading"], 271.25);
-            assert_eq!(v["status"], "valid");
-            assert_eq!(v["frame"], 5);
-            assert_eq!(v["time"], "2026-06-21T00:00:00.500Z");
-            let v = read_json(c).await;
-            assert_eq!(v["status"], "invalid");
-            assert!(v["heading"].is_null());
-            assert!(v["error"].is_string());
-        }
-        assert_eq!(metrics.tcp_clients(), 2);
-        // A line longer than the cap closes that client.
+        let v = read_json(&mut a).await;
+        assert_eq!(v["class"], "ATT");
+        assert_eq!(v["device"], "skycompass");
+        assert_eq!(v["heading"], 271.25);
+        assert_eq!(v["status"], "valid");
+        assert_eq!(v["frame"], 5);
+        assert_eq!(v["time"], "2026-06-21T00:00:00.500Z");
+        let v = read_json(&mut a).await;
+        assert_eq!(v["status"], "invalid");
+        assert!(v.get("heading").is_none());
+        assert!(v["error"].is_string());
+        // The other client did not watch: nothing but what it asks for.
+        silent(&mut b).await;
+        send(&mut b, "?POLL;\n").await;
+        let v = read_json(&mut b).await;
+        assert_eq!(v["class"], "POLL");
+        assert_eq!(v["active"], 1);
+        assert_eq!(v["att"][0]["frame"], 6);
+        assert_eq!(v["tpv"], serde_json::json!([]));
+        send(&mut b, "?DEVICES;\r\n?VERSION;\n?NOPE;\n").await;
+        assert_eq!(read_json(&mut b).await["class"], "DEVICES");
+        assert_eq!(read_json(&mut b).await["class"], "VERSION");
+        let v = read_json(&mut b).await;
+        assert_eq!(v["class"], "ERROR");
+        assert!(v["message"].as_str().unwrap().contains("?NOPE"), "{v}");
+        send(&mut b, "?WATCH=[1,2];\n?WATCH;\n").await;
+        assert_eq!(read_json(&mut b).await["class"], "ERROR");
+        let v = read_json(&mut b).await;
+        assert_eq!(
+            (v["class"].as_str(), v["enable"].as_bool()),
+            (Some("WATCH"), Some(false))
+        );
+        // Disabling stops the stream.
+        send(&mut a, "?WATCH={\"enable\":false}\n").await;
+        let v = read_json(&mut a).await;
+        assert_eq!(
+            (v["class"].as_str(), v["enable"].as_bool()),
+            (Some("WATCH"), Some(false))
+        );
+        p.publish(report(7, Some(2.0)));
+        silent(&mut a).await;
+        // A command longer than the cap closes that client.
         a.get_mut()
             .write_all(&[b'x'; MAX_CLIENT_LINE + 10])
             .await
@@ -219,10 +273,13 @@ async fn stuck_client_does_not_block_others() {
         let (p, metrics, _) = start_with(cfg).await;
         let addr = p.local_addrs().json_tcp.unwrap();
 
-        // A client that sends garbage and never reads, with a small receive window.
+        // A client that watches, sends garbage and never reads, with a small receive window.
         let s = tokio::net::TcpSocket::new_v4().unwrap();
         s.set_recv_buffer_size(4096).unwrap();
         let mut bad = s.connect(addr).await.unwrap();
+        bad.write_all(b"?WATCH={\"enable\":true,\"json\":true}\n")
+            .await
+            .unwrap();
         let mut x = 12345u32;
         let garbage: Vec<u8> = (0..3000)
             .map(|i| {
@@ -238,39 +295,122 @@ async fn stuck_client_does_not_block_others() {
 
         let mut good = BufReader::new(TcpStream::connect(addr).await.unwrap());
         assert_eq!(read_json(&mut good).await["class"], "VERSION");
+        send(&mut good, "?WATCH={\"enable\":true,\"json\":true};").await;
+        assert_eq!(read_json(&mut good).await["class"], "DEVICES");
+        assert_eq!(read_json(&mut good).await["class"], "WATCH");
         until("2 clients", || metrics.tcp_clients() == 2).await;
 
         let reader = tokio::spawn(async move {
             let mut seen = 0u64;
             loop {
                 let v = read_json(&mut good).await;
+                if v["class"] != "ATT" {
+                    continue;
+                }
                 seen += 1;
                 if v["frame"] == 1999 {
                     assert_eq!(v["heading"], 1999.0 % 360.0);
-                    return seen;
+                    return (seen, good);
                 }
             }
         });
-        // Published from a plain thread, as the pipeline does.
+        // Published from a plain thread, as the pipeline does, until the stuck client is gone.
         let p = Arc::new(p);
         let p2 = p.clone();
+        let m2 = metrics.clone();
         tokio::task::spawn_blocking(move || {
-            for i in 0..2000u64 {
-                p2.publish(report(i, Some((i % 360) as f64)));
+            let mut i = 0u64;
+            while i < 2000 || m2.tcp_clients_dropped(Sink::TcpJson) == 0 {
+                p2.publish(report(i.min(1999), Some((i.min(1999) % 360) as f64)));
+                i += 1;
+                if i >= 2000 {
+                    std::thread::sleep(Duration::from_millis(5));
+                }
             }
         })
         .await
         .unwrap();
-        let seen = reader.await.unwrap();
+        let (seen, _good) = reader.await.unwrap();
         assert!(seen >= 1);
-        // The stuck client is dropped once its socket stops taking data.
-        until("stuck client dropped", || metrics.tcp_clients() == 1).await;
+        until("1 client", || metrics.tcp_clients() == 1).await;
         assert!(metrics.publish_errors(Sink::TcpJson) >= 1);
+        assert_eq!(metrics.tcp_clients_dropped(Sink::TcpJson), 1);
         let Ok(p) = Arc::try_unwrap(p) else {
             panic!("publisher still shared")
         };
         p.shutdown().await;
         drop(bad);
+    })
+    .await;
+}
+
+/// Clients that connect and never read hold every slot; with the bounded queues they are
+/// dropped within seconds of their queues filling, and a reader gets in and is served.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn clients_that_never_read_are_dropped_and_counted() {
+    bounded(async {
+        let mut cfg = local_config();
+        cfg.max_clients = 8;
+        cfg.client_queue = 16;
+        cfg.client_write_timeout_s = 1.0;
+        let (p, metrics, _) = start_with(cfg).await;
+        let addr = p.local_addrs().nmea_tcp.unwrap();
+        let mut idle = Vec::new();
+        for _ in 0..8 {
+            let s = tokio::net::TcpSocket::new_v4().unwrap();
+            s.set_recv_buffer_size(4096).unwrap();
+            idle.push(s.connect(addr).await.unwrap());
+        }
+        until("8 clients", || metrics.tcp_clients() == 8).await;
+        // A ninth is refused while they hold the slots, and counted.
+        let mut extra = TcpStream::connect(addr).await.unwrap();
+        let mut buf = [0u8; 16];
+        let n = tokio::time::timeout(Duration::from_secs(2), extra.read(&mut buf))
+            .await
+            .unwrap()
+            .unwrap_or(0);
+        assert_eq!(n, 0, "a refused client is closed");
+        until("refusal counted", || {
+            metrics.tcp_clients_refused(Sink::TcpNmea) == 1
+        })
+        .await;
+
+        let p = Arc::new(p);
+        let p2 = p.clone();
+        let m2 = metrics.clone();
+        let t0 = std::time::Instant::now();
+        let feeder = tokio::task::spawn_blocking(move || {
+            let mut i = 0;
+            while m2.tcp_clients() > 0 && t0.elapsed() < Duration::from_secs(8) {
+                p2.publish(report(i, Some(12.0)));
+                i += 1;
+                std::thread::sleep(Duration::from_micros(200));
+            }
+        });
+        feeder.await.unwrap();
+        let took = t0.elapsed();
+        assert_eq!(
+            metrics.tcp_clients(),
+            0,
+            "idle clients still connected after {took:?}"
+        );
+        assert_eq!(metrics.tcp_clients_dropped(Sink::TcpNmea), 8);
+        println!(
+            "8 idle clients dropped {:.2} s after reports began",
+            took.as_secs_f64()
+        );
+        // Now a reader gets in and is served.
+        let mut r = BufReader::new(TcpStream::connect(addr).await.unwrap());
+        until("reader connected", || metrics.tcp_clients() == 1).await;
+        p.publish(report(1, Some(33.0)));
+        let mut l = String::new();
+        r.read_line(&mut l).await.unwrap();
+        assert_eq!(l, sentence("INTHS,33.00,A"));
+        drop(idle);
+        let Ok(p) = Arc::try_unwrap(p) else {
+            panic!("publisher still shared")
+        };
+        p.shutdown().await;
     })
     .await;
 }
@@ -298,8 +438,11 @@ async fn http_endpoints() {
         metrics.inc_input_errors(crate::metrics::InputSource::Position);
         let (st, head, body) = http(addr, b"GET /metrics HTTP/1.1\r\nHost: x\r\n\r\n").await;
         assert_eq!(st, 200);
-        assert!(head.contains("Content-Type: text/plain; version=0.0.4"));
-        assert!(head.contains("Connection: close"));
+        assert!(
+            head.contains("Content-Type: text/plain; version=0.0.4"),
+            "{head}"
+        );
+        assert!(head.contains("Connection: close"), "{head}");
         assert!(head.contains(&format!("Content-Length: {}", body.len())));
         assert!(body.contains("\nskycompass_frames_in_total 3\n"));
         assert!(body.contains("skycompass_input_errors_total{source=\"position\"} 1\n"));
@@ -308,6 +451,13 @@ async fn http_endpoints() {
         assert_eq!(st, 503);
         let v: serde_json::Value = serde_json::from_str(&body).unwrap();
         assert_eq!(v["status"], "down");
+
+        // Frames but no valid heading: degraded, and a probe must fail.
+        p.publish(report(0, None));
+        let (st, _, body) = http(addr, b"GET /health HTTP/1.1\r\n\r\n").await;
+        assert_eq!(st, 503, "{body}");
+        let v: serde_json::Value = serde_json::from_str(&body).unwrap();
+        assert_eq!(v["status"], "degraded");
 
         health.set_source_state(SourceState::Streaming);
         p.publish(report(1, Some(42.0)));
@@ -319,29 +469,32 @@ async fn http_endpoints() {
         assert_eq!(v["source_state"], "streaming");
         assert_eq!(v["last_valid_heading_deg"], 42.0);
 
+        // The source lost: 503 at once, though the heading is still fresh.
+        health.set_source_state(SourceState::Lost);
+        let (st, _, body) = http(addr, b"GET /health HTTP/1.1\r\n\r\n").await;
+        assert_eq!(st, 503, "{body}");
+        assert!(body.contains("\"source_state\":\"lost\""), "{body}");
+
         let (st, _, _) = http(addr, b"GET /nope HTTP/1.1\r\n\r\n").await;
         assert_eq!(st, 404);
         let (st, head, body) = http(addr, b"HEAD /metrics HTTP/1.1\r\n\r\n").await;
         assert_eq!((st, body.as_str()), (200, ""));
-        assert!(!head.contains("Content-Length: 0"));
+        assert!(!head.contains("Content-Length: 0"), "{head}");
         let (st, head, _) =
             http(addr, b"POST /metrics HTTP/1.1\r\nContent-Length: 0\r\n\r\n").await;
         assert_eq!(st, 405);
-        assert!(head.contains("Allow: GET, HEAD"));
+        assert!(head.contains("Allow: GET, HEAD"), "{head}");
         for bad in [
             &b"garbage\r\n\r\n"[..],
-            b"GET /metrics\r\n\r\n",
-            b"GET metrics HTTP/1.1\r\n\r\n",
             b"GET /metrics HTTP/1.1\r\nno colon here\r\n\r\n",
             b"GET /\xff\xfe HTTP/1.1\r\n\r\n",
             b"\x16\x03\x01\x02\x00\x01\x00\x01\xfc\x03\x03\r\n\r\n",
-            b"GET /metrics HTTP/1.1\r\nHost: x\r\n",
         ] {
             let mut s = TcpStream::connect(addr).await.unwrap();
             s.write_all(bad).await.unwrap();
             s.shutdown().await.unwrap();
             let mut out = Vec::new();
-            s.read_to_end(&mut out).await.unwrap();
+            let _ = s.read_to_end(&mut out).await;
             assert!(
                 out.starts_with(b"HTTP/1.1 400 "),
                 "{:?} -> {:?}",
@@ -391,38 +544,116 @@ async fn http_never_ending_header_is_cut_off() {
     .await;
 }
 
+/// A server with `limits` on 127.0.0.1; returns its address and its stop switch.
+async fn http_server(limits: http::Limits) -> (SocketAddr, watch::Sender<bool>, Arc<Metrics>) {
+    let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
+    let addr = listener.local_addr().unwrap();
+    let (stop, rx) = watch::channel(false);
+    let metrics = Arc::new(Metrics::new());
+    let shared = Shared {
+        metrics: metrics.clone(),
+        health: Arc::new(Health::new()),
+        shutdown: rx,
+        write_timeout: Duration::from_secs(1),
+        max_clients: 4,
+        client_queue: 4,
+        latest: Default::default(),
+        started: chrono::Utc::now(),
+    };
+    tokio::spawn(http::serve_with(
+        listener,
+        shared,
+        Duration::from_secs(2),
+        limits,
+    ));
+    (addr, stop, metrics)
+}
+
+/// A connection to `to` from the loopback address `from` (any 127.0.0.0/8 address is local).
+async fn connect_from(from: [u8; 4], to: SocketAddr) -> TcpStream {
+    let s = tokio::net::TcpSocket::new_v4().unwrap();
+    s.bind(SocketAddr::from((from, 0))).unwrap();
+    s.connect(to).await.unwrap()
+}
+
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn http_slow_request_times_out() {
+async fn http_slow_request_is_cut_off_at_the_head_timeout() {
     bounded(async {
-        let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
-        let addr = listener.local_addr().unwrap();
-        let (stop, rx) = watch::channel(false);
-        let shared = Shared {
-            metrics: Arc::new(Metrics::new()),
-            health: Arc::new(Health::new()),
-            shutdown: rx,
-            write_timeout: Duration::from_secs(1),
-            max_clients: 4,
-        };
         let limits = http::Limits {
-            max_request: http::MAX_REQUEST,
-            read_timeout: Duration::from_millis(300),
+            head_timeout: Duration::from_millis(300),
+            ..Default::default()
         };
-        let server = tokio::spawn(http::serve_with(
-            listener,
-            shared,
-            Duration::from_secs(2),
-            limits,
-        ));
+        let (addr, stop, _) = http_server(limits).await;
         let t0 = std::time::Instant::now();
         let mut s = TcpStream::connect(addr).await.unwrap();
         s.write_all(b"GET /metr").await.unwrap();
         let mut out = Vec::new();
-        s.read_to_end(&mut out).await.unwrap();
-        assert!(out.starts_with(b"HTTP/1.1 408 "));
-        assert!(t0.elapsed() < Duration::from_secs(2));
+        let _ = s.read_to_end(&mut out).await;
+        let took = t0.elapsed();
+        assert!(
+            took >= Duration::from_millis(250) && took < Duration::from_secs(2),
+            "closed after {took:?}"
+        );
+        assert!(
+            out.is_empty() || out.starts_with(b"HTTP/1.1 408 "),
+            "{:?}",
+            String::from_utf8_lossy(&out)
+        );
         stop.send(true).unwrap();
-        server.await.unwrap();
+    })
+    .await;
+}
+
+/// Slowloris: 40 connections from one address sending a byte a second. With the default
+/// limits (8 per address, 32 in all, a 2 s head timeout), every probe from another address
+/// gets its metrics, and the extra connections are refused and counted.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn slowloris_from_one_peer_does_not_starve_the_probe() {
+    bounded(async {
+        let (addr, stop, metrics) = http_server(http::Limits::default()).await;
+        let mut attackers = Vec::new();
+        for _ in 0..40 {
+            let s = connect_from([127, 0, 0, 2], addr).await;
+            attackers.push(tokio::spawn(async move {
+                let mut s = s;
+                for b in b"GET /metrics HTTP/1.1\r\nHost: x\r\n\r\n" {
+                    if s.write_all(&[*b]).await.is_err() {
+                        return;
+                    }
+                    tokio::time::sleep(Duration::from_secs(1)).await;
+                }
+            }));
+        }
+        tokio::time::sleep(Duration::from_millis(200)).await;
+        let (mut ok, mut probes) = (0, 0);
+        let t0 = std::time::Instant::now();
+        while t0.elapsed() < Duration::from_secs(4) {
+            probes += 1;
+            let probe = async {
+                let mut s = connect_from([127, 0, 0, 1], addr).await;
+                s.write_all(b"GET /metrics HTTP/1.1\r\nHost: x\r\n\r\n")
+                    .await
+                    .ok()?;
+                let mut out = Vec::new();
+                s.read_to_end(&mut out).await.ok()?;
+                Some(out.starts_with(b"HTTP/1.1 200 "))
+            };
+            if let Ok(Some(true)) = tokio::time::timeout(Duration::from_secs(1), probe).await {
+                ok += 1;
+            }
+            tokio::time::sleep(Duration::from_millis(100)).await;
+        }
+        println!("{ok} of {probes} probes answered during the slowloris");
+        assert_eq!(ok, probes);
+        assert!(
+            metrics.http_refused() >= 32,
+            "{} refused",
+            metrics.http_refused()
+        );
+        for a in attackers {
+            a.abort();
+        }
+        stop.send(true).unwrap();
     })
     .await;
 }
@@ -455,5 +686,8 @@ fn report_validity() {
     });
     assert!(!r.is_valid());
     assert_eq!(r.valid_heading(), None);
-    assert_eq!(nmea_out::sentences(&r), vec![sentence("HETHS,,V")]);
+    assert_eq!(
+        nmea_out::sentences(&r, Default::default()),
+        vec![sentence("INTHS,,V")]
+    );
 }

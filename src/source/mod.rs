@@ -41,6 +41,25 @@ pub struct SourceGeometry {
     pub readout: crate::measure::Readout,
 }
 
+impl std::fmt::Display for SourceGeometry {
+    /// `WxH+X+Y` on the full sensor, with `mirrored x`/`y` when the readout is.
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        let r = &self.readout;
+        write!(
+            f,
+            "{}x{}+{}+{}",
+            self.width, self.height, r.offset_x, r.offset_y
+        )?;
+        if r.reverse_x {
+            f.write_str(" mirrored x")?;
+        }
+        if r.reverse_y {
+            f.write_str(" mirrored y")?;
+        }
+        Ok(())
+    }
+}
+
 /// One raw frame travelling through the pipeline. Its pixel buffer is reused.
 pub struct Frame {
     /// Sequence number assigned by the pipeline (0, 1, 2, … in arrival order).

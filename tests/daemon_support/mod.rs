@@ -256,13 +256,17 @@ pub fn metric(text: &str, name: &str) -> Option<f64> {
         .and_then(|v| v.trim().parse().ok())
 }
 
-/// JSON lines read from a TCP stream until `n` objects of class `class` arrived or `timeout`.
+/// JSON objects read from the gpsd-protocol listener on `s` (after `?WATCH` enabled the
+/// stream) until `n` objects of class `class` arrived or `timeout`. Every line must end in
+/// CRLF.
 pub fn read_json_lines(
-    s: TcpStream,
+    mut s: TcpStream,
     class: &str,
     n: usize,
     timeout: Duration,
 ) -> Vec<serde_json::Value> {
+    s.write_all(b"?WATCH={\"enable\":true,\"json\":true};\n")
+        .expect("send ?WATCH");
     s.set_read_timeout(Some(Duration::from_millis(200)))
         .expect("timeout");
     let deadline = Instant::now() + timeout;
@@ -274,6 +278,7 @@ pub fn read_json_lines(
         match r.read_line(&mut line) {
             Ok(0) => break,
             Ok(_) => {
+                assert!(line.ends_with("\r\n"), "{line:?} does not end in CRLF");
                 let v: serde_json::Value = serde_json::from_str(line.trim()).expect("JSON line");
                 if v["class"] == class {
                     out.push(v);

@@ -402,8 +402,8 @@ impl CameraSource {
             %vendor, %model, %serial, %firmware, address = %entry.address,
             pixel_format = format.name(), roi = %format!("{w}x{h}+{ox}+{oy}"),
             reverse_x = reverse[0], reverse_y = reverse[1],
-            exposure_us = ?exposure_us, gain_db = ?gain_db, frame_rate_hz = ?frame_rate_hz,
-            packet_size = ?packet_size, payload,
+            exposure_us = %shown(exposure_us), gain_db = %shown(gain_db),
+            frame_rate_hz = %shown(frame_rate_hz), packet_size = %shown(packet_size), payload,
             "camera connected"
         );
         if !unsupported.is_empty() {
@@ -695,4 +695,9 @@ impl FrameSource for CameraSource {
     fn attach_metrics(&mut self, metrics: Arc<Metrics>) {
         self.metrics = Some(metrics);
     }
+}
+
+/// A setting's value for the log, "unsupported" when the camera has no such feature.
+fn shown<T: std::fmt::Display>(v: Option<T>) -> String {
+    v.map_or_else(|| "unsupported".to_string(), |v| v.to_string())
 }
