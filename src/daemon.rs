@@ -402,7 +402,7 @@ pub fn run(
                 let text = status_text(cfg.source.kind, state, streamed);
                 (hooks.status)(&text);
                 if state == SourceState::Streaming {
-                    tracing::info!(status = %text, "source state");
+                    tracing::info!(status = %text, "source state: {text}");
                 } else {
                     tracing::warn!(status = %text, "source state: {text}");
                 }

@@ -219,7 +219,7 @@ fn flooding_drops_the_oldest_frames_keeps_memory_bounded_and_still_publishes() {
     let path = write_config(dir.path(), &cfg);
     let mut d = Daemon::start(&path, &[]);
     let (_, _, http) = d.addrs();
-    d.wait_log("first frame processed", Duration::from_secs(60));
+    d.wait_log("simulator streaming", Duration::from_secs(60));
     let rss = |pid: u32| -> f64 {
         let s = std::fs::read_to_string(format!("/proc/{pid}/status")).unwrap();
         s.lines()
@@ -251,15 +251,24 @@ fn sighup_reloads_tuning_and_refuses_a_bad_file() {
     let dir = tempfile::tempdir().unwrap();
     let mut cfg = fixture_config(None, 20.0);
     let path = write_config(dir.path(), &cfg);
-    let mut d = Daemon::start(&path, &[]);
+    // --stdout overrides the file; a reload keeps it and does not report it as a change.
+    let mut d = Daemon::start(&path, &["--stdout"]);
     let (_, json_tcp, _) = d.addrs();
-    d.wait_log("first frame processed", Duration::from_secs(20));
+    d.wait_log("replay streaming", Duration::from_secs(20));
     cfg.optics.fov_deg = 60.0;
     write_config(dir.path(), &cfg);
     d.signal("HUP");
     let v = d.wait_log("configuration reloaded", Duration::from_secs(10));
     let units: usize = field(&v, "units").parse().unwrap();
     assert!(units > 1000 && units < 7000, "{v}");
+    assert!(message(&v).contains("changed optics.fov_deg"), "{v}");
+    assert!(!d.log_text().contains("next restart"), "{}", d.log_text());
+    // A key that needs a restart is named as such.
+    cfg.publish.stale_after_s = 3.0;
+    write_config(dir.path(), &cfg);
+    d.signal("HUP");
+    let v = d.wait_log("next restart", Duration::from_secs(10));
+    assert!(message(&v).contains("publish.stale_after_s"), "{v}");
     std::fs::write(&path, "[optics]\nfov_deg = 400\n").unwrap();
     d.signal("HUP");
     let v = d.wait_log("reload refused", Duration::from_secs(10));
@@ -428,4 +437,79 @@ fn systemd_gets_ready_and_watchdog_notifications() {
     assert!(watchdogs >= 3, "{watchdogs} WATCHDOG=1 in the window");
     assert!(stopping, "no STOPPING=1");
     assert_eq!(status.code(), Some(0));
+}
+
+#[test]
+fn replay_without_a_configuration_file_uses_the_one_beside_the_recording_or_the_defaults() {
+    let dir = tempfile::tempdir().unwrap();
+    let rec = dir.path().join("turning.mcap");
+    std::fs::copy(fixture_dir().join("turning.mcap"), &rec).unwrap();
+    // Beside the recording: its camera's configuration (with ephemeral ports here).
+    let mut cfg = fixture_config(None, 20.0);
+    cfg.source.replay.looping = false;
+    cfg.source.replay.path = None;
+    write_config(dir.path(), &cfg);
+    let args = [
+        "--replay".into(),
+        rec.clone().into_os_string(),
+        "--fast".into(),
+    ];
+    let mut d = Daemon::start_args(&args);
+    assert_eq!(d.wait_exit(Duration::from_secs(30)), 0, "{}", d.log_text());
+    let v = d.wait_log("daemon stopped", Duration::from_secs(1));
+    assert_eq!(
+        (field(&v, "frames"), field(&v, "solved")),
+        ("20".into(), "20".into()),
+        "{v}"
+    );
+
+    // No file at all: the documented defaults (a 2448×2048 camera), so these 612×512 frames
+    // give no heading, and the log says why, with the count.
+    std::fs::remove_file(dir.path().join("skycompass.toml")).unwrap();
+    let mut d = Daemon::start_args(&args);
+    assert_eq!(d.wait_exit(Duration::from_secs(30)), 0, "{}", d.log_text());
+    let text = d.log_text();
+    assert!(text.contains("the documented defaults"), "{text}");
+    // The first failure is logged at once, the streak again at the end of the stream.
+    assert!(
+        text.contains("no heading from the last 1 frames ("),
+        "{text}"
+    );
+    assert!(
+        text.contains("no heading from the last 20 frames (frame_size: 20)"),
+        "{text}"
+    );
+    // The documented defaults log text, not JSON.
+    let v = d.wait_log("daemon stopped", Duration::from_secs(1));
+    assert!(message(&v).contains("frames=20 solved=0"), "{v}");
+}
+
+#[test]
+fn the_shipped_configuration_is_the_camera_and_bad_ones_fail_before_binding() {
+    let shipped = skycompass::config::Config::load(std::path::Path::new(concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/config/skycompass.toml"
+    )))
+    .unwrap();
+    assert_eq!(
+        shipped.source.kind,
+        skycompass::daemon_config::SourceKind::Camera
+    );
+    // A replay without its recording fails with the reason, and nothing was bound: a
+    // listener on the configured port would have logged "publishing" first.
+    let dir = tempfile::tempdir().unwrap();
+    let taken = std::net::TcpListener::bind("127.0.0.1:0").unwrap();
+    let mut cfg = fixture_config(None, 20.0);
+    cfg.source.replay.path = None;
+    // An address that is in use would fail the bind; the config error must come first.
+    cfg.publish.http = taken.local_addr().unwrap().to_string();
+    let p = write_config(dir.path(), &cfg);
+    let mut d = Daemon::start(&p, &[]);
+    assert_ne!(d.wait_exit(Duration::from_secs(20)), 0);
+    let text = d.log_text();
+    assert!(text.contains("source.replay.path"), "{text}");
+    assert!(
+        !text.contains("publishing") && !text.contains("address in use"),
+        "{text}"
+    );
 }

@@ -42,16 +42,23 @@ impl RunArgs {
         }
     }
 
-    /// The configuration file to read and re-read: `--config`, else the default one unless a
-    /// replay without it is asked for.
+    /// The configuration file to read and re-read: `--config`; else, with `--replay`, the
+    /// `skycompass.toml` beside the recording (as `simulate` and `record` users keep it) or
+    /// the default file, when either exists; else the default file. None: the documented
+    /// defaults.
     fn config_path(&self) -> Option<PathBuf> {
-        match &self.config {
-            Some(p) => Some(p.clone()),
-            None => {
-                let default = PathBuf::from(DEFAULT_CONFIG);
-                (self.replay.is_none() || default.exists()).then_some(default)
-            }
+        if let Some(p) = &self.config {
+            return Some(p.clone());
         }
+        let default = PathBuf::from(DEFAULT_CONFIG);
+        let Some(replay) = &self.replay else {
+            return Some(default);
+        };
+        let beside = replay
+            .parent()
+            .map(|d| d.join("skycompass.toml"))
+            .filter(|p| p.is_file());
+        beside.or_else(|| default.is_file().then_some(default))
     }
 }
 
@@ -61,6 +68,12 @@ pub fn load_config(args: &RunArgs) -> anyhow::Result<Config> {
         Some(path) => Config::load(&path).map_err(|e| super::usage(e.to_string()))?,
         None => Config::bundled().map_err(|e| super::usage(e.to_string()))?,
     };
+    if args.config.is_none() && args.replay.is_some() {
+        match args.config_path() {
+            Some(p) => eprintln!("skycompass: configuration {}", p.display()),
+            None => eprintln!("skycompass: no configuration file; the documented defaults"),
+        }
+    }
     args.overrides().apply(&mut cfg);
     Ok(cfg)
 }

@@ -70,11 +70,16 @@ impl Drop for Daemon {
 impl Daemon {
     /// Starts `skycompass run --config <cfg>`; stderr lines are parsed as JSON logs.
     pub fn start(config: &Path, extra: &[&str]) -> Daemon {
+        let mut args = vec![std::ffi::OsString::from("--config"), config.into()];
+        args.extend(extra.iter().map(std::ffi::OsString::from));
+        Self::start_args(&args)
+    }
+
+    /// Starts `skycompass run ARGS`; stderr lines are parsed as JSON logs (others kept raw).
+    pub fn start_args(args: &[std::ffi::OsString]) -> Daemon {
         let mut child = Command::new(env!("CARGO_BIN_EXE_skycompass"))
             .arg("run")
-            .arg("--config")
-            .arg(config)
-            .args(extra)
+            .args(args)
             .env("RUST_LOG", "info")
             .stdin(Stdio::null())
             .stdout(Stdio::null())
