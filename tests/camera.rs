@@ -496,3 +496,117 @@ fn auto_exposure_brings_an_overexposed_sky_below_saturation() {
     d.signal("TERM");
     assert_eq!(d.wait_exit(Duration::from_secs(10)), 0);
 }
+
+/// systemd's start timeout, as the test plays it: a service that is not ready by then is
+/// killed. The daemon must be ready well before, with no camera at all, and stay up for
+/// longer than that waiting for it. (PID 1 here is not systemd, so the test is the other side
+/// of the sd_notify protocol itself: a datagram socket in NOTIFY_SOCKET.)
+const START_TIMEOUT: Duration = Duration::from_secs(5);
+
+#[test]
+fn ready_without_a_camera_waits_for_it_beyond_the_start_timeout_and_picks_it_up() {
+    use std::os::unix::net::UnixDatagram;
+    let _g = gige_lock();
+    let (pos, sun) = sunny_place();
+    let truth = 77.0;
+    let dir = tempfile::tempdir().unwrap();
+    let sock_path = dir.path().join("notify.sock");
+    let sock = UnixDatagram::bind(&sock_path).unwrap();
+    sock.set_read_timeout(Some(Duration::from_millis(100)))
+        .unwrap();
+    let (notes_tx, notes) = std::sync::mpsc::channel::<(Instant, String)>();
+    let done = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+    let done2 = done.clone();
+    let reader = std::thread::spawn(move || {
+        let mut buf = [0u8; 512];
+        let until = Instant::now() + Duration::from_secs(90);
+        while Instant::now() < until && !done2.load(std::sync::atomic::Ordering::SeqCst) {
+            if let Ok(n) = sock.recv(&mut buf) {
+                let msg = String::from_utf8_lossy(&buf[..n]).to_string();
+                if notes_tx.send((Instant::now(), msg)).is_err() {
+                    return;
+                }
+            }
+        }
+    });
+    let cfg = camera_config("SKY0009", pos);
+    let path = write_config(dir.path(), &cfg);
+    let t0 = Instant::now();
+    let mut d = Daemon::start_env(
+        &["--config".into(), path.into_os_string()],
+        &[
+            ("NOTIFY_SOCKET", sock_path.as_os_str()),
+            ("WATCHDOG_USEC", std::ffi::OsStr::new("1000000")),
+        ],
+    );
+    let (_, json_tcp, http) = d.addrs();
+    let mut seen: Vec<(Instant, String)> = Vec::new();
+    let mut collect = |seen: &mut Vec<(Instant, String)>| {
+        while let Ok(n) = notes.try_recv() {
+            seen.push(n);
+        }
+    };
+    // Wait out twice the start timeout with no camera anywhere.
+    std::thread::sleep(START_TIMEOUT * 2);
+    collect(&mut seen);
+    let ready_at = seen
+        .iter()
+        .find(|(_, m)| m.contains("READY=1"))
+        .map(|(t, _)| t.duration_since(t0))
+        .unwrap_or_else(|| panic!("no READY=1 without a camera: {seen:?}"));
+    println!(
+        "READY=1 {:.2} s after start, no camera",
+        ready_at.as_secs_f64()
+    );
+    assert!(ready_at < START_TIMEOUT, "READY=1 only after {ready_at:?}");
+    assert!(
+        seen.iter()
+            .any(|(_, m)| m.contains("STATUS=waiting for camera")),
+        "{seen:?}"
+    );
+    let late_pings = seen
+        .iter()
+        .filter(|(t, m)| m.contains("WATCHDOG=1") && t.duration_since(t0) > START_TIMEOUT)
+        .count();
+    assert!(
+        late_pings >= 5,
+        "{late_pings} watchdog pings while waiting: {seen:?}"
+    );
+    assert!(d.child.try_wait().unwrap().is_none(), "the daemon exited");
+    d.wait_log("waiting for camera", Duration::from_secs(1));
+    let (code, health) = http_get(http, "/health");
+    assert_eq!(code, 503, "{health}");
+
+    // The camera appears; it is picked up and the service publishes its heading.
+    let frame = sky_frame(sun, truth, PixelFormat::Mono8);
+    let fake = FakePhx050s::start("127.0.0.1", "SKY0009", vec![frame]).expect("fake");
+    let appeared = Instant::now();
+    d.wait_log("camera streaming", Duration::from_secs(20));
+    println!(
+        "camera picked up {:.2} s after it appeared",
+        appeared.elapsed().as_secs_f64()
+    );
+    let att = att_lines(json_tcp, 5, 20);
+    let headings = valid_headings(&att);
+    assert_eq!(headings.len(), 5, "{att:?}");
+    assert!(worst_error(&headings, truth) < 0.3, "{headings:?}");
+    collect(&mut seen);
+    assert!(
+        seen.iter()
+            .any(|(_, m)| m.contains("STATUS=camera streaming")),
+        "{seen:?}"
+    );
+    assert_eq!(
+        seen.iter().filter(|(_, m)| m.contains("READY=1")).count(),
+        1,
+        "{seen:?}"
+    );
+    let (code, health) = http_get(http, "/health");
+    assert_eq!(code, 200, "{health}");
+    d.signal("TERM");
+    assert_eq!(d.wait_exit(Duration::from_secs(10)), 0);
+    drop(fake);
+    done.store(true, std::sync::atomic::Ordering::SeqCst);
+    let _ = reader.join();
+    drop(notes);
+}

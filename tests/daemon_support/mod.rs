@@ -77,9 +77,15 @@ impl Daemon {
 
     /// Starts `skycompass run ARGS`; stderr lines are parsed as JSON logs (others kept raw).
     pub fn start_args(args: &[std::ffi::OsString]) -> Daemon {
+        Self::start_env(args, &[])
+    }
+
+    /// [`Daemon::start_args`] with extra environment variables.
+    pub fn start_env(args: &[std::ffi::OsString], env: &[(&str, &std::ffi::OsStr)]) -> Daemon {
         let mut child = Command::new(env!("CARGO_BIN_EXE_skycompass"))
             .arg("run")
             .args(args)
+            .envs(env.iter().copied())
             .env("RUST_LOG", "info")
             .stdin(Stdio::null())
             .stdout(Stdio::null())
