@@ -3,7 +3,11 @@
 # Idempotent; run as root (or through sudo). Safe to call from CI and from the quick start.
 set -euo pipefail
 
-packages=(pkg-config libaravis-dev libusb-1.0-0-dev aravis-tools)
+# Build: pkg-config, libaravis-dev (the camera feature). Tests: aravis-tools (the stock fake
+# camera), gpsd, gpsd-clients (gpspipe), python3-gps, libgps-dev (a libgps C client is
+# compiled) and prometheus (promtool checks the metrics text).
+packages=(pkg-config libaravis-dev libusb-1.0-0-dev aravis-tools gpsd gpsd-clients python3-gps
+    libgps-dev prometheus)
 
 missing=()
 for p in "${packages[@]}"; do
@@ -13,5 +17,10 @@ if [ "${#missing[@]}" -gt 0 ]; then
     sudo_cmd=()
     [ "$(id -u)" -eq 0 ] || sudo_cmd=(sudo)
     "${sudo_cmd[@]}" apt-get update -qq
-    DEBIAN_FRONTEND=noninteractive "${sudo_cmd[@]}" apt-get install -y -qq "${missing[@]}"
+    DEBIAN_FRONTEND=noninteractive "${sudo_cmd[@]}" apt-get install -y -qq --no-install-recommends "${missing[@]}"
+    # Only promtool is wanted from prometheus: where systemd started its server on install,
+    # stop it again.
+    if [[ " ${missing[*]} " == *" prometheus "* ]] && [ -d /run/systemd/system ]; then
+        "${sudo_cmd[@]}" systemctl disable --now prometheus.service >/dev/null 2>&1 || true
+    fi
 fi

@@ -224,7 +224,7 @@ pub struct PublishSection {
     pub nmea_mode: NmeaMode,
     /// NMEA TCP listener ("" disables).
     pub nmea_tcp: String,
-    /// gpsd-style JSON lines TCP listener ("" disables).
+    /// gpsd JSON protocol TCP listener ("" disables).
     pub json_tcp: String,
     /// Prometheus metrics and health HTTP listener ("" disables).
     pub http: String,

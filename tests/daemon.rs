@@ -98,6 +98,25 @@ fn replay_publishes_nmea_json_and_metrics_matching_the_truth() {
         "in {frames_in}, solved {solved}, dropped {dropped}"
     );
     assert_eq!(dropped, 0.0);
+    // Prometheus's own checker (Debian package prometheus) finds no problem and no lint.
+    let mut promtool = std::process::Command::new("promtool")
+        .args(["check", "metrics"])
+        .stdin(std::process::Stdio::piped())
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .expect("promtool (Debian package prometheus; scripts/install-deps.sh installs it)");
+    std::io::Write::write_all(&mut promtool.stdin.take().unwrap(), body.as_bytes()).unwrap();
+    let out = promtool.wait_with_output().unwrap();
+    let said = format!(
+        "{}{}",
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert!(
+        out.status.success() && said.trim().is_empty(),
+        "promtool: {said}"
+    );
     let (code, health) = http_get(http, "/health");
     assert_eq!(code, 200, "{health}");
     assert!(health.contains("\"ok\""), "{health}");

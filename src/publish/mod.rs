@@ -59,11 +59,11 @@ impl HeadingReport {
 /// Where to publish. Every address binds to localhost by default.
 #[derive(Debug, Clone, PartialEq)]
 pub struct PublishConfig {
-    /// Targets of `$HETHS`/`$HEHDT` datagrams.
+    /// Targets of the THS/HDT datagrams.
     pub nmea_udp: Vec<SocketAddr>,
     /// NMEA TCP listener.
     pub nmea_tcp: Option<SocketAddr>,
-    /// gpsd-style JSON lines TCP listener.
+    /// gpsd JSON protocol TCP listener.
     pub json_tcp: Option<SocketAddr>,
     /// HTTP listener for `/metrics` and `/health`.
     pub http: Option<SocketAddr>,
