@@ -609,12 +609,21 @@ impl Config {
     /// Reads, parses and validates a configuration file. A relative `calibration.file` is
     /// resolved against the file's directory.
     pub fn load(path: &Path) -> Result<Config, ConfigError> {
+        let cfg = Self::load_unvalidated(path)?;
+        cfg.validate()
+            .map_err(|e| e.with_origin(&path.display().to_string()))?;
+        Ok(cfg)
+    }
+
+    /// [`Config::load`] without the validation, for a caller that applies overrides first and
+    /// then validates once ([`Config::validate`]).
+    pub fn load_unvalidated(path: &Path) -> Result<Config, ConfigError> {
         let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Read {
             path: path.to_owned(),
             source,
         })?;
         let origin = path.display().to_string();
-        let mut cfg = Self::from_toml_str(&text, &origin)?;
+        let mut cfg = Self::parse_toml(&text, &origin)?;
         let base = path.parent().unwrap_or_else(|| Path::new(""));
         for file in [
             cfg.calibration.file.as_mut(),
@@ -632,7 +641,14 @@ impl Config {
 
     /// Parses and validates configuration text; `origin` names it in error messages.
     pub fn from_toml_str(text: &str, origin: &str) -> Result<Config, ConfigError> {
-        let cfg: Config = toml::from_str(text).map_err(|e| {
+        let cfg = Self::parse_toml(text, origin)?;
+        cfg.validate().map_err(|e| e.with_origin(origin))?;
+        Ok(cfg)
+    }
+
+    /// Parses configuration text without validating it.
+    fn parse_toml(text: &str, origin: &str) -> Result<Config, ConfigError> {
+        toml::from_str(text).map_err(|e| {
             let at = match e.span() {
                 Some(span) => {
                     let before = text.get(..span.start).unwrap_or(text);
@@ -646,9 +662,7 @@ impl Config {
                 origin: origin.to_string(),
                 message: format!("{at}{}", e.message().trim_end()),
             }
-        })?;
-        cfg.validate().map_err(|e| e.with_origin(origin))?;
-        Ok(cfg)
+        })
     }
 
     /// The documented defaults of [`DEFAULT_TOML`].

@@ -720,7 +720,8 @@ fn process_loop(cfg: &Config, mut engine: Engine, l: &Loop<'_>) -> RunSummary {
         if print {
             use std::io::Write;
             let mut out = std::io::stdout().lock();
-            let _ = out.write_all(publish::json_out::att_line(&report).as_bytes());
+            let line = publish::json_out::att_line(&report);
+            let _ = writeln!(out, "{}", line.trim_end());
             let _ = out.flush();
         }
         publisher.publish(report);

@@ -541,7 +541,7 @@ fn ready_without_a_camera_waits_for_it_beyond_the_start_timeout_and_picks_it_up(
     );
     let (_, json_tcp, http) = d.addrs();
     let mut seen: Vec<(Instant, String)> = Vec::new();
-    let mut collect = |seen: &mut Vec<(Instant, String)>| {
+    let collect = |seen: &mut Vec<(Instant, String)>| {
         while let Ok(n) = notes.try_recv() {
             seen.push(n);
         }

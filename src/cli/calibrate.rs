@@ -54,6 +54,11 @@ enum Atmosphere {
 
 /// Runs `skycompass calibrate`.
 pub fn run(args: CalibrateArgs) -> anyhow::Result<()> {
+    // The outputs must be writable before the long part.
+    super::dataset::check_writable("--out", &args.out)?;
+    if let Some(report) = &args.report {
+        super::dataset::check_writable("--report", report)?;
+    }
     let stop = stop_flag()?;
     let t0 = Instant::now();
     let data = Dataset::open(&args.data)?;
@@ -167,6 +172,63 @@ pub fn run(args: CalibrateArgs) -> anyhow::Result<()> {
         (elapsed - t_frames).as_secs_f64(),
         pool.current_num_threads()
     );
+    for line in bound_warnings(r, &engine_cfg.solver.bounds) {
+        println!("{line}");
+    }
     println!("wrote {}", args.out.display());
     Ok(())
+}
+
+/// Warnings for a fit that leans on its bounds: the atmosphere at a bound of
+/// `[solver.bounds]`, many unit parameters at the bounds of Sec. IV-C.
+fn bound_warnings(
+    r: &skycompass::calibrate::CalibrationReport,
+    bounds: &skycompass::solver::Bounds,
+) -> Vec<String> {
+    let mut out = Vec::new();
+    let at = |v: f64, (lo, hi): (f64, f64)| {
+        let tol = 1e-6 * (hi - lo).abs().max(1e-9);
+        if (v - lo).abs() <= tol {
+            Some("lower")
+        } else if (v - hi).abs() <= tol {
+            Some("upper")
+        } else {
+            None
+        }
+    };
+    for (name, key, range, pick) in [
+        ("A", "a", bounds.a, 0usize),
+        ("k1", "k1", bounds.k1, 1),
+        ("k2", "k2", bounds.k2, 2),
+    ] {
+        let values: Vec<f64> = r
+            .frames_detail
+            .iter()
+            .map(|f| [f.a, f.k1, f.k2][pick])
+            .filter(|v| v.is_finite())
+            .collect();
+        let on: Vec<(f64, &str)> = values
+            .iter()
+            .filter_map(|&v| at(v, range).map(|side| (v, side)))
+            .collect();
+        if let Some((v, side)) = on.first() {
+            out.push(format!(
+                "warning: the fitted atmosphere's {name} = {v} sits on its {side} bound in {} of {} frames \
+                 (solver.bounds.{key} = [{}, {}]); widen the bound or check the attitude reference and the model",
+                on.len(),
+                values.len(),
+                range.0,
+                range.1
+            ));
+        }
+    }
+    let share = r.mean_params_at_bound / skycompass::calibrate::unit_fit::NFIT as f64;
+    if share > 0.05 {
+        out.push(format!(
+            "warning: {:.1} % of the fitted unit parameters sit on a bound of Sec. IV-C; the sensor's \
+             errors may exceed them, or the model or the reference attitude may not fit the data",
+            100.0 * share
+        ));
+    }
+    out
 }

@@ -399,6 +399,31 @@ pub fn progress_bar(len: u64, what: &str) -> indicatif::ProgressBar {
     pb
 }
 
+/// Checks that `path` (given as option `what`) can be written, by creating and removing a
+/// temporary file beside it; a usage error naming the path and the reason otherwise.
+pub fn check_writable(what: &str, path: &Path) -> anyhow::Result<()> {
+    let dir = match path.parent() {
+        Some(d) if !d.as_os_str().is_empty() => d,
+        _ => Path::new("."),
+    };
+    let probe = dir.join(format!(".skycompass-probe-{}", std::process::id()));
+    match std::fs::OpenOptions::new()
+        .write(true)
+        .create_new(true)
+        .open(&probe)
+    {
+        Ok(_) => {
+            let _ = std::fs::remove_file(&probe);
+            Ok(())
+        }
+        Err(e) => Err(super::usage(format!(
+            "{what} {}: cannot write in {}: {e}",
+            path.display(),
+            dir.display()
+        ))),
+    }
+}
+
 /// Writes `bytes` to `path` through a temporary file in the same directory and a rename, so
 /// that an existing file is never left half written.
 pub fn write_atomically(

@@ -163,7 +163,14 @@ pub fn main() -> ExitCode {
 pub fn parse_time(s: &str) -> Result<DateTime<Utc>, String> {
     DateTime::parse_from_rfc3339(s)
         .map(|t| t.with_timezone(&Utc))
-        .map_err(|e| format!("{s:?} is not an RFC 3339 time like 2026-06-21T09:00:00Z: {e}"))
+        .map_err(|e| {
+            let local = s.parse::<chrono::NaiveDateTime>().is_ok();
+            if local {
+                format!("{s:?} has no time zone: add Z or an offset, like {s}Z or {s}+02:00")
+            } else {
+                format!("{s:?} is not an RFC 3339 time like 2026-06-21T09:00:00Z: {e}")
+            }
+        })
 }
 
 /// Parses a sky model name.

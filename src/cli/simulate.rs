@@ -407,5 +407,38 @@ pub fn run(args: SimulateArgs) -> anyhow::Result<()> {
         dir = %args.out.display(),
         "wrote the frames, truth.json and skycompass.toml"
     );
+    match &args.recording {
+        Some(name) => println!(
+            "wrote {} frames to {}",
+            args.count,
+            args.out.join(name).display()
+        ),
+        None => println!(
+            "wrote {} frames ({}) to {}",
+            args.count,
+            frame_range(&records),
+            args.out.display()
+        ),
+    }
+    println!("wrote {} (the true headings)", truth_path.display());
+    if args.sensor_errors.is_some() {
+        println!(
+            "wrote {} (the true sensor errors)",
+            args.out.join("calibration_true.npy").display()
+        );
+    }
+    println!(
+        "wrote {} (the configuration matching these frames)",
+        cfg_path.display()
+    );
     Ok(())
+}
+
+/// `first … last` of the written frame files.
+fn frame_range(records: &[TruthRecord]) -> String {
+    match (records.first(), records.last()) {
+        (Some(a), Some(b)) if records.len() > 1 => format!("{} … {}", a.file, b.file),
+        (Some(a), _) => a.file.clone(),
+        _ => String::new(),
+    }
 }

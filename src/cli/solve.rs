@@ -72,6 +72,20 @@ pub struct SolveArgs {
     /// Per-unit calibration file (.npy; overrides calibration.file).
     #[arg(long, value_name = "PATH")]
     calibration: Option<PathBuf>,
+    /// Sensor size WxH in raw pixels (overrides [sensor] width and height). Without it, a lens
+    /// given here or in the configuration with no sensor size takes the first frame's size.
+    #[arg(long, value_name = "WxH", value_parser = parse_size)]
+    sensor: Option<(u32, u32)>,
+}
+
+/// Parses `WxH` (e.g. 1280x720).
+fn parse_size(s: &str) -> Result<(u32, u32), String> {
+    let bad = || format!("{s:?} is not a sensor size WxH such as 1280x720");
+    let (w, h) = s.split_once(['x', 'X', '×']).ok_or_else(bad)?;
+    Ok((
+        w.trim().parse().map_err(|_| bad())?,
+        h.trim().parse().map_err(|_| bad())?,
+    ))
 }
 
 /// One output line.
@@ -132,11 +146,37 @@ fn lens_from(name: &str, v: &[f64]) -> anyhow::Result<Lens> {
     Ok(lens)
 }
 
-/// The configuration with the command-line overrides applied.
+/// Which sections the configuration file itself sets.
+#[derive(Debug, Default)]
+struct FileSets {
+    sensor_size: bool,
+    lens: bool,
+}
+
+fn file_sets(path: &std::path::Path) -> FileSets {
+    let table: toml::Table = std::fs::read_to_string(path)
+        .ok()
+        .and_then(|t| t.parse().ok())
+        .unwrap_or_default();
+    let sensor = table.get("sensor").and_then(|v| v.as_table());
+    FileSets {
+        sensor_size: sensor.is_some_and(|t| t.contains_key("width") || t.contains_key("height")),
+        lens: table.contains_key("lens"),
+    }
+}
+
+/// The configuration with every command-line override applied, then validated once. With a
+/// lens (given here or in the file) and no sensor size, the size is the first frame's.
 fn configure(args: &SolveArgs) -> anyhow::Result<Config> {
-    let mut cfg = match &args.config {
-        Some(path) => Config::load(path).map_err(|e| usage(e.to_string()))?,
-        None => Config::bundled().map_err(|e| usage(e.to_string()))?,
+    let (mut cfg, sets) = match &args.config {
+        Some(path) => (
+            Config::load_unvalidated(path).map_err(|e| usage(e.to_string()))?,
+            file_sets(path),
+        ),
+        None => (
+            Config::bundled().map_err(|e| usage(e.to_string()))?,
+            FileSets::default(),
+        ),
     };
     if let Some(fov) = args.fov {
         cfg.optics.fov_deg = fov;
@@ -156,6 +196,25 @@ fn configure(args: &SolveArgs) -> anyhow::Result<Config> {
     }
     if let Some(path) = &args.calibration {
         cfg.calibration.file = Some(path.clone());
+    }
+    if let Some((w, h)) = args.sensor {
+        cfg.sensor.width = w;
+        cfg.sensor.height = h;
+    } else if (lens.is_some() || sets.lens) && !sets.sensor_size {
+        if let Some(first) = args.frames.first() {
+            if let Ok(img) = load_frame(first, None) {
+                if (img.width, img.height) != (cfg.sensor.width, cfg.sensor.height) {
+                    eprintln!(
+                        "skycompass: sensor {}x{} taken from {} (--sensor WxH sets it)",
+                        img.width,
+                        img.height,
+                        first.display()
+                    );
+                }
+                cfg.sensor.width = img.width;
+                cfg.sensor.height = img.height;
+            }
+        }
     }
     cfg.validate()
         .map_err(|e| usage(format!("configuration with the command-line options: {e}")))?;
@@ -183,6 +242,12 @@ pub fn run(args: SolveArgs) -> anyhow::Result<()> {
             "--time needs a location to compute the sun's position: give --lat and --lon, or set \
              [location] lat and lon in the configuration",
         ));
+    }
+    if args.time.is_none() {
+        eprintln!(
+            "skycompass: no --time: heading_deg needs the capture time and a place (--time, and \
+             --lat/--lon or [location]); sun_bearing_deg is given without them"
+        );
     }
     let tilt = (args.roll.is_some() || args.pitch.is_some()).then(|| Tilt {
         roll_deg: args.roll.unwrap_or(0.0),
@@ -282,7 +347,8 @@ fn solve_one(
         };
         let message = format!(
             "{}: frame is {}×{} raw pixels, inconsistent with the configured sensor and lens \
-             ({width}×{height} raw pixels; see [sensor] width/height and [lens] in the configuration)",
+             ({width}×{height} raw pixels; see [sensor] width/height and [lens] in the \
+             configuration, or --sensor WxH with a lens for this sensor)",
             path.display(),
             img.width,
             img.height

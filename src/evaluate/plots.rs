@@ -103,10 +103,10 @@ const PALETTE: [[u8; 3]; 12] = [
     [148, 103, 189],
     [140, 86, 75],
     [227, 119, 194],
-    [127, 127, 127],
+    [128, 0, 0],
     [188, 189, 34],
     [23, 190, 207],
-    [0, 0, 0],
+    [0, 0, 128],
     [255, 187, 120],
 ];
 
@@ -127,6 +127,8 @@ fn tick_step(range: f64, ticks: f64) -> f64 {
 }
 
 fn label_of(v: f64, step: f64) -> String {
+    // A tick at zero reached by adding steps can be -0.0 or -1e-17: print it as 0.
+    let v = if v.abs() < step * 1e-6 { 0.0 } else { v };
     if step >= 1.0 {
         format!("{v:.0}")
     } else if step >= 0.1 {
@@ -137,7 +139,9 @@ fn label_of(v: f64, step: f64) -> String {
 }
 
 /// Heading error (degrees) against frame index, one line per `(label, errors)` series; frames
-/// without a heading leave a gap. The y range is symmetric and clipped at ±`clip_deg`.
+/// without a heading leave a gap, and a series without any heading is drawn nowhere and left
+/// out of the legend. The y range is symmetric and clipped at ±`clip_deg`. No series colour is
+/// the grey of the grid and the zero line.
 pub fn heading_error_plot(series: &[(String, Vec<Option<f64>>)], clip_deg: f64) -> RgbImage {
     let (w, h) = (1000u32, 560u32);
     let mut img = RgbImage::from_pixel(w, h, Rgb([255, 255, 255]));
@@ -205,7 +209,11 @@ pub fn heading_error_plot(series: &[(String, Vec<Option<f64>>)], clip_deg: f64) 
         black,
     );
     draw_text(&mut img, 8, 8, "HEADING ERROR (DEG)", 3, black);
+    let mut legend_row = 0i64;
     for (k, (label, errs)) in series.iter().enumerate() {
+        if errs.iter().all(Option::is_none) {
+            continue;
+        }
         let c = PALETTE[k % PALETTE.len()];
         let color = Rgb(c);
         let mut prev: Option<(f64, f64)> = None;
@@ -225,7 +233,8 @@ pub fn heading_error_plot(series: &[(String, Vec<Option<f64>>)], clip_deg: f64) 
         }
         // Legend.
         let lx = (left + pw) as i64 - 330;
-        let ly = 8 + 16 * k as i64;
+        let ly = 8 + 16 * legend_row;
+        legend_row += 1;
         for dx in 0..24 {
             for dy in 0..4 {
                 put(&mut img, lx + dx, ly + 4 + dy, color);
@@ -272,7 +281,8 @@ pub fn aop_figure(fig: &AopFigure) -> RgbImage {
     let gap = 20;
     let title = 40;
     let w = 3 * pw + 4 * gap;
-    let h = ph + title + gap + 30;
+    let bar = 16;
+    let h = ph + title + gap + 30 + bar + 24;
     let mut img = RgbImage::from_pixel(w, h, Rgb([255, 255, 255]));
     let black = Rgb([0, 0, 0]);
     let panels = ["MEASURED AOP", "MODEL AOP", "RESIDUAL +-15 DEG"];
@@ -304,16 +314,47 @@ pub fn aop_figure(fig: &AopFigure) -> RgbImage {
             }
         }
     }
+    // Colour bars: the cyclic AOP scale under the first two panels, the residual scale under
+    // the third, with their end values.
+    let y0 = title + ph + 8;
+    for p in 0..3u32 {
+        let x0 = gap + p * (pw + gap);
+        for dx in 0..pw {
+            let t = f64::from(dx) / f64::from(pw.max(2) - 1);
+            let color = if p < 2 {
+                cyclic_color(-90.0 + 180.0 * t)
+            } else {
+                residual_color(-15.0 + 30.0 * t, 15.0)
+            };
+            for dy in 0..bar {
+                img.put_pixel(x0 + dx, y0 + dy, color);
+            }
+        }
+        let (lo, hi) = if p < 2 {
+            ("-90", "90 DEG")
+        } else {
+            ("-15", "15 DEG")
+        };
+        let ly = i64::from(y0 + bar + 4);
+        draw_text(&mut img, i64::from(x0), ly, lo, 2, black);
+        let hx = i64::from(x0 + pw) - 8 * hi.len() as i64;
+        draw_text(&mut img, hx, ly, hi, 2, black);
+    }
+    let calibration = match &fig.calibration {
+        Some(c) => format!("CAL {c}"),
+        None => "UNCALIBRATED".to_string(),
+    };
     let caption = format!(
-        "FRAME {}  HEADING {:.1}  MODEL {}",
+        "FRAME {}  HEADING {:.1}  MODEL {}  {}",
         fig.frame,
         fig.heading_deg,
-        fig.model.name()
+        fig.model.name(),
+        calibration
     );
     draw_text(
         &mut img,
         i64::from(gap),
-        i64::from(title + ph + 10),
+        i64::from(y0 + bar + 24),
         &caption,
         2,
         black,
@@ -342,8 +383,21 @@ mod tests {
         let img = heading_error_plot(&s, 30.0);
         let red = img.pixels().filter(|p| p.0 == PALETTE[0]).count();
         assert!(red > 100, "{red}");
+        // No series colour is the zero line's grey.
+        assert!(!PALETTE.contains(&[150, 150, 150]) && !PALETTE.contains(&[220, 220, 220]));
+        // A series without a heading takes no legend row; the next one takes its place.
+        let empty = vec![("NONE".to_string(), vec![None; 50]), s[0].clone()];
+        let img2 = heading_error_plot(&empty, 30.0);
+        let in_legend = |img: &RgbImage, c: [u8; 3]| {
+            (0..40).any(|y| (600..900).any(|x| img.get_pixel(x, y).0 == c))
+        };
+        assert!(!in_legend(&img2, PALETTE[0]));
+        assert!(in_legend(&img2, PALETTE[1]));
+        assert_eq!(label_of(-1e-17, 0.5), "0.0");
+        assert_eq!(label_of(-0.0, 2.0), "0");
         let fig = AopFigure {
             frame: 0,
+            calibration: Some("field".into()),
             heading_deg: 0.0,
             model: crate::sky::ModelKind::ImprovedBerry,
             width: 10,

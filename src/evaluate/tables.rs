@@ -46,6 +46,8 @@ pub struct HeadingSeries {
     pub std_deg: Option<f64>,
     /// Frames without a heading.
     pub failed: usize,
+    /// Frames without a heading by reason (the labels of `skycompass_frames_failed_total`).
+    pub failed_reasons: std::collections::BTreeMap<String, usize>,
 }
 
 /// Measured and model AOP of one frame over the unit grid (Fig. 6).
@@ -53,6 +55,9 @@ pub struct HeadingSeries {
 pub struct AopFigure {
     /// Index of the frame.
     pub frame: usize,
+    /// Label of the calibration applied to the measured AOP (the first one given), None:
+    /// uncalibrated.
+    pub calibration: Option<String>,
     /// Reference heading, degrees.
     pub heading_deg: f64,
     /// Model.
@@ -181,10 +186,30 @@ impl Evaluation {
         }
         let failed: usize = self.series.iter().map(|s| s.failed).sum();
         if failed > 0 {
+            let mut reasons = std::collections::BTreeMap::<&str, usize>::new();
+            for s in &self.series {
+                for (r, n) in &s.failed_reasons {
+                    *reasons.entry(r.as_str()).or_insert(0) += n;
+                }
+            }
+            let mut reasons: Vec<(&str, usize)> = reasons.into_iter().collect();
+            reasons.sort_by(|a, b| b.1.cmp(&a.1).then(a.0.cmp(b.0)));
+            let why = reasons
+                .iter()
+                .map(|(r, n)| format!("{r}: {n}"))
+                .collect::<Vec<_>>()
+                .join(", ");
             let _ = writeln!(
                 t,
-                "\n({failed} frame solutions without a heading are left out of the STDs)"
+                "\n({failed} frame solutions without a heading are left out of the STDs: {why})"
             );
+            if reasons.iter().any(|(r, _)| *r == "residual_too_large") {
+                let _ = writeln!(
+                    t,
+                    "(residual_too_large: the fit's RMS residual exceeded quality.max_residual_deg; \
+                     an uncalibrated sensor often does)"
+                );
+            }
         }
         t
     }
@@ -236,6 +261,7 @@ impl Evaluator {
             errors: Vec::new(),
             std_deg: None,
             failed: 0,
+            failed_reasons: Default::default(),
         };
         for &model in &cfg.models {
             for &fov in &fovs {
@@ -308,6 +334,10 @@ impl Evaluator {
                 .map(|h| heading_diff_deg(h, reference.heading_deg));
             if err.is_none() {
                 run.series.failed += 1;
+                let reason = sol.error.as_ref().map_or("sun_position", |e| {
+                    crate::metrics::FailReason::of(e).label()
+                });
+                *run.series.failed_reasons.entry(reason.into()).or_insert(0) += 1;
             }
             run.series.errors.push(err);
         }
@@ -361,6 +391,7 @@ impl Evaluator {
         let (w, h) = ((c1 - c0 + 1) as usize, (r1 - r0 + 1) as usize);
         let mut measured = vec![f32::NAN; w * h];
         let mut modelled = vec![f32::NAN; w * h];
+        let calibration = self.cfg.calibrations.first().map(|(l, _)| l.clone());
         for i in 0..g.len() {
             let cell = (g.rows[i] - r0) as usize * w + (g.cols[i] - c0) as usize;
             if self.work.valid[i] {
@@ -373,6 +404,7 @@ impl Evaluator {
         }
         AopFigure {
             frame,
+            calibration,
             heading_deg,
             model,
             width: w,
