@@ -390,3 +390,117 @@ fn lens_and_model_overrides_reach_the_solve() {
     assert_eq!(r.code, Some(0), "{}", r.stderr);
     assert_eq!(num(&r.lines()[0], "A"), 0.0);
 }
+
+#[test]
+fn a_lens_without_a_sensor_size_takes_the_frames_size() {
+    let dir = tempfile::tempdir().unwrap();
+    let frames = simulate(dir.path(), 1, &[]);
+    let truth = truth(dir.path());
+    let want = num(&truth[0], "heading_deg");
+    // The binned camera's lens; the bundled defaults describe the 2448×2048 sensor.
+    let lens = "130.43478260869566,305.5,255.5";
+    let place = ["--time", TIME, "--lat", LAT, "--lon", LON];
+    for extra in [&[][..], &["--sensor", "612x512"][..]] {
+        let mut args = vec!["solve", "--equidistant", lens];
+        args.extend(place);
+        args.extend(extra);
+        let f = s(&frames[0]);
+        args.push(&f);
+        let r = skycompass(&args);
+        assert_eq!(r.code, Some(0), "{}", r.stderr);
+        let got = num(&r.lines()[0], "heading_deg");
+        assert!(heading_diff_deg(got, want).abs() < 0.5, "{got} vs {want}");
+        if extra.is_empty() {
+            assert!(
+                r.stderr.contains("sensor 612x512 taken from"),
+                "{}",
+                r.stderr
+            );
+        }
+    }
+    let r = skycompass(["solve", "--sensor", "612 by 512", &s(&frames[0])]);
+    assert_eq!(r.code, Some(2));
+    assert!(r.stderr.contains("WxH"), "{}", r.stderr);
+}
+
+#[test]
+fn time_hints_name_the_zone_and_what_heading_needs() {
+    let dir = tempfile::tempdir().unwrap();
+    let frames = simulate(dir.path(), 1, &[]);
+    let r = skycompass(["solve", "--time", "2026-06-21T09:00:00", &s(&frames[0])]);
+    assert_eq!(r.code, Some(2));
+    assert!(r.stderr.contains("add Z or an offset"), "{}", r.stderr);
+    // Without --time: one line on stderr says what heading_deg needs.
+    let r = skycompass([
+        "solve",
+        "--sensor",
+        "612x512",
+        "--equidistant",
+        "130.43478260869566,305.5,255.5",
+        &s(&frames[0]),
+    ]);
+    assert_eq!(r.code, Some(0), "{}", r.stderr);
+    let hints: Vec<&str> = r
+        .stderr
+        .lines()
+        .filter(|l| l.contains("heading_deg needs"))
+        .collect();
+    assert_eq!(hints.len(), 1, "{}", r.stderr);
+    assert!(r.lines()[0]["heading_deg"].is_null());
+}
+
+#[test]
+fn simulate_says_what_it_wrote() {
+    let dir = tempfile::tempdir().unwrap();
+    let r = skycompass([
+        "simulate",
+        "--out",
+        &s(dir.path()),
+        "--scale",
+        "8",
+        "--count",
+        "2",
+        "--time",
+        TIME,
+        "--lat",
+        LAT,
+        "--lon",
+        LON,
+    ]);
+    assert_eq!(r.code, Some(0), "{}", r.stderr);
+    for want in ["wrote 2 frames", "truth.json", "skycompass.toml"] {
+        assert!(r.stdout.contains(want), "{want}: {}", r.stdout);
+    }
+}
+
+#[test]
+fn calibrate_refuses_an_unwritable_output_before_the_work() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("no/such/dir/cal.npy");
+    let fixture = Path::new(env!("CARGO_MANIFEST_DIR")).join("fixtures/recordings/turning");
+    let t0 = std::time::Instant::now();
+    let r = skycompass([
+        "calibrate",
+        "--recording",
+        &s(&fixture.join("turning.mcap")),
+        "--config",
+        &s(&fixture.join("skycompass.toml")),
+        "--out",
+        &s(&out),
+    ]);
+    assert_eq!(r.code, Some(2), "{}", r.stderr);
+    assert!(t0.elapsed() < std::time::Duration::from_secs(5));
+    assert_eq!(
+        r.stderr.matches("cannot write in").count(),
+        1,
+        "{}",
+        r.stderr
+    );
+    assert_eq!(
+        r.stderr.matches("No such file or directory").count(),
+        1,
+        "{}",
+        r.stderr
+    );
+    assert!(r.stderr.contains("--out"), "{}", r.stderr);
+}
