@@ -232,7 +232,7 @@ pub fn heading_error_plot(series: &[(String, Vec<Option<f64>>)], clip_deg: f64) 
             }
         }
         // Legend.
-        let lx = (left + pw) as i64 - 330;
+        let lx = left as i64 + 16;
         let ly = 8 + 16 * legend_row;
         legend_row += 1;
         for dx in 0..24 {
