@@ -389,7 +389,7 @@ mod tests {
         let empty = vec![("NONE".to_string(), vec![None; 50]), s[0].clone()];
         let img2 = heading_error_plot(&empty, 30.0);
         let in_legend = |img: &RgbImage, c: [u8; 3]| {
-            (0..40).any(|y| (600..900).any(|x| img.get_pixel(x, y).0 == c))
+            (0..40).any(|y| (0..img.width()).any(|x| img.get_pixel(x, y).0 == c))
         };
         assert!(!in_legend(&img2, PALETTE[0]));
         assert!(in_legend(&img2, PALETTE[1]));
