@@ -78,6 +78,30 @@ fn daemon(dir: &Path, udp_target: Option<SocketAddr>) -> (Daemon, SocketAddr) {
     (d, json_tcp)
 }
 
+/// The JSON objects among the lines of `text`.
+fn json_objects(text: &str) -> Vec<serde_json::Value> {
+    text.lines()
+        .filter_map(|l| serde_json::from_str(l).ok())
+        .collect()
+}
+
+/// The `heading` of every ATT object (each must have one).
+fn att_headings(att: &[serde_json::Value]) -> Vec<f64> {
+    att.iter()
+        .map(|a| {
+            a["heading"]
+                .as_f64()
+                .unwrap_or_else(|| panic!("no heading in {a}"))
+        })
+        .collect()
+}
+
+/// SIGTERM; the daemon exits 0.
+fn stop(mut d: Daemon) {
+    d.signal("TERM");
+    assert_eq!(d.wait_exit(Duration::from_secs(10)), 0);
+}
+
 fn script(name: &str) -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR"))
         .join("scripts/interop")
@@ -97,7 +121,7 @@ fn gpsd_decodes_our_nmea_into_att_headings() {
         .expect("gpsd (Debian package gpsd)");
     let _gpsd = Killed(gpsd);
     let dir = tempfile::tempdir().unwrap();
-    let (mut d, _) = daemon(
+    let (d, _) = daemon(
         dir.path(),
         Some(SocketAddr::from(([127, 0, 0, 1], udp_port))),
     );
@@ -114,9 +138,8 @@ fn gpsd_decodes_our_nmea_into_att_headings() {
         Duration::from_secs(20),
     );
     let text = String::from_utf8_lossy(&out.stdout);
-    let att: Vec<serde_json::Value> = text
-        .lines()
-        .filter_map(|l| serde_json::from_str::<serde_json::Value>(l).ok())
+    let att: Vec<serde_json::Value> = json_objects(&text)
+        .into_iter()
         .filter(|v| v["class"] == "ATT")
         .collect();
     println!(
@@ -125,19 +148,18 @@ fn gpsd_decodes_our_nmea_into_att_headings() {
         att.first()
     );
     assert!(att.len() >= 20, "gpsd reported {} ATT: {text}", att.len());
+    let headings = att_headings(&att);
+    assert!(headings.iter().all(|h| matches_truth(*h)), "{headings:?}");
     for a in &att {
-        let h = a["heading"].as_f64().unwrap_or_else(|| panic!("{a}"));
-        assert!(matches_truth(h), "gpsd heading {h} matches no true heading");
         assert_eq!(a["device"], format!("udp://127.0.0.1:{udp_port}"));
     }
-    d.signal("TERM");
-    assert_eq!(d.wait_exit(Duration::from_secs(10)), 0);
+    stop(d);
 }
 
 #[test]
 fn gpspipe_reads_our_gpsd_port() {
     let dir = tempfile::tempdir().unwrap();
-    let (mut d, json_tcp) = daemon(dir.path(), None);
+    let (d, json_tcp) = daemon(dir.path(), None);
     let out = run_bounded(
         Command::new("gpspipe")
             .args(["-w", "-n", "12"])
@@ -146,27 +168,28 @@ fn gpspipe_reads_our_gpsd_port() {
     );
     assert!(out.status.success(), "{out:?}");
     let text = String::from_utf8_lossy(&out.stdout);
-    let objects: Vec<serde_json::Value> = text
-        .lines()
-        .map(|l| serde_json::from_str(l).unwrap_or_else(|e| panic!("{l:?}: {e}")))
-        .collect();
+    let objects = json_objects(&text);
+    assert_eq!(
+        objects.len(),
+        text.lines().count(),
+        "a line is not JSON: {text}"
+    );
     let classes: Vec<&str> = objects.iter().filter_map(|v| v["class"].as_str()).collect();
     assert_eq!(&classes[..3], ["VERSION", "DEVICES", "WATCH"], "{text}");
-    let att: Vec<f64> = objects
-        .iter()
+    let att: Vec<serde_json::Value> = objects
+        .into_iter()
         .filter(|v| v["class"] == "ATT")
-        .map(|v| v["heading"].as_f64().unwrap_or_else(|| panic!("{v}")))
         .collect();
+    let att = att_headings(&att);
     assert_eq!(att.len(), 9, "{text}");
     assert!(att.iter().all(|h| matches_truth(*h)), "{att:?}");
-    d.signal("TERM");
-    assert_eq!(d.wait_exit(Duration::from_secs(10)), 0);
+    stop(d);
 }
 
 #[test]
 fn python3_gps_reads_our_gpsd_port() {
     let dir = tempfile::tempdir().unwrap();
-    let (mut d, json_tcp) = daemon(dir.path(), None);
+    let (d, json_tcp) = daemon(dir.path(), None);
     // Debian's python3-gps lives in the system interpreter.
     let out = run_bounded(
         Command::new("/usr/bin/python3")
@@ -202,8 +225,7 @@ fn python3_gps_reads_our_gpsd_port() {
         .find(|v| v["kind"] == "devices")
         .expect("DEVICES");
     assert_eq!(devices["paths"], serde_json::json!(["skycompass"]));
-    d.signal("TERM");
-    assert_eq!(d.wait_exit(Duration::from_secs(10)), 0);
+    stop(d);
 }
 
 #[test]
@@ -225,7 +247,7 @@ fn a_libgps_c_client_reads_our_gpsd_port() {
         String::from_utf8_lossy(&out.stderr)
     );
     let dir = tempfile::tempdir().unwrap();
-    let (mut d, json_tcp) = daemon(dir.path(), None);
+    let (d, json_tcp) = daemon(dir.path(), None);
     let out = run_bounded(
         Command::new(&exe)
             .arg(json_tcp.ip().to_string())
@@ -255,6 +277,5 @@ fn a_libgps_c_client_reads_our_gpsd_port() {
         .collect();
     assert_eq!(headings.len(), 10, "{text}");
     assert!(headings.iter().all(|h| matches_truth(*h)), "{headings:?}");
-    d.signal("TERM");
-    assert_eq!(d.wait_exit(Duration::from_secs(10)), 0);
+    stop(d);
 }
