@@ -952,3 +952,77 @@ pub fn record(
     stats?;
     Ok(summary)
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn failed(e: SolveFailure) -> HeadingSolution {
+        HeadingSolution::failed_with(e)
+    }
+
+    #[test]
+    fn failure_log_counts_reasons_most_frequent_first_and_resets_on_a_heading() {
+        let mut log = FailureLog::default();
+        let residual = || {
+            failed(SolveFailure::ResidualTooLarge {
+                residual_rms_deg: 20.0,
+                limit_deg: 15.0,
+            })
+        };
+        for _ in 0..3 {
+            log.note(&residual());
+        }
+        log.note(&failed(SolveFailure::Decode {
+            message: "bad".into(),
+        }));
+        assert_eq!(log.failed(), 4);
+        assert_eq!(log.reasons(), "residual_too_large: 3, decode: 1");
+        assert_eq!(log.last_message, "undecodable frame: bad");
+        // The first failure warned at once; the next warning waits for the interval.
+        let first = log.last_warning.expect("warned");
+        log.note(&residual());
+        assert_eq!(log.last_warning, Some(first));
+        let mut ok = residual();
+        ok.error = None;
+        ok.heading_deg = Some(12.0);
+        log.note(&ok);
+        assert_eq!(log.failed(), 0);
+        assert_eq!(log.reasons(), "");
+        assert!(log.last_warning.is_none());
+    }
+
+    #[test]
+    fn changed_keys_name_the_leaves() {
+        let a = Config::default();
+        let mut b = a.clone();
+        b.optics.fov_deg = 60.0;
+        b.publish.stale_after_s = 3.0;
+        assert_eq!(
+            changed_keys(&a, &b),
+            ["optics.fov_deg", "publish.stale_after_s"]
+        );
+        assert!(changed_keys(&a, &a).is_empty());
+    }
+
+    #[test]
+    fn status_text_says_waiting_for_camera_until_it_streamed() {
+        let cam = SourceKind::Camera;
+        assert_eq!(
+            status_text(cam, SourceState::Lost, false),
+            "waiting for camera"
+        );
+        assert_eq!(
+            status_text(cam, SourceState::Starting, false),
+            "waiting for camera"
+        );
+        assert_eq!(
+            status_text(cam, SourceState::Lost, true),
+            "camera lost; reconnecting"
+        );
+        assert_eq!(
+            status_text(SourceKind::Replay, SourceState::Streaming, true),
+            "replay streaming"
+        );
+    }
+}

@@ -124,6 +124,26 @@ fn replay_publishes_nmea_json_and_metrics_matching_the_truth() {
     // SIGTERM: stop acquisition, exit 0.
     d.signal("TERM");
     assert_eq!(d.wait_exit(Duration::from_secs(10)), 0, "{}", d.log_text());
+    // JSON logs carry plain values, never Rust Debug output.
+    for v in &d.seen {
+        let fields = v["fields"]
+            .as_object()
+            .unwrap_or_else(|| panic!("not JSON: {v}"));
+        for (k, f) in fields {
+            let text = f.to_string();
+            for debug in [
+                "Some(",
+                "None",
+                " { ",
+                "BoundAddrs",
+                "[\\\"",
+                "Finished",
+                "Stopped",
+            ] {
+                assert!(!text.contains(debug), "log field {k} = {text} in {v}");
+            }
+        }
+    }
 }
 
 #[test]

@@ -343,3 +343,47 @@ fn calibrate_a_recording_with_an_attitude_csv() {
     let c = skycompass::calibration::Calibration::load(&cal).unwrap();
     assert!(c.units.len() > 1500);
 }
+
+/// Frames without a heading are counted with their reasons: here the residual limit, set
+/// below what any fit reaches.
+#[test]
+fn evaluate_names_why_frames_have_no_heading() {
+    let dir = tempfile::tempdir().unwrap();
+    let fixture = Path::new(env!("CARGO_MANIFEST_DIR")).join("fixtures/recordings/turning");
+    let mut cfg = skycompass::config::Config::load(&fixture.join("skycompass.toml")).unwrap();
+    cfg.quality.max_residual_deg = 0.001;
+    let cfg_path = dir.path().join("skycompass.toml");
+    std::fs::write(&cfg_path, cfg.to_toml_string().unwrap()).unwrap();
+    let out = dir.path().join("ev");
+    let r = skycompass([
+        "evaluate",
+        "--recording",
+        &s(&fixture.join("turning.mcap")),
+        "--config",
+        &s(&cfg_path),
+        "--out",
+        &s(&out),
+        "--fovs",
+        "88",
+    ]);
+    assert_eq!(r.code, Some(0), "{}", r.stderr);
+    let line = r
+        .stdout
+        .lines()
+        .find(|l| l.contains("without a heading are left out"))
+        .unwrap_or_else(|| panic!("{}", r.stdout));
+    // Three models at one FOV, 20 frames each.
+    assert!(
+        line.contains("(60 frame solutions") && line.contains("residual_too_large: 60"),
+        "{line}"
+    );
+    assert!(
+        r.stdout.contains("quality.max_residual_deg"),
+        "{}",
+        r.stdout
+    );
+    let ev: Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("evaluation.json")).unwrap())
+            .unwrap();
+    assert_eq!(ev["series"][0]["failed_reasons"]["residual_too_large"], 20);
+}
