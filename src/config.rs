@@ -588,6 +588,33 @@ fn check_in(key: &str, v: f64, lo: f64, hi: f64, open_lo: bool) -> Result<(), Co
     }
 }
 
+/// Largest focal length of `[lens]`, raw pixels (a 1.8 mm lens is 522 on the PHX050S-P; a
+/// million pixels is a telephoto far narrower than any sky camera).
+pub const MAX_FOCAL_PX: f64 = 1e6;
+/// Largest magnitude of a lens distortion coefficient.
+pub const MAX_DISTORTION: f64 = 10.0;
+/// Largest Levenberg–Marquardt iteration limit (`solver.max_iterations`).
+pub const MAX_ITERATIONS: usize = 1000;
+/// Polarization units of the largest accepted sensor (`solver.subsample_units`,
+/// `quality.min_units`).
+pub const MAX_UNITS: usize = (MAX_SENSOR_SIDE_PX as usize / 2) * (MAX_SENSOR_SIDE_PX as usize / 2);
+/// Finest step of the coarse search's sun-bearing grid, degrees (`solver.search.chi_step_deg`).
+pub const MIN_CHI_STEP_DEG: f64 = 1.0;
+/// Most sun elevations of the coarse search (`solver.search.sun_elevations_deg`).
+pub const MAX_SEARCH_ELEVATIONS: usize = 32;
+
+/// Checks that an integer key lies in `[lo, hi]`.
+fn check_count(key: &str, v: usize, lo: usize, hi: usize) -> Result<(), ConfigError> {
+    if (lo..=hi).contains(&v) {
+        Ok(())
+    } else {
+        Err(invalid(
+            key,
+            format!("{key} = {v}: must be in [{lo}, {hi}]"),
+        ))
+    }
+}
+
 /// Checks a range: finite ends inside `[lo, hi]` and min ≤ max.
 fn check_range(key: &str, r: Range, lo: f64, hi: f64) -> Result<(), ConfigError> {
     let [min, max] = r;
@@ -609,10 +636,11 @@ impl Config {
     /// Reads, parses and validates a configuration file. A relative `calibration.file` is
     /// resolved against the file's directory.
     pub fn load(path: &Path) -> Result<Config, ConfigError> {
-        let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Read {
-            path: path.to_owned(),
-            source,
-        })?;
+        let text = crate::input_file::read_capped_string(path, crate::input_file::MAX_CONFIG_BYTES)
+            .map_err(|source| ConfigError::Read {
+                path: path.to_owned(),
+                source,
+            })?;
         let origin = path.display().to_string();
         let mut cfg = Self::from_toml_str(&text, &origin)?;
         let base = path.parent().unwrap_or_else(|| Path::new(""));
@@ -714,22 +742,37 @@ impl Config {
             false,
         )?;
 
+        let l = &self.lens;
+        for (key, v) in [("lens.f", l.f), ("lens.fx", l.fx), ("lens.fy", l.fy)] {
+            if let Some(v) = v {
+                check_in(key, v, 0.0, MAX_FOCAL_PX, true)?;
+            }
+        }
+        let k = l.k.unwrap_or_default();
+        for (key, v) in [
+            ("lens.k", Some(k[0])),
+            ("lens.k", Some(k[1])),
+            ("lens.k", Some(k[2])),
+            ("lens.k", Some(k[3])),
+            ("lens.k1", l.k1),
+            ("lens.k2", l.k2),
+            ("lens.p1", l.p1),
+            ("lens.p2", l.p2),
+            ("lens.k3", l.k3),
+        ] {
+            if let Some(v) = v {
+                check_in(key, v, -MAX_DISTORTION, MAX_DISTORTION, false)?;
+            }
+        }
+
         let sv = &self.solver;
-        if sv.max_iterations == 0 || sv.max_iterations > 10_000 {
-            return Err(invalid(
-                "solver.max_iterations",
-                format!(
-                    "solver.max_iterations = {}: must be in [1, 10000]",
-                    sv.max_iterations
-                ),
-            ));
-        }
-        if sv.subsample_units == 0 {
-            return Err(invalid(
-                "solver.subsample_units",
-                "solver.subsample_units = 0: must be at least 1".to_string(),
-            ));
-        }
+        check_count(
+            "solver.max_iterations",
+            sv.max_iterations,
+            1,
+            MAX_ITERATIONS,
+        )?;
+        check_count("solver.subsample_units", sv.subsample_units, 1, MAX_UNITS)?;
         let b = &sv.bounds;
         check_range("solver.bounds.a", b.a, 0.0, 10.0)?;
         check_range("solver.bounds.k1", b.k1, 0.01, 100.0)?;
@@ -743,14 +786,18 @@ impl Config {
         check_in(
             "solver.search.chi_step_deg",
             sv.search.chi_step_deg,
-            0.0,
+            MIN_CHI_STEP_DEG,
             90.0,
-            true,
+            false,
         )?;
-        if sv.search.sun_elevations_deg.is_empty() {
+        let n = sv.search.sun_elevations_deg.len();
+        if n == 0 || n > MAX_SEARCH_ELEVATIONS {
             return Err(invalid(
                 "solver.search.sun_elevations_deg",
-                "solver.search.sun_elevations_deg: must list at least one elevation".to_string(),
+                format!(
+                    "solver.search.sun_elevations_deg: lists {n} elevations; must list at least \
+                     one and at most {MAX_SEARCH_ELEVATIONS}"
+                ),
             ));
         }
         for &e in &sv.search.sun_elevations_deg {
@@ -763,11 +810,12 @@ impl Config {
         let q = &self.quality;
         check_in("quality.dop_floor", q.dop_floor, 0.0, 1.0, false)?;
         check_in("quality.dark_floor", q.dark_floor, 0.0, 1.0, false)?;
-        if q.min_units < 10 {
+        if !(10..=MAX_UNITS).contains(&q.min_units) {
             return Err(invalid(
                 "quality.min_units",
                 format!(
-                    "quality.min_units = {}: must be at least 10 (the fit has up to 5 unknowns)",
+                    "quality.min_units = {}: must be in [10, {MAX_UNITS}] (the fit has up to 5 \
+                     unknowns; the largest sensor has {MAX_UNITS} units)",
                     q.min_units
                 ),
             ));
@@ -1230,5 +1278,302 @@ mod tests {
             msg.contains("nope.toml") && msg.contains("cannot read"),
             "{msg}"
         );
+    }
+
+    /// The bounds of one numeric key: the smallest and largest accepted value, whether each
+    /// end is open (the end itself refused), and other keys that must be set with it.
+    struct KeyBounds {
+        key: &'static str,
+        /// Element of an array value (`[min, max]` ranges, lists).
+        index: Option<usize>,
+        lo: f64,
+        hi: f64,
+        open: (bool, bool),
+        integer: bool,
+        with: &'static [(&'static str, f64)],
+    }
+
+    const fn float(key: &'static str, lo: f64, hi: f64, open: (bool, bool)) -> KeyBounds {
+        KeyBounds {
+            key,
+            index: None,
+            lo,
+            hi,
+            open,
+            integer: false,
+            with: &[],
+        }
+    }
+
+    const fn int(key: &'static str, lo: f64, hi: f64) -> KeyBounds {
+        KeyBounds {
+            key,
+            index: None,
+            lo,
+            hi,
+            open: (false, false),
+            integer: true,
+            with: &[],
+        }
+    }
+
+    const fn at(mut b: KeyBounds, index: usize) -> KeyBounds {
+        b.index = Some(index);
+        b
+    }
+
+    const fn with(mut b: KeyBounds, with: &'static [(&'static str, f64)]) -> KeyBounds {
+        b.with = with;
+        b
+    }
+
+    fn all_key_bounds() -> Vec<KeyBounds> {
+        const CLOSED: (bool, bool) = (false, false);
+        const OPEN_LO: (bool, bool) = (true, false);
+        const OPEN: (bool, bool) = (true, true);
+        let units = MAX_UNITS as f64;
+        let side = f64::from(MAX_SENSOR_SIDE_PX);
+        let mut v = vec![
+            // A sensor of 2 pixels needs its principal point on it.
+            with(
+                int("sensor.width", 2.0, side),
+                &[("lens.cx", 0.5), ("lens.cy", 0.5), ("sensor.height", 2.0)],
+            ),
+            with(
+                int("sensor.height", 2.0, side),
+                &[("lens.cx", 0.5), ("lens.cy", 0.5), ("sensor.width", 2.0)],
+            ),
+            float("lens.f", 0.0, MAX_FOCAL_PX, OPEN_LO),
+            float("lens.cx", -0.5, 2447.5, CLOSED),
+            float("lens.cy", -0.5, 2047.5, CLOSED),
+            float("optics.fov_deg", 0.0, 180.0, OPEN_LO),
+            float("mount.yaw_offset_deg", -360.0, 360.0, CLOSED),
+            int("solver.max_iterations", 1.0, MAX_ITERATIONS as f64),
+            int("solver.subsample_units", 1.0, units),
+            float("solver.search.chi_step_deg", MIN_CHI_STEP_DEG, 90.0, CLOSED),
+            at(
+                float("solver.search.sun_elevations_deg", -10.0, 90.0, CLOSED),
+                0,
+            ),
+            float("solver.start.a", 0.0, 10.0, CLOSED),
+            float("solver.start.k1", 0.01, 100.0, CLOSED),
+            float("solver.start.k2", 0.01, 100.0, CLOSED),
+            float("quality.dop_floor", 0.0, 1.0, CLOSED),
+            float("quality.dark_floor", 0.0, 1.0, CLOSED),
+            int("quality.min_units", 10.0, units),
+            float("quality.max_residual_deg", 0.0, 90.0, OPEN_LO),
+            float("quality.ambiguity_min_contrast", 0.0, 10.0, CLOSED),
+            float("source.replay.rate_hz", 0.001, 10_000.0, CLOSED),
+            float("source.simulator.rate_hz", 0.001, 1000.0, CLOSED),
+            int("source.simulator.frames", 1.0, 1000.0),
+            int("source.simulator.scale", 1.0, 16.0),
+            float("source.simulator.heading_deg", -360.0, 360.0, CLOSED),
+            float("source.simulator.heading_step_deg", -180.0, 180.0, CLOSED),
+            float("source.camera.exposure_us", 0.0, 1e7, OPEN_LO),
+            at(
+                float("source.camera.exposure_range_us", 0.0, 50_000.0, OPEN),
+                0,
+            ),
+            at(
+                float("source.camera.exposure_range_us", 20.0, 1e7, OPEN_LO),
+                1,
+            ),
+            float("source.camera.auto_exposure_target", 0.05, 1.0, OPEN),
+            float("source.camera.gain_db", 0.0, 48.0, CLOSED),
+            float("source.camera.frame_rate_hz", 0.0, 1000.0, OPEN_LO),
+            int("source.camera.packet_size", 576.0, 16_384.0),
+            int(
+                "source.camera.socket_buffer_bytes",
+                0.0,
+                f64::from(crate::daemon_config::MAX_SOCKET_BUFFER_BYTES),
+            ),
+            int("source.camera.stream_buffers", 2.0, 64.0),
+            float("source.camera.frame_timeout_s", 0.0, 600.0, OPEN_LO),
+            at(
+                float("source.camera.reconnect_backoff_s", 0.0, 10.0, OPEN_LO),
+                0,
+            ),
+            at(
+                float("source.camera.reconnect_backoff_s", 0.5, 3600.0, CLOSED),
+                1,
+            ),
+            int("pipeline.queue_depth", 1.0, 64.0),
+            float("publish.stale_after_s", 0.0, 3600.0, OPEN_LO),
+            float("inputs.max_age_s", 0.0, 3600.0, OPEN_LO),
+            with(
+                float("location.lat", -90.0, 90.0, CLOSED),
+                &[("location.lon", 0.0)],
+            ),
+            with(
+                float("location.lon", -180.0, 360.0, CLOSED),
+                &[("location.lat", 0.0)],
+            ),
+            with(
+                float("location.alt", -1000.0, 100_000.0, CLOSED),
+                &[("location.lat", 0.0), ("location.lon", 0.0)],
+            ),
+        ];
+        for (key, lo, hi) in [
+            ("solver.bounds.a", 0.0, 10.0),
+            ("solver.bounds.k1", 0.01, 100.0),
+            ("solver.bounds.k2", 0.01, 100.0),
+            ("solver.bounds.sun_elevation_deg", -10.0, 90.0),
+        ] {
+            // Each end of a range may reach its limit; the other end stays where it is.
+            let (d_lo, d_hi) = match key {
+                "solver.bounds.a" => (0.0, 0.6),
+                "solver.bounds.sun_elevation_deg" => (0.0, 88.0),
+                _ => (0.5, 2.0),
+            };
+            v.push(at(float(key, lo, d_hi, CLOSED), 0));
+            v.push(at(float(key, d_lo, hi, CLOSED), 1));
+        }
+        v
+    }
+
+    /// Sets the dotted `key` (creating tables on the way) to `value`, or its `index`-th element.
+    fn set_key(root: &mut toml::Table, key: &str, index: Option<usize>, value: toml::Value) {
+        let mut parts: Vec<&str> = key.split('.').collect();
+        let last = parts.pop().unwrap();
+        let mut t = root;
+        for p in parts {
+            t = t
+                .entry(p)
+                .or_insert_with(|| toml::Value::Table(toml::Table::new()))
+                .as_table_mut()
+                .unwrap();
+        }
+        match index {
+            None => {
+                t.insert(last.to_string(), value);
+            }
+            Some(i) => {
+                let arr = t.get_mut(last).and_then(|v| v.as_array_mut()).unwrap();
+                arr[i] = value;
+            }
+        }
+    }
+
+    fn number(v: f64, integer: bool) -> toml::Value {
+        if integer {
+            toml::Value::Integer(v as i64)
+        } else {
+            toml::Value::Float(v)
+        }
+    }
+
+    /// Numeric keys of a TOML table, dotted, with arrays of numbers counted once.
+    fn numeric_keys(t: &toml::Table, prefix: &str, out: &mut Vec<String>) {
+        for (k, v) in t {
+            let key = if prefix.is_empty() {
+                k.clone()
+            } else {
+                format!("{prefix}.{k}")
+            };
+            match v {
+                toml::Value::Table(sub) => numeric_keys(sub, &key, out),
+                toml::Value::Integer(_) | toml::Value::Float(_) => out.push(key),
+                toml::Value::Array(a)
+                    if a.iter()
+                        .any(|e| matches!(e, toml::Value::Integer(_) | toml::Value::Float(_))) =>
+                {
+                    out.push(key)
+                }
+                _ => {}
+            }
+        }
+    }
+
+    #[test]
+    fn every_numeric_key_is_accepted_at_its_bounds_and_refused_past_them() {
+        let bundled: toml::Table = DEFAULT_TOML.parse().unwrap();
+        let specs = all_key_bounds();
+        // Every numeric key of the documented file has its bounds here (the commented
+        // [location] keys are listed too).
+        let mut keys = Vec::new();
+        numeric_keys(&bundled, "", &mut keys);
+        // `seed` takes any u64 (the file format cannot write past i64::MAX anyway).
+        keys.retain(|k| k != "source.simulator.seed");
+        for k in &keys {
+            assert!(
+                specs.iter().any(|s| s.key == k),
+                "{k} has no bounds in the test"
+            );
+        }
+        let try_value = |spec: &KeyBounds, v: f64| {
+            let mut t = bundled.clone();
+            for &(k, w) in spec.with {
+                let integer = matches!(k, "sensor.width" | "sensor.height");
+                set_key(&mut t, k, None, number(w, integer));
+            }
+            set_key(&mut t, spec.key, spec.index, number(v, spec.integer));
+            Config::from_toml_str(&t.to_string(), "walk.toml")
+        };
+        for spec in &specs {
+            let step = |end: f64| {
+                if !spec.integer {
+                    (end.abs() * 1e-6).max(1e-9)
+                } else if spec.key.starts_with("sensor.") {
+                    // Sensor sides move in whole polarizer units.
+                    2.0
+                } else {
+                    1.0
+                }
+            };
+            let (lo_in, lo_out) = if spec.open.0 {
+                (spec.lo + step(spec.lo), spec.lo)
+            } else {
+                (spec.lo, spec.lo - step(spec.lo))
+            };
+            let (hi_in, hi_out) = if spec.open.1 {
+                (spec.hi - step(spec.hi), spec.hi)
+            } else {
+                (spec.hi, spec.hi + step(spec.hi))
+            };
+            for v in [lo_in, hi_in] {
+                if let Err(e) = try_value(spec, v) {
+                    panic!("{}[{:?}] = {v} refused: {e}", spec.key, spec.index);
+                }
+            }
+            for v in [lo_out, hi_out] {
+                match try_value(spec, v) {
+                    Ok(_) => panic!("{}[{:?}] = {v} accepted", spec.key, spec.index),
+                    // Past an unsigned key's zero the file cannot even be parsed.
+                    Err(ConfigError::Parse { message, .. }) => {
+                        assert!(v < 0.0 && spec.integer, "{}: {message}", spec.key)
+                    }
+                    Err(e) => assert_eq!(e.key(), Some(spec.key), "{}: {e}", spec.key),
+                }
+            }
+            // Not a number is refused too.
+            if !spec.integer {
+                assert!(try_value(spec, f64::NAN).is_err(), "{} = nan", spec.key);
+            }
+        }
+        // The special values.
+        for text in [
+            "[source.simulator]\nrate_hz = 0.0\n",
+            "[source.camera]\npacket_size = 0\n",
+        ] {
+            parse(text).unwrap();
+        }
+        for (text, key) in [
+            ("[solver.search]\nsun_elevations_deg = []\n", "solver.search.sun_elevations_deg"),
+            (
+                "[solver.search]\nsun_elevations_deg = [10.0, 10.0, 10.0, 10.0, 10.0, 10.0, 10.0, 10.0, 10.0, 10.0, 10.0, 10.0, 10.0, 10.0, 10.0, 10.0, 10.0, 10.0, 10.0, 10.0, 10.0, 10.0, 10.0, 10.0, 10.0, 10.0, 10.0, 10.0, 10.0, 10.0, 10.0, 10.0, 10.0]\n",
+                "solver.search.sun_elevations_deg",
+            ),
+            ("[source.camera]\nroi = [0, 0, 16386, 2]\n", "source.camera.roi"),
+            ("[publish]\nnmea_udp = [\"127.0.0.1:0\"]\n", "publish.nmea_udp[0]"),
+        ] {
+            let e = parse(text).unwrap_err();
+            assert_eq!(e.key(), Some(key), "{text}: {e}");
+        }
+        // Accepted extremes still convert without panicking where durations are made.
+        let max =
+            parse("[inputs]\nmax_age_s = 3600.0\n[publish]\nstale_after_s = 3600.0\n").unwrap();
+        let _ = std::time::Duration::from_secs_f64(max.inputs.max_age_s);
+        let _ = std::time::Duration::from_secs_f64(max.publish.stale_after_s);
+        let _ = std::time::Duration::from_secs_f64(1.0 / crate::daemon_config::MIN_RATE_HZ);
     }
 }

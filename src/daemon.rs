@@ -12,6 +12,7 @@
 use crate::config::Config;
 use crate::daemon_config::{parse_addr, SourceKind};
 use crate::engine::{Engine, FrameContext, HeadingSolution, SolveFailure};
+use crate::engine_cache::Engines;
 use crate::frames::Tilt;
 use crate::metrics::{Metrics, SourceState, Stage};
 use crate::pipeline::{start_acquisition, EndReason, Message};
@@ -352,7 +353,7 @@ fn reload_engine(path: Option<&Path>, running: &Config) -> Result<(Config, Engin
 #[allow(clippy::too_many_arguments)]
 fn process_loop(
     cfg: &Config,
-    mut engine: Engine,
+    engine: Engine,
     frames: &Receiver<Message>,
     returns: &crate::pipeline::FrameReturn,
     reloads: &Receiver<(Config, Engine)>,
@@ -372,15 +373,14 @@ fn process_loop(
     let (mut count, mut solved) = (0u64, 0u64);
     let mut last_frame = Instant::now();
     let mut last_status = Instant::now();
-    // The configuration the engine was built from and the frame geometry it was built for.
+    // The configuration the engines were built from, and an engine per frame geometry.
     let mut tuning = cfg.clone();
-    let mut engine_geometry: Option<SourceGeometry> = None;
+    let mut engines = Engines::new(engine);
     let end = loop {
         on_alive();
         if let Ok((c, e)) = reloads.try_recv() {
             tuning = c;
-            engine = e;
-            engine_geometry = None;
+            engines = Engines::new(e);
         }
         let frame = match frames.recv_timeout(Duration::from_millis(250)) {
             Ok(Message::Frame(f)) => f,
@@ -415,18 +415,6 @@ fn process_loop(
             Err(RecvTimeoutError::Disconnected) => break EndReason::Stopped,
         };
         last_frame = Instant::now();
-        if frame.geometry.is_some() && frame.geometry != engine_geometry {
-            match engine_for(&tuning, frame.geometry) {
-                Ok(e) => {
-                    tracing::info!(geometry = ?frame.geometry, units = e.units_in_fov(), "engine rebuilt for the source's frame geometry");
-                    engine = e;
-                }
-                Err(e) => tracing::error!(
-                    "engine for the source's frame geometry: {e}; keeping the configured one"
-                ),
-            }
-            engine_geometry = frame.geometry;
-        }
         if !ready {
             ready = true;
             on_ready();
@@ -456,9 +444,13 @@ fn process_loop(
             sun: None,
         };
         let t0 = Instant::now();
-        let solution = match frame.raw() {
-            Ok(raw) => engine.process(&raw, &ctx),
-            Err(e) => undecodable(e.to_string()),
+        // A frame whose readout is refused fails by itself; the other frames keep theirs.
+        let solution = match engines.for_geometry(&tuning, frame.geometry) {
+            Ok(engine) => match frame.raw() {
+                Ok(raw) => engine.process(&raw, &ctx),
+                Err(e) => undecodable(e.to_string()),
+            },
+            Err(why) => undecodable(why),
         };
         metrics.observe_stage(Stage::MeasureFit, t0.elapsed().as_secs_f64());
         count += 1;
@@ -537,9 +529,12 @@ pub fn record(
             InputKind::Attitude,
         ))?;
     }
-    let mut engine = if solve {
+    let mut engines = if solve {
         let calibration = cfg.load_calibration()?;
-        Some(Engine::new(cfg.engine_config()?, calibration.as_ref())?)
+        Some(Engines::new(Engine::new(
+            cfg.engine_config()?,
+            calibration.as_ref(),
+        )?))
     } else {
         None
     };
@@ -556,7 +551,6 @@ pub fn record(
         .iter()
         .find(|(k, _)| k == "serial")
         .map(|(_, v)| v.clone());
-    let mut engine_geometry: Option<SourceGeometry> = None;
     let max_age = Duration::from_secs_f64(cfg.inputs.max_age_s);
     let static_position = cfg.position();
     let mut summary = RecordSummary {
@@ -621,11 +615,7 @@ pub fn record(
                 offset_y: readout.map(|r| r.offset_y),
             };
             let written = writer.write_frame(frame.capture_time, &image, &meta);
-            if engine.is_some() && frame.geometry.is_some() && frame.geometry != engine_geometry {
-                engine = Some(engine_for(&cfg, frame.geometry)?);
-                engine_geometry = frame.geometry;
-            }
-            if let Some(engine) = engine.as_mut() {
+            if let Some(engines) = engines.as_mut() {
                 let ctx = FrameContext {
                     time: Some(frame.capture_time),
                     position: inputs.position(max_age).or(static_position),
@@ -635,9 +625,12 @@ pub fn record(
                     }),
                     sun: None,
                 };
-                let solution = match image.as_frame() {
-                    Ok(raw) => engine.process(&raw, &ctx),
-                    Err(e) => undecodable(e.to_string()),
+                let solution = match engines.for_geometry(&cfg, frame.geometry) {
+                    Ok(engine) => match image.as_frame() {
+                        Ok(raw) => engine.process(&raw, &ctx),
+                        Err(e) => undecodable(e.to_string()),
+                    },
+                    Err(why) => undecodable(why),
                 };
                 let value = serde_json::to_value(&solution).unwrap_or_default();
                 writer

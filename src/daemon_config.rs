@@ -275,6 +275,13 @@ pub struct LoggingSection {
     pub format: LogFormat,
 }
 
+/// Slowest replay or simulator rate, frames per second (one frame in 1000 s).
+pub const MIN_RATE_HZ: f64 = 0.001;
+/// Longest age or staleness limit, seconds (`publish.stale_after_s`, `inputs.max_age_s`).
+pub const MAX_AGE_S: f64 = 3600.0;
+/// Largest stream socket buffer, bytes (`source.camera.socket_buffer_bytes`).
+pub const MAX_SOCKET_BUFFER_BYTES: u32 = 1 << 30;
+
 /// Parses an optional socket address key ("" is None).
 pub fn parse_addr(key: &str, value: &str) -> Result<Option<SocketAddr>, String> {
     if value.is_empty() {
@@ -304,25 +311,41 @@ pub fn validate(
         );
     }
     let r = &source.replay;
-    if !(r.rate_hz.is_finite() && r.rate_hz > 0.0 && r.rate_hz <= 10_000.0) {
+    if !(r.rate_hz.is_finite() && r.rate_hz >= MIN_RATE_HZ && r.rate_hz <= 10_000.0) {
         return bad(
             "source.replay.rate_hz",
             format!(
-                "source.replay.rate_hz = {}: must be in (0, 10000]",
+                "source.replay.rate_hz = {}: must be in [{MIN_RATE_HZ}, 10000]",
                 r.rate_hz
             ),
         );
     }
     validate_camera(&source.camera)?;
     let s = &source.simulator;
-    if !(s.rate_hz.is_finite() && s.rate_hz >= 0.0 && s.rate_hz <= 1000.0) {
+    if !(s.rate_hz.is_finite()
+        && (s.rate_hz == 0.0 || s.rate_hz >= MIN_RATE_HZ)
+        && s.rate_hz <= 1000.0)
+    {
         return bad(
             "source.simulator.rate_hz",
             format!(
-                "source.simulator.rate_hz = {}: must be in [0, 1000] (0: as fast as possible)",
+                "source.simulator.rate_hz = {}: must be 0 (as fast as possible) or in \
+                 [{MIN_RATE_HZ}, 1000]",
                 s.rate_hz
             ),
         );
+    }
+    for (key, v, limit) in [
+        ("source.simulator.heading_deg", s.heading_deg, 360.0),
+        (
+            "source.simulator.heading_step_deg",
+            s.heading_step_deg,
+            180.0,
+        ),
+    ] {
+        if !(v.is_finite() && v.abs() <= limit) {
+            return bad(key, format!("{key} = {v}: must be in [-{limit}, {limit}]"));
+        }
     }
     if !(1..=1000).contains(&s.frames) {
         return bad(
@@ -353,8 +376,17 @@ pub fn validate(
         if a.is_empty() {
             return bad(&key, format!("{key}: empty address"));
         }
-        if let Err(e) = parse_addr(&key, a) {
-            return bad(&key, e);
+        match parse_addr(&key, a) {
+            Err(e) => return bad(&key, e),
+            Ok(Some(addr)) if addr.port() == 0 => {
+                return bad(
+                    &key,
+                    format!(
+                        "{key} = \"{a}\": port 0 is not a destination; give the port to send to"
+                    ),
+                )
+            }
+            Ok(_) => {}
         }
     }
     for (key, v) in [
@@ -368,20 +400,16 @@ pub fn validate(
             return bad(key, e);
         }
     }
-    if !(publish.stale_after_s.is_finite() && publish.stale_after_s > 0.0) {
-        return bad(
-            "publish.stale_after_s",
-            format!(
-                "publish.stale_after_s = {}: must be positive",
-                publish.stale_after_s
-            ),
-        );
-    }
-    if !(inputs.max_age_s.is_finite() && inputs.max_age_s > 0.0) {
-        return bad(
-            "inputs.max_age_s",
-            format!("inputs.max_age_s = {}: must be positive", inputs.max_age_s),
-        );
+    for (key, v) in [
+        ("publish.stale_after_s", publish.stale_after_s),
+        ("inputs.max_age_s", inputs.max_age_s),
+    ] {
+        if !(v.is_finite() && v > 0.0 && v <= MAX_AGE_S) {
+            return bad(
+                key,
+                format!("{key} = {v}: must be in (0, {MAX_AGE_S}] seconds"),
+            );
+        }
     }
     Ok(())
 }
@@ -398,6 +426,16 @@ fn validate_camera(c: &CameraSection) -> Result<(), (String, String)> {
                 format!(
                     "roi has {} numbers: give [offset_x, offset_y, width, height] or []",
                     c.roi.len()
+                ),
+            );
+        }
+        if c.roi.iter().any(|&v| v > crate::optics::MAX_SENSOR_SIDE_PX) {
+            return bad(
+                "roi",
+                format!(
+                    "roi = {:?}: every number must be at most {} raw pixels",
+                    c.roi,
+                    crate::optics::MAX_SENSOR_SIDE_PX
                 ),
             );
         }
@@ -419,10 +457,10 @@ fn validate_camera(c: &CameraSection) -> Result<(), (String, String)> {
         );
     }
     let [lo, hi] = c.exposure_range_us;
-    if !(positive(lo) && positive(hi) && lo < hi) {
+    if !(positive(lo) && positive(hi) && lo < hi && hi <= 10_000_000.0) {
         return bad(
             "exposure_range_us",
-            format!("exposure_range_us = [{lo}, {hi}]: needs 0 < min < max"),
+            format!("exposure_range_us = [{lo}, {hi}]: needs 0 < min < max <= 1e7 µs"),
         );
     }
     if !(c.auto_exposure_target > 0.05 && c.auto_exposure_target < 1.0) {
@@ -452,6 +490,15 @@ fn validate_camera(c: &CameraSection) -> Result<(), (String, String)> {
             format!(
                 "packet_size = {}: must be 0 (negotiate) or in [576, 16384] bytes",
                 c.packet_size
+            ),
+        );
+    }
+    if c.socket_buffer_bytes > MAX_SOCKET_BUFFER_BYTES {
+        return bad(
+            "socket_buffer_bytes",
+            format!(
+                "socket_buffer_bytes = {}: must be in [0, {MAX_SOCKET_BUFFER_BYTES}]",
+                c.socket_buffer_bytes
             ),
         );
     }

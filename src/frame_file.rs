@@ -13,12 +13,13 @@
 //! for with `bit_depth = Some(12)`.
 
 use std::fs;
-use std::io::Cursor;
+use std::io::{BufReader, Cursor, Read, Seek, SeekFrom};
 use std::path::{Path, PathBuf};
 
 use image::{ColorType, ExtendedColorType, ImageDecoder, ImageEncoder, ImageFormat, ImageReader};
 use thiserror::Error;
 
+use crate::optics::MAX_SENSOR_SIDE_PX;
 use crate::pixel::{PixelError, PixelFormat, RawImage};
 
 /// File extensions accepted by [`save_frame`].
@@ -90,14 +91,55 @@ pub enum FrameFileError {
         bits: u32,
     },
     /// `bit_depth` was not 8, 12 or 16, or does not match the file's sample size.
-    #[error("{}: bit depth {requested} requested, but {reason}", path.display())]
+    #[error("{}: bit depth {requested} requested{from}, but {reason}", path.display())]
     BitDepth {
         /// The file.
         path: PathBuf,
         /// The requested depth.
         requested: u32,
+        /// Where the request came from (`" by --bit-depth"`), or empty.
+        from: String,
         /// Why it cannot be applied.
         reason: String,
+    },
+    /// The header declares a size other than the configured sensor's.
+    #[error(
+        "{}: {kind} frame is {width}×{height} raw pixels, inconsistent with the configured sensor \
+         ({expected_width}×{expected_height} raw pixels; see [sensor] width/height and [lens] in \
+         the configuration)",
+        path.display()
+    )]
+    Size {
+        /// The file.
+        path: PathBuf,
+        /// File kind.
+        kind: &'static str,
+        /// Declared width.
+        width: u32,
+        /// Declared height.
+        height: u32,
+        /// The sensor's width.
+        expected_width: u32,
+        /// The sensor's height.
+        expected_height: u32,
+    },
+    /// The header declares a size above the documented limit.
+    #[error(
+        "{}: {kind} frame claims {width}×{height} raw pixels, more than the {max} a side the \
+         loader accepts",
+        path.display()
+    )]
+    TooLarge {
+        /// The file.
+        path: PathBuf,
+        /// File kind.
+        kind: &'static str,
+        /// Declared width.
+        width: u32,
+        /// Declared height.
+        height: u32,
+        /// The limit of either side.
+        max: u32,
     },
     /// The image is not a valid mosaic (odd or zero size) or the in-memory
     /// image is inconsistent.
@@ -150,6 +192,26 @@ struct Decoded {
     declares_12_bit: bool,
 }
 
+/// Largest width or height of a frame file loaded without a configured sensor, raw pixels
+/// (the largest sensor the configuration accepts, [`MAX_SENSOR_SIDE_PX`]).
+pub const MAX_FRAME_SIDE_PX: u32 = MAX_SENSOR_SIDE_PX;
+/// Largest PGM header (magic, size, maxval and comments) read, bytes.
+pub const MAX_PGM_HEADER_BYTES: usize = 64 << 10;
+
+/// How a frame file is to be loaded: see [`load_frame_with`].
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct LoadOptions<'a> {
+    /// 8, 12 or 16 to require that depth (see [`load_frame`]); `None` takes the file's.
+    pub bit_depth: Option<u32>,
+    /// Where `bit_depth` came from, for messages (`"--bit-depth"`,
+    /// `"[sensor] pixel_format = \"Mono8\""`); empty when not worth saying.
+    pub bit_depth_from: &'a str,
+    /// The configured sensor `(width, height)`: a file of another size is refused from its
+    /// header, before anything is decoded. `None`: each side may be at most
+    /// [`MAX_FRAME_SIDE_PX`].
+    pub sensor: Option<(u32, u32)>,
+}
+
 /// Loads a raw mosaic from an 8- or 16-bit single-channel grayscale binary
 /// PGM (P5), PNG or TIFF file, chosen by the file's magic bytes (not its
 /// extension). Values are never rescaled.
@@ -166,39 +228,115 @@ struct Decoded {
 /// PGM values above the declared maxval are refused. Colour, alpha,
 /// palette, bitmap, float and other bit depths are refused with a message
 /// saying what the file is, as are zero or odd sizes (not whole 2×2 units).
-/// A PGM's trailing bytes (e.g. further images) are ignored.
+/// A PGM's trailing bytes (e.g. further images) are ignored. Each side may be
+/// at most [`MAX_FRAME_SIDE_PX`]; [`load_frame_with`] checks against a sensor.
 pub fn load_frame(path: &Path, bit_depth: Option<u32>) -> Result<RawImage, FrameFileError> {
+    load_frame_with(
+        path,
+        &LoadOptions {
+            bit_depth,
+            ..LoadOptions::default()
+        },
+    )
+}
+
+/// [`load_frame`] with the sensor the frame must fit and the origin of the bit depth.
+///
+/// Only regular files are read (a device such as `/dev/zero` or a FIFO is refused). The
+/// header is read first and its size checked against `options.sensor` (or
+/// [`MAX_FRAME_SIDE_PX`]) before any pixel is decoded; no more is read than the header's
+/// size calls for.
+pub fn load_frame_with(path: &Path, options: &LoadOptions<'_>) -> Result<RawImage, FrameFileError> {
+    let bit_depth = options.bit_depth;
     if let Some(bits) = bit_depth {
         if !matches!(bits, 8 | 12 | 16) {
             return Err(FrameFileError::BitDepth {
                 path: path.to_owned(),
                 requested: bits,
+                from: from_text(options.bit_depth_from),
                 reason: "only 8, 12 or 16 are supported".to_owned(),
             });
         }
     }
-    let bytes = fs::read(path).map_err(|source| FrameFileError::Read {
+    let read_err = |source| FrameFileError::Read {
         path: path.to_owned(),
         source,
-    })?;
-    let decoded = if bytes.starts_with(b"P") && bytes.len() >= 2 {
-        decode_pnm(path, &bytes)?
-    } else if bytes.starts_with(b"\x89PNG\r\n\x1a\n") {
-        check_png_header(path, &bytes)?;
-        decode_with_image(path, &bytes, ImageFormat::Png, "PNG")?
-    } else if bytes.starts_with(b"II*\0")
-        || bytes.starts_with(b"MM\0*")
-        || bytes.starts_with(b"II+\0")
-        || bytes.starts_with(b"MM\0+")
+    };
+    let (mut file, len) = crate::input_file::open_regular(path).map_err(read_err)?;
+    let mut head = Vec::new();
+    (&mut file)
+        .take(MAX_PGM_HEADER_BYTES as u64)
+        .read_to_end(&mut head)
+        .map_err(read_err)?;
+    let check = SizeCheck {
+        path,
+        sensor: options.sensor,
+    };
+    let decoded = if head.starts_with(b"P") && head.len() >= 2 {
+        decode_pnm(path, &head, &mut file, len, &check)?
+    } else if head.starts_with(b"\x89PNG\r\n\x1a\n") {
+        check_png_header(path, &head, &check)?;
+        decode_with_image(path, file, ImageFormat::Png, "PNG", &check)?
+    } else if head.starts_with(b"II*\0")
+        || head.starts_with(b"MM\0*")
+        || head.starts_with(b"II+\0")
+        || head.starts_with(b"MM\0+")
     {
-        decode_with_image(path, &bytes, ImageFormat::Tiff, "TIFF")?
+        decode_with_image(path, file, ImageFormat::Tiff, "TIFF", &check)?
     } else {
         return Err(FrameFileError::UnknownContent {
             path: path.to_owned(),
-            what: describe_start(&bytes),
+            what: describe_start(&head),
         });
     };
-    finish(path, decoded, bit_depth)
+    finish(path, decoded, bit_depth, options.bit_depth_from)
+}
+
+/// `" by ORIGIN"` for a bit depth's origin, or nothing.
+fn from_text(origin: &str) -> String {
+    if origin.is_empty() {
+        String::new()
+    } else {
+        format!(" by {origin}")
+    }
+}
+
+/// The size a frame's header declares must fit the sensor (or the documented limit).
+struct SizeCheck<'a> {
+    path: &'a Path,
+    sensor: Option<(u32, u32)>,
+}
+
+impl SizeCheck<'_> {
+    /// Refuses a declared size that is not the sensor's, or above [`MAX_FRAME_SIDE_PX`].
+    fn check(&self, kind: &'static str, width: u32, height: u32) -> Result<(), FrameFileError> {
+        match self.sensor {
+            Some((w, h)) if (w, h) != (width, height) => Err(FrameFileError::Size {
+                path: self.path.to_owned(),
+                kind,
+                width,
+                height,
+                expected_width: w,
+                expected_height: h,
+            }),
+            None if width > MAX_FRAME_SIDE_PX || height > MAX_FRAME_SIDE_PX => {
+                Err(FrameFileError::TooLarge {
+                    path: self.path.to_owned(),
+                    kind,
+                    width,
+                    height,
+                    max: MAX_FRAME_SIDE_PX,
+                })
+            }
+            _ => Ok(()),
+        }
+    }
+
+    /// The largest sides a decoder may accept.
+    fn max_sides(&self) -> (u32, u32) {
+        self.sensor
+            .unwrap_or((MAX_FRAME_SIDE_PX, MAX_FRAME_SIDE_PX))
+    }
 }
 
 /// Describes the first bytes of an unrecognised file for the error message.
@@ -211,10 +349,16 @@ fn describe_start(bytes: &[u8]) -> String {
 }
 
 /// Chooses the pixel format and packs the samples.
-fn finish(path: &Path, d: Decoded, bit_depth: Option<u32>) -> Result<RawImage, FrameFileError> {
+fn finish(
+    path: &Path,
+    d: Decoded,
+    bit_depth: Option<u32>,
+    bit_depth_from: &str,
+) -> Result<RawImage, FrameFileError> {
     let depth_err = |requested: u32, reason: &str| FrameFileError::BitDepth {
         path: path.to_owned(),
         requested,
+        from: from_text(bit_depth_from),
         reason: reason.to_owned(),
     };
     let (format, data) = match d.samples {
@@ -308,7 +452,15 @@ fn pnm_token(bytes: &[u8], mut pos: usize) -> Option<(&[u8], usize)> {
 }
 
 /// Parses a binary PGM (P5); other Netpbm kinds are refused by name.
-fn decode_pnm(path: &Path, bytes: &[u8]) -> Result<Decoded, FrameFileError> {
+/// `bytes` is the start of the file (at most [`MAX_PGM_HEADER_BYTES`]); the raster is read
+/// from `file`, whose length is `file_len`, once the header has been checked.
+fn decode_pnm(
+    path: &Path,
+    bytes: &[u8],
+    file: &mut fs::File,
+    file_len: u64,
+    size: &SizeCheck<'_>,
+) -> Result<Decoded, FrameFileError> {
     let unsupported = |what: &str| FrameFileError::Unsupported {
         path: path.to_owned(),
         what: what.to_owned(),
@@ -382,19 +534,27 @@ fn decode_pnm(path: &Path, bytes: &[u8]) -> Result<Decoded, FrameFileError> {
     if maxval == 0 || maxval > 65535 {
         return Err(corrupt(format!("maxval {maxval} is outside 1..=65535")));
     }
+    size.check("PGM", width, height)?;
     let sample_bytes: usize = if maxval < 256 { 1 } else { 2 };
     let needed = (width as usize)
         .checked_mul(height as usize)
         .and_then(|n| n.checked_mul(sample_bytes))
         .ok_or_else(|| corrupt(format!("size {width}x{height} overflows")))?;
-    let raster = bytes.get(pos..).unwrap_or_default();
-    let raster = raster.get(..needed).ok_or_else(|| {
-        corrupt(format!(
+    let available = file_len.saturating_sub(pos as u64);
+    if available < needed as u64 {
+        return Err(corrupt(format!(
             "{width}x{height} raster with maxval {maxval} needs {needed} bytes after the header, \
-             the file has {}",
-            raster.len()
-        ))
-    })?;
+             the file has {available}"
+        )));
+    }
+    let mut raster = vec![0u8; needed];
+    file.seek(SeekFrom::Start(pos as u64))
+        .and_then(|_| file.read_exact(&mut raster))
+        .map_err(|source| FrameFileError::Read {
+            path: path.to_owned(),
+            source,
+        })?;
+    let raster = raster.as_slice();
     let samples = if sample_bytes == 1 {
         check_max(path, width, raster, maxval as u16, 8)?;
         Samples::U8(raster.to_vec())
@@ -421,7 +581,8 @@ fn decode_pnm(path: &Path, bytes: &[u8]) -> Result<Decoded, FrameFileError> {
 
 /// Refuses PNG bit depths other than 8 and 16 for grayscale, which the
 /// `image` crate would silently expand to 8 bits.
-fn check_png_header(path: &Path, bytes: &[u8]) -> Result<(), FrameFileError> {
+/// Checks the size IHDR declares against the sensor, too.
+fn check_png_header(path: &Path, bytes: &[u8], size: &SizeCheck<'_>) -> Result<(), FrameFileError> {
     // Signature (8), IHDR length (4), "IHDR" (4), width (4), height (4),
     // bit depth (1), colour type (1).
     if bytes.get(12..16) != Some(b"IHDR") {
@@ -430,6 +591,10 @@ fn check_png_header(path: &Path, bytes: &[u8]) -> Result<(), FrameFileError> {
             kind: "PNG",
             reason: "first chunk is not IHDR".to_owned(),
         });
+    }
+    if let (Some(w), Some(h)) = (bytes.get(16..20), bytes.get(20..24)) {
+        let be = |b: &[u8]| u32::from_be_bytes([b[0], b[1], b[2], b[3]]);
+        size.check("PNG", be(w), be(h))?;
     }
     if let (Some(&depth), Some(&colour)) = (bytes.get(24), bytes.get(25)) {
         if colour == 0 && depth != 8 && depth != 16 {
@@ -476,9 +641,10 @@ fn refuse_color(color: ColorType) -> Option<String> {
 /// 8/16-bit single-channel grayscale.
 fn decode_with_image(
     path: &Path,
-    bytes: &[u8],
+    file: fs::File,
     format: ImageFormat,
     kind: &'static str,
+    size: &SizeCheck<'_>,
 ) -> Result<Decoded, FrameFileError> {
     let corrupt = |e: image::ImageError| match e {
         image::ImageError::Unsupported(u) => FrameFileError::Unsupported {
@@ -491,9 +657,36 @@ fn decode_with_image(
             reason: other.to_string(),
         },
     };
-    let decoder = ImageReader::with_format(Cursor::new(bytes), format)
-        .into_decoder()
-        .map_err(corrupt)?;
+    // The decoder never allocates more than the largest accepted image (16-bit samples) and
+    // some working memory, and never reads more than such an image could take compressed.
+    let (max_w, max_h) = size.max_sides();
+    let image_bytes = u64::from(max_w) * u64::from(max_h) * 2;
+    let mut limits = image::Limits::default();
+    limits.max_image_width = Some(max_w);
+    limits.max_image_height = Some(max_h);
+    limits.max_alloc = Some(image_bytes + (16 << 20));
+    let mut file = file;
+    file.seek(SeekFrom::Start(0))
+        .map_err(|source| FrameFileError::Read {
+            path: path.to_owned(),
+            source,
+        })?;
+    let input = BufReader::new(file.take(2 * image_bytes + (1 << 20)));
+    let mut reader = ImageReader::with_format(input, format);
+    reader.limits(limits);
+    let decoder = match reader.into_decoder() {
+        Ok(d) => d,
+        // The size is refused by the limits: say so with the size the header claims.
+        Err(image::ImageError::Limits(e)) => {
+            return Err(FrameFileError::Unsupported {
+                path: path.to_owned(),
+                what: format!(
+                    "{kind} frame larger than the {max_w}×{max_h} raw pixels accepted ({e})"
+                ),
+            });
+        }
+        Err(e) => return Err(corrupt(e)),
+    };
     let color = decoder.color_type();
     if let Some(what) = refuse_color(color) {
         return Err(FrameFileError::Unsupported {
@@ -510,6 +703,7 @@ fn decode_with_image(
         });
     }
     let (width, height) = decoder.dimensions();
+    size.check(kind, width, height)?;
     let total = usize::try_from(decoder.total_bytes()).map_err(|_| FrameFileError::Corrupt {
         path: path.to_owned(),
         kind,
@@ -1005,5 +1199,128 @@ mod tests {
         let err = save_frame(&d.path().join("no_dir").join("f.pgm"), &img).unwrap_err();
         assert!(matches!(err, FrameFileError::Write { .. }));
         assert!(err.to_string().contains("f.pgm"));
+    }
+
+    /// The reported inputs (`repro/`): frames whose headers claim 200000×200000 pixels.
+    fn repro(name: &str) -> PathBuf {
+        Path::new(env!("CARGO_MANIFEST_DIR"))
+            .join("../shared/repro")
+            .join(name)
+    }
+
+    #[test]
+    fn headers_claiming_huge_sizes_are_refused_before_decoding() {
+        for (name, kind) in [("png_200k.png", "PNG"), ("tif_200k.tif", "TIFF")] {
+            let path = repro(name);
+            if !path.exists() {
+                // The files are kept beside the source tree; a fresh checkout writes its own
+                // headers below.
+                continue;
+            }
+            let msg = load_frame(&path, None).unwrap_err().to_string();
+            assert!(msg.contains(kind) && msg.contains("16384"), "{msg}");
+            let e = load_frame_with(
+                &path,
+                &LoadOptions {
+                    sensor: Some((2448, 2048)),
+                    ..LoadOptions::default()
+                },
+            )
+            .unwrap_err();
+            assert!(
+                matches!(
+                    e,
+                    FrameFileError::Size {
+                        width: 200_000,
+                        height: 200_000,
+                        ..
+                    }
+                ) || matches!(e, FrameFileError::Unsupported { .. }),
+                "{e}"
+            );
+        }
+        // The same headers, written here: a PNG IHDR and a TIFF IFD claiming 200000².
+        let d = dir();
+        let png = d.path().join("huge.png");
+        let mut ihdr = b"\x89PNG\r\n\x1a\n\0\0\0\x0dIHDR".to_vec();
+        ihdr.extend(200_000u32.to_be_bytes());
+        ihdr.extend(200_000u32.to_be_bytes());
+        ihdr.extend([16, 0, 0, 0, 0, 0, 0, 0, 0]);
+        fs::write(&png, &ihdr).unwrap();
+        let e = load_frame_with(
+            &png,
+            &LoadOptions {
+                sensor: Some((2448, 2048)),
+                ..LoadOptions::default()
+            },
+        )
+        .unwrap_err();
+        assert_eq!(
+            e.to_string(),
+            format!(
+                "{}: PNG frame is 200000×200000 raw pixels, inconsistent with the configured \
+                 sensor (2448×2048 raw pixels; see [sensor] width/height and [lens] in the \
+                 configuration)",
+                png.display()
+            )
+        );
+        // A PGM of 16384² 16-bit pixels is refused from its header for a smaller sensor,
+        // though the file holds only the header.
+        let pgm = d.path().join("big.pgm");
+        fs::write(&pgm, b"P5\n16384 16384\n65535\n").unwrap();
+        let e = load_frame_with(
+            &pgm,
+            &LoadOptions {
+                sensor: Some((2448, 2048)),
+                ..LoadOptions::default()
+            },
+        )
+        .unwrap_err();
+        assert!(matches!(e, FrameFileError::Size { kind: "PGM", .. }), "{e}");
+        // Without a sensor it is within the limit, and refused for the missing raster.
+        let e = load_frame(&pgm, None).unwrap_err();
+        assert!(e.to_string().contains("needs 536870912 bytes"), "{e}");
+        fs::write(&pgm, b"P5\n16386 2\n255\n").unwrap();
+        assert!(matches!(
+            load_frame(&pgm, None),
+            Err(FrameFileError::TooLarge {
+                width: 16386,
+                max: 16384,
+                ..
+            })
+        ));
+    }
+
+    #[test]
+    fn devices_are_refused_without_reading() {
+        let e = load_frame(Path::new("/dev/zero"), None).unwrap_err();
+        assert_eq!(
+            e.to_string(),
+            "/dev/zero: cannot read file: a character device, not a regular file"
+        );
+    }
+
+    #[test]
+    fn bit_depth_errors_name_where_the_depth_came_from() {
+        let d = dir();
+        let path = d.path().join("a.png");
+        let img = RawImage::from_u16(2, 2, PixelFormat::Mono16, &[1, 2, 3, 4]).unwrap();
+        save_frame(&path, &img).unwrap();
+        let e = load_frame_with(
+            &path,
+            &LoadOptions {
+                bit_depth: Some(8),
+                bit_depth_from: "[sensor] pixel_format = \"Mono8\"",
+                sensor: None,
+            },
+        )
+        .unwrap_err();
+        assert!(
+            e.to_string().ends_with(
+                "bit depth 8 requested by [sensor] pixel_format = \"Mono8\", but the file \
+                 stores 16-bit samples"
+            ),
+            "{e}"
+        );
     }
 }

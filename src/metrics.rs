@@ -88,6 +88,42 @@ impl InputSource {
     }
 }
 
+/// Why a replay skipped part of its recording, as the `reason` label of
+/// `skycompass_input_errors_total{source="replay"}`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum ReplayError {
+    /// A message that does not decode: wrong encoding or schema, truncated CDR, bad metadata
+    /// JSON, an image whose data does not match its size, a NaN orientation.
+    Message,
+    /// A chunk that does not decompress or fails its CRC, or a damaged record; reading went on
+    /// at the next chunk.
+    Chunk,
+    /// Messages the recording's summary counts that could not be found in its data.
+    Missing,
+    /// The recording ends early (no footer, a record cut off).
+    Truncated,
+}
+
+impl ReplayError {
+    /// Every reason, in label order.
+    pub const ALL: [ReplayError; 4] = [
+        ReplayError::Message,
+        ReplayError::Chunk,
+        ReplayError::Missing,
+        ReplayError::Truncated,
+    ];
+
+    /// The label value.
+    pub fn label(self) -> &'static str {
+        match self {
+            ReplayError::Message => "message",
+            ReplayError::Chunk => "chunk",
+            ReplayError::Missing => "missing",
+            ReplayError::Truncated => "truncated",
+        }
+    }
+}
+
 /// A publisher, as a label of `skycompass_publish_errors_total`.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Sink {
@@ -248,6 +284,7 @@ pub struct Metrics {
     position_updates: AtomicU64,
     attitude_updates: AtomicU64,
     input_errors: [AtomicU64; InputSource::ALL.len()],
+    replay_errors: [AtomicU64; ReplayError::ALL.len()],
     publish_errors: [AtomicU64; Sink::ALL.len()],
     source_restarts: AtomicU64,
     heading_deg: Gauge,
@@ -283,6 +320,7 @@ impl Metrics {
             position_updates: AtomicU64::new(0),
             attitude_updates: AtomicU64::new(0),
             input_errors: counters(),
+            replay_errors: counters(),
             publish_errors: counters(),
             source_restarts: AtomicU64::new(0),
             heading_deg: Gauge::new(),
@@ -333,6 +371,14 @@ impl Metrics {
     /// A live input sentence was refused.
     pub fn inc_input_errors(&self, source: InputSource) {
         self.input_errors[source as usize].fetch_add(1, Relaxed);
+    }
+    /// A replay skipped `n` messages (or one damaged part of its recording) for `reason`.
+    pub fn add_replay_errors(&self, reason: ReplayError, n: u64) {
+        self.replay_errors[reason as usize].fetch_add(n, Relaxed);
+    }
+    /// What the replay skipped for `reason` so far.
+    pub fn replay_errors(&self, reason: ReplayError) -> u64 {
+        self.replay_errors[reason as usize].load(Relaxed)
     }
     /// A publisher failed to deliver (a send error, a dropped client).
     pub fn inc_publish_errors(&self, sink: Sink) {
@@ -505,11 +551,19 @@ impl Metrics {
         labelled(
             &mut o,
             "input_errors_total",
-            "Live input sentences refused, by input.",
+            "Live input sentences refused, by input; replayed messages skipped, by reason.",
             "source",
             &self.input_errors,
             &mut InputSource::ALL.iter().map(|s| s.label()),
         );
+        for (r, v) in ReplayError::ALL.iter().zip(&self.replay_errors) {
+            let _ = writeln!(
+                o,
+                "skycompass_input_errors_total{{source=\"replay\",reason=\"{}\"}} {}",
+                r.label(),
+                v.load(Relaxed)
+            );
+        }
         labelled(
             &mut o,
             "publish_errors_total",

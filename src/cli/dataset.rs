@@ -8,10 +8,10 @@ use chrono::{DateTime, Utc};
 use clap::Args;
 use skycompass::calibrate::FrameReference;
 use skycompass::config::Config;
-use skycompass::frame_file::load_frame;
+use skycompass::frame_file::{load_frame_with, LoadOptions};
 use skycompass::frames::Tilt;
 use skycompass::pixel::RawImage;
-use skycompass::recording::{RecordedMessage, Recording};
+use skycompass::recording::{RecordedMessage, Recording, RecordingError};
 use skycompass::sun::{sun_position, Atmosphere, Position};
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -56,6 +56,42 @@ pub struct DatasetArgs {
     /// Full field-of-view angle, degrees (overrides optics.fov_deg; default 88).
     #[arg(long, value_name = "DEG", value_parser = parse_finite)]
     pub fov: Option<f64>,
+    /// Refuse the whole recording for any message that cannot be read, a damaged chunk or a
+    /// missing footer, instead of using every good frame and reporting what was skipped.
+    #[arg(long)]
+    pub strict: bool,
+}
+
+/// What was skipped while reading a recording: per kind, the count and the first message.
+#[derive(Debug, Clone, Default)]
+pub struct Skipped {
+    kinds: std::collections::BTreeMap<&'static str, (u64, String)>,
+}
+
+impl Skipped {
+    /// Notes one error (standing for `error.skipped_messages()` messages).
+    fn add(&mut self, error: &RecordingError) {
+        let kind = match error {
+            RecordingError::Message { .. } => "unreadable messages",
+            RecordingError::Corrupt { .. } => "damaged parts of the file",
+            RecordingError::Missing { .. } => "messages missing from the data",
+            RecordingError::Truncated { .. } => "truncated ends (no footer)",
+            _ => "read errors",
+        };
+        let e = self
+            .kinds
+            .entry(kind)
+            .or_insert_with(|| (0, error.to_string()));
+        e.0 += error.skipped_messages();
+    }
+
+    /// One line per kind: `N unreadable messages (first: …)`.
+    pub fn lines(&self) -> Vec<String> {
+        self.kinds
+            .iter()
+            .map(|(kind, (n, first))| format!("skipped {n} {kind} (first: {first})"))
+            .collect()
+    }
 }
 
 /// Where the frames come from.
@@ -134,8 +170,9 @@ fn parse_csv_time(v: &str, path: &Path, line: usize) -> anyhow::Result<DateTime<
 
 /// Reads an attitude CSV: header line, then time,heading,pitch,roll.
 fn read_attitude_csv(path: &Path) -> anyhow::Result<Vec<AttitudeSample>> {
-    let text = std::fs::read_to_string(path)
-        .with_context(|| format!("reading the attitude file {}", path.display()))?;
+    let text =
+        skycompass::input_file::read_capped_string(path, skycompass::input_file::MAX_CSV_BYTES)
+            .with_context(|| format!("reading the attitude file {}", path.display()))?;
     let mut lines = text
         .lines()
         .enumerate()
@@ -165,6 +202,19 @@ fn read_attitude_csv(path: &Path) -> anyhow::Result<Vec<AttitudeSample>> {
     }
     out.sort_by_key(|s| s.time);
     Ok(out)
+}
+
+/// How frames of a folder are loaded: the configured sensor's size, its pixel format.
+fn load_options(config: &Config, bits: Option<u32>) -> LoadOptions<'_> {
+    LoadOptions {
+        bit_depth: bits,
+        bit_depth_from: if bits.is_some() {
+            "[sensor] pixel_format"
+        } else {
+            ""
+        },
+        sensor: Some((config.sensor.width, config.sensor.height)),
+    }
 }
 
 fn nearest(samples: &[AttitudeSample], t: DateTime<Utc>) -> Option<AttitudeSample> {
@@ -226,15 +276,19 @@ impl Dataset {
             _ => None,
         };
         let mut references = Vec::new();
+        let mut skipped = Skipped::default();
         let mut size = None;
         let source = if let Some(path) = &args.recording {
             let reader = Recording::open(path).map_err(|e| usage(e.to_string()))?;
             let summary = reader.summary().map_err(|e| usage(e.to_string()))?;
             if summary.frames() == 0 {
-                return Err(usage(format!(
-                    "{}: the recording has no frames on /camera/image_raw",
-                    path.display()
-                )));
+                return Err(usage(match &summary.problem {
+                    Some(problem) => format!("no frame can be read: {problem}"),
+                    None => format!(
+                        "{}: the recording has no frames on /camera/image_raw",
+                        path.display()
+                    ),
+                }));
             }
             if csv.is_none() && !summary.has_attitude() {
                 return Err(usage(format!(
@@ -245,7 +299,18 @@ impl Dataset {
             }
             let mut last_imu: Option<AttitudeSample> = None;
             for msg in reader.messages() {
-                match msg.map_err(|e| usage(e.to_string()))? {
+                let msg = match msg {
+                    Ok(m) => m,
+                    Err(e) if args.strict => {
+                        return Err(usage(format!("{e} (--strict: the recording is refused)")))
+                    }
+                    Err(e) => {
+                        tracing::warn!("skipped: {e}");
+                        skipped.add(&e);
+                        continue;
+                    }
+                };
+                match msg {
                     RecordedMessage::Imu(i) => {
                         last_imu = Some(AttitudeSample {
                             time: i.time,
@@ -288,8 +353,11 @@ impl Dataset {
             let (Some(dir), Some(csv_path)) = (&args.frames, &args.attitude) else {
                 return Err(usage("give --recording, or --frames with --attitude"));
             };
-            let text = std::fs::read_to_string(csv_path)
-                .with_context(|| format!("reading {}", csv_path.display()))?;
+            let text = skycompass::input_file::read_capped_string(
+                csv_path,
+                skycompass::input_file::MAX_CSV_BYTES,
+            )
+            .with_context(|| format!("reading {}", csv_path.display()))?;
             let mut lines = text
                 .lines()
                 .enumerate()
@@ -328,7 +396,8 @@ impl Dataset {
             let Some(first) = files.first() else {
                 return Err(usage(format!("{}: lists no frames", csv_path.display())));
             };
-            let img = load_frame(first, bits).map_err(|e| usage(e.to_string()))?;
+            let img = load_frame_with(first, &load_options(&config, bits))
+                .map_err(|e| usage(e.to_string()))?;
             size = Some((img.width, img.height));
             Source::Folder(files)
         };
@@ -339,6 +408,9 @@ impl Dataset {
                  (see [sensor] width/height and [lens] in the configuration)",
                 size.0, size.1, config.sensor.width, config.sensor.height
             )));
+        }
+        for line in skipped.lines() {
+            eprintln!("skycompass: warning: {line}");
         }
         Ok(Self {
             source,
@@ -362,8 +434,10 @@ impl Dataset {
             Source::Recording(path) => {
                 let reader = Recording::open(path).map_err(|e| usage(e.to_string()))?;
                 let mut index = 0;
+                // Errors were counted (or refused with --strict) when the dataset was opened;
+                // the same frames are skipped again here.
                 for msg in reader.messages() {
-                    if let RecordedMessage::Frame(fr) = msg.map_err(|e| usage(e.to_string()))? {
+                    if let Ok(RecordedMessage::Frame(fr)) = msg {
                         let Some(r) = self.references.get(index) else {
                             break;
                         };
@@ -374,7 +448,8 @@ impl Dataset {
             }
             Source::Folder(files) => {
                 for (index, (path, r)) in files.iter().zip(&self.references).enumerate() {
-                    let img = load_frame(path, self.bits).map_err(|e| usage(e.to_string()))?;
+                    let img = load_frame_with(path, &load_options(&self.config, self.bits))
+                        .map_err(|e| usage(e.to_string()))?;
                     f(index, &img, r)?;
                 }
             }

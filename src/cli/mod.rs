@@ -133,10 +133,14 @@ pub fn main() -> ExitCode {
             record::run(args)
         }
         // A service logs its progress by default, in the configured format.
-        Command::Run(args) => match run::load_config(&args) {
-            Ok(cfg) => {
+        // Signal handlers come first: a SIGHUP while the configuration is read must not kill
+        // the service.
+        Command::Run(args) => match run::install_handlers()
+            .and_then(|control| Ok((control, run::load_config(&args)?)))
+        {
+            Ok((control, cfg)) => {
                 init_logging(cli.verbose, "info", cfg.logging.format);
-                run::run(args, cfg)
+                run::run(args, cfg, control)
             }
             Err(e) => {
                 init_logging(cli.verbose, "info", LogFormat::Text);

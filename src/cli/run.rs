@@ -7,7 +7,7 @@ use signal_hook::consts::{SIGHUP, SIGINT, SIGTERM};
 use skycompass::config::Config;
 use skycompass::daemon::{self, Control};
 use std::path::PathBuf;
-use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::Arc;
 use std::time::Instant;
 
@@ -47,18 +47,37 @@ pub fn load_config(args: &RunArgs) -> anyhow::Result<Config> {
     Ok(cfg)
 }
 
-/// Runs the service until the source ends or SIGTERM/SIGINT.
-pub fn run(args: RunArgs, cfg: Config) -> anyhow::Result<()> {
+/// Set by the panic hook: some thread of the service panicked.
+static PANICKED: AtomicBool = AtomicBool::new(false);
+
+/// Installs the service's signal handlers (SIGTERM and SIGINT stop, SIGHUP reloads) and a
+/// panic hook that marks the process as failed. Called first thing, before the configuration
+/// is read, so that an early SIGHUP cannot kill the process.
+pub fn install_handlers() -> anyhow::Result<Arc<Control>> {
     let control = Arc::new(Control::default());
     for (signal, flag) in [
+        (SIGHUP, &control.reload),
         (SIGTERM, &control.stop),
         (SIGINT, &control.stop),
-        (SIGHUP, &control.reload),
     ] {
         signal_hook::flag::register(signal, flag.clone())
             .with_context(|| format!("installing the handler of signal {signal}"))?;
     }
+    // A panicking thread (a publisher task, the source) must not leave the service exiting 0,
+    // or systemd's Restart=on-failure would not restart it: the hook marks the failure and
+    // asks the service to stop.
+    let previous = std::panic::take_hook();
+    let stop = control.stop.clone();
+    std::panic::set_hook(Box::new(move |info| {
+        PANICKED.store(true, Ordering::SeqCst);
+        stop.store(true, Ordering::SeqCst);
+        previous(info);
+    }));
+    Ok(control)
+}
 
+/// Runs the service until the source ends or SIGTERM/SIGINT.
+pub fn run(args: RunArgs, cfg: Config, control: Arc<Control>) -> anyhow::Result<()> {
     // systemd: READY=1 once the source delivers, WATCHDOG=1 from the processing loop (at most
     // twice per watchdog period).
     let watchdog = sd_notify::watchdog_enabled().map(|period| period / 2);
@@ -83,7 +102,11 @@ pub fn run(args: RunArgs, cfg: Config) -> anyhow::Result<()> {
         control,
         &on_ready,
         &on_alive,
-    )?;
+    );
+    if PANICKED.load(Ordering::SeqCst) {
+        anyhow::bail!("a thread of the service panicked (see the log); stopped");
+    }
+    let summary = summary?;
     let _ = sd_notify::notify(&[sd_notify::NotifyState::Stopping]);
     tracing::info!(
         frames = summary.frames,

@@ -11,7 +11,7 @@ use serde::Serialize;
 use serde_json::{Map, Value};
 use skycompass::config::{Config, LensSection};
 use skycompass::engine::{Engine, FrameContext, HeadingSolution, SolveFailure};
-use skycompass::frame_file::load_frame;
+use skycompass::frame_file::{load_frame_with, FrameFileError, LoadOptions};
 use skycompass::frames::Tilt;
 use skycompass::optics::Lens;
 use skycompass::sky::ModelKind;
@@ -188,13 +188,24 @@ pub fn run(args: SolveArgs) -> anyhow::Result<()> {
         roll_deg: args.roll.unwrap_or(0.0),
         pitch_deg: args.pitch.unwrap_or(0.0),
     });
-    let bits = match &args.bit_depth {
-        Some(b) => Some(b.parse::<u32>().context("--bit-depth")?),
-        None => cfg
-            .sensor
-            .pixel_format()
-            .map_err(|e| usage(e.to_string()))?
-            .map(|f| f.bits()),
+    let (bits, bits_from) = match &args.bit_depth {
+        Some(b) => (
+            Some(b.parse::<u32>().context("--bit-depth")?),
+            "--bit-depth".to_owned(),
+        ),
+        None => {
+            let format = cfg
+                .sensor
+                .pixel_format()
+                .map_err(|e| usage(e.to_string()))?;
+            let from = cfg
+                .sensor
+                .pixel_format
+                .as_deref()
+                .map(|n| format!("[sensor] pixel_format = \"{n}\""))
+                .unwrap_or_default();
+            (format.map(|f| f.bits()), from)
+        }
     };
     let engine_cfg = cfg.engine_config().map_err(|e| usage(e.to_string()))?;
     let calibration = cfg.load_calibration().map_err(|e| usage(e.to_string()))?;
@@ -226,7 +237,12 @@ pub fn run(args: SolveArgs) -> anyhow::Result<()> {
     let mut failed = 0;
     for path in &args.frames {
         let file = path.display().to_string();
-        let line = match solve_one(&mut engine, path, bits, width, height, &ctx) {
+        let load = LoadOptions {
+            bit_depth: bits,
+            bit_depth_from: &bits_from,
+            sensor: Some((width, height)),
+        };
+        let line = match solve_one(&mut engine, path, &load, &ctx) {
             Ok(sol) => {
                 if matches!(sol.error, Some(SolveFailure::FrameSize { .. })) {
                     failed += 1;
@@ -265,33 +281,33 @@ pub fn run(args: SolveArgs) -> anyhow::Result<()> {
 fn solve_one(
     engine: &mut Engine,
     path: &std::path::Path,
-    bits: Option<u32>,
-    width: u32,
-    height: u32,
+    load: &LoadOptions<'_>,
     ctx: &FrameContext,
 ) -> Result<HeadingSolution, (String, Value)> {
     let unreadable =
         |message: String| (message, serde_json::json!({ "reason": "unreadable_frame" }));
-    let img = load_frame(path, bits).map_err(|e| unreadable(e.to_string()))?;
-    if img.width != width || img.height != height {
-        let failure = SolveFailure::FrameSize {
-            width: img.width,
-            height: img.height,
-            expected_width: width,
-            expected_height: height,
-        };
-        let message = format!(
-            "{}: frame is {}×{} raw pixels, inconsistent with the configured sensor and lens \
-             ({width}×{height} raw pixels; see [sensor] width/height and [lens] in the configuration)",
-            path.display(),
-            img.width,
-            img.height
-        );
-        return Err((
-            message,
-            serde_json::to_value(&failure).unwrap_or(Value::Null),
-        ));
-    }
+    // The header's size is checked against the sensor before anything is decoded.
+    let img = load_frame_with(path, load).map_err(|e| match e {
+        FrameFileError::Size {
+            width,
+            height,
+            expected_width,
+            expected_height,
+            ..
+        } => {
+            let failure = SolveFailure::FrameSize {
+                width,
+                height,
+                expected_width,
+                expected_height,
+            };
+            (
+                e.to_string(),
+                serde_json::to_value(&failure).unwrap_or(Value::Null),
+            )
+        }
+        e => unreadable(e.to_string()),
+    })?;
     let frame = img
         .as_frame()
         .map_err(|e| unreadable(format!("{}: {e}", path.display())))?;

@@ -12,7 +12,7 @@ pub const PHX050S_WIDTH_PX: u32 = 2448;
 pub const PHX050S_HEIGHT_PX: u32 = 2048;
 
 /// Largest sensor side (raw pixels) accepted by [`UnitTable::build`].
-pub const MAX_SENSOR_SIDE_PX: u32 = 1 << 16;
+pub const MAX_SENSOR_SIDE_PX: u32 = 16_384;
 
 /// One polarization unit and the ray it sees.
 #[derive(Debug, Clone, Copy, PartialEq)]

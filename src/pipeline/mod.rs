@@ -126,16 +126,25 @@ pub fn start_acquisition(
     let handle = std::thread::Builder::new()
         .name("acquisition".into())
         .spawn(move || {
-            let reason = acquire(
-                source.as_mut(),
-                &tx,
-                &thread_rx,
-                &free_rx,
-                &thread_free,
-                &thread_stop,
-                &metrics,
-            );
-            source.stop();
+            // A panic in the source ends the stream as a failure, never as a clean end.
+            let reason = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+                acquire(
+                    source.as_mut(),
+                    &tx,
+                    &thread_rx,
+                    &free_rx,
+                    &thread_free,
+                    &thread_stop,
+                    &metrics,
+                )
+            }))
+            .unwrap_or_else(|panic| {
+                EndReason::Failed(format!(
+                    "the acquisition thread panicked: {}",
+                    panic_message(panic.as_ref())
+                ))
+            });
+            let _ = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| source.stop()));
             tracing::info!(source = %source.describe(), ?reason, "acquisition ended");
             // The end marker must arrive even when the queue is full: wait for room.
             let _ = tx.send_timeout(Message::End(reason), Duration::from_secs(5));
@@ -148,6 +157,15 @@ pub fn start_acquisition(
         stop,
         handle: Some(handle),
     })
+}
+
+/// The text of a panic's payload.
+pub fn panic_message(payload: &(dyn std::any::Any + Send)) -> String {
+    payload
+        .downcast_ref::<&str>()
+        .map(|s| s.to_string())
+        .or_else(|| payload.downcast_ref::<String>().cloned())
+        .unwrap_or_else(|| "(no message)".to_owned())
 }
 
 fn acquire(

@@ -202,6 +202,22 @@ pub enum RecordingError {
         /// What is wrong.
         reason: String,
     },
+    /// The recording's summary counts messages that its data section does not hold (a
+    /// damaged record that still parses, such as a chunk whose opcode was changed).
+    #[error(
+        "{}: the summary counts {expected} messages, {found} were read ({detail})",
+        path.display()
+    )]
+    Missing {
+        /// The recording.
+        path: PathBuf,
+        /// Messages the summary's statistics count.
+        expected: u64,
+        /// Messages read.
+        found: u64,
+        /// Missing messages per topic.
+        detail: String,
+    },
     /// A value given to the writer cannot be recorded; nothing was written for it.
     #[error("{}: cannot record {what}: {reason}", path.display())]
     InvalidInput {
@@ -215,6 +231,27 @@ pub enum RecordingError {
 }
 
 impl RecordingError {
+    /// Whether reading goes on after this error (a bad message, a damaged chunk or missing
+    /// messages), as opposed to the end of what can be read (a truncated file, an I/O error).
+    pub fn is_skippable(&self) -> bool {
+        matches!(
+            self,
+            RecordingError::Message { .. }
+                | RecordingError::Corrupt { .. }
+                | RecordingError::Missing { .. }
+        )
+    }
+
+    /// Messages this error stands for: the missing count, else one.
+    pub fn skipped_messages(&self) -> u64 {
+        match self {
+            RecordingError::Missing {
+                expected, found, ..
+            } => expected.saturating_sub(*found),
+            _ => 1,
+        }
+    }
+
     pub(crate) fn io(path: &Path, action: impl Into<String>, source: std::io::Error) -> Self {
         RecordingError::Io {
             path: path.to_owned(),

@@ -147,8 +147,13 @@ struct Item {
     min_time: Option<u64>,
 }
 
-#[derive(Debug, Clone, Copy)]
+#[derive(Debug, Clone)]
 enum ItemKind {
+    /// A damaged stretch of the data section that was skipped.
+    Damage {
+        /// What was wrong and what was skipped.
+        reason: String,
+    },
     Chunk {
         uncompressed_size: u64,
     },
@@ -184,10 +189,17 @@ pub struct RecordingReader {
     problem: Option<Problem>,
     last_complete_chunk: Option<u64>,
     summary: SummarySection,
+    /// Bytes of messages held back to restore log-time order ([`MAX_REORDER_BYTES`]).
+    reorder_bytes: usize,
 }
 
 /// Largest header, channel, schema or statistics record the scan reads into memory.
 const MAX_SMALL_RECORD: u64 = 64 << 20;
+/// Messages held back to restore log-time order, at most this many bytes (a few full frames)
+/// or [`MAX_REORDER_MESSAGES`] messages; beyond, they are delivered in the order read.
+const MAX_REORDER_BYTES: usize = 64 << 20;
+/// See [`MAX_REORDER_BYTES`].
+const MAX_REORDER_MESSAGES: usize = 100_000;
 /// Cap on one record inside a chunk (bounds the decompression buffer).
 const MAX_CHUNK_RECORD: u64 = 1 << 30;
 
@@ -225,6 +237,53 @@ impl Source<'_> {
     }
 }
 
+/// Compression names a chunk may carry.
+const COMPRESSIONS: [&[u8]; 3] = [b"", b"zstd", b"lz4"];
+
+/// Whether `b` (at least 57 bytes from a record's opcode) starts an intact-looking chunk record
+/// that ends by `room` bytes from its start: opcode, a body length that matches its compression
+/// and records fields, a known compression, start time ≤ end time.
+fn looks_like_chunk(b: &[u8], room: u64) -> bool {
+    if b.first() != Some(&op::CHUNK) || b.len() < 57 {
+        return false;
+    }
+    let body_len = le_u64(b, 1);
+    let (start, end) = (le_u64(b, 9), le_u64(b, 17));
+    let mut c = [0u8; 4];
+    c.copy_from_slice(&b[37..41]);
+    let clen = u32::from_le_bytes(c) as usize;
+    if clen > 4 || b.len() < 41 + clen + 8 || start > end {
+        return false;
+    }
+    let name = &b[41..41 + clen];
+    let records_len = le_u64(b, 41 + clen);
+    COMPRESSIONS.contains(&name)
+        && body_len.checked_add(9).is_some_and(|n| n <= room)
+        && (40 + clen as u64).checked_add(records_len) == Some(body_len)
+}
+
+/// The offset of the first intact-looking chunk record at or after `from`, if any.
+fn find_chunk(src: &mut Source<'_>, from: u64, len: u64) -> Result<Option<u64>, RecordingError> {
+    const BLOCK: u64 = 1 << 20;
+    const HEAD: u64 = 64;
+    let mut at = from;
+    while at < len {
+        let n = (len - at).min(BLOCK + HEAD);
+        let buf = src.read_vec(at, n)?;
+        let scan = if n == len - at { n } else { BLOCK };
+        for i in 0..scan as usize {
+            if buf[i] == op::CHUNK {
+                let end = (i + HEAD as usize).min(buf.len());
+                if looks_like_chunk(&buf[i..end], len - (at + i as u64)) {
+                    return Ok(Some(at + i as u64));
+                }
+            }
+        }
+        at += scan;
+    }
+    Ok(None)
+}
+
 fn le_u64(b: &[u8], at: usize) -> u64 {
     let mut a = [0u8; 8];
     if let Some(s) = b.get(at..at + 8) {
@@ -240,11 +299,8 @@ impl RecordingReader {
     /// file cut inside its 8 magic bytes. A file that is truncated or damaged later opens, and
     /// [`messages`](Self::messages) ends with the error.
     pub fn open(path: &Path) -> Result<Self, RecordingError> {
-        let file = File::open(path).map_err(|e| RecordingError::io(path, "open the file", e))?;
-        let file_len = file
-            .metadata()
-            .map_err(|e| RecordingError::io(path, "read the file size", e))?
-            .len();
+        let (file, file_len) = crate::input_file::open_regular(path)
+            .map_err(|e| RecordingError::io(path, "open the file", e))?;
         let mut src = Source { file, path };
         if file_len == 0 {
             return Err(RecordingError::Empty {
@@ -277,6 +333,7 @@ impl RecordingReader {
             problem: None,
             last_complete_chunk: None,
             summary: SummarySection::default(),
+            reorder_bytes: MAX_REORDER_BYTES,
         };
         reader.problem = reader.scan(&mut src)?;
         let mut min = None;
@@ -320,12 +377,23 @@ impl RecordingReader {
             let rlen = le_u64(&head, 1);
             let body = pos + 9;
             let Some(end) = body.checked_add(rlen).filter(|&e| e <= len) else {
-                return Ok(Some(Problem::Truncated {
+                let problem = Problem::Truncated {
                     detail: format!(
                         "the record at byte {pos} (opcode {opcode:#04x}) claims {rlen} bytes, \
                          but the file ends at byte {len}"
                     ),
-                }));
+                };
+                if first || in_summary {
+                    return Ok(Some(problem));
+                }
+                // A damaged length, or the writer's cut: a later chunk tells which.
+                match self.resync(src, pos, problem)? {
+                    Ok(next) => {
+                        pos = next;
+                        continue;
+                    }
+                    Err(problem) => return Ok(Some(problem)),
+                }
             };
             if first {
                 if opcode != op::HEADER {
@@ -348,6 +416,32 @@ impl RecordingReader {
                 first = false;
                 pos = end;
                 continue;
+            }
+            // Damage in the data section costs the damaged part only: reading resumes at the
+            // next intact chunk.
+            let damage = match opcode {
+                _ if in_summary => None,
+                0x00 => Some("invalid record opcode 0x00".to_owned()),
+                op::FOOTER if rlen != 20 => Some(format!("footer record of {rlen} bytes, not 20")),
+                op::MESSAGE if rlen < 22 => Some(format!("message record of {rlen} bytes")),
+                op::CHUNK if rlen < 40 => Some(format!("chunk record of {rlen} bytes")),
+                _ => None,
+            };
+            if let Some(reason) = damage {
+                match self.resync(
+                    src,
+                    pos,
+                    Problem::Corrupt {
+                        offset: pos,
+                        reason,
+                    },
+                )? {
+                    Ok(next) => {
+                        pos = next;
+                        continue;
+                    }
+                    Err(problem) => return Ok(Some(problem)),
+                }
             }
             match opcode {
                 0x00 => return corrupt(pos, "invalid record opcode 0x00".into()),
@@ -432,6 +526,35 @@ impl RecordingReader {
             }
             pos = end;
         }
+    }
+
+    /// Looks for the next intact chunk record after the damaged record at `pos`. Found: the
+    /// damage is noted as an item (reported in its place when the messages are read) and the
+    /// chunk's offset returned. Not found: `problem`, which ends the data.
+    fn resync(
+        &mut self,
+        src: &mut Source<'_>,
+        pos: u64,
+        problem: Problem,
+    ) -> Result<Result<u64, Problem>, RecordingError> {
+        let Some(next) = find_chunk(src, pos + 1, self.file_len)? else {
+            return Ok(Err(problem));
+        };
+        let reason = match problem {
+            Problem::Corrupt { reason, .. } => reason,
+            Problem::Truncated { detail } => detail,
+        };
+        self.items.push(Item {
+            offset: pos,
+            body_len: 0,
+            kind: ItemKind::Damage {
+                reason: format!(
+                    "{reason}; bytes {pos}..{next} skipped, reading resumed at the chunk at byte {next}"
+                ),
+            },
+            min_time: None,
+        });
+        Ok(Ok(next))
     }
 
     /// The file.
@@ -561,6 +684,13 @@ struct RawMessage {
     image: Option<cdr::ImageMsg>,
 }
 
+impl RawMessage {
+    /// Memory held by the message's payload.
+    fn bytes(&self) -> usize {
+        self.data.len() + self.image.as_ref().map_or(0, |i| i.data.len())
+    }
+}
+
 impl PartialEq for RawMessage {
     fn eq(&self, other: &Self) -> bool {
         (self.time, self.seq) == (other.time, other.seq)
@@ -588,8 +718,12 @@ struct RawMessages<'r> {
     next_item: usize,
     channels: ChannelAccumulator<'static>,
     heap: BinaryHeap<Reverse<RawMessage>>,
+    /// Bytes held by the messages in `heap`.
+    heap_bytes: usize,
     /// Messages taken out of the file so far.
     taken: u64,
+    /// The same, per channel id.
+    taken_per_channel: HashMap<u16, u64>,
     /// No more items are read (all done, or an error is pending).
     stopped: bool,
     terminal: Option<RecordingError>,
@@ -604,7 +738,9 @@ impl<'r> RawMessages<'r> {
             next_item: 0,
             channels: ChannelAccumulator::default(),
             heap: BinaryHeap::new(),
+            heap_bytes: 0,
             taken: 0,
+            taken_per_channel: HashMap::new(),
             stopped: false,
             terminal: None,
             done: false,
@@ -634,6 +770,7 @@ impl<'r> RawMessages<'r> {
         };
         let mut src = Source { file, path };
         let result = match item.kind {
+            ItemKind::Damage { reason } => Err(self.corrupt(item.offset, reason)),
             ItemKind::Chunk { uncompressed_size } => {
                 self.read_chunk(&mut src, &item, uncompressed_size)
             }
@@ -659,14 +796,49 @@ impl<'r> RawMessages<'r> {
         for (time, channel, data, image) in messages {
             let seq = self.taken;
             self.taken += 1;
-            self.heap.push(Reverse(RawMessage {
+            *self.taken_per_channel.entry(channel.id).or_insert(0) += 1;
+            let m = RawMessage {
                 time,
                 seq,
                 channel,
                 data,
                 image,
-            }));
+            };
+            self.heap_bytes += m.bytes();
+            self.heap.push(Reverse(m));
         }
+    }
+
+    /// For a complete file, the messages its statistics count that were not read.
+    fn missing(&self) -> Option<RecordingError> {
+        let stats = self.reader.summary.stats.as_ref()?;
+        if self.taken >= stats.message_count {
+            return None;
+        }
+        let mut detail = Vec::new();
+        for (id, &n) in &stats.channel_message_counts {
+            let got = self.taken_per_channel.get(id).copied().unwrap_or(0);
+            if got < n {
+                let topic = self
+                    .reader
+                    .summary
+                    .topics
+                    .get(id)
+                    .cloned()
+                    .unwrap_or_else(|| format!("channel {id}"));
+                detail.push(format!("{} of {n} on {topic}", n - got));
+            }
+        }
+        Some(RecordingError::Missing {
+            path: self.reader.path.clone(),
+            expected: stats.message_count,
+            found: self.taken,
+            detail: if detail.is_empty() {
+                "missing on no single channel".to_owned()
+            } else {
+                format!("missing: {}", detail.join(", "))
+            },
+        })
     }
 
     /// Links a schema or channel, or collects a message.
@@ -773,8 +945,16 @@ impl Iterator for RawMessages<'_> {
             }
             if let Some(Reverse(top)) = self.heap.peek() {
                 let bound = self.reader.suffix_min[self.next_item];
-                if self.stopped || bound.is_none_or(|b| top.time <= b) {
-                    return self.heap.pop().map(|Reverse(m)| Ok(m));
+                // A chunk still to come may start earlier, but the window is bounded: past it
+                // the messages go out in the order they were read (an index claiming an early
+                // start cannot make the reader hold the whole recording).
+                let full = self.heap_bytes > self.reader.reorder_bytes
+                    || self.heap.len() > MAX_REORDER_MESSAGES;
+                if self.stopped || full || bound.is_none_or(|b| top.time <= b) {
+                    return self.heap.pop().map(|Reverse(m)| {
+                        self.heap_bytes -= m.bytes();
+                        Ok(m)
+                    });
                 }
             }
             if self.stopped {
@@ -783,15 +963,19 @@ impl Iterator for RawMessages<'_> {
             }
             if self.next_item == self.reader.items.len() {
                 self.stopped = true;
-                self.terminal = self
-                    .reader
-                    .problem
-                    .as_ref()
-                    .map(|p| self.reader.problem_error(p, self.taken));
+                self.terminal = match &self.reader.problem {
+                    Some(p) => Some(self.reader.problem_error(p, self.taken)),
+                    None => self.missing(),
+                };
                 continue;
             }
             match self.process(self.next_item) {
                 Ok(()) => self.next_item += 1,
+                // A damaged chunk or record costs only itself: reading goes on at the next.
+                Err(e @ RecordingError::Corrupt { .. }) => {
+                    self.next_item += 1;
+                    return Some(Err(e));
+                }
                 Err(e) => {
                     self.stopped = true;
                     self.terminal = Some(e);
@@ -1566,31 +1750,156 @@ mod tests {
         }
     }
 
+    /// The offsets of the top-level chunk records of a file.
+    fn chunk_offsets(bytes: &[u8]) -> Vec<usize> {
+        let mut out = Vec::new();
+        let mut pos = 8;
+        while pos + 9 <= bytes.len() {
+            let len = super::le_u64(bytes, pos + 1) as usize;
+            if bytes[pos] == 0x06 {
+                out.push(pos);
+            }
+            if bytes[pos] == 0x02 {
+                break;
+            }
+            pos += 9 + len;
+        }
+        out
+    }
+
+    fn frame_times(msgs: &[RecordedMessage]) -> Vec<DateTime<Utc>> {
+        msgs.iter()
+            .filter_map(|m| match m {
+                RecordedMessage::Frame(f) => Some(f.time),
+                _ => None,
+            })
+            .collect()
+    }
+
+    /// Frames (by time) of the chunk at `offset` in `bytes`.
+    fn frames_in_chunk(path: &Path, offset: usize) -> usize {
+        let reader = Recording::open(path).unwrap();
+        let mut raw = super::RawMessages::new(&reader);
+        let i = reader
+            .items
+            .iter()
+            .position(|it| it.offset == offset as u64)
+            .unwrap();
+        for j in 0..i {
+            raw.process(j).unwrap();
+        }
+        raw.heap.clear();
+        raw.process(i).unwrap();
+        raw.heap
+            .iter()
+            .filter(|m| m.0.channel.topic == IMAGE_TOPIC)
+            .count()
+    }
+
     #[test]
-    fn damaged_chunk_ends_with_a_corrupt_error() {
+    fn a_damaged_chunk_costs_only_itself() {
         let dir = tempfile::tempdir().unwrap();
         let full = dir.path().join("full.mcap");
         write_many(&full, 20);
-        let mut bytes = std::fs::read(&full).unwrap();
-        // Flip bytes in the middle of the file (inside some chunk's compressed data).
-        let mid = bytes.len() / 2;
-        for b in &mut bytes[mid..mid + 16] {
-            *b ^= 0x5A;
-        }
-        let path = dir.path().join("damaged.mcap");
-        std::fs::write(&path, &bytes).unwrap();
+        let bytes = std::fs::read(&full).unwrap();
+        let chunks = chunk_offsets(&bytes);
+        assert!(chunks.len() >= 5, "{}", chunks.len());
+        let victim = chunks[1];
+        let lost = frames_in_chunk(&full, victim);
+        assert!(lost > 0);
+
+        // One flipped bit in the compressed data of chunk 2: its CRC fails, the rest reads.
+        let mut damaged = bytes.clone();
+        let next = chunks[2];
+        damaged[(victim + next) / 2] ^= 0x10;
+        let path = dir.path().join("bitflip.mcap");
+        std::fs::write(&path, &damaged).unwrap();
         let (msgs, errors) = collect(&path);
-        let frames = msgs
-            .iter()
-            .filter(|m| matches!(m, RecordedMessage::Frame(_)))
-            .count();
-        assert!(frames > 0 && frames < 20, "{frames}");
-        assert_eq!(errors.len(), 1, "{errors:?}");
+        assert_eq!(frame_times(&msgs).len(), 20 - lost);
+        assert!(
+            matches!(errors[0], RecordingError::Corrupt { offset, .. } if offset == victim as u64),
+            "{errors:?}"
+        );
+        // The summary's statistics tell how much is missing.
+        match &errors[1] {
+            RecordingError::Missing { detail, .. } => {
+                assert!(
+                    detail.contains(&format!("{lost} of 20 on {IMAGE_TOPIC}")),
+                    "{detail}"
+                )
+            }
+            e => panic!("{e}"),
+        }
+        assert_eq!(errors.len(), 2);
+
+        // A flipped bit in the chunk's length: reading resumes at the next chunk.
+        let mut damaged = bytes.clone();
+        damaged[victim + 8] ^= 0x40;
+        let path = dir.path().join("length.mcap");
+        std::fs::write(&path, &damaged).unwrap();
+        let (msgs, errors) = collect(&path);
+        assert_eq!(frame_times(&msgs).len(), 20 - lost, "{errors:?}");
         let text = errors[0].to_string();
         assert!(
-            text.contains("damaged.mcap") && text.contains("corrupt"),
+            text.contains(&format!("reading resumed at the chunk at byte {next}")),
             "{text}"
         );
+
+        // A flipped chunk opcode hides the chunk from the scan: the loss is reported, not
+        // silent.
+        for flipped in [0x06 ^ 0x01, 0x06 ^ 0x02, 0x06 ^ 0x80] {
+            let mut damaged = bytes.clone();
+            damaged[victim] = flipped;
+            let path = dir.path().join("opcode.mcap");
+            std::fs::write(&path, &damaged).unwrap();
+            let (msgs, errors) = collect(&path);
+            assert_eq!(
+                frame_times(&msgs).len(),
+                20 - lost,
+                "{flipped:#x}: {errors:?}"
+            );
+            assert!(
+                errors.iter().any(|e| matches!(
+                    e,
+                    RecordingError::Missing { expected, found, .. } if expected > found
+                )),
+                "{flipped:#x}: {errors:?}"
+            );
+        }
+    }
+
+    #[test]
+    fn a_chunk_claiming_an_early_start_cannot_hold_back_the_recording() {
+        let dir = tempfile::tempdir().unwrap();
+        let full = dir.path().join("full.mcap");
+        write_many(&full, 40);
+        let mut bytes = std::fs::read(&full).unwrap();
+        let chunks = chunk_offsets(&bytes);
+        // The last chunk's message_start_time (not covered by its CRC) claims time 0.
+        let last = *chunks.last().unwrap();
+        bytes[last + 9..last + 17].fill(0);
+        let path = dir.path().join("early.mcap");
+        std::fs::write(&path, &bytes).unwrap();
+        let mut reader = Recording::open(&path).unwrap();
+        let window = 64 << 10;
+        reader.reorder_bytes = window;
+        let mut raw = super::RawMessages::new(&reader);
+        let (mut peak, mut n, mut first_at) = (0usize, 0usize, None);
+        while let Some(m) = raw.next() {
+            m.unwrap();
+            n += 1;
+            peak = peak.max(raw.heap_bytes);
+            first_at.get_or_insert(raw.next_item);
+        }
+        // Without the window every message waits for the last chunk (`first_at` would be
+        // the item count); with it, memory stays near the window.
+        assert!(first_at.unwrap() < reader.items.len() / 2, "{first_at:?}");
+        // One decompressed chunk (8 KiB, or one image message) beyond the window.
+        assert!(peak <= window + (32 << 10), "{peak}");
+        let (msgs, errors) = collect(&path);
+        assert!(errors.is_empty(), "{errors:?}");
+        assert_eq!(frame_times(&msgs).len(), 40);
+        assert_eq!(n, msgs.len() + 40, "metadata pairs with its image");
     }
 
     #[test]

@@ -336,7 +336,12 @@ impl RecordingWriter {
             .compression(Some(Compression::Zstd))
             .compression_level(options.compression_level)
             .compression_threads(options.compression_threads)
-            .chunk_size(Some(options.chunk_size.max(1)));
+            .chunk_size(Some(options.chunk_size.max(1)))
+            // Each chunk is built in memory and written as one whole record with its true
+            // length: a file cut at any point reads with stock MCAP readers up to its last
+            // complete chunk (a chunk written in place carries a placeholder length until it
+            // is closed, which stops them at the first chunk).
+            .disable_seeking(true);
         let mcap = opts
             .create(BufWriter::with_capacity(1 << 20, file))
             .map_err(|source| RecordingError::Write {

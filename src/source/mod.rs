@@ -9,7 +9,22 @@ pub mod simulator;
 
 use crate::pixel::{PixelError, PixelFormat, RawFrame};
 use chrono::{DateTime, Utc};
-use std::time::Instant;
+use std::time::{Duration, Instant};
+
+/// Longest a source blocks in one call to [`FrameSource::next`] while it waits for a frame's
+/// time, so that a stop request is seen within it.
+pub const WAIT_SLICE: Duration = Duration::from_millis(100);
+
+/// Sleeps toward `due` for at most [`WAIT_SLICE`]; true once `due` has come.
+pub fn wait_until(due: Instant) -> bool {
+    let now = Instant::now();
+    if due <= now {
+        return true;
+    }
+    let left = due - now;
+    std::thread::sleep(left.min(WAIT_SLICE));
+    left <= WAIT_SLICE
+}
 
 /// Heading, pitch and roll of an attitude reference (an INS, or a simulation's truth), degrees.
 #[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]

@@ -5,7 +5,8 @@
 
 use super::{Attitude, Frame, FrameSource, Next, SourceError};
 use crate::daemon_config::ReplaySpeed;
-use crate::recording::{RecordedFrame, RecordedMessage, Recording};
+use crate::metrics::{Metrics, ReplayError};
+use crate::recording::{RecordedFrame, RecordedMessage, Recording, RecordingError};
 use crossbeam_channel::{bounded, Receiver, RecvTimeoutError};
 use std::path::PathBuf;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -29,9 +30,49 @@ pub struct ReplaySettings {
 /// What the reader thread hands over.
 enum Item {
     Frame(Box<RecordedFrame>, Option<Attitude>),
+    /// Part of the recording that could not be read and was skipped.
+    Skipped(ReplayError, u64, String),
     /// The end of one pass through the file.
     EndOfPass,
     Error(String),
+}
+
+/// Why a recording error was skipped, as a metric label.
+fn classify(e: &RecordingError) -> Option<ReplayError> {
+    match e {
+        RecordingError::Message { .. } => Some(ReplayError::Message),
+        RecordingError::Corrupt { .. } => Some(ReplayError::Chunk),
+        RecordingError::Missing { .. } => Some(ReplayError::Missing),
+        RecordingError::Truncated { .. } => Some(ReplayError::Truncated),
+        _ => None,
+    }
+}
+
+/// At most one warning per reason every [`LOG_INTERVAL`], with the count of those not logged.
+#[derive(Debug, Default)]
+struct LogLimit {
+    last: [Option<Instant>; ReplayError::ALL.len()],
+    quiet: [u64; ReplayError::ALL.len()],
+}
+
+/// See [`LogLimit`].
+const LOG_INTERVAL: Duration = Duration::from_secs(10);
+
+impl LogLimit {
+    fn warn(&mut self, source: &str, reason: ReplayError, message: &str) {
+        let i = reason as usize;
+        if self.last[i].is_some_and(|t| t.elapsed() < LOG_INTERVAL) {
+            self.quiet[i] += 1;
+            return;
+        }
+        self.last[i] = Some(Instant::now());
+        let also = std::mem::take(&mut self.quiet[i]);
+        tracing::warn!(
+            reason = reason.label(),
+            not_logged_since = also,
+            "{source}: skipped: {message}"
+        );
+    }
 }
 
 /// The replay source.
@@ -43,6 +84,10 @@ pub struct ReplaySource {
     /// Pacing: the first frame's recorded time and host time of this pass.
     anchor: Option<(chrono::DateTime<chrono::Utc>, Instant)>,
     next_due: Option<Instant>,
+    /// A frame read and waiting for its time.
+    pending: Option<(Box<RecordedFrame>, Option<Attitude>, Option<Instant>)>,
+    metrics: Option<Arc<Metrics>>,
+    log_limit: LogLimit,
     finished: bool,
 }
 
@@ -56,6 +101,9 @@ impl ReplaySource {
             reader: None,
             anchor: None,
             next_due: None,
+            pending: None,
+            metrics: None,
+            log_limit: LogLimit::default(),
             finished: false,
         }
     }
@@ -92,7 +140,12 @@ fn read_passes(
                     Item::Frame(Box::new(f), attitude)
                 }
                 Ok(_) => continue,
-                Err(e) => Item::Error(e.to_string()),
+                // One bad message or damaged chunk costs only itself; a truncated file ends
+                // the pass after its last complete chunk.
+                Err(e) => match classify(&e) {
+                    Some(reason) => Item::Skipped(reason, e.skipped_messages(), e.to_string()),
+                    None => Item::Error(e.to_string()),
+                },
             };
             let is_error = matches!(item, Item::Error(_));
             if tx.send(item).is_err() || is_error {
@@ -102,6 +155,73 @@ fn read_passes(
         if tx.send(Item::EndOfPass).is_err() || !looping || frames == 0 {
             return;
         }
+    }
+}
+
+impl ReplaySource {
+    /// Takes the next item from the reader thread: a frame becomes `pending` with the time it
+    /// is due (`None` returned); anything else is answered at once.
+    fn receive(&mut self) -> Result<Option<Next>, SourceError> {
+        if self.finished {
+            return Ok(Some(Next::EndOfStream));
+        }
+        let Some(items) = &self.items else {
+            return Err(SourceError::Stream {
+                source_name: self.name(),
+                message: "not started".into(),
+            });
+        };
+        let item = match items.recv_timeout(Duration::from_millis(200)) {
+            Ok(i) => i,
+            Err(RecvTimeoutError::Timeout) => return Ok(Some(Next::Nothing)),
+            Err(RecvTimeoutError::Disconnected) => {
+                self.finished = true;
+                return Ok(Some(Next::EndOfStream));
+            }
+        };
+        let (rec, attitude) = match item {
+            Item::Frame(f, a) => (f, a),
+            Item::Skipped(reason, n, message) => {
+                if let Some(m) = &self.metrics {
+                    m.add_replay_errors(reason, n);
+                }
+                let name = self.name();
+                self.log_limit.warn(&name, reason, &message);
+                return Ok(Some(Next::Nothing));
+            }
+            Item::EndOfPass => {
+                self.anchor = None;
+                if self.settings.looping {
+                    return Ok(Some(Next::Nothing));
+                }
+                self.finished = true;
+                return Ok(Some(Next::EndOfStream));
+            }
+            Item::Error(message) => {
+                self.finished = true;
+                return Err(SourceError::Stream {
+                    source_name: self.name(),
+                    message,
+                });
+            }
+        };
+        let now = Instant::now();
+        let due = match self.settings.speed {
+            ReplaySpeed::Fast => None,
+            ReplaySpeed::Recorded => {
+                let (t0, h0) = *self.anchor.get_or_insert((rec.time, now));
+                let offset = (rec.time - t0).to_std().unwrap_or_default();
+                Some(h0.checked_add(offset).unwrap_or(now))
+            }
+            ReplaySpeed::Rate => {
+                let period = Duration::from_secs_f64(1.0 / self.settings.rate_hz);
+                let due = self.next_due.unwrap_or(now);
+                self.next_due = Some(due.checked_add(period).unwrap_or(now).max(now));
+                Some(due)
+            }
+        };
+        self.pending = Some((rec, attitude, due));
+        Ok(None)
     }
 }
 
@@ -133,62 +253,20 @@ impl FrameSource for ReplaySource {
     }
 
     fn next(&mut self, frame: &mut Frame) -> Result<Next, SourceError> {
-        if self.finished {
-            return Ok(Next::EndOfStream);
-        }
-        let Some(items) = &self.items else {
-            return Err(SourceError::Stream {
-                source_name: self.name(),
-                message: "not started".into(),
-            });
-        };
-        let item = match items.recv_timeout(Duration::from_millis(200)) {
-            Ok(i) => i,
-            Err(RecvTimeoutError::Timeout) => return Ok(Next::Nothing),
-            Err(RecvTimeoutError::Disconnected) => {
-                self.finished = true;
-                return Ok(Next::EndOfStream);
-            }
-        };
-        let (rec, attitude) = match item {
-            Item::Frame(f, a) => (f, a),
-            Item::EndOfPass => {
-                self.anchor = None;
-                if self.settings.looping {
-                    return Ok(Next::Nothing);
-                }
-                self.finished = true;
-                return Ok(Next::EndOfStream);
-            }
-            Item::Error(message) => {
-                self.finished = true;
-                return Err(SourceError::Stream {
-                    source_name: self.name(),
-                    message,
-                });
-            }
-        };
-        // Pacing.
-        let now = Instant::now();
-        let due = match self.settings.speed {
-            ReplaySpeed::Fast => None,
-            ReplaySpeed::Recorded => {
-                let (t0, h0) = *self.anchor.get_or_insert((rec.time, now));
-                let offset = (rec.time - t0).to_std().unwrap_or_default();
-                Some(h0 + offset)
-            }
-            ReplaySpeed::Rate => {
-                let period = Duration::from_secs_f64(1.0 / self.settings.rate_hz);
-                let due = self.next_due.unwrap_or(now);
-                self.next_due = Some((due + period).max(now));
-                Some(due)
-            }
-        };
-        if let Some(due) = due {
-            if due > now {
-                std::thread::sleep(due - now);
+        if self.pending.is_none() {
+            if let Some(next) = self.receive()? {
+                return Ok(next);
             }
         }
+        // Waits are short, so that the acquisition thread sees a stop request in time.
+        if let Some((_, _, Some(due))) = &self.pending {
+            if !super::wait_until(*due) {
+                return Ok(Next::Nothing);
+            }
+        }
+        let Some((rec, attitude, _)) = self.pending.take() else {
+            return Ok(Next::Nothing);
+        };
         // The reader decoded into a buffer of its own; trade it for the pool frame's instead of
         // copying 5 MB (the replaced buffer is freed with `rec`).
         let mut rec = rec;
@@ -213,7 +291,12 @@ impl FrameSource for ReplaySource {
         self.settings.speed != ReplaySpeed::Fast
     }
 
+    fn attach_metrics(&mut self, metrics: Arc<Metrics>) {
+        self.metrics = Some(metrics);
+    }
+
     fn stop(&mut self) {
+        self.pending = None;
         self.stop.store(true, Ordering::SeqCst);
         // Dropping the receiver unblocks the reader thread.
         self.items = None;

@@ -96,12 +96,13 @@ impl FrameSource for SimulatorSource {
         if self.settings.rate_hz > 0.0 {
             let period = Duration::from_secs_f64(1.0 / self.settings.rate_hz);
             let due = *self.next_due.get_or_insert_with(Instant::now);
-            let now = Instant::now();
-            if due > now {
-                std::thread::sleep(due - now);
+            // Short waits: the acquisition thread checks for a stop request between them.
+            if !super::wait_until(due) {
+                return Ok(Next::Nothing);
             }
             // Keep the cadence, but never build up a backlog after a stall.
-            self.next_due = Some((due + period).max(Instant::now()));
+            let now = Instant::now();
+            self.next_due = Some(due.checked_add(period).unwrap_or(now).max(now));
         }
         let (img, att) = &self.rendered[self.next_index % self.rendered.len()];
         self.next_index += 1;
