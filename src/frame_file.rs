@@ -1204,7 +1204,7 @@ mod tests {
     /// The reported inputs (`repro/`): frames whose headers claim 200000×200000 pixels.
     fn repro(name: &str) -> PathBuf {
         Path::new(env!("CARGO_MANIFEST_DIR"))
-            .join("../shared/repro")
+            .join("fixtures/repro")
             .join(name)
     }
 
@@ -1212,11 +1212,6 @@ mod tests {
     fn headers_claiming_huge_sizes_are_refused_before_decoding() {
         for (name, kind) in [("png_200k.png", "PNG"), ("tif_200k.tif", "TIFF")] {
             let path = repro(name);
-            if !path.exists() {
-                // The files are kept beside the source tree; a fresh checkout writes its own
-                // headers below.
-                continue;
-            }
             let msg = load_frame(&path, None).unwrap_err().to_string();
             assert!(msg.contains(kind) && msg.contains("16384"), "{msg}");
             let e = load_frame_with(

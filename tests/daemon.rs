@@ -295,7 +295,8 @@ fn bad_configurations_and_recordings_get_clear_errors() {
     assert_ne!(code, 0);
     assert!(d.log_text().contains("nowhere.mcap"), "{}", d.log_text());
 
-    // A recording cut off mid-write: every complete chunk is replayed, then a clear error.
+    // A recording cut off mid-write: every complete chunk is replayed, the cut is reported,
+    // and the replay ends as a finished one.
     let full = std::fs::read(fixture_dir().join("turning.mcap")).unwrap();
     let cut = dir.path().join("cut.mcap");
     std::fs::write(&cut, &full[..full.len() * 6 / 10]).unwrap();
@@ -308,7 +309,7 @@ fn bad_configurations_and_recordings_get_clear_errors() {
     let code = d.wait_exit(Duration::from_secs(20));
     let v = d.wait_log("daemon stopped", Duration::from_secs(1));
     let frames: u64 = field(&v, "frames").parse().unwrap();
-    assert_eq!(code, 1, "{}", d.log_text());
+    assert_eq!(code, 0, "{}", d.log_text());
     assert!(
         frames > 0 && frames < 20,
         "{frames} frames from a cut recording"

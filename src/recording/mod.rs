@@ -19,6 +19,7 @@
 
 pub mod cdr;
 pub mod reader;
+mod tail;
 pub mod writer;
 
 use std::path::{Path, PathBuf};

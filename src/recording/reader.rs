@@ -1666,7 +1666,8 @@ mod tests {
             let (img, _) = image(PixelFormat::Mono16, i);
             w.write_frame(at_ms(i as i64), &img, &meta(i)).unwrap();
         }
-        // Like a killed process: nothing more reaches the file, no summary is written.
+        // Like a killed process: nothing more reaches the file, no summary is written. The
+        // file ends with the provisional footer after its last whole chunk.
         std::mem::forget(w);
         let (msgs, errors) = collect(&path);
         let frames = msgs
@@ -1674,11 +1675,21 @@ mod tests {
             .filter(|m| matches!(m, RecordedMessage::Frame(_)))
             .count();
         assert!((3..6).contains(&frames), "{frames}");
-        assert_eq!(errors.len(), 1);
+        assert!(errors.is_empty(), "{errors:?}");
+        // Cut anywhere after the footer was overwritten, it still reads its whole chunks.
+        let bytes = std::fs::read(&path).unwrap();
+        let cut = dir.path().join("cut.mcap");
+        std::fs::write(&cut, &bytes[..bytes.len() - 20]).unwrap();
+        let (msgs, errors) = collect(&cut);
+        assert_eq!(
+            msgs.iter()
+                .filter(|m| matches!(m, RecordedMessage::Frame(_)))
+                .count(),
+            frames
+        );
         assert!(
-            matches!(errors[0], RecordingError::Truncated { .. }),
-            "{}",
-            errors[0]
+            matches!(errors[..], [RecordingError::Truncated { .. }]),
+            "{errors:?}"
         );
 
         // A writer dropped without finish completes the file.

@@ -2,12 +2,13 @@
 
 use std::collections::BTreeMap;
 use std::fs::File;
-use std::io::BufWriter;
 use std::path::{Path, PathBuf};
 
 use chrono::{DateTime, Utc};
 use mcap::records::MessageHeader;
 use mcap::{Compression, WriteOptions};
+
+use super::tail::TailWriter;
 
 use super::cdr::{self, Header, ImageMsg, ImuMsg};
 use super::{
@@ -295,7 +296,7 @@ impl Topic {
 /// a file that [`super::Recording::open`] reads up to its last complete chunk.
 pub struct RecordingWriter {
     path: PathBuf,
-    mcap: mcap::Writer<BufWriter<File>>,
+    mcap: mcap::Writer<TailWriter>,
     options: RecordingOptions,
     channels: [Option<u16>; 4],
     sequences: [u32; 4],
@@ -338,12 +339,12 @@ impl RecordingWriter {
             .compression_threads(options.compression_threads)
             .chunk_size(Some(options.chunk_size.max(1)))
             // Each chunk is built in memory and written as one whole record with its true
-            // length: a file cut at any point reads with stock MCAP readers up to its last
-            // complete chunk (a chunk written in place carries a placeholder length until it
-            // is closed, which stops them at the first chunk).
+            // length, followed by a provisional footer (see `tail`): a chunk written in place
+            // would carry a placeholder length until closed, and a file without a footer
+            // stops stock readers at once.
             .disable_seeking(true);
         let mcap = opts
-            .create(BufWriter::with_capacity(1 << 20, file))
+            .create(TailWriter::new(file))
             .map_err(|source| RecordingError::Write {
                 path: path.to_owned(),
                 action: "writing the MCAP header".into(),
@@ -537,8 +538,8 @@ impl RecordingWriter {
         })?;
         let file = mcap
             .into_inner()
-            .into_inner()
-            .map_err(|e| RecordingError::io(&path, "flush the file", e.into_error()))?;
+            .finish()
+            .map_err(|e| RecordingError::io(&path, "write the summary", e))?;
         file.sync_all()
             .map_err(|e| RecordingError::io(&path, "sync the file to disk", e))?;
         let bytes = file

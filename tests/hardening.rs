@@ -1,0 +1,305 @@
+//! Regression tests of the reported defects (`fixtures/repro/`): one bad message costs only
+//! itself, a frame's bad readout only that frame, every wait yields to SIGTERM, an early
+//! SIGHUP is harmless, and a killed `record` leaves a file the stock Python reader reads.
+
+mod daemon_support;
+
+use daemon_support::*;
+use skycompass::daemon_config::ReplaySpeed;
+use std::path::{Path, PathBuf};
+use std::process::{Command, Stdio};
+use std::time::{Duration, Instant};
+
+fn repro(name: &str) -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("fixtures/repro")
+        .join(name)
+}
+
+fn stopped_counts(d: &mut Daemon) -> (u64, u64) {
+    let v = d.wait_log("daemon stopped", Duration::from_secs(2));
+    (
+        field(&v, "frames").parse().unwrap(),
+        field(&v, "solved").parse().unwrap(),
+    )
+}
+
+#[test]
+fn a_broken_frame_is_skipped_counted_and_the_replay_goes_on() {
+    let dir = tempfile::tempdir().unwrap();
+    // Frame 5 claims 612×512 but carries 1,000 bytes.
+    let mut cfg = fixture_config(None, 50.0);
+    cfg.source.replay.path = Some(repro("img_claims_more.mcap"));
+    let path = write_config(dir.path(), &cfg);
+    let mut d = Daemon::start(&path, &[]);
+    let (_, _, http) = d.addrs();
+    // Two passes through the looping recording: the broken frame is counted each time.
+    let deadline = Instant::now() + Duration::from_secs(30);
+    let (skipped, solved) = loop {
+        let (_, text) = http_get(http, "/metrics");
+        let skipped = metric(
+            &text,
+            "skycompass_input_errors_total{source=\"replay\",reason=\"message\"}",
+        )
+        .unwrap_or(0.0);
+        let solved = metric(&text, "skycompass_frames_solved_total").unwrap_or(0.0);
+        if skipped >= 2.0 || Instant::now() > deadline {
+            break (skipped, solved);
+        }
+        std::thread::sleep(Duration::from_millis(100));
+    };
+    assert!(skipped >= 2.0, "{skipped}");
+    assert!(solved >= 19.0, "{solved}");
+    let warn = d.wait_log("skipped", Duration::from_secs(1));
+    assert!(message(&warn).contains("needs 313344 bytes"), "{warn}");
+    d.signal("TERM");
+    assert_eq!(d.wait_exit(Duration::from_secs(10)), 0);
+    // The warning is rate-limited: one per reason in ten seconds.
+    let warnings = d
+        .seen
+        .iter()
+        .filter(|v| message(v).contains("skipped"))
+        .count();
+    assert_eq!(warnings, 1, "{}", d.log_text());
+
+    // Played once: 19 frames, all solved, exit 0.
+    cfg.source.replay.looping = false;
+    cfg.source.replay.speed = ReplaySpeed::Fast;
+    let path = write_config(dir.path(), &cfg);
+    let mut d = Daemon::start(&path, &[]);
+    assert_eq!(d.wait_exit(Duration::from_secs(30)), 0, "{}", d.log_text());
+    assert_eq!(stopped_counts(&mut d), (19, 19));
+}
+
+#[test]
+fn a_frame_whose_readout_is_off_the_sensor_fails_alone() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut cfg = fixture_config(None, 50.0);
+    cfg.source.replay.path = Some(repro("meta_roi_offsensor.mcap"));
+    cfg.source.replay.looping = false;
+    cfg.source.replay.speed = ReplaySpeed::Fast;
+    let path = write_config(dir.path(), &cfg);
+    let mut d = Daemon::start(&path, &[]);
+    assert_eq!(d.wait_exit(Duration::from_secs(30)), 0, "{}", d.log_text());
+    assert_eq!(stopped_counts(&mut d), (20, 19));
+    let v = d.wait_log("frames of this readout are refused", Duration::from_secs(1));
+    assert!(
+        message(&v).contains("does not lie on the 612×512 sensor"),
+        "{v}"
+    );
+}
+
+#[test]
+fn sigterm_stops_a_replay_that_waits_for_its_next_frame() {
+    let dir = tempfile::tempdir().unwrap();
+    // A one-hour gap at the recorded pace, and one frame in 1000 s.
+    for (recording, speed, rate_hz) in [
+        ("time_gap_1h.mcap", ReplaySpeed::Recorded, 22.0),
+        ("img_claims_more.mcap", ReplaySpeed::Rate, 0.001),
+    ] {
+        let mut cfg = fixture_config(None, rate_hz);
+        cfg.source.replay.path = Some(repro(recording));
+        cfg.source.replay.speed = speed;
+        cfg.source.replay.looping = false;
+        let path = write_config(dir.path(), &cfg);
+        let mut d = Daemon::start(&path, &[]);
+        d.wait_log("first frame processed", Duration::from_secs(20));
+        std::thread::sleep(Duration::from_millis(1500));
+        let t0 = Instant::now();
+        d.signal("TERM");
+        assert_eq!(d.wait_exit(Duration::from_secs(5)), 0, "{recording}");
+        let took = t0.elapsed();
+        assert!(took < Duration::from_secs(3), "{recording}: {took:?}");
+    }
+}
+
+/// Whether `pid` catches `signal` (its bit in /proc/PID/status SigCgt).
+fn catches(pid: u32, signal: u32) -> bool {
+    let status = std::fs::read_to_string(format!("/proc/{pid}/status")).unwrap_or_default();
+    status
+        .lines()
+        .find_map(|l| l.strip_prefix("SigCgt:"))
+        .and_then(|m| u64::from_str_radix(m.trim(), 16).ok())
+        .is_some_and(|mask| mask & (1 << (signal - 1)) != 0)
+}
+
+#[test]
+fn sighup_while_the_configuration_is_read_is_harmless() {
+    let dir = tempfile::tempdir().unwrap();
+    // A FIFO as the configuration: opening it blocks until a writer comes, which holds the
+    // process exactly where it reads its configuration.
+    let fifo = dir.path().join("config.toml");
+    assert!(Command::new("mkfifo")
+        .arg(&fifo)
+        .status()
+        .unwrap()
+        .success());
+    let mut d = Daemon::start(&fifo, &[]);
+    let pid = d.child.id();
+    let deadline = Instant::now() + Duration::from_secs(10);
+    while !catches(pid, 1) {
+        assert!(Instant::now() < deadline, "SIGHUP never caught");
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    d.signal("HUP");
+    std::thread::sleep(Duration::from_millis(100));
+    assert!(d.child.try_wait().unwrap().is_none(), "died of SIGHUP");
+    // Let it read: a FIFO is refused by name, with the configuration error's exit code.
+    let writer = std::fs::OpenOptions::new().write(true).open(&fifo).unwrap();
+    let code = d.wait_exit(Duration::from_secs(10));
+    drop(writer);
+    assert_eq!(code, 2, "{}", d.log_text());
+    assert!(
+        d.log_text().contains("a FIFO, not a regular file"),
+        "{}",
+        d.log_text()
+    );
+}
+
+fn s(p: &Path) -> String {
+    p.display().to_string()
+}
+
+#[test]
+fn evaluate_uses_every_good_frame_unless_strict() {
+    let dir = tempfile::tempdir().unwrap();
+    let config = fixture_dir().join("skycompass.toml");
+    let run = |recording: &Path, strict: bool| {
+        let mut cmd = Command::new(env!("CARGO_BIN_EXE_skycompass"));
+        cmd.args([
+            "evaluate",
+            "--recording",
+            &s(recording),
+            "--config",
+            &s(&config),
+        ])
+        .args(["--out", &s(&dir.path().join("out")), "--fovs", "88"])
+        .args(["--figure-frames", "0"]);
+        if strict {
+            cmd.arg("--strict");
+        }
+        cmd.output().unwrap()
+    };
+    let frames_evaluated = || {
+        let text = std::fs::read_to_string(dir.path().join("out/evaluation.json")).unwrap();
+        let v: serde_json::Value = serde_json::from_str(&text).unwrap();
+        v["frames"].as_u64().unwrap_or(0)
+    };
+
+    let broken = repro("img_claims_more.mcap");
+    let out = run(&broken, false);
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "{stderr}");
+    assert!(
+        stderr.contains("skipped 1 unreadable messages") && stderr.contains("313344"),
+        "{stderr}"
+    );
+    assert_eq!(frames_evaluated(), 19);
+    let out = run(&broken, true);
+    assert_eq!(out.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&out.stderr).contains("--strict"));
+
+    // Footerless: the fixture cut just after its last chunk, every frame intact.
+    let full = std::fs::read(fixture_dir().join("turning.mcap")).unwrap();
+    let end = last_chunk_end(&full);
+    let cut = dir.path().join("footerless.mcap");
+    std::fs::write(&cut, &full[..end]).unwrap();
+    let out = run(&cut, false);
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "{stderr}");
+    assert!(stderr.contains("truncated"), "{stderr}");
+    assert_eq!(frames_evaluated(), 20);
+
+    // Cut inside its first chunk: no frame at all, and the message says why.
+    let cut = dir.path().join("early.mcap");
+    std::fs::write(&cut, &full[..2000]).unwrap();
+    let out = run(&cut, false);
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(2), "{stderr}");
+    assert!(
+        stderr.contains("no frame can be read") && stderr.contains("truncated"),
+        "{stderr}"
+    );
+}
+
+/// The end of the last chunk record of an MCAP file (walking the top-level records).
+fn last_chunk_end(bytes: &[u8]) -> usize {
+    let mut pos = 8;
+    let mut end = 0;
+    while pos + 9 <= bytes.len() {
+        let len = u64::from_le_bytes(bytes[pos + 1..pos + 9].try_into().unwrap()) as usize;
+        if bytes[pos] == 0x06 {
+            end = pos + 9 + len;
+        }
+        if bytes[pos] == 0x0F {
+            break;
+        }
+        pos += 9 + len;
+    }
+    end
+}
+
+#[test]
+fn a_killed_record_reads_with_the_python_mcap_reader() {
+    let Some(python) = std::env::var("SKYCOMPASS_PYTHON")
+        .ok()
+        .filter(|p| !p.is_empty())
+    else {
+        assert!(
+            std::env::var_os("CI").is_none(),
+            "SKYCOMPASS_PYTHON is not set: run the tests through scripts/test.sh"
+        );
+        eprintln!("skipped: SKYCOMPASS_PYTHON not set (scripts/test.sh sets it)");
+        return;
+    };
+    let dir = tempfile::tempdir().unwrap();
+    let mut cfg = fixture_config(None, 50.0);
+    cfg.source.replay.speed = ReplaySpeed::Rate;
+    let path = write_config(dir.path(), &cfg);
+    let out = dir.path().join("killed.mcap");
+    let mut child = Command::new(env!("CARGO_BIN_EXE_skycompass"))
+        .args(["record", "--config", &s(&path), "--out", &s(&out)])
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap();
+    // Frames of 612×512 in 1 MiB chunks: about three frames a chunk; wait for several.
+    let deadline = Instant::now() + Duration::from_secs(30);
+    while std::fs::metadata(&out).map_or(0, |m| m.len()) < 3 << 20 {
+        assert!(Instant::now() < deadline, "record wrote too little");
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    child.kill().unwrap();
+    child.wait().unwrap();
+    // The stock reader's default path, exactly: make_reader(f).iter_messages().
+    let script = r#"
+import sys
+from mcap.reader import make_reader
+n = 0
+try:
+    with open(sys.argv[1], "rb") as f:
+        for schema, channel, message in make_reader(f).iter_messages():
+            if channel.topic == "/camera/image_raw":
+                n += 1
+except Exception as e:
+    print("ended with", type(e).__name__, file=sys.stderr)
+print(n)
+"#;
+    let res = Command::new(&python)
+        .args(["-c", script, &s(&out)])
+        .output()
+        .unwrap();
+    let stdout = String::from_utf8_lossy(&res.stdout);
+    let frames: u64 = stdout
+        .trim()
+        .parse()
+        .unwrap_or_else(|_| panic!("{stdout} {}", String::from_utf8_lossy(&res.stderr)));
+    // Our reader agrees on the frames of the complete chunks.
+    let ours = skycompass::recording::Recording::open(&out)
+        .unwrap()
+        .messages()
+        .filter(|m| matches!(m, Ok(skycompass::recording::RecordedMessage::Frame(_))))
+        .count() as u64;
+    assert!(frames >= 3, "the Python reader read {frames} frames");
+    assert_eq!(frames, ours);
+}
