@@ -30,7 +30,9 @@ pub fn check_geometry(cfg: &Config, g: &SourceGeometry) -> Result<(), String> {
         ));
     }
     let fits = |offset: u32, size: u32, full: u32| {
-        offset % 2 == 0 && size % 2 == 0 && offset.checked_add(size).is_some_and(|e| e <= full)
+        offset.is_multiple_of(2)
+            && size.is_multiple_of(2)
+            && offset.checked_add(size).is_some_and(|e| e <= full)
     };
     if !fits(r.offset_x, g.width, sw) || !fits(r.offset_y, g.height, sh) {
         return Err(format!(
