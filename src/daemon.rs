@@ -423,9 +423,18 @@ fn process_loop(
         metrics.set_source_state(SourceState::Streaming);
         metrics.observe_stage(Stage::Queue, frame.arrival.elapsed().as_secs_f64());
 
-        let tilt = frame
-            .attitude
-            .filter(|_| use_recorded)
+        let recorded_tilt = frame.attitude.filter(|_| use_recorded);
+        // A heading is never built on a live input that was refused: status V says why.
+        let refused = inputs
+            .position_problem(max_age)
+            .map(|detail| SolveFailure::Position { detail })
+            .or_else(|| {
+                (recorded_tilt.is_none() && use_live)
+                    .then(|| inputs.attitude_problem(max_age))
+                    .flatten()
+                    .map(|detail| SolveFailure::Attitude { detail })
+            });
+        let tilt = recorded_tilt
             .map(|a| (a.roll_deg, a.pitch_deg))
             .or_else(|| {
                 use_live
@@ -445,12 +454,13 @@ fn process_loop(
         };
         let t0 = Instant::now();
         // A frame whose readout is refused fails by itself; the other frames keep theirs.
-        let solution = match engines.for_geometry(&tuning, frame.geometry) {
-            Ok(engine) => match frame.raw() {
+        let solution = match (refused, engines.for_geometry(&tuning, frame.geometry)) {
+            (Some(failure), _) => HeadingSolution::failed_with(failure),
+            (None, Ok(engine)) => match frame.raw() {
                 Ok(raw) => engine.process(&raw, &ctx),
                 Err(e) => undecodable(e.to_string()),
             },
-            Err(why) => undecodable(why),
+            (None, Err(why)) => undecodable(why),
         };
         metrics.observe_stage(Stage::MeasureFit, t0.elapsed().as_secs_f64());
         count += 1;

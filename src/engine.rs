@@ -132,6 +132,18 @@ pub enum SolveFailure {
         /// The source's state (`lost`, `stalled`, `starting`).
         source_state: String,
     },
+    /// The live position cannot be true (out of range, or a jump no vehicle makes): no
+    /// heading is built on it.
+    Position {
+        /// Why it was refused.
+        detail: String,
+    },
+    /// The live attitude cannot be used (roll or pitch out of range): no heading is built on
+    /// it.
+    Attitude {
+        /// Why it was refused.
+        detail: String,
+    },
 }
 
 impl std::fmt::Display for SolveFailure {
@@ -164,6 +176,8 @@ impl std::fmt::Display for SolveFailure {
                 seconds,
                 source_state,
             } => write!(f, "no frame for {seconds:.1} s (source {source_state})"),
+            SolveFailure::Position { detail } => write!(f, "live position refused: {detail}"),
+            SolveFailure::Attitude { detail } => write!(f, "live attitude refused: {detail}"),
         }
     }
 }

@@ -28,17 +28,23 @@ pub enum FailReason {
     Decode,
     /// [`SolveFailure::NoFrame`]: a status report while no frames arrive.
     NoFrame,
+    /// [`SolveFailure::Position`]: the live position was refused.
+    Position,
+    /// [`SolveFailure::Attitude`]: the live attitude was refused.
+    Attitude,
 }
 
 impl FailReason {
     /// Every reason, in label order.
-    pub const ALL: [FailReason; 6] = [
+    pub const ALL: [FailReason; 8] = [
         FailReason::FrameSize,
         FailReason::TooFewUnits,
         FailReason::ResidualTooLarge,
         FailReason::SunPosition,
         FailReason::Decode,
         FailReason::NoFrame,
+        FailReason::Position,
+        FailReason::Attitude,
     ];
 
     /// The label value.
@@ -50,6 +56,8 @@ impl FailReason {
             FailReason::SunPosition => "sun_position",
             FailReason::Decode => "decode",
             FailReason::NoFrame => "no_frame",
+            FailReason::Position => "position",
+            FailReason::Attitude => "attitude",
         }
     }
 
@@ -62,6 +70,8 @@ impl FailReason {
             SolveFailure::SunPosition { .. } => FailReason::SunPosition,
             SolveFailure::Decode { .. } => FailReason::Decode,
             SolveFailure::NoFrame { .. } => FailReason::NoFrame,
+            SolveFailure::Position { .. } => FailReason::Position,
+            SolveFailure::Attitude { .. } => FailReason::Attitude,
         }
     }
 }

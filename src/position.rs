@@ -48,6 +48,74 @@ struct Inner {
     last_alt: Option<f64>,
     last_date: Option<NaiveDate>,
     attitude: Option<AttitudeFix>,
+    /// The latest position sentence was refused: when, and why.
+    position_refused: Option<(Instant, String)>,
+    /// A refused fix far from the accepted one: if the next fix agrees with it, the vehicle
+    /// really is there (the accepted fix was the wrong one) and its track is taken.
+    candidate: Option<PositionFix>,
+    /// The latest attitude sentence was refused: when, and why.
+    attitude_refused: Option<(Instant, String)>,
+}
+
+/// Lowest accepted live altitude, metres (as `[location] alt`).
+pub const MIN_ALT_M: f64 = -1000.0;
+/// Highest accepted live altitude, metres (as `[location] alt`).
+pub const MAX_ALT_M: f64 = 100_000.0;
+/// Fastest plausible movement between two fixes, m/s (Mach 3); a jump beyond it, with
+/// [`JUMP_SLACK_M`] for the receivers' noise, is refused.
+pub const MAX_SPEED_M_S: f64 = 1000.0;
+/// Distance two fixes may differ by whatever the time between them, metres.
+pub const JUMP_SLACK_M: f64 = 1000.0;
+/// Largest live roll or pitch, degrees: beyond, the upward fisheye looks at the ground more
+/// than at the sky, and a level frame cannot be made from it.
+pub const MAX_TILT_DEG: f64 = 60.0;
+
+/// Great-circle distance between two positions, metres (mean Earth radius).
+fn distance_m(a: &Position, b: &Position) -> f64 {
+    let (p1, p2) = (a.lat.to_radians(), b.lat.to_radians());
+    let dp = p2 - p1;
+    let dl = (b.lon - a.lon).to_radians();
+    let h = (dp / 2.0).sin().powi(2) + p1.cos() * p2.cos() * (dl / 2.0).sin().powi(2);
+    2.0 * 6_371_000.0 * h.sqrt().min(1.0).asin()
+}
+
+/// Why a position cannot be true, if it cannot.
+fn position_out_of_range(p: &Position) -> Option<String> {
+    if !(p.lat.is_finite() && (-90.0..=90.0).contains(&p.lat)) {
+        return Some(format!("latitude {} is outside [-90, 90]", p.lat));
+    }
+    if !(p.lon.is_finite() && (-180.0..=360.0).contains(&p.lon)) {
+        return Some(format!("longitude {} is outside [-180, 360]", p.lon));
+    }
+    if !(p.alt.is_finite() && (MIN_ALT_M..=MAX_ALT_M).contains(&p.alt)) {
+        return Some(format!(
+            "altitude {} m is outside [{MIN_ALT_M}, {MAX_ALT_M}] m",
+            p.alt
+        ));
+    }
+    None
+}
+
+/// Why `to` cannot follow `from` (a jump faster than [`MAX_SPEED_M_S`]), if it cannot.
+fn implausible_jump(from: &PositionFix, to: &PositionFix) -> Option<String> {
+    let d = distance_m(&from.position, &to.position);
+    let dt = match (from.fix_time, to.fix_time) {
+        (Some(a), Some(b)) => (b - a).num_milliseconds().unsigned_abs() as f64 / 1e3,
+        _ => to
+            .received
+            .saturating_duration_since(from.received)
+            .as_secs_f64(),
+    };
+    let allowed = MAX_SPEED_M_S * dt + JUMP_SLACK_M;
+    (d > allowed).then(|| {
+        format!(
+            "a jump of {:.1} km in {dt:.1} s from the last fix ({:.4}, {:.4}) is faster than \
+             {MAX_SPEED_M_S} m/s",
+            d / 1e3,
+            from.position.lat,
+            from.position.lon
+        )
+    })
 }
 
 /// The latest live inputs, shared between the listeners and the pipeline.
@@ -90,6 +158,9 @@ pub enum Update {
     Position,
     /// The attitude changed.
     Attitude,
+    /// A well-formed sentence whose value cannot be true (out of range, an implausible jump):
+    /// refused and counted as an input error of this input.
+    Refused(InputSource),
     /// Nothing (another sentence, no fix, or not for this kind of input).
     None,
 }
@@ -128,6 +199,50 @@ impl LiveInputs {
         self.lock().attitude
     }
 
+    /// Why the latest live position was refused, if it was within `max_age`: no heading is
+    /// to be built while it stands.
+    pub fn position_problem(&self, max_age: Duration) -> Option<String> {
+        self.lock()
+            .position_refused
+            .as_ref()
+            .filter(|(t, _)| t.elapsed() <= max_age)
+            .map(|(_, why)| why.clone())
+    }
+
+    /// Why the latest live attitude was refused, if it was within `max_age`.
+    pub fn attitude_problem(&self, max_age: Duration) -> Option<String> {
+        self.lock()
+            .attitude_refused
+            .as_ref()
+            .filter(|(t, _)| t.elapsed() <= max_age)
+            .map(|(_, why)| why.clone())
+    }
+
+    /// Takes a new position fix, or refuses it (out of range, or an implausible jump).
+    fn accept_position(g: &mut Inner, fix: PositionFix) -> Update {
+        if let Some(why) = position_out_of_range(&fix.position) {
+            g.position_refused = Some((fix.received, why));
+            return Update::Refused(InputSource::Position);
+        }
+        if let Some(prev) = g.position {
+            if let Some(why) = implausible_jump(&prev, &fix) {
+                // Two fixes that agree with each other overrule the one before them.
+                let confirmed = g
+                    .candidate
+                    .is_some_and(|c| implausible_jump(&c, &fix).is_none());
+                if !confirmed {
+                    g.candidate = Some(fix);
+                    g.position_refused = Some((fix.received, why));
+                    return Update::Refused(InputSource::Position);
+                }
+            }
+        }
+        g.position = Some(fix);
+        g.candidate = None;
+        g.position_refused = None;
+        Update::Position
+    }
+
     /// Applies one parsed sentence received now.
     pub fn apply(&self, s: &Sentence, kind: InputKind) -> Update {
         let now = Instant::now();
@@ -141,11 +256,8 @@ impl LiveInputs {
                 quality,
                 ..
             } if kind.position() && quality > 0 => {
-                if alt_m.is_some() {
-                    g.last_alt = alt_m;
-                }
                 let fix_time = join(g.last_date, time);
-                g.position = Some(PositionFix {
+                let fix = PositionFix {
                     position: Position {
                         lat,
                         lon,
@@ -153,8 +265,12 @@ impl LiveInputs {
                     },
                     received: now,
                     fix_time,
-                });
-                Update::Position
+                };
+                let update = Self::accept_position(&mut g, fix);
+                if update == Update::Position && alt_m.is_some() {
+                    g.last_alt = alt_m;
+                }
+                update
             }
             Sentence::Rmc {
                 time,
@@ -167,7 +283,7 @@ impl LiveInputs {
                     g.last_date = date;
                 }
                 let fix_time = join(date, time);
-                g.position = Some(PositionFix {
+                let fix = PositionFix {
                     position: Position {
                         lat,
                         lon,
@@ -175,8 +291,8 @@ impl LiveInputs {
                     },
                     received: now,
                     fix_time,
-                });
-                Update::Position
+                };
+                Self::accept_position(&mut g, fix)
             }
             Sentence::Pashr {
                 heading_deg,
@@ -185,12 +301,26 @@ impl LiveInputs {
                 imu_status,
                 ..
             } if kind.attitude() && imu_status != Some(0) => {
+                let out = [("roll", roll_deg), ("pitch", pitch_deg)]
+                    .into_iter()
+                    .find(|(_, v)| !(v.is_finite() && v.abs() <= MAX_TILT_DEG));
+                if let Some((name, v)) = out {
+                    g.attitude_refused =
+                        Some((now, format!("{name} {v}° is beyond ±{MAX_TILT_DEG}°")));
+                    return Update::Refused(InputSource::Attitude);
+                }
+                if !(heading_deg.is_finite() && (0.0..=360.0).contains(&heading_deg)) {
+                    g.attitude_refused =
+                        Some((now, format!("heading {heading_deg}° is outside [0, 360]")));
+                    return Update::Refused(InputSource::Attitude);
+                }
                 g.attitude = Some(AttitudeFix {
                     heading_deg,
                     pitch_deg,
                     roll_deg,
                     received: now,
                 });
+                g.attitude_refused = None;
                 Update::Attitude
             }
             _ => Update::None,
@@ -221,6 +351,7 @@ pub fn handle_datagram(
             Ok(s) => match inputs.apply(&s, kind) {
                 Update::Position => metrics.inc_position_updates(),
                 Update::Attitude => metrics.inc_attitude_updates(),
+                Update::Refused(source) => metrics.inc_input_errors(source),
                 Update::None => {}
             },
             Err(e) => {
@@ -362,10 +493,10 @@ mod tests {
         assert_eq!(inputs.position_fix().unwrap().position.alt, 545.4);
         // GGA takes its date from the last RMC.
         assert!(inputs.position_fix().unwrap().fix_time.is_some());
-        let rmc2 = with_checksum("GNRMC,123520,A,4807.100,S,01131.000,W,0,0,230394,,,A");
+        let rmc2 = with_checksum("GNRMC,123520,A,4807.100,N,01131.100,E,0,0,230394,,,A");
         handle_datagram(rmc2.as_bytes(), &inputs, &m, InputKind::Position);
         let p = inputs.position(Duration::from_secs(5)).unwrap();
-        assert!(p.lat < -48.0 && p.lon < -11.0);
+        assert!((p.lat - 48.11833).abs() < 1e-4 && (p.lon - 11.51833).abs() < 1e-4);
         assert_eq!(p.alt, 545.4);
         assert_eq!(m.position_updates(), 3);
         std::thread::sleep(Duration::from_millis(5));
@@ -427,7 +558,7 @@ mod tests {
             assert_eq!(metrics.input_errors(InputSource::Attitude), 1);
 
             // Several sentences in one datagram, one of them bad.
-            let rmc = with_checksum("GPRMC,123600,A,5000.000,N,00200.000,W,0,0,240394,,");
+            let rmc = with_checksum("GPRMC,123600,A,4807.100,N,01131.100,E,0,0,240394,,");
             let pashr = with_checksum("PASHR,123600.000,271.50,T,+1.50,-2.25,0.0,0.1,0.1,0.2,1,1");
             let dgram = format!("{rmc}$GPGSV,1,1,00*79\r\nnot nmea\r\n{pashr}");
             tx.send_to(dgram.as_bytes(), addr).await.unwrap();
@@ -436,8 +567,8 @@ mod tests {
             let (h, pitch, roll) = inputs.attitude(age).unwrap();
             assert_eq!((h, pitch, roll), (271.5, -2.25, 1.5));
             let p = inputs.position(age).unwrap();
-            assert_eq!(p.lat, 50.0);
-            assert_eq!(p.lon, -2.0);
+            assert!((p.lat - 48.11833).abs() < 1e-4, "{p:?}");
+            assert!((p.lon - 11.51833).abs() < 1e-4, "{p:?}");
             assert_eq!(p.alt, 545.4);
             assert_eq!(metrics.attitude_updates(), 1);
             assert_eq!(metrics.input_errors(InputSource::Position), 5);
@@ -470,5 +601,73 @@ mod tests {
                 format!("NMEA position input {addr}: address in use")
             );
         });
+    }
+
+    fn gga(lat: &str, ns: &str, lon: &str, ew: &str, alt: &str) -> String {
+        with_checksum(&format!(
+            "GPGGA,123519,{lat},{ns},{lon},{ew},1,08,0.9,{alt},M,46.9,M,,"
+        ))
+    }
+
+    #[test]
+    fn implausible_positions_and_attitudes_are_refused_and_reported() {
+        let inputs = LiveInputs::new();
+        let m = Metrics::new();
+        let age = Duration::from_secs(5);
+        let feed = |s: &str| {
+            handle_datagram(s.as_bytes(), &inputs, &m, InputKind::Both);
+        };
+        // An altitude no fix has, though the sentence is well formed.
+        feed(&gga(
+            "4807.038",
+            "N",
+            "01131.000",
+            "E",
+            "10000000000000000.0",
+        ));
+        assert!(inputs.position_fix().is_none());
+        let why = inputs.position_problem(age).unwrap();
+        assert!(why.contains("altitude 10000000000000000 m"), "{why}");
+        assert_eq!(m.input_errors(InputSource::Position), 1);
+
+        // Munich, then the antipode a moment later: refused, the Munich fix stays.
+        feed(&gga("4807.038", "N", "01131.000", "E", "545.4"));
+        assert!(inputs.position_problem(age).is_none());
+        feed(&gga("4807.038", "S", "16829.000", "W", "0.0"));
+        let p = inputs.position_fix().unwrap().position;
+        assert!((p.lat - 48.1173).abs() < 1e-3, "{p:?}");
+        let why = inputs.position_problem(age).unwrap();
+        assert!(why.contains("a jump of 200") && why.contains("km"), "{why}");
+        // Munich again: the jump was the error.
+        feed(&gga("4807.038", "N", "01131.000", "E", "545.4"));
+        assert!(inputs.position_problem(age).is_none());
+        // Null Island twice: two fixes that agree overrule the one before them.
+        feed(&gga("0000.000", "N", "00000.000", "E", "0.0"));
+        assert!(inputs.position_problem(age).is_some());
+        feed(&gga("0000.001", "N", "00000.001", "E", "0.0"));
+        assert!(inputs.position_problem(age).is_none());
+        assert!(inputs.position_fix().unwrap().position.lat.abs() < 1e-3);
+        assert_eq!(m.input_errors(InputSource::Position), 3);
+
+        // A roll of 180° (upside down) and a pitch of 70°: refused; a level one clears it.
+        feed(&with_checksum(
+            "PASHR,123519.000,90.00,T,180.00,0.00,0.0,0.1,0.1,0.2,1,1",
+        ));
+        let why = inputs.attitude_problem(age).unwrap();
+        assert_eq!(why, "roll 180° is beyond ±60°");
+        assert!(inputs.attitude_fix().is_none());
+        feed(&with_checksum(
+            "PASHR,123519.000,90.00,T,1.00,70.00,0.0,0.1,0.1,0.2,1,1",
+        ));
+        assert!(inputs
+            .attitude_problem(age)
+            .unwrap()
+            .starts_with("pitch 70°"));
+        feed(&with_checksum(
+            "PASHR,123519.000,90.00,T,1.00,-2.00,0.0,0.1,0.1,0.2,1,1",
+        ));
+        assert!(inputs.attitude_problem(age).is_none());
+        assert_eq!(inputs.attitude(age), Some((90.0, -2.0, 1.0)));
+        assert_eq!(m.input_errors(InputSource::Attitude), 2);
     }
 }

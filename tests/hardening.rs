@@ -303,3 +303,64 @@ print(n)
     assert!(frames >= 3, "the Python reader read {frames} frames");
     assert_eq!(frames, ours);
 }
+
+fn nmea(body: &str) -> String {
+    let sum = body.bytes().fold(0u8, |a, b| a ^ b);
+    format!("${body}*{sum:02X}\r\n")
+}
+
+#[test]
+fn a_live_position_jump_or_an_upside_down_attitude_gives_status_v() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut cfg = fixture_config(None, 20.0);
+    let gnss = std::net::UdpSocket::bind("127.0.0.1:0").unwrap();
+    let free = |s: std::net::UdpSocket| s.local_addr().unwrap();
+    let position_addr = free(std::net::UdpSocket::bind("127.0.0.1:0").unwrap());
+    let attitude_addr = free(std::net::UdpSocket::bind("127.0.0.1:0").unwrap());
+    cfg.inputs.position_udp = position_addr.to_string();
+    cfg.inputs.attitude_udp = attitude_addr.to_string();
+    // The live attitude levels the frames.
+    cfg.source.replay.use_recorded_attitude = false;
+    let path = write_config(dir.path(), &cfg);
+    let mut d = Daemon::start(&path, &[]);
+    let (_, _, http) = d.addrs();
+    d.wait_log("first frame processed", Duration::from_secs(20));
+    let failed = |reason: &str| {
+        let (_, text) = http_get(http, "/metrics");
+        metric(
+            &text,
+            &format!("skycompass_frames_failed_total{{reason=\"{reason}\"}}"),
+        )
+        .unwrap_or(0.0)
+    };
+    let wait_for = |what: &dyn Fn() -> bool| {
+        let deadline = Instant::now() + Duration::from_secs(10);
+        while !what() {
+            assert!(Instant::now() < deadline, "timed out");
+            std::thread::sleep(Duration::from_millis(50));
+        }
+    };
+    // The recording's place, then its antipode: the jump is refused, frames fail.
+    let home = nmea("GPGGA,073000.00,4808.220,N,01134.500,E,1,10,0.8,520.0,M,47.0,M,,");
+    let antipode = nmea("GPGGA,073001.00,4808.220,S,16825.500,W,1,10,0.8,0.0,M,47.0,M,,");
+    gnss.send_to(home.as_bytes(), position_addr).unwrap();
+    std::thread::sleep(Duration::from_millis(300));
+    assert_eq!(failed("position"), 0.0);
+    gnss.send_to(antipode.as_bytes(), position_addr).unwrap();
+    wait_for(&|| failed("position") >= 3.0);
+    // Home again: solved again.
+    gnss.send_to(home.as_bytes(), position_addr).unwrap();
+    std::thread::sleep(Duration::from_millis(300));
+    let before = failed("position");
+    std::thread::sleep(Duration::from_millis(500));
+    assert_eq!(failed("position"), before);
+    // Upside down.
+    let flipped = nmea("PASHR,073002.000,90.00,T,180.00,0.00,0.0,0.1,0.1,0.2,1,1");
+    gnss.send_to(flipped.as_bytes(), attitude_addr).unwrap();
+    wait_for(&|| failed("attitude") >= 3.0);
+    let (_, text) = http_get(http, "/metrics");
+    assert!(metric(&text, "skycompass_input_errors_total{source=\"position\"}").unwrap() >= 1.0);
+    assert!(metric(&text, "skycompass_input_errors_total{source=\"attitude\"}").unwrap() >= 1.0);
+    d.signal("TERM");
+    assert_eq!(d.wait_exit(Duration::from_secs(10)), 0);
+}
