@@ -194,6 +194,14 @@ impl FoldedCorrection {
     }
 }
 
+/// The error inside an error that names the file (the calibration error names it once).
+fn unwrap_file(e: npy::NpyError) -> npy::NpyError {
+    match e {
+        npy::NpyError::File { source, .. } => *source,
+        e => e,
+    }
+}
+
 /// Errors of loading or saving a calibration file.
 #[derive(Debug, thiserror::Error)]
 pub enum CalibrationError {
@@ -205,6 +213,24 @@ pub enum CalibrationError {
         /// Why.
         #[source]
         source: npy::NpyError,
+    },
+    /// The array holds no unit.
+    #[error("calibration file {path}: holds no units (shape (0, 22)); leave calibration.file out for an ideal sensor")]
+    Empty {
+        /// The file.
+        path: String,
+    },
+    /// No unit of the file lies on the sensor.
+    #[error("calibration file {path}: none of its {units} units lies on the {width}×{height} sensor (units are 2×2 blocks of raw pixels, rows and columns from 0)")]
+    OffSensor {
+        /// The file.
+        path: String,
+        /// Units in the file.
+        units: usize,
+        /// Sensor width, raw pixels.
+        width: u32,
+        /// Sensor height, raw pixels.
+        height: u32,
     },
     /// The array has the wrong shape.
     #[error("calibration file {path}: array of shape {shape:?}, expected (N, 22): row, col and the 20 error parameters")]
@@ -258,10 +284,13 @@ impl Calibration {
         let p = path.display().to_string();
         let (shape, data) = npy::read_f64_file(path).map_err(|source| CalibrationError::Npy {
             path: p.clone(),
-            source,
+            source: unwrap_file(source),
         })?;
         if shape.len() != 2 || shape[1] != FILE_COLUMNS {
             return Err(CalibrationError::Shape { path: p, shape });
+        }
+        if shape[0] == 0 {
+            return Err(CalibrationError::Empty { path: p });
         }
         let mut units = HashMap::with_capacity(shape[0]);
         for (index, row) in data.chunks_exact(FILE_COLUMNS).enumerate() {
@@ -313,9 +342,34 @@ impl Calibration {
         npy::write_f64_file(path, &[keys.len(), FILE_COLUMNS], &data).map_err(|source| {
             CalibrationError::Npy {
                 path: path.display().to_string(),
-                source,
+                source: unwrap_file(source),
             }
         })
+    }
+
+    /// Checks the calibration against a `width`×`height` sensor: refused when none of its
+    /// units lies on it; otherwise the number of units off the sensor (ignored).
+    pub fn check_sensor(
+        &self,
+        path: &str,
+        width: u32,
+        height: u32,
+    ) -> Result<usize, CalibrationError> {
+        let (rows, cols) = (height / 2, width / 2);
+        let off = self
+            .units
+            .keys()
+            .filter(|(r, c)| *r >= rows || *c >= cols)
+            .count();
+        if off == self.units.len() {
+            return Err(CalibrationError::OffSensor {
+                path: path.to_owned(),
+                units: self.units.len(),
+                width,
+                height,
+            });
+        }
+        Ok(off)
     }
 }
 
@@ -403,5 +457,39 @@ mod tests {
             .unwrap_err()
             .to_string();
         assert!(msg.contains("missing.npy"), "{msg}");
+    }
+
+    #[test]
+    fn empty_and_off_sensor_calibrations_are_refused_and_errors_name_the_file_once() {
+        let dir = tempfile::tempdir().unwrap();
+        let empty = dir.path().join("empty.npy");
+        npy::write_f64_file(&empty, &[0, FILE_COLUMNS], &[]).unwrap();
+        let e = Calibration::load(&empty).unwrap_err().to_string();
+        assert!(e.contains("holds no units"), "{e}");
+
+        let mut cal = Calibration::default();
+        cal.units.insert((5000, 5000), UnitErrors::NOMINAL);
+        cal.units.insert((6000, 10), UnitErrors::NOMINAL);
+        let off = dir.path().join("off.npy");
+        cal.save(&off).unwrap();
+        let cal = Calibration::load(&off).unwrap();
+        let e = cal
+            .check_sensor("off.npy", 2448, 2048)
+            .unwrap_err()
+            .to_string();
+        assert_eq!(
+            e,
+            "calibration file off.npy: none of its 2 units lies on the 2448×2048 sensor (units \
+             are 2×2 blocks of raw pixels, rows and columns from 0)"
+        );
+        let mut some = cal.clone();
+        some.units.insert((1023, 1223), UnitErrors::NOMINAL);
+        assert_eq!(some.check_sensor("x", 2448, 2048).unwrap(), 2);
+
+        // A file that is not .npy: the path appears once.
+        let bad = dir.path().join("be.npy");
+        std::fs::write(&bad, b"not numpy").unwrap();
+        let e = Calibration::load(&bad).unwrap_err().to_string();
+        assert_eq!(e.matches("be.npy").count(), 1, "{e}");
     }
 }

@@ -920,10 +920,26 @@ impl Config {
     }
 
     /// Loads the calibration named by `calibration.file`, if any.
+    /// Refused when none of its units lies on the configured sensor; units off it are
+    /// reported in the log and ignored.
     pub fn load_calibration(&self) -> Result<Option<Calibration>, ConfigError> {
         match &self.calibration.file {
             None => Ok(None),
-            Some(p) => Ok(Some(Calibration::load(p)?)),
+            Some(p) => {
+                let cal = Calibration::load(p)?;
+                let shown = p.display().to_string();
+                let off = cal.check_sensor(&shown, self.sensor.width, self.sensor.height)?;
+                if off > 0 {
+                    tracing::warn!(
+                        file = %shown,
+                        "{off} of the calibration's {} units lie off the {}×{} sensor and are ignored",
+                        cal.units.len(),
+                        self.sensor.width,
+                        self.sensor.height
+                    );
+                }
+                Ok(Some(cal))
+            }
         }
     }
 

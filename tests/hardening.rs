@@ -364,3 +364,99 @@ fn a_live_position_jump_or_an_upside_down_attitude_gives_status_v() {
     d.signal("TERM");
     assert_eq!(d.wait_exit(Duration::from_secs(10)), 0);
 }
+
+#[test]
+fn wrong_inputs_get_messages_that_say_what_is_wrong() {
+    let dir = tempfile::tempdir().unwrap();
+    let run = |args: &[&str]| {
+        let out = Command::new(env!("CARGO_BIN_EXE_skycompass"))
+            .args(args)
+            .output()
+            .unwrap();
+        (
+            out.status.code(),
+            String::from_utf8_lossy(&out.stderr).into_owned(),
+        )
+    };
+    let config = s(&fixture_dir().join("skycompass.toml"));
+    // An altitude no place has.
+    let (code, err) = run(&[
+        "calibrate",
+        "--recording",
+        "x.mcap",
+        "--out",
+        "y.npy",
+        "--alt",
+        "-1e300",
+    ]);
+    assert_eq!(code, Some(2));
+    assert!(
+        err.contains("altitude -1e300 must be in [-1000, 100000] metres"),
+        "{err}"
+    );
+    // Figures of frames that do not exist.
+    let out = s(&dir.path().join("ev"));
+    let recording = s(&repro("img_claims_more.mcap"));
+    let (code, err) = run(&[
+        "evaluate",
+        "--recording",
+        &recording,
+        "--config",
+        &config,
+        "--out",
+        &out,
+        "--figure-frames",
+        "999999",
+        "--fovs",
+        "88",
+    ]);
+    assert_eq!(code, Some(2), "{err}");
+    assert!(
+        err.contains("--figure-frames: 999999 is not a frame index of the 19 frames"),
+        "{err}"
+    );
+    // A device as a recording, and as a frame.
+    let mut cfg = fixture_config(None, 20.0);
+    cfg.source.replay.path = Some("/dev/zero".into());
+    let p = write_config(dir.path(), &cfg);
+    let mut d = Daemon::start(&p, &[]);
+    assert_ne!(d.wait_exit(Duration::from_secs(10)), 0);
+    assert!(
+        d.log_text()
+            .contains("a character device, not a regular file"),
+        "{}",
+        d.log_text()
+    );
+    let (code, err) = run(&["solve", "/dev/zero"]);
+    assert_eq!(code, Some(1));
+    assert!(
+        err.contains("/dev/zero: cannot read file: a character device"),
+        "{err}"
+    );
+    // The 200000² headers, against the configured sensor.
+    for name in ["png_200k.png", "tif_200k.tif"] {
+        let (code, err) = run(&["solve", "--config", &config, &s(&repro(name))]);
+        assert_eq!(code, Some(1), "{err}");
+        assert!(
+            err.contains(name) && !err.contains("memory allocation"),
+            "{err}"
+        );
+    }
+    // A calibration with no unit on the sensor.
+    let cal = dir.path().join("off.npy");
+    let mut c = skycompass::calibration::Calibration::default();
+    c.units
+        .insert((9000, 9000), skycompass::calibration::UnitErrors::NOMINAL);
+    c.save(&cal).unwrap();
+    let mut cfg = fixture_config(None, 20.0);
+    cfg.calibration.file = Some(cal);
+    let p = write_config(dir.path(), &cfg);
+    let mut d = Daemon::start(&p, &[]);
+    assert_ne!(d.wait_exit(Duration::from_secs(10)), 0);
+    assert!(
+        d.log_text()
+            .contains("none of its 1 units lies on the 612×512 sensor"),
+        "{}",
+        d.log_text()
+    );
+}

@@ -2,7 +2,7 @@
 //! CSV of time, heading, pitch, roll), or a folder of raw frames with a CSV of reference
 //! headings; the configuration (sensor, lens, location) and the sun for every frame.
 
-use super::{parse_finite, parse_lat, parse_lon, usage};
+use super::{parse_alt, parse_finite, parse_lat, parse_lon, usage};
 use anyhow::Context;
 use chrono::{DateTime, Utc};
 use clap::Args;
@@ -51,7 +51,7 @@ pub struct DatasetArgs {
     #[arg(long, value_name = "DEG", requires = "lat", value_parser = parse_lon, allow_negative_numbers = true)]
     pub lon: Option<f64>,
     /// Height above sea level, metres.
-    #[arg(long, value_name = "M", value_parser = parse_finite, allow_negative_numbers = true)]
+    #[arg(long, value_name = "M", value_parser = parse_alt, allow_negative_numbers = true)]
     pub alt: Option<f64>,
     /// Full field-of-view angle, degrees (overrides optics.fov_deg; default 88).
     #[arg(long, value_name = "DEG", value_parser = parse_finite)]

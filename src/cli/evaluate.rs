@@ -55,17 +55,31 @@ pub fn run(args: EvaluateArgs) -> anyhow::Result<()> {
             }
         };
         let cal = Calibration::load(&path).map_err(|e| usage(e.to_string()))?;
+        cal.check_sensor(
+            &path.display().to_string(),
+            data.config.sensor.width,
+            data.config.sensor.height,
+        )
+        .map_err(|e| usage(e.to_string()))?;
         calibrations.push((label, cal));
     }
     if let Some(f) = args.fovs.0.iter().find(|f| !(**f > 0.0 && **f < 180.0)) {
         return Err(usage(format!("--fovs: {f} is not in (0, 180) degrees")));
     }
     let figure_frames: Vec<usize> = match &args.figure_frames {
-        Some(Floats(v)) => v
-            .iter()
-            .filter(|x| **x >= 0.0)
-            .map(|x| *x as usize)
-            .collect(),
+        Some(Floats(v)) => {
+            let n = data.references.len();
+            if let Some(bad) = v
+                .iter()
+                .find(|x| !(x.fract() == 0.0 && **x >= 0.0 && **x < n as f64))
+            {
+                return Err(usage(format!(
+                    "--figure-frames: {bad} is not a frame index of the {n} frames (0 to {})",
+                    n.saturating_sub(1)
+                )));
+            }
+            v.iter().map(|x| *x as usize).collect()
+        }
         None => [0.0, 90.0, 180.0, 270.0]
             .iter()
             .filter_map(|target| {

@@ -201,6 +201,16 @@ pub fn parse_finite(s: &str) -> Result<f64, String> {
     }
 }
 
+/// Parses a height above sea level in metres (the range of `[location] alt`).
+pub fn parse_alt(s: &str) -> Result<f64, String> {
+    let v = parse_finite(s)?;
+    if (-1000.0..=100_000.0).contains(&v) {
+        Ok(v)
+    } else {
+        Err(format!("altitude {} must be in [-1000, 100000] metres", s.trim()))
+    }
+}
+
 /// Parses a latitude in degrees.
 pub fn parse_lat(s: &str) -> Result<f64, String> {
     let v = parse_finite(s)?;

@@ -1,8 +1,8 @@
 //! `skycompass solve`: frames in, one JSON line per frame out.
 
 use super::{
-    parse_finite, parse_floats, parse_lat, parse_lon, parse_model, parse_time, usage, Floats,
-    FramesFailed,
+    parse_alt, parse_finite, parse_floats, parse_lat, parse_lon, parse_model, parse_time, usage,
+    Floats, FramesFailed,
 };
 use anyhow::Context;
 use chrono::{DateTime, SecondsFormat, Utc};
@@ -40,7 +40,7 @@ pub struct SolveArgs {
     #[arg(long, value_name = "DEG", requires = "lat", value_parser = parse_lon, allow_negative_numbers = true)]
     lon: Option<f64>,
     /// Height above sea level, metres (default 0, or [location] alt).
-    #[arg(long, value_name = "M", value_parser = parse_finite, allow_negative_numbers = true)]
+    #[arg(long, value_name = "M", value_parser = parse_alt, allow_negative_numbers = true)]
     alt: Option<f64>,
     /// Full field-of-view angle used, degrees (overrides optics.fov_deg).
     #[arg(long, value_name = "DEG", value_parser = parse_finite)]
