@@ -207,7 +207,10 @@ pub fn parse_alt(s: &str) -> Result<f64, String> {
     if (-1000.0..=100_000.0).contains(&v) {
         Ok(v)
     } else {
-        Err(format!("altitude {} must be in [-1000, 100000] metres", s.trim()))
+        Err(format!(
+            "altitude {} must be in [-1000, 100000] metres",
+            s.trim()
+        ))
     }
 }
 

@@ -253,3 +253,56 @@ fn acquire(
         metrics.set_queue_depth(tx.len());
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::source::{FrameSource, Next, SourceError};
+
+    /// A source that delivers two frames and then panics.
+    struct Panicking(u32);
+
+    impl FrameSource for Panicking {
+        fn describe(&self) -> String {
+            "panicking source".into()
+        }
+        fn start(&mut self) -> Result<(), SourceError> {
+            Ok(())
+        }
+        fn next(&mut self, frame: &mut Frame) -> Result<Next, SourceError> {
+            self.0 += 1;
+            assert!(self.0 <= 2, "source broke at frame {}", self.0);
+            frame.fill(2, 2, crate::pixel::PixelFormat::Mono8, &[1, 2, 3, 4]);
+            Ok(Next::Frame)
+        }
+        fn stop(&mut self) {}
+        fn is_live(&self) -> bool {
+            false
+        }
+    }
+
+    #[test]
+    fn a_panicking_source_ends_the_stream_as_a_failure() {
+        let acq =
+            start_acquisition(Box::new(Panicking(0)), 4, 4, Arc::new(Metrics::new())).unwrap();
+        let mut frames = 0;
+        let end = loop {
+            match acq.frames.recv_timeout(Duration::from_secs(10)).unwrap() {
+                Message::Frame(f) => {
+                    frames += 1;
+                    acq.returns.give_back(f);
+                }
+                Message::End(reason) => break reason,
+            }
+        };
+        assert_eq!(frames, 2);
+        match end {
+            EndReason::Failed(why) => assert!(
+                why.contains("the acquisition thread panicked: source broke at frame 3"),
+                "{why}"
+            ),
+            other => panic!("{other:?}"),
+        }
+        acq.join();
+    }
+}
