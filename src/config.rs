@@ -848,7 +848,19 @@ impl Config {
             .map_err(|(key, detail)| invalid(&key, detail))?;
         if let Some(l) = &self.location {
             check_in("location.lat", l.lat, -90.0, 90.0, false)?;
-            check_in("location.lon", l.lon, -180.0, 360.0, false)?;
+            if l.lon.is_finite() && l.lon > 180.0 && l.lon <= 360.0 {
+                return Err(invalid(
+                    "location.lon",
+                    format!(
+                        "location.lon = {}: longitudes are in [-180, 180] degrees east; write {} \
+                         for {}° east",
+                        l.lon,
+                        l.lon - 360.0,
+                        l.lon
+                    ),
+                ));
+            }
+            check_in("location.lon", l.lon, -180.0, 180.0, false)?;
             check_in("location.alt", l.alt, -1000.0, 100_000.0, false)?;
         }
         Ok(())
@@ -1121,6 +1133,16 @@ mod tests {
                 "[location]\nlat = 91.0\nlon = 0.0\n",
                 "location.lat",
                 "location.lat = 91",
+            ),
+            (
+                "[location]\nlat = 21.3\nlon = 202.2\n",
+                "location.lon",
+                "write -157.8",
+            ),
+            (
+                "[inputs]\nattitude_max_gap_s = -1.0\n",
+                "inputs.attitude_max_gap_s",
+                "must be in [0, 10]",
             ),
             (
                 "[lens]\nf = -3.0\n",
@@ -1416,12 +1438,13 @@ mod tests {
             int("pipeline.queue_depth", 1.0, 64.0),
             float("publish.stale_after_s", 0.0, 3600.0, OPEN_LO),
             float("inputs.max_age_s", 0.0, 3600.0, OPEN_LO),
+            float("inputs.attitude_max_gap_s", 0.0, 10.0, CLOSED),
             with(
                 float("location.lat", -90.0, 90.0, CLOSED),
                 &[("location.lon", 0.0)],
             ),
             with(
-                float("location.lon", -180.0, 360.0, CLOSED),
+                float("location.lon", -180.0, 180.0, CLOSED),
                 &[("location.lat", 0.0)],
             ),
             with(

@@ -124,6 +124,12 @@ pub enum SolveFailure {
         /// Why.
         message: String,
     },
+    /// Tilt compensation is configured but no attitude covers the frame's capture time: the
+    /// frame was solved as level and its heading is not trusted.
+    Attitude {
+        /// Why there is none.
+        message: String,
+    },
     /// No frame has arrived for a while (the camera is lost or stalled): a status report
     /// without a frame behind it.
     NoFrame {
@@ -135,12 +141,6 @@ pub enum SolveFailure {
     /// The live position cannot be true (out of range, or a jump no vehicle makes): no
     /// heading is built on it.
     Position {
-        /// Why it was refused.
-        detail: String,
-    },
-    /// The live attitude cannot be used (roll or pitch out of range): no heading is built on
-    /// it.
-    Attitude {
         /// Why it was refused.
         detail: String,
     },
@@ -172,12 +172,12 @@ impl std::fmt::Display for SolveFailure {
             ),
             SolveFailure::SunPosition { message } => write!(f, "sun position: {message}"),
             SolveFailure::Decode { message } => write!(f, "undecodable frame: {message}"),
+            SolveFailure::Attitude { message } => write!(f, "attitude: {message}"),
             SolveFailure::NoFrame {
                 seconds,
                 source_state,
             } => write!(f, "no frame for {seconds:.1} s (source {source_state})"),
             SolveFailure::Position { detail } => write!(f, "live position refused: {detail}"),
-            SolveFailure::Attitude { detail } => write!(f, "live attitude refused: {detail}"),
         }
     }
 }

@@ -30,7 +30,8 @@ pub enum FailReason {
     NoFrame,
     /// [`SolveFailure::Position`]: the live position was refused.
     Position,
-    /// [`SolveFailure::Attitude`]: the live attitude was refused.
+    /// [`SolveFailure::Attitude`]: tilt configured, no attitude at the frame's time, or the
+    /// live attitude was refused.
     Attitude,
 }
 
