@@ -7,15 +7,13 @@
 use skycompass::config::Config;
 use skycompass::daemon::{run, Control};
 use skycompass::daemon_config::ReplaySpeed;
-use skycompass::recording::{FrameMeta, RecordingWriter};
-use skycompass::sim::{render, Camera, Scene};
 use std::io::BufRead;
-use std::net::{TcpListener, TcpStream};
+use std::net::TcpStream;
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
-const FRAMES: usize = 44;
-const FPS: f64 = 22.0;
+mod common;
+use common::{free_port, full_resolution_recording, replay_config, FPS, FRAMES};
 
 /// User + system CPU seconds of this process (USER_HZ is 100 in /proc on Linux).
 fn cpu_seconds() -> f64 {
@@ -26,13 +24,6 @@ fn cpu_seconds() -> f64 {
     (ticks(11) + ticks(12)) / 100.0
 }
 
-fn free_port() -> u16 {
-    TcpListener::bind("127.0.0.1:0")
-        .and_then(|l| l.local_addr())
-        .map(|a| a.port())
-        .unwrap_or(0)
-}
-
 fn percentile(v: &mut [f64], p: f64) -> f64 {
     v.sort_by(|a, b| a.total_cmp(b));
     v[((v.len() - 1) as f64 * p).round() as usize]
@@ -41,49 +32,14 @@ fn percentile(v: &mut [f64], p: f64) -> f64 {
 fn main() {
     let dir = tempfile::tempdir().expect("temp dir");
     let rec = dir.path().join("full.mcap");
-    let mut cam = Camera::phx050s(1);
-    cam.render_limit_deg = 46.0;
-    let t0: chrono::DateTime<chrono::Utc> = "2026-06-21T07:30:00Z".parse().unwrap();
-    let pos = skycompass::sun::Position {
-        lat: 48.137,
-        lon: 11.575,
-        alt: 520.0,
-    };
-    let sun = skycompass::sun::sun_position(&t0, &pos, Some(Default::default())).unwrap();
-    let mut w = RecordingWriter::create(&rec).expect("recording");
-    for i in 0..FRAMES {
-        let t = t0 + chrono::Duration::microseconds((i as f64 / FPS * 1e6) as i64);
-        let scene = Scene {
-            sun,
-            // Right, then back left: the loop closes within half a degree, so a looping replay
-            // is one continuous drive, tracked throughout (a jump would cost a cold solve).
-            heading_deg: 20.0 + 0.5 * i.min(FRAMES - i) as f64,
-            ..Scene::default()
-        };
-        let img = render(&scene, &cam, i as u64).expect("render");
-        w.write_imu(t, scene.heading_deg, 0.0, 0.0).expect("imu");
-        w.write_frame(t, &img, &FrameMeta::default())
-            .expect("frame");
-    }
-    w.finish().expect("finish");
+    let pos = full_resolution_recording(&rec);
     let size = std::fs::metadata(&rec).map(|m| m.len()).unwrap_or(0);
     println!(
         "recording: {FRAMES} frames 2448×2048 Mono8 at {FPS} fps, {:.1} MB",
         size as f64 / 1e6
     );
 
-    let mut cfg = Config {
-        location: Some(skycompass::config::LocationSection {
-            lat: pos.lat,
-            lon: pos.lon,
-            alt: pos.alt,
-        }),
-        ..Config::default()
-    };
-    cfg.source.replay.path = Some(rec.clone());
-    cfg.publish.nmea_udp.clear();
-    cfg.publish.nmea_tcp.clear();
-    cfg.publish.http.clear();
+    let mut cfg = replay_config(&rec, pos);
 
     // Steady state: the recording loops and the run is stopped after a fixed time, so that
     // start-up (unit table, first cold solve) is spread over hundreds of frames.

@@ -3,7 +3,8 @@
 # Idempotent; run as root (or through sudo). Safe to call from CI and from the quick start.
 set -euo pipefail
 
-packages=(pkg-config libaravis-dev libusb-1.0-0-dev aravis-tools)
+# g++: libFuzzer (scripts/fuzz.sh) is C++.
+packages=(pkg-config libaravis-dev libusb-1.0-0-dev aravis-tools g++)
 
 missing=()
 for p in "${packages[@]}"; do

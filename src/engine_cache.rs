@@ -84,7 +84,7 @@ impl Engines {
         });
         match built {
             Ok(e) => {
-                tracing::info!(geometry = ?g, units = e.units_in_fov(), "engine built for the frame's readout");
+                tracing::info!(geometry = ?g, units = e.units_in_fov(), "engine rebuilt for the frame's readout");
                 if self.readouts.len() == MAX_READOUT_ENGINES {
                     self.readouts.remove(0);
                 }

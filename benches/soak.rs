@@ -1,0 +1,118 @@
+//! Soak: the whole daemon replays a full-resolution recording (2448×2048 Mono8, 44 frames of a
+//! vehicle turning right and back, looping) as fast as it can for SOAK_FRAMES frames (default
+//! 1,000,000; about 1.5 h on a 2-core machine). Prints resident memory, open descriptors and
+//! threads after the first 1,000 frames and at the end (they must not grow), frames dropped and
+//! the wall time. Not in CI: `SOAK_FRAMES=N cargo bench --bench soak`.
+
+use skycompass::daemon::{run, Control};
+use skycompass::daemon_config::ReplaySpeed;
+use std::io::{BufRead, Read, Write};
+use std::net::TcpStream;
+use std::sync::atomic::Ordering;
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+mod common;
+use common::{free_port, full_resolution_recording, replay_config};
+
+const WARM_UP: u64 = 1000;
+
+/// Resident memory (kB), open descriptors and threads of this process.
+fn footprint() -> (u64, usize, usize) {
+    let status = std::fs::read_to_string("/proc/self/status").unwrap_or_default();
+    let field = |name: &str| {
+        status
+            .lines()
+            .find_map(|l| l.strip_prefix(name))
+            .and_then(|v| v.split_whitespace().next()?.parse().ok())
+            .unwrap_or(0)
+    };
+    let fds = std::fs::read_dir("/proc/self/fd").map_or(0, |d| d.count());
+    (field("VmRSS:"), fds, field("Threads:") as usize)
+}
+
+/// A value of the daemon's /metrics.
+fn metric(port: u16, name: &str) -> Option<f64> {
+    let mut s = TcpStream::connect(("127.0.0.1", port)).ok()?;
+    s.write_all(b"GET /metrics HTTP/1.1\r\nHost: x\r\nConnection: close\r\n\r\n")
+        .ok()?;
+    let mut text = String::new();
+    s.read_to_string(&mut text).ok()?;
+    text.lines()
+        .find_map(|l| l.strip_prefix(name)?.trim().parse().ok())
+}
+
+fn main() {
+    let target: u64 = std::env::var("SOAK_FRAMES")
+        .ok()
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(1_000_000);
+    let dir = tempfile::tempdir().expect("temp dir");
+    let rec = dir.path().join("full.mcap");
+    let pos = full_resolution_recording(&rec);
+
+    let mut cfg = replay_config(&rec, pos);
+    cfg.source.replay.looping = true;
+    cfg.source.replay.speed = ReplaySpeed::Fast;
+    let (json_port, http_port) = (free_port(), free_port());
+    cfg.publish.json_tcp = format!("127.0.0.1:{json_port}");
+    cfg.publish.http = format!("127.0.0.1:{http_port}");
+
+    let control = Arc::new(Control::default());
+    // A JSON client counts the published frames and stops the daemon at the target.
+    let watcher = {
+        let control = control.clone();
+        std::thread::spawn(move || {
+            let deadline = Instant::now() + Duration::from_secs(30);
+            let stream = loop {
+                if let Ok(s) = TcpStream::connect(("127.0.0.1", json_port)) {
+                    break s;
+                }
+                assert!(Instant::now() < deadline, "no JSON listener");
+                std::thread::sleep(Duration::from_millis(5));
+            };
+            let (mut n, mut start) = (0u64, None);
+            for line in std::io::BufReader::new(stream)
+                .lines()
+                .map_while(Result::ok)
+            {
+                if !line.contains("\"class\":\"ATT\"") {
+                    continue;
+                }
+                n += 1;
+                if n == WARM_UP {
+                    start = Some(footprint());
+                }
+                if n >= target {
+                    break;
+                }
+            }
+            let end = footprint();
+            let dropped = metric(http_port, "skycompass_frames_dropped_total");
+            control.stop.store(true, Ordering::SeqCst);
+            (n, start, end, dropped)
+        })
+    };
+    let w0 = Instant::now();
+    let summary = run(cfg, None, control, &|| {}, &|| {}).expect("run");
+    let wall = w0.elapsed().as_secs_f64();
+    let (n, start, end, dropped) = watcher.join().expect("watcher");
+    let show = |f: Option<(u64, usize, usize)>| {
+        f.map_or("(not reached)".to_string(), |(rss, fds, threads)| {
+            format!(
+                "RSS {:.1} MB, {fds} descriptors, {threads} threads",
+                rss as f64 / 1e3
+            )
+        })
+    };
+    println!(
+        "soak: {n} frames published ({} processed, {} solved) in {wall:.0} s ({:.0} frames/s); \
+         after {WARM_UP} frames {}; at the end {}; frames dropped {}",
+        summary.frames,
+        summary.solved,
+        n as f64 / wall,
+        show(start),
+        show(Some(end)),
+        dropped.map_or("?".into(), |d| d.to_string())
+    );
+}
