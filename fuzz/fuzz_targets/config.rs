@@ -10,7 +10,9 @@ fuzz_target!(|data: &[u8]| {
         return;
     };
     if let Ok(cfg) = Config::from_toml_str(text, "fuzz.toml") {
-        let engine = cfg.engine_config().expect("a validated configuration builds");
+        let engine = cfg
+            .engine_config()
+            .expect("a validated configuration builds");
         assert!(engine.solver.search_chi_step.is_finite());
         let _ = std::time::Duration::from_secs_f64(cfg.inputs.max_age_s);
         let _ = std::time::Duration::from_secs_f64(cfg.publish.stale_after_s);

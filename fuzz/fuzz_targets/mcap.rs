@@ -15,7 +15,10 @@ fuzz_target!(|data: &[u8]| {
         for m in reader.messages() {
             let _ = m;
             n += 1;
-            assert!(n <= 2 * data.len() + 16, "more items than the file can hold");
+            assert!(
+                n <= 2 * data.len() + 16,
+                "more items than the file can hold"
+            );
         }
         let _ = reader.summary();
     }

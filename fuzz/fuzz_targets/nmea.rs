@@ -17,7 +17,10 @@ fuzz_target!(|data: &[u8]| {
     handle_datagram(data, &inputs, &metrics, InputKind::Both);
     if let Some(p) = inputs.position_fix() {
         let p = p.position;
-        assert!((-90.0..=90.0).contains(&p.lat) && (-180.0..=180.0).contains(&p.lon), "{p:?}");
+        assert!(
+            (-90.0..=90.0).contains(&p.lat) && (-180.0..=180.0).contains(&p.lon),
+            "{p:?}"
+        );
         assert!(p.alt.is_finite());
     }
     if let Some(a) = inputs.attitude_fix() {
