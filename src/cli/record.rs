@@ -41,7 +41,7 @@ pub fn run(args: RecordArgs) -> anyhow::Result<()> {
         attitudes_missing = s.attitudes_missing,
         headings = s.headings,
         dropped = s.dropped,
-        end = ?s.end,
+        end = %s.end,
         "recording finished"
     );
     match s.end {

@@ -5,7 +5,7 @@ use anyhow::Context;
 use clap::Args;
 use signal_hook::consts::{SIGHUP, SIGINT, SIGTERM};
 use skycompass::config::Config;
-use skycompass::daemon::{self, Control};
+use skycompass::daemon::{self, Control, Hooks, RunOverrides};
 use std::path::PathBuf;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::Arc;
@@ -17,9 +17,11 @@ const DEFAULT_CONFIG: &str = "/etc/skycompass/skycompass.toml";
 /// Arguments of `skycompass run`.
 #[derive(Debug, Args)]
 pub struct RunArgs {
-    /// Configuration file (TOML). SIGHUP re-reads its tuning keys.
-    #[arg(long, value_name = "PATH", default_value = DEFAULT_CONFIG)]
-    config: PathBuf,
+    /// Configuration file (TOML; default /etc/skycompass/skycompass.toml). SIGHUP re-reads its
+    /// tuning keys. With --replay and no --config, the default file is used when it exists and
+    /// the documented defaults otherwise.
+    #[arg(long, value_name = "PATH")]
+    config: Option<PathBuf>,
     /// Replay this recording instead of the configured source (sets source.kind = "replay").
     #[arg(long, value_name = "MCAP")]
     replay: Option<PathBuf>,
@@ -31,19 +33,48 @@ pub struct RunArgs {
     stdout: bool,
 }
 
+impl RunArgs {
+    fn overrides(&self) -> RunOverrides {
+        RunOverrides {
+            replay: self.replay.clone(),
+            fast: self.fast,
+            stdout: self.stdout,
+        }
+    }
+
+    /// The configuration file to read and re-read: `--config`; else, with `--replay`, the
+    /// `skycompass.toml` beside the recording (as `simulate` and `record` users keep it) or
+    /// the default file, when either exists; else the default file. None: the documented
+    /// defaults.
+    fn config_path(&self) -> Option<PathBuf> {
+        if let Some(p) = &self.config {
+            return Some(p.clone());
+        }
+        let default = PathBuf::from(DEFAULT_CONFIG);
+        let Some(replay) = &self.replay else {
+            return Some(default);
+        };
+        let beside = replay
+            .parent()
+            .map(|d| d.join("skycompass.toml"))
+            .filter(|p| p.is_file());
+        beside.or_else(|| default.is_file().then_some(default))
+    }
+}
+
 /// Loads the configuration for `run`, with the command-line overrides applied.
 pub fn load_config(args: &RunArgs) -> anyhow::Result<Config> {
-    let mut cfg = Config::load(&args.config).map_err(|e| super::usage(e.to_string()))?;
-    if let Some(path) = &args.replay {
-        cfg.source.kind = skycompass::daemon_config::SourceKind::Replay;
-        cfg.source.replay.path = Some(path.clone());
+    let mut cfg = match args.config_path() {
+        Some(path) => Config::load(&path).map_err(|e| super::usage(e.to_string()))?,
+        None => Config::bundled().map_err(|e| super::usage(e.to_string()))?,
+    };
+    if args.config.is_none() && args.replay.is_some() {
+        match args.config_path() {
+            Some(p) => eprintln!("skycompass: configuration {}", p.display()),
+            None => eprintln!("skycompass: no configuration file; the documented defaults"),
+        }
     }
-    if args.fast {
-        cfg.source.replay.speed = skycompass::daemon_config::ReplaySpeed::Fast;
-    }
-    if args.stdout {
-        cfg.publish.stdout = true;
-    }
+    args.overrides().apply(&mut cfg);
     Ok(cfg)
 }
 
@@ -78,16 +109,19 @@ pub fn install_handlers() -> anyhow::Result<Arc<Control>> {
 
 /// Runs the service until the source ends or SIGTERM/SIGINT.
 pub fn run(args: RunArgs, cfg: Config, control: Arc<Control>) -> anyhow::Result<()> {
-    // systemd: READY=1 once the source delivers, WATCHDOG=1 from the processing loop (at most
-    // twice per watchdog period).
+    // systemd: READY=1 once the configuration is loaded and the listeners are up, STATUS= with
+    // the source's state, WATCHDOG=1 from the processing loop (at most twice per watchdog
+    // period).
     let watchdog = sd_notify::watchdog_enabled().map(|period| period / 2);
     let last_ping = AtomicU64::new(0);
     let start = Instant::now();
-    let on_ready = || {
+    let ready = || {
         let _ = sd_notify::notify(&[sd_notify::NotifyState::Ready]);
-        tracing::info!("first frame processed; service ready");
     };
-    let on_alive = || {
+    let status = |text: &str| {
+        let _ = sd_notify::notify(&[sd_notify::NotifyState::Status(text)]);
+    };
+    let alive = || {
         if let Some(period) = watchdog {
             let now = start.elapsed().as_millis() as u64;
             if now.saturating_sub(last_ping.load(Ordering::Relaxed)) >= period.as_millis() as u64 {
@@ -96,13 +130,12 @@ pub fn run(args: RunArgs, cfg: Config, control: Arc<Control>) -> anyhow::Result<
             }
         }
     };
-    let summary = daemon::run(
-        cfg,
-        Some(args.config.clone()),
-        control,
-        &on_ready,
-        &on_alive,
-    );
+    let hooks = Hooks {
+        ready: &ready,
+        alive: &alive,
+        status: &status,
+    };
+    let summary = daemon::run(cfg, args.config_path(), &args.overrides(), control, &hooks);
     if PANICKED.load(Ordering::SeqCst) {
         anyhow::bail!("a thread of the service panicked (see the log); stopped");
     }
@@ -111,7 +144,7 @@ pub fn run(args: RunArgs, cfg: Config, control: Arc<Control>) -> anyhow::Result<
     tracing::info!(
         frames = summary.frames,
         solved = summary.solved,
-        end = ?summary.end,
+        end = %summary.end,
         "daemon stopped"
     );
     match summary.end {
