@@ -94,7 +94,12 @@ fn main() {
         })
     };
     let w0 = Instant::now();
-    let summary = run(cfg, None, control, &|| {}, &|| {}).expect("run");
+    let hooks = skycompass::daemon::Hooks {
+        ready: &|| {},
+        alive: &|| {},
+        status: &|_| {},
+    };
+    let summary = run(cfg, None, &Default::default(), control, &hooks).expect("run");
     let wall = w0.elapsed().as_secs_f64();
     let (n, start, end, dropped) = watcher.join().expect("watcher");
     let show = |f: Option<(u64, usize, usize)>| {

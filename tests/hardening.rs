@@ -103,7 +103,7 @@ fn sigterm_stops_a_replay_that_waits_for_its_next_frame() {
         cfg.source.replay.looping = false;
         let path = write_config(dir.path(), &cfg);
         let mut d = Daemon::start(&path, &[]);
-        d.wait_log("first frame processed", Duration::from_secs(20));
+        d.wait_log("replay streaming", Duration::from_secs(20));
         std::thread::sleep(Duration::from_millis(1500));
         let t0 = Instant::now();
         d.signal("TERM");
@@ -324,7 +324,7 @@ fn a_live_position_jump_or_an_upside_down_attitude_gives_status_v() {
     let path = write_config(dir.path(), &cfg);
     let mut d = Daemon::start(&path, &[]);
     let (_, _, http) = d.addrs();
-    d.wait_log("first frame processed", Duration::from_secs(20));
+    d.wait_log("replay streaming", Duration::from_secs(20));
     let failed = |reason: &str| {
         let (_, text) = http_get(http, "/metrics");
         metric(
