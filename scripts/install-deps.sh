@@ -5,9 +5,10 @@ set -euo pipefail
 
 # Build: pkg-config, libaravis-dev (the camera feature). Tests: aravis-tools (the stock fake
 # camera), gpsd, gpsd-clients (gpspipe), python3-gps, libgps-dev (a libgps C client is
-# compiled) and prometheus (promtool checks the metrics text).
+# compiled) and prometheus (promtool checks the metrics text). g++: libFuzzer
+# (scripts/fuzz.sh) is C++.
 packages=(pkg-config libaravis-dev libusb-1.0-0-dev aravis-tools gpsd gpsd-clients python3-gps
-    libgps-dev prometheus)
+    libgps-dev prometheus g++)
 
 missing=()
 for p in "${packages[@]}"; do

@@ -12,6 +12,7 @@
 use crate::config::Config;
 use crate::daemon_config::{parse_addr, NmeaMode, SourceKind};
 use crate::engine::{Engine, FrameContext, HeadingSolution, SolveFailure};
+use crate::engine_cache::Engines;
 use crate::frames::Tilt;
 use crate::metrics::{Metrics, SourceState, Stage};
 use crate::nmea::ThsMode;
@@ -601,7 +602,7 @@ impl FailureLog {
     }
 }
 
-fn process_loop(cfg: &Config, mut engine: Engine, l: &Loop<'_>) -> RunSummary {
+fn process_loop(cfg: &Config, engine: Engine, l: &Loop<'_>) -> RunSummary {
     let Loop {
         frames,
         returns,
@@ -624,15 +625,14 @@ fn process_loop(cfg: &Config, mut engine: Engine, l: &Loop<'_>) -> RunSummary {
     let (mut count, mut solved) = (0u64, 0u64);
     let mut last_frame = Instant::now();
     let mut last_status = Instant::now();
-    // The configuration the engine was built from and the frame geometry it was built for.
+    // The configuration the engines were built from, and an engine per frame geometry.
     let mut tuning = cfg.clone();
-    let mut engine_geometry: Option<SourceGeometry> = None;
+    let mut engines = Engines::new(engine);
     let end = loop {
         alive();
         if let Ok((c, e)) = reloads.try_recv() {
             tuning = c;
-            engine = e;
-            engine_geometry = None;
+            engines = Engines::new(e);
         }
         let frame = match frames.recv_timeout(Duration::from_millis(250)) {
             Ok(Message::Frame(f)) => f,
@@ -667,24 +667,24 @@ fn process_loop(cfg: &Config, mut engine: Engine, l: &Loop<'_>) -> RunSummary {
             Err(RecvTimeoutError::Disconnected) => break EndReason::Stopped,
         };
         last_frame = Instant::now();
-        if frame.geometry.is_some() && frame.geometry != engine_geometry {
-            match engine_for(&tuning, frame.geometry) {
-                Ok(e) => {
-                    let geometry = frame.geometry.map(|g| g.to_string()).unwrap_or_default();
-                    tracing::info!(%geometry, units = e.units_in_fov(), "engine rebuilt for the source's frame geometry");
-                    engine = e;
-                }
-                Err(e) => tracing::error!(
-                    "engine for the source's frame geometry: {e}; keeping the configured one"
-                ),
-            }
-            engine_geometry = frame.geometry;
-        }
         health.set_source_state(SourceState::Streaming);
         metrics.set_source_state(SourceState::Streaming);
         metrics.observe_stage(Stage::Queue, frame.arrival.elapsed().as_secs_f64());
 
         let attitude = tilt_from.attitude(&frame, inputs);
+        // A heading is never built on a live input that was refused: status V says why.
+        let live_tilt = tilt_from.live && !(tilt_from.recorded && frame.attitude.is_some());
+        let refused = inputs
+            .position_problem(max_age)
+            .map(|detail| SolveFailure::Position { detail })
+            .or_else(|| {
+                live_tilt
+                    .then(|| inputs.attitude_problem(max_age))
+                    .flatten()
+                    .map(|detail| SolveFailure::Attitude {
+                        message: format!("live $PASHR refused: {detail}"),
+                    })
+            });
         let ctx = FrameContext {
             time: Some(frame.capture_time),
             position: inputs.position(max_age).or(static_position),
@@ -695,9 +695,14 @@ fn process_loop(cfg: &Config, mut engine: Engine, l: &Loop<'_>) -> RunSummary {
             sun: None,
         };
         let t0 = Instant::now();
-        let mut solution = match frame.raw() {
-            Ok(raw) => engine.process(&raw, &ctx),
-            Err(e) => undecodable(e.to_string()),
+        // A frame whose readout is refused fails by itself; the other frames keep theirs.
+        let mut solution = match (refused, engines.for_geometry(&tuning, frame.geometry)) {
+            (Some(failure), _) => HeadingSolution::failed_with(failure),
+            (None, Ok(engine)) => match frame.raw() {
+                Ok(raw) => engine.process(&raw, &ctx),
+                Err(e) => undecodable(e.to_string()),
+            },
+            (None, Err(why)) => undecodable(why),
         };
         // Solved as level although tilt is configured: published, but not as valid.
         if let (Err(message), None) = (attitude, &solution.error) {
@@ -825,9 +830,12 @@ pub fn record(
             InputKind::Attitude,
         ))?;
     }
-    let mut engine = if solve {
+    let mut engines = if solve {
         let calibration = cfg.load_calibration()?;
-        Some(Engine::new(cfg.engine_config()?, calibration.as_ref())?)
+        Some(Engines::new(Engine::new(
+            cfg.engine_config()?,
+            calibration.as_ref(),
+        )?))
     } else {
         None
     };
@@ -844,7 +852,6 @@ pub fn record(
         .iter()
         .find(|(k, _)| k == "serial")
         .map(|(_, v)| v.clone());
-    let mut engine_geometry: Option<SourceGeometry> = None;
     let max_age = Duration::from_secs_f64(cfg.inputs.max_age_s);
     let static_position = cfg.position();
     // The source's own attitude, else the live one interpolated to each frame's capture time.
@@ -915,11 +922,7 @@ pub fn record(
                 offset_y: readout.map(|r| r.offset_y),
             };
             let written = writer.write_frame(frame.capture_time, &image, &meta);
-            if engine.is_some() && frame.geometry.is_some() && frame.geometry != engine_geometry {
-                engine = Some(engine_for(&cfg, frame.geometry)?);
-                engine_geometry = frame.geometry;
-            }
-            if let Some(engine) = engine.as_mut() {
+            if let Some(engines) = engines.as_mut() {
                 let ctx = FrameContext {
                     time: Some(frame.capture_time),
                     position: inputs.position(max_age).or(static_position),
@@ -929,9 +932,12 @@ pub fn record(
                     }),
                     sun: None,
                 };
-                let solution = match image.as_frame() {
-                    Ok(raw) => engine.process(&raw, &ctx),
-                    Err(e) => undecodable(e.to_string()),
+                let solution = match engines.for_geometry(&cfg, frame.geometry) {
+                    Ok(engine) => match image.as_frame() {
+                        Ok(raw) => engine.process(&raw, &ctx),
+                        Err(e) => undecodable(e.to_string()),
+                    },
+                    Err(why) => undecodable(why),
                 };
                 let value = serde_json::to_value(&solution).unwrap_or_default();
                 writer

@@ -210,6 +210,12 @@ pub enum SolveFailure {
         /// The source's state (`lost`, `stalled`, `starting`).
         source_state: String,
     },
+    /// The live position cannot be true (out of range, or a jump no vehicle makes): no
+    /// heading is built on it.
+    Position {
+        /// Why it was refused.
+        detail: String,
+    },
 }
 
 impl std::fmt::Display for SolveFailure {
@@ -273,6 +279,7 @@ impl std::fmt::Display for SolveFailure {
                 seconds,
                 source_state,
             } => write!(f, "no frame for {seconds:.1} s (source {source_state})"),
+            SolveFailure::Position { detail } => write!(f, "live position refused: {detail}"),
         }
     }
 }

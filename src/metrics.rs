@@ -36,13 +36,16 @@ pub enum FailReason {
     Decode,
     /// [`SolveFailure::NoFrame`]: a status report while no frames arrive.
     NoFrame,
-    /// [`SolveFailure::Attitude`]: tilt configured, no attitude at the frame's time.
+    /// [`SolveFailure::Position`]: the live position was refused.
+    Position,
+    /// [`SolveFailure::Attitude`]: tilt configured, no attitude at the frame's time, or the
+    /// live attitude was refused.
     Attitude,
 }
 
 impl FailReason {
     /// Every reason, in label order.
-    pub const ALL: [FailReason; 11] = [
+    pub const ALL: [FailReason; 12] = [
         FailReason::FrameSize,
         FailReason::TooFewUnits,
         FailReason::ResidualTooLarge,
@@ -53,6 +56,7 @@ impl FailReason {
         FailReason::ResidualStructure,
         FailReason::Decode,
         FailReason::NoFrame,
+        FailReason::Position,
         FailReason::Attitude,
     ];
 
@@ -69,6 +73,7 @@ impl FailReason {
             FailReason::ResidualStructure => "residual_structure",
             FailReason::Decode => "decode",
             FailReason::NoFrame => "no_frame",
+            FailReason::Position => "position",
             FailReason::Attitude => "attitude",
         }
     }
@@ -86,6 +91,7 @@ impl FailReason {
             SolveFailure::ResidualStructure { .. } => FailReason::ResidualStructure,
             SolveFailure::Decode { .. } => FailReason::Decode,
             SolveFailure::NoFrame { .. } => FailReason::NoFrame,
+            SolveFailure::Position { .. } => FailReason::Position,
             SolveFailure::Attitude { .. } => FailReason::Attitude,
         }
     }
@@ -109,6 +115,42 @@ impl InputSource {
         match self {
             InputSource::Position => "position",
             InputSource::Attitude => "attitude",
+        }
+    }
+}
+
+/// Why a replay skipped part of its recording, as the `reason` label of
+/// `skycompass_input_errors_total{source="replay"}`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum ReplayError {
+    /// A message that does not decode: wrong encoding or schema, truncated CDR, bad metadata
+    /// JSON, an image whose data does not match its size, a NaN orientation.
+    Message,
+    /// A chunk that does not decompress or fails its CRC, or a damaged record; reading went on
+    /// at the next chunk.
+    Chunk,
+    /// Messages the recording's summary counts that could not be found in its data.
+    Missing,
+    /// The recording ends early (no footer, a record cut off).
+    Truncated,
+}
+
+impl ReplayError {
+    /// Every reason, in label order.
+    pub const ALL: [ReplayError; 4] = [
+        ReplayError::Message,
+        ReplayError::Chunk,
+        ReplayError::Missing,
+        ReplayError::Truncated,
+    ];
+
+    /// The label value.
+    pub fn label(self) -> &'static str {
+        match self {
+            ReplayError::Message => "message",
+            ReplayError::Chunk => "chunk",
+            ReplayError::Missing => "missing",
+            ReplayError::Truncated => "truncated",
         }
     }
 }
@@ -273,6 +315,7 @@ pub struct Metrics {
     position_updates: AtomicU64,
     attitude_updates: AtomicU64,
     input_errors: [AtomicU64; InputSource::ALL.len()],
+    replay_errors: [AtomicU64; ReplayError::ALL.len()],
     publish_errors: [AtomicU64; Sink::ALL.len()],
     tcp_clients_dropped: [AtomicU64; Sink::ALL.len()],
     tcp_clients_refused: [AtomicU64; Sink::ALL.len()],
@@ -311,6 +354,7 @@ impl Metrics {
             position_updates: AtomicU64::new(0),
             attitude_updates: AtomicU64::new(0),
             input_errors: counters(),
+            replay_errors: counters(),
             publish_errors: counters(),
             tcp_clients_dropped: counters(),
             tcp_clients_refused: counters(),
@@ -364,6 +408,14 @@ impl Metrics {
     /// A live input sentence was refused.
     pub fn inc_input_errors(&self, source: InputSource) {
         self.input_errors[source as usize].fetch_add(1, Relaxed);
+    }
+    /// A replay skipped `n` messages (or one damaged part of its recording) for `reason`.
+    pub fn add_replay_errors(&self, reason: ReplayError, n: u64) {
+        self.replay_errors[reason as usize].fetch_add(n, Relaxed);
+    }
+    /// What the replay skipped for `reason` so far.
+    pub fn replay_errors(&self, reason: ReplayError) -> u64 {
+        self.replay_errors[reason as usize].load(Relaxed)
     }
     /// A publisher failed to deliver (a send error, a dropped client).
     pub fn inc_publish_errors(&self, sink: Sink) {
@@ -560,11 +612,19 @@ impl Metrics {
         labelled(
             &mut o,
             "input_errors_total",
-            "Live input sentences refused, by input.",
+            "Live input sentences refused, by input; replayed messages skipped, by reason.",
             "source",
             &self.input_errors,
             &mut InputSource::ALL.iter().map(|s| s.label()),
         );
+        for (r, v) in ReplayError::ALL.iter().zip(&self.replay_errors) {
+            let _ = writeln!(
+                o,
+                "skycompass_input_errors_total{{source=\"replay\",reason=\"{}\"}} {}",
+                r.label(),
+                v.load(Relaxed)
+            );
+        }
         labelled(
             &mut o,
             "publish_errors_total",

@@ -2,17 +2,17 @@
 //! CSV of time, heading, pitch, roll), or a folder of raw frames with a CSV of reference
 //! headings; the configuration (sensor, lens, location) and the sun for every frame.
 
-use super::{parse_finite, parse_lat, parse_lon, usage};
+use super::{parse_alt, parse_finite, parse_lat, parse_lon, usage};
 use anyhow::Context;
 use chrono::{DateTime, Utc};
 use clap::Args;
 use skycompass::attitude::AttitudeHistory;
 use skycompass::calibrate::FrameReference;
 use skycompass::config::Config;
-use skycompass::frame_file::load_frame;
+use skycompass::frame_file::{load_frame_with, LoadOptions};
 use skycompass::frames::Tilt;
 use skycompass::pixel::RawImage;
-use skycompass::recording::{RecordedMessage, Recording, TimeSource};
+use skycompass::recording::{RecordedMessage, Recording, RecordingError, TimeSource};
 use skycompass::source::Attitude;
 use skycompass::sun::{sun_position, Atmosphere, Position};
 use std::collections::BTreeMap;
@@ -46,7 +46,9 @@ pub struct DatasetArgs {
     /// Frames without both are skipped and counted.
     #[arg(long, value_name = "S", value_parser = parse_positive)]
     pub max_attitude_gap: Option<f64>,
-    /// Refuse the input when a frame has no attitude reference, instead of skipping it.
+    /// Refuse the input when a frame has no attitude reference, or when any message of the
+    /// recording cannot be read (a bad message, a damaged chunk, a missing footer), instead of
+    /// using every good frame and reporting what was skipped.
     #[arg(long)]
     pub strict: bool,
     /// Configuration (sensor, lens, FOV, location); without it the bundled defaults.
@@ -59,11 +61,43 @@ pub struct DatasetArgs {
     #[arg(long, value_name = "DEG", requires = "lat", value_parser = parse_lon, allow_negative_numbers = true)]
     pub lon: Option<f64>,
     /// Height above sea level, metres.
-    #[arg(long, value_name = "M", value_parser = parse_finite, allow_negative_numbers = true)]
+    #[arg(long, value_name = "M", value_parser = parse_alt, allow_negative_numbers = true)]
     pub alt: Option<f64>,
     /// Full field-of-view angle, degrees (overrides optics.fov_deg; default 88).
     #[arg(long, value_name = "DEG", value_parser = parse_finite)]
     pub fov: Option<f64>,
+}
+
+/// What could not be read in a recording: per kind, the count and the first message.
+#[derive(Debug, Clone, Default)]
+pub struct Unreadable {
+    kinds: BTreeMap<&'static str, (u64, String)>,
+}
+
+impl Unreadable {
+    /// Notes one error (standing for `error.skipped_messages()` messages).
+    fn add(&mut self, error: &RecordingError) {
+        let kind = match error {
+            RecordingError::Message { .. } => "unreadable messages",
+            RecordingError::Corrupt { .. } => "damaged parts of the file",
+            RecordingError::Missing { .. } => "messages missing from the data",
+            RecordingError::Truncated { .. } => "truncated ends (no footer)",
+            _ => "read errors",
+        };
+        let e = self
+            .kinds
+            .entry(kind)
+            .or_insert_with(|| (0, error.to_string()));
+        e.0 += error.skipped_messages();
+    }
+
+    /// One line per kind: `N unreadable messages (first: …)`.
+    pub fn lines(&self) -> Vec<String> {
+        self.kinds
+            .iter()
+            .map(|(kind, (n, first))| format!("skipped {n} {kind} (first: {first})"))
+            .collect()
+    }
 }
 
 /// Where the frames come from.
@@ -89,6 +123,8 @@ pub struct Dataset {
     pub time_sources: BTreeMap<TimeSource, usize>,
     /// The attitude gap limit applied, seconds (a recording).
     pub max_attitude_gap_s: Option<f64>,
+    /// What of the recording could not be read and was skipped.
+    pub unreadable: Unreadable,
     bits: Option<u32>,
 }
 
@@ -126,6 +162,7 @@ impl Dataset {
                 self.skipped.first.as_deref().unwrap_or("")
             ));
         }
+        parts.extend(self.unreadable.lines());
         format!("{} frames used; {}", self.len(), parts.join("; "))
     }
 
@@ -143,6 +180,7 @@ impl Dataset {
             "first_skipped": self.skipped.first,
             "frame_time_sources": sources,
             "attitude_max_gap_s": self.max_attitude_gap_s,
+            "unreadable": self.unreadable.lines(),
         })
     }
 }
@@ -205,8 +243,9 @@ fn parse_csv_time(v: &str, path: &Path, line: usize) -> anyhow::Result<DateTime<
 
 /// Reads an attitude CSV: header line, then time,heading,pitch,roll.
 fn read_attitude_csv(path: &Path) -> anyhow::Result<AttitudeHistory> {
-    let text = std::fs::read_to_string(path)
-        .with_context(|| format!("reading the attitude file {}", path.display()))?;
+    let text =
+        skycompass::input_file::read_capped_string(path, skycompass::input_file::MAX_CSV_BYTES)
+            .with_context(|| format!("reading the attitude file {}", path.display()))?;
     let mut lines = text
         .lines()
         .enumerate()
@@ -238,6 +277,19 @@ fn read_attitude_csv(path: &Path) -> anyhow::Result<AttitudeHistory> {
         );
     }
     Ok(out)
+}
+
+/// How frames of a folder are loaded: the configured sensor's size, its pixel format.
+fn load_options(config: &Config, bits: Option<u32>) -> LoadOptions<'_> {
+    LoadOptions {
+        bit_depth: bits,
+        bit_depth_from: if bits.is_some() {
+            "[sensor] pixel_format"
+        } else {
+            ""
+        },
+        sensor: Some((config.sensor.width, config.sensor.height)),
+    }
 }
 
 impl Dataset {
@@ -290,6 +342,7 @@ impl Dataset {
         let mut references = Vec::new();
         let mut used = Vec::new();
         let mut skipped = Skipped::default();
+        let mut unreadable = Unreadable::default();
         let mut time_sources = BTreeMap::new();
         let mut max_attitude_gap_s = None;
         let mut size = None;
@@ -297,10 +350,13 @@ impl Dataset {
             let reader = Recording::open(path).map_err(|e| usage(e.to_string()))?;
             let summary = reader.summary().map_err(|e| usage(e.to_string()))?;
             if summary.frames() == 0 {
-                return Err(usage(format!(
-                    "{}: the recording has no frames on /camera/image_raw",
-                    path.display()
-                )));
+                return Err(usage(match &summary.problem {
+                    Some(problem) => format!("no frame can be read: {problem}"),
+                    None => format!(
+                        "{}: the recording has no frames on /camera/image_raw",
+                        path.display()
+                    ),
+                }));
             }
             if csv.is_none() && !summary.has_attitude() {
                 return Err(usage(format!(
@@ -314,7 +370,18 @@ impl Dataset {
             let mut imu = AttitudeHistory::new();
             let mut frames = Vec::new();
             for msg in reader.messages() {
-                match msg.map_err(|e| usage(e.to_string()))? {
+                let msg = match msg {
+                    Ok(m) => m,
+                    Err(e) if args.strict => {
+                        return Err(usage(format!("{e} (--strict: the recording is refused)")))
+                    }
+                    Err(e) => {
+                        tracing::warn!("skipped: {e}");
+                        unreadable.add(&e);
+                        continue;
+                    }
+                };
+                match msg {
                     RecordedMessage::Imu(i) => {
                         imu.push_quaternion(i.time, i.orientation);
                     }
@@ -372,8 +439,11 @@ impl Dataset {
             let (Some(dir), Some(csv_path)) = (&args.frames, &args.attitude) else {
                 return Err(usage("give --recording, or --frames with --attitude"));
             };
-            let text = std::fs::read_to_string(csv_path)
-                .with_context(|| format!("reading {}", csv_path.display()))?;
+            let text = skycompass::input_file::read_capped_string(
+                csv_path,
+                skycompass::input_file::MAX_CSV_BYTES,
+            )
+            .with_context(|| format!("reading {}", csv_path.display()))?;
             let mut lines = text
                 .lines()
                 .enumerate()
@@ -412,7 +482,8 @@ impl Dataset {
             let Some(first) = files.first() else {
                 return Err(usage(format!("{}: lists no frames", csv_path.display())));
             };
-            let img = load_frame(first, bits).map_err(|e| usage(e.to_string()))?;
+            let img = load_frame_with(first, &load_options(&config, bits))
+                .map_err(|e| usage(e.to_string()))?;
             size = Some((img.width, img.height));
             Source::Folder(files)
         };
@@ -424,6 +495,9 @@ impl Dataset {
                 size.0, size.1, config.sensor.width, config.sensor.height
             )));
         }
+        for line in unreadable.lines() {
+            eprintln!("skycompass: warning: {line}");
+        }
         Ok(Self {
             source,
             config,
@@ -432,6 +506,7 @@ impl Dataset {
             skipped,
             time_sources,
             max_attitude_gap_s,
+            unreadable,
             bits,
         })
     }
@@ -450,8 +525,10 @@ impl Dataset {
             Source::Recording(path) => {
                 let reader = Recording::open(path).map_err(|e| usage(e.to_string()))?;
                 let (mut in_file, mut index) = (0, 0);
+                // Unreadable messages were counted (or refused with --strict) when the dataset
+                // was opened; the same ones are passed over here.
                 for msg in reader.messages() {
-                    if let RecordedMessage::Frame(fr) = msg.map_err(|e| usage(e.to_string()))? {
+                    if let Ok(RecordedMessage::Frame(fr)) = msg {
                         let Some(&use_it) = self.used.get(in_file) else {
                             break;
                         };
@@ -469,7 +546,8 @@ impl Dataset {
             }
             Source::Folder(files) => {
                 for (index, (path, r)) in files.iter().zip(&self.references).enumerate() {
-                    let img = load_frame(path, self.bits).map_err(|e| usage(e.to_string()))?;
+                    let img = load_frame_with(path, &load_options(&self.config, self.bits))
+                        .map_err(|e| usage(e.to_string()))?;
                     f(index, &img, r)?;
                 }
             }

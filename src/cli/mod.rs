@@ -133,10 +133,14 @@ pub fn main() -> ExitCode {
             record::run(args)
         }
         // A service logs its progress by default, in the configured format.
-        Command::Run(args) => match run::load_config(&args) {
-            Ok(cfg) => {
+        // Signal handlers come first: a SIGHUP while the configuration is read must not kill
+        // the service.
+        Command::Run(args) => match run::install_handlers()
+            .and_then(|control| Ok((control, run::load_config(&args)?)))
+        {
+            Ok((control, cfg)) => {
                 init_logging(cli.verbose, "info", cfg.logging.format);
-                run::run(args, cfg)
+                run::run(args, cfg, control)
             }
             Err(e) => {
                 init_logging(cli.verbose, "info", LogFormat::Text);
@@ -202,6 +206,19 @@ pub fn parse_finite(s: &str) -> Result<f64, String> {
     match s.trim().parse::<f64>() {
         Ok(v) if v.is_finite() => Ok(v),
         _ => Err(format!("{s:?} is not a finite number")),
+    }
+}
+
+/// Parses a height above sea level in metres (the range of `[location] alt`).
+pub fn parse_alt(s: &str) -> Result<f64, String> {
+    let v = parse_finite(s)?;
+    if (-1000.0..=100_000.0).contains(&v) {
+        Ok(v)
+    } else {
+        Err(format!(
+            "altitude {} must be in [-1000, 100000] metres",
+            s.trim()
+        ))
     }
 }
 
