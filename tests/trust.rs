@@ -387,6 +387,10 @@ fn sigma_covers_the_error_on_skies_the_fit_does_not_contain() {
     );
 }
 
+/// One row of the mistakes table: the mistake, the frame, the configuration, the extra
+/// arguments, the expected outcome and what catches it when one frame cannot.
+type Mistake<'a> = (&'a str, &'a str, String, Vec<String>, Outcome, &'a str);
+
 /// What became of one set-up mistake.
 #[derive(Debug, Clone, Copy, PartialEq)]
 enum Outcome {
@@ -454,7 +458,7 @@ fn set_up_mistakes_are_solved_within_3_sigma_flagged_or_refused() {
         v
     };
     // (mistake, frame, configuration, arguments, expected outcome, what catches it).
-    let rows: Vec<(&str, &str, String, Vec<String>, Outcome, &str)> =
+    let rows: Vec<Mistake> =
         vec![
         ("none", "good", good_cfg.clone(), at(time.into(), lat), Outcome::Solved, ""),
         (
