@@ -102,29 +102,46 @@ pub fn channel_offsets(layout: &MosaicLayout) -> [[f64; 2]; 4] {
 /// centre — the gradients of s1 and s2 cancel in the diagonal pairs of the mosaic — so
 /// subtracting that from every channel (see [`channel_offsets`]) removes the error, before the
 /// calibration and with each pixel's own errors untouched.
+///
+/// The gradient is evaluated on a lattice of every fourth unit in each direction (the sky's
+/// brightness is smooth at that scale) and each unit takes its lattice site's.
 pub fn intensity_gradients<R: UnitReader>(
     reader: &R,
     geom: &UnitGeometry,
+    layout: &MosaicLayout,
     max: u16,
-    s0: &mut Vec<f64>,
+    scratch: &mut GradientScratch,
     grad: &mut Vec<[f64; 2]>,
 ) {
+    let GradientScratch { s0, sites } = scratch;
     let n = geom.len();
     let scale = 0.5 / f64::from(max.max(1));
     s0.clear();
+    let inv_max = 1.0 / f64::from(max.max(1));
     for i in 0..n {
         let q = reader.unit(geom.rows[i], geom.cols[i]);
         let saturated = q.iter().any(|&c| c >= max);
         s0.push(if saturated {
             f64::NAN
         } else {
-            q.iter().map(|&c| f64::from(c)).sum::<f64>() * scale
+            match &geom.correction {
+                // The calibrated intensity: the pixels' own gain differences stay out.
+                Some(corr) => {
+                    let f = &corr[i];
+                    let c = layout.to_channels(q);
+                    (0..4)
+                        .map(|k| f64::from(f[k]) * f64::from(c[k]) * inv_max)
+                        .sum::<f64>()
+                        + f64::from(f[12])
+                }
+                None => q.iter().map(|&c| f64::from(c)).sum::<f64>() * scale,
+            }
         });
     }
-    grad.clear();
+    sites.clear();
     let at = |j: u32| -> Option<f64> { s0.get(j as usize).copied().filter(|v| v.is_finite()) };
-    for (i, nb) in geom.neighbours.iter().enumerate() {
-        let own = s0[i];
+    for (&i, nb) in geom.gradient_sites.iter().zip(&geom.site_neighbours) {
+        let own = s0[i as usize];
         // Over four pixels (two units) on either side, in three neighbouring rows (columns):
         // a sensor's pixel-to-pixel gain differences average out of the gradient, which the
         // sky's smooth brightness does not need finer.
@@ -146,8 +163,67 @@ pub fn intensity_gradients<R: UnitReader>(
         };
         let gu = wide(0).unwrap_or_else(|| near(nb[12], nb[13]));
         let gv = wide(6).unwrap_or_else(|| near(nb[14], nb[15]));
-        grad.push([gu, gv]);
+        sites.push([gu, gv]);
     }
+    grad.clear();
+    grad.extend(geom.site_of.iter().map(|&k| sites[k as usize]));
+}
+
+/// Scratch buffers of [`intensity_gradients`].
+#[derive(Debug, Clone, Default)]
+pub struct GradientScratch {
+    s0: Vec<f64>,
+    sites: Vec<[f64; 2]>,
+}
+
+impl GradientScratch {
+    /// Buffers for `n` units.
+    pub fn with_capacity(n: usize) -> Self {
+        Self {
+            s0: Vec::with_capacity(n),
+            sites: Vec::with_capacity(n),
+        }
+    }
+}
+
+/// The lattice of gradient sites of units at (`rows`, `cols`): every unit at a row and column
+/// ≡ 2 (mod 4), and every unit whose lattice site is not in the table. Returns the sites, their
+/// neighbours at [`NEIGHBOUR_OFFSETS`], and each unit's site (an index into the sites).
+fn gradient_lattice(rows: &[u32], cols: &[u32]) -> (Vec<u32>, Vec<[u32; 16]>, Vec<u32>) {
+    let index: std::collections::HashMap<(u32, u32), u32> = rows
+        .iter()
+        .zip(cols)
+        .enumerate()
+        .map(|(i, (&r, &c))| ((r, c), i as u32))
+        .collect();
+    let mut site_index: std::collections::HashMap<u32, u32> = std::collections::HashMap::new();
+    let mut sites = Vec::new();
+    let mut site_of = Vec::with_capacity(rows.len());
+    for (i, (&r, &c)) in rows.iter().zip(cols).enumerate() {
+        let unit = index
+            .get(&(r / 4 * 4 + 2, c / 4 * 4 + 2))
+            .copied()
+            .unwrap_or(i as u32);
+        let k = *site_index.entry(unit).or_insert_with(|| {
+            sites.push(unit);
+            (sites.len() - 1) as u32
+        });
+        site_of.push(k);
+    }
+    let neighbours = sites
+        .iter()
+        .map(|&u| {
+            let (r, c) = (rows[u as usize], cols[u as usize]);
+            NEIGHBOUR_OFFSETS.map(|(dr, dc)| {
+                let (r, c) = (i64::from(r) + dr, i64::from(c) + dc);
+                match (u32::try_from(r), u32::try_from(c)) {
+                    (Ok(r), Ok(c)) => index.get(&(r, c)).copied().unwrap_or(u32::MAX),
+                    _ => u32::MAX,
+                }
+            })
+        })
+        .collect();
+    (sites, neighbours, site_of)
 }
 
 /// Offsets (Δrow, Δcol) of the neighbours [`intensity_gradients`] reads: two units left and
@@ -170,29 +246,6 @@ pub const NEIGHBOUR_OFFSETS: [(i64, i64); 16] = [
     (-1, 0),
     (1, 0),
 ];
-
-/// For units at (`rows[i]`, `cols[i]`), the indices of their neighbours at
-/// [`NEIGHBOUR_OFFSETS`] among them (`u32::MAX` where there is none).
-fn neighbour_table(rows: &[u32], cols: &[u32]) -> Vec<[u32; 16]> {
-    let index: std::collections::HashMap<(u32, u32), u32> = rows
-        .iter()
-        .zip(cols)
-        .enumerate()
-        .map(|(i, (&r, &c))| ((r, c), i as u32))
-        .collect();
-    rows.iter()
-        .zip(cols)
-        .map(|(&r, &c)| {
-            NEIGHBOUR_OFFSETS.map(|(dr, dc)| {
-                let (r, c) = (i64::from(r) + dr, i64::from(c) + dc);
-                match (u32::try_from(r), u32::try_from(c)) {
-                    (Ok(r), Ok(c)) => index.get(&(r, c)).copied().unwrap_or(u32::MAX),
-                    _ => u32::MAX,
-                }
-            })
-        })
-        .collect()
-}
 
 /// Units per side of the square sensor tiles that group the units into the fit's clusters:
 /// about six tiles across the FOV.
@@ -298,9 +351,14 @@ pub struct UnitGeometry {
     /// Index of the first unit of every sensor tile after the first: units are stored tile by
     /// tile, and each tile is one cluster of the fit's cluster-robust covariance.
     pub tile_starts: Vec<usize>,
-    /// Indices of each unit's neighbours at [`NEIGHBOUR_OFFSETS`] in the delivered frame
-    /// (`u32::MAX`: not in the table).
-    pub neighbours: Vec<[u32; 16]>,
+    /// The units at which the brightness gradient is evaluated (see
+    /// [`intensity_gradients`]).
+    pub gradient_sites: Vec<u32>,
+    /// Indices of each gradient site's neighbours at [`NEIGHBOUR_OFFSETS`] (`u32::MAX`: not
+    /// in the table).
+    pub site_neighbours: Vec<[u32; 16]>,
+    /// Each unit's gradient site, an index into `gradient_sites`.
+    pub site_of: Vec<u32>,
 }
 
 /// Errors of building the unit geometry.
@@ -374,7 +432,9 @@ impl UnitGeometry {
             image_to_zeta: (!lens.is_rotationally_symmetric()).then(|| Vec::with_capacity(n)),
             correction: calibration.map(|_| Vec::with_capacity(n)),
             tile_starts: Vec::new(),
-            neighbours: Vec::new(),
+            gradient_sites: Vec::new(),
+            site_neighbours: Vec::new(),
+            site_of: Vec::new(),
         };
         let mut tile = None;
         for ray in &table.rays {
@@ -420,7 +480,7 @@ impl UnitGeometry {
                 c.push(packed);
             }
         }
-        g.neighbours = neighbour_table(&g.rows, &g.cols);
+        (g.gradient_sites, g.site_neighbours, g.site_of) = gradient_lattice(&g.rows, &g.cols);
         Ok(g)
     }
 
@@ -448,8 +508,8 @@ pub struct Measurement {
     pub bright_s0: Vec<f64>,
     /// Why units were rejected.
     pub rejected: Rejections,
-    /// Scratch: every unit's raw intensity.
-    unit_s0: Vec<f64>,
+    /// Scratch of the brightness gradients.
+    scratch: GradientScratch,
     /// Every unit's brightness gradient (see [`intensity_gradients`]).
     pub gradient: Vec<[f64; 2]>,
 }
@@ -463,7 +523,7 @@ impl Measurement {
             bright_y: Vec::with_capacity(n),
             bright_s0: Vec::with_capacity(n),
             rejected: Rejections::default(),
-            unit_s0: Vec::with_capacity(n),
+            scratch: GradientScratch::with_capacity(n),
             gradient: Vec::with_capacity(n),
         }
     }
@@ -499,6 +559,7 @@ pub fn measure(
         geom,
         position_of,
         offsets: channel_offsets(layout),
+        layout,
         sign: layout.e_vector_sign,
         filter,
         variance: noise.variance_terms(max),
@@ -512,6 +573,7 @@ struct MeasureUnits<'a> {
     geom: &'a UnitGeometry,
     position_of: [usize; 4],
     offsets: [[f64; 2]; 4],
+    layout: &'a MosaicLayout,
     sign: f64,
     filter: &'a UnitFilter,
     /// Pixel variance a·c + b (full scale).
@@ -528,6 +590,7 @@ impl UnitVisitor for MeasureUnits<'_> {
             geom,
             position_of: [p0, p45, p90, p135],
             offsets,
+            layout,
             sign,
             filter,
             variance: (va, vb),
@@ -535,9 +598,9 @@ impl UnitVisitor for MeasureUnits<'_> {
             out,
         } = self;
         let scale = 1.0 / f64::from(max);
-        let mut unit_s0 = std::mem::take(&mut out.unit_s0);
+        let mut scratch = std::mem::take(&mut out.scratch);
         let mut gradient = std::mem::take(&mut out.gradient);
-        intensity_gradients(&reader, geom, max, &mut unit_s0, &mut gradient);
+        intensity_gradients(&reader, geom, layout, max, &mut scratch, &mut gradient);
         let mut next_tile = geom.tile_starts.iter().peekable();
         let dark = filter.dark_floor;
         let floor2 = filter.dop_floor * filter.dop_floor;
@@ -619,7 +682,7 @@ impl UnitVisitor for MeasureUnits<'_> {
             let w = if var_psi > 0.0 { 1.0 / var_psi } else { 0.0 };
             out.fit.push_weighted(z.re, z.im, m.re, m.im, w);
         }
-        out.unit_s0 = unit_s0;
+        out.scratch = scratch;
         out.gradient = gradient;
     }
 }
