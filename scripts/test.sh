@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # The whole test suite, as CI runs it: system packages, the Python tools of the
-# interoperability tests, formatting, lints, tests.
+# interoperability tests, formatting, lints, tests, a short run of every fuzz target.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 scripts/install-deps.sh
@@ -15,3 +15,5 @@ cargo clippy --release --all-targets -- -D warnings
 # Everything but the camera builds and lints without libaravis.
 cargo clippy --release --no-default-features --all-targets -- -D warnings
 cargo test --release --lib --bins --tests
+# Every parser's fuzz target for a few seconds (scripts/fuzz.sh SECONDS for longer runs).
+scripts/fuzz.sh 5
