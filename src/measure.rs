@@ -108,7 +108,6 @@ pub fn channel_offsets(layout: &MosaicLayout) -> [[f64; 2]; 4] {
 pub fn intensity_gradients<R: UnitReader>(
     reader: &R,
     geom: &UnitGeometry,
-    layout: &MosaicLayout,
     max: u16,
     scratch: &mut GradientScratch,
     grad: &mut Vec<[f64; 2]>,
@@ -117,25 +116,15 @@ pub fn intensity_gradients<R: UnitReader>(
     let n = geom.len();
     let scale = 0.5 / f64::from(max.max(1));
     s0.clear();
-    let inv_max = 1.0 / f64::from(max.max(1));
     for i in 0..n {
         let q = reader.unit(geom.rows[i], geom.cols[i]);
         let saturated = q.iter().any(|&c| c >= max);
+        // The raw intensity, also with a calibration loaded: `skycompass calibrate` fits the
+        // calibration to channels corrected with this same gradient.
         s0.push(if saturated {
             f64::NAN
         } else {
-            match &geom.correction {
-                // The calibrated intensity: the pixels' own gain differences stay out.
-                Some(corr) => {
-                    let f = &corr[i];
-                    let c = layout.to_channels(q);
-                    (0..4)
-                        .map(|k| f64::from(f[k]) * f64::from(c[k]) * inv_max)
-                        .sum::<f64>()
-                        + f64::from(f[12])
-                }
-                None => q.iter().map(|&c| f64::from(c)).sum::<f64>() * scale,
-            }
+            q.iter().map(|&c| f64::from(c)).sum::<f64>() * scale
         });
     }
     sites.clear();
@@ -559,7 +548,6 @@ pub fn measure(
         geom,
         position_of,
         offsets: channel_offsets(layout),
-        layout,
         sign: layout.e_vector_sign,
         filter,
         variance: noise.variance_terms(max),
@@ -573,7 +561,6 @@ struct MeasureUnits<'a> {
     geom: &'a UnitGeometry,
     position_of: [usize; 4],
     offsets: [[f64; 2]; 4],
-    layout: &'a MosaicLayout,
     sign: f64,
     filter: &'a UnitFilter,
     /// Pixel variance a·c + b (full scale).
@@ -590,7 +577,6 @@ impl UnitVisitor for MeasureUnits<'_> {
             geom,
             position_of: [p0, p45, p90, p135],
             offsets,
-            layout,
             sign,
             filter,
             variance: (va, vb),
@@ -600,7 +586,7 @@ impl UnitVisitor for MeasureUnits<'_> {
         let scale = 1.0 / f64::from(max);
         let mut scratch = std::mem::take(&mut out.scratch);
         let mut gradient = std::mem::take(&mut out.gradient);
-        intensity_gradients(&reader, geom, layout, max, &mut scratch, &mut gradient);
+        intensity_gradients(&reader, geom, max, &mut scratch, &mut gradient);
         let mut next_tile = geom.tile_starts.iter().peekable();
         let dark = filter.dark_floor;
         let floor2 = filter.dop_floor * filter.dop_floor;

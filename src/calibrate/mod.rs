@@ -325,14 +325,7 @@ fn measure_units(
     let atmos_floor2 = cfg.atmosphere_dop_floor.max(cfg.dop_floor).powi(2);
     let mut valid_units = 0;
     // Each channel at the unit's centre, as the engine reads it.
-    crate::measure::intensity_gradients(
-        frame,
-        geom,
-        &cfg.layout,
-        max,
-        &mut out.scratch,
-        &mut out.gradient,
-    );
+    crate::measure::intensity_gradients(frame, geom, max, &mut out.scratch, &mut out.gradient);
     let offsets = crate::measure::channel_offsets(&cfg.layout);
     for i in 0..n {
         let raw = cfg
