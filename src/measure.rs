@@ -103,8 +103,8 @@ pub fn channel_offsets(layout: &MosaicLayout) -> [[f64; 2]; 4] {
 /// subtracting that from every channel (see [`channel_offsets`]) removes the error, before the
 /// calibration and with each pixel's own errors untouched.
 ///
-/// The gradient is evaluated on a lattice of every fourth unit in each direction (the sky's
-/// brightness is smooth at that scale) and each unit takes its lattice site's.
+/// Every unit is its own gradient site: on the binned frames of `tests/trust.rs` a lattice of
+/// every second unit already left a measurable heading bias.
 pub fn intensity_gradients<R: UnitReader>(
     reader: &R,
     geom: &UnitGeometry,
@@ -175,8 +175,7 @@ impl GradientScratch {
     }
 }
 
-/// The lattice of gradient sites of units at (`rows`, `cols`): every unit at a row and column
-/// ≡ 2 (mod 4), and every unit whose lattice site is not in the table. Returns the sites, their
+/// The gradient sites of units at (`rows`, `cols`): every unit is its own. Returns the sites, their
 /// neighbours at [`NEIGHBOUR_OFFSETS`], and each unit's site (an index into the sites).
 fn gradient_lattice(rows: &[u32], cols: &[u32]) -> (Vec<u32>, Vec<[u32; 16]>, Vec<u32>) {
     let index: std::collections::HashMap<(u32, u32), u32> = rows
@@ -185,20 +184,8 @@ fn gradient_lattice(rows: &[u32], cols: &[u32]) -> (Vec<u32>, Vec<[u32; 16]>, Ve
         .enumerate()
         .map(|(i, (&r, &c))| ((r, c), i as u32))
         .collect();
-    let mut site_index: std::collections::HashMap<u32, u32> = std::collections::HashMap::new();
-    let mut sites = Vec::new();
-    let mut site_of = Vec::with_capacity(rows.len());
-    for (i, (&r, &c)) in rows.iter().zip(cols).enumerate() {
-        let unit = index
-            .get(&(r / 4 * 4 + 2, c / 4 * 4 + 2))
-            .copied()
-            .unwrap_or(i as u32);
-        let k = *site_index.entry(unit).or_insert_with(|| {
-            sites.push(unit);
-            (sites.len() - 1) as u32
-        });
-        site_of.push(k);
-    }
+    let sites: Vec<u32> = (0..rows.len() as u32).collect();
+    let site_of = sites.clone();
     let neighbours = sites
         .iter()
         .map(|&u| {
