@@ -2,7 +2,8 @@
 //! vehicle turning right and back, looping) as fast as it can for SOAK_FRAMES frames (default
 //! 1,000,000; about 1.5 h on a 2-core machine). Prints resident memory, open descriptors and
 //! threads after the first 1,000 frames and at the end (they must not grow), frames dropped and
-//! the wall time. Not in CI: `SOAK_FRAMES=N cargo bench --bench soak`.
+//! the wall time, with a progress line every 100,000 frames. Not in CI:
+//! `SOAK_FRAMES=N cargo bench --bench soak`.
 
 use skycompass::daemon::{run, Control};
 use skycompass::daemon_config::ReplaySpeed;
@@ -16,6 +17,8 @@ mod common;
 use common::{free_port, full_resolution_recording, replay_config};
 
 const WARM_UP: u64 = 1000;
+/// A progress line every this many frames.
+const PROGRESS: u64 = 100_000;
 
 /// Resident memory (kB), open descriptors and threads of this process.
 fn footprint() -> (u64, usize, usize) {
@@ -59,6 +62,7 @@ fn main() {
     cfg.publish.http = format!("127.0.0.1:{http_port}");
 
     let control = Arc::new(Control::default());
+    let w0 = Instant::now();
     // A JSON client counts the published frames and stops the daemon at the target.
     let watcher = {
         let control = control.clone();
@@ -83,6 +87,15 @@ fn main() {
                 if n == WARM_UP {
                     start = Some(footprint());
                 }
+                if n % PROGRESS == 0 {
+                    let (rss, fds, threads) = footprint();
+                    eprintln!(
+                        "soak: {n} frames after {:.0} s: RSS {:.1} MB, {fds} descriptors, \
+                         {threads} threads",
+                        w0.elapsed().as_secs_f64(),
+                        rss as f64 / 1e3
+                    );
+                }
                 if n >= target {
                     break;
                 }
@@ -93,7 +106,6 @@ fn main() {
             (n, start, end, dropped)
         })
     };
-    let w0 = Instant::now();
     let hooks = skycompass::daemon::Hooks {
         ready: &|| {},
         alive: &|| {},
