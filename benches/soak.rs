@@ -69,8 +69,13 @@ fn main() {
         std::thread::spawn(move || {
             let deadline = Instant::now() + Duration::from_secs(30);
             let stream = loop {
-                if let Ok(s) = TcpStream::connect(("127.0.0.1", json_port)) {
-                    break s;
+                if let Ok(mut s) = TcpStream::connect(("127.0.0.1", json_port)) {
+                    // The gpsd protocol: nothing but VERSION until the client asks to watch.
+                    if s.write_all(b"?WATCH={\"enable\":true,\"json\":true};\n")
+                        .is_ok()
+                    {
+                        break s;
+                    }
                 }
                 assert!(Instant::now() < deadline, "no JSON listener");
                 std::thread::sleep(Duration::from_millis(5));

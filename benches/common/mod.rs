@@ -62,6 +62,8 @@ pub fn replay_config(recording: &Path, pos: Position) -> skycompass::config::Con
         }),
         ..skycompass::config::Config::default()
     };
+    // The documented default source is the camera.
+    cfg.source.kind = skycompass::daemon_config::SourceKind::Replay;
     cfg.source.replay.path = Some(recording.to_owned());
     cfg.publish.nmea_udp.clear();
     cfg.publish.nmea_tcp.clear();
