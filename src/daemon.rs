@@ -242,6 +242,9 @@ pub struct RunOverrides {
     pub fast: bool,
     /// Print every frame's ATT line on standard output (`--stdout`).
     pub stdout: bool,
+    /// Stop at the first frame whose expected attitude is missing instead of publishing it
+    /// degraded (`--strict`).
+    pub strict: bool,
 }
 
 impl RunOverrides {
@@ -390,6 +393,7 @@ pub fn run(
                         health: &health,
                         publisher: &publisher,
                         alive: hooks.alive,
+                        strict: overrides.strict,
                     },
                 )
             })
@@ -531,6 +535,8 @@ struct Loop<'a> {
     health: &'a Health,
     publisher: &'a publish::Publisher,
     alive: &'a (dyn Fn() + Sync),
+    /// `run --strict`: a frame without its expected attitude ends the run.
+    strict: bool,
 }
 
 /// Frames without a heading in a row, by reason, for the log: a warning at the first, then at
@@ -612,6 +618,7 @@ fn process_loop(cfg: &Config, engine: Engine, l: &Loop<'_>) -> RunSummary {
         health,
         publisher,
         alive,
+        strict,
     } = *l;
     let static_position = cfg.position();
     let max_age = Duration::from_secs_f64(cfg.inputs.max_age_s);
@@ -672,6 +679,14 @@ fn process_loop(cfg: &Config, engine: Engine, l: &Loop<'_>) -> RunSummary {
         metrics.observe_stage(Stage::Queue, frame.arrival.elapsed().as_secs_f64());
 
         let attitude = tilt_from.attitude(&frame, inputs);
+        if let (true, Err(message)) = (strict, &attitude) {
+            let why = format!("frame {}: {message}", frame.index);
+            tracing::error!(
+                "{why} (--strict: the run stops; without it the frame is published degraded)"
+            );
+            returns.give_back(frame);
+            break EndReason::Refused(why);
+        }
         // A heading is never built on a live input that was refused: status V says why.
         let live_tilt = tilt_from.live && !(tilt_from.recorded && frame.attitude.is_some());
         let refused = inputs

@@ -218,6 +218,26 @@ fn frames_without_attitude_are_published_degraded() {
             );
         }
     }
+    // --strict: the run stops at the first of them, names it, and exits 2.
+    let r = skycompass([
+        "run",
+        "--config",
+        &s(&f.config),
+        "--replay",
+        &s(&f.case("short_imu")),
+        "--fast",
+        "--stdout",
+        "--strict",
+    ]);
+    assert_eq!(r.code, Some(2), "{}", r.stderr);
+    assert_eq!(r.lines().len(), 21, "{}", r.stdout);
+    assert!(
+        r.stderr
+            .contains("frame 21: recorded /ins/imu: no attitude at")
+            && r.stderr.contains("--strict"),
+        "{}",
+        r.stderr
+    );
 }
 
 /// The improved-Berry series at 88° with the true calibration: per-frame errors, mean, STD.

@@ -31,6 +31,11 @@ pub struct RunArgs {
     /// Also print every frame's JSON line (class ATT) on standard output.
     #[arg(long)]
     stdout: bool,
+    /// Stop with exit code 2 at the first frame whose expected attitude (recorded /ins/imu,
+    /// or live $PASHR for tilt) is missing, instead of publishing it degraded (status V,
+    /// reason `attitude`).
+    #[arg(long)]
+    strict: bool,
 }
 
 impl RunArgs {
@@ -39,6 +44,7 @@ impl RunArgs {
             replay: self.replay.clone(),
             fast: self.fast,
             stdout: self.stdout,
+            strict: self.strict,
         }
     }
 
@@ -149,6 +155,9 @@ pub fn run(args: RunArgs, cfg: Config, control: Arc<Control>) -> anyhow::Result<
     );
     match summary.end {
         skycompass::pipeline::EndReason::Failed(why) => anyhow::bail!("source failed: {why}"),
+        skycompass::pipeline::EndReason::Refused(why) => Err(super::usage(format!(
+            "{why} (--strict; without it the frame is published degraded)"
+        ))),
         _ => Ok(()),
     }
 }

@@ -27,6 +27,8 @@ pub enum EndReason {
     Stopped,
     /// The source failed and gave up.
     Failed(String),
+    /// A frame was refused and the run stopped (`run --strict`): which frame and why.
+    Refused(String),
 }
 
 impl std::fmt::Display for EndReason {
@@ -35,6 +37,7 @@ impl std::fmt::Display for EndReason {
             EndReason::Finished => f.write_str("finished"),
             EndReason::Stopped => f.write_str("stopped"),
             EndReason::Failed(why) => write!(f, "failed: {why}"),
+            EndReason::Refused(why) => write!(f, "refused: {why}"),
         }
     }
 }
