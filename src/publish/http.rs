@@ -175,7 +175,7 @@ pub(crate) async fn serve_with(
 ) {
     let mut conns = JoinSet::new();
     let peers = Arc::new(Peers::default());
-    let mut refused_log = RateLimit::new(Duration::from_secs(10));
+    let mut refused_log = RateLimit::new(shared.refusal_log_every);
     let stop = Shared::stopped(shared.shutdown.clone());
     tokio::pin!(stop);
     loop {

@@ -279,6 +279,8 @@ pub(crate) struct Shared {
     pub(crate) latest: Arc<Mutex<Option<Arc<HeadingReport>>>>,
     /// When the publishers started (the device's `activated` time).
     pub(crate) started: DateTime<Utc>,
+    /// Least time between two warnings about refused connections ([`REFUSAL_LOG_EVERY`]).
+    pub(crate) refusal_log_every: Duration,
 }
 
 impl Shared {
@@ -304,6 +306,10 @@ pub struct Publisher {
     health: Arc<Health>,
     latest: Arc<Mutex<Option<Arc<HeadingReport>>>>,
 }
+
+/// At most one warning about refused connections per listener in this time; the next one
+/// says how many were held back.
+pub const REFUSAL_LOG_EVERY: Duration = Duration::from_secs(10);
 
 /// How long [`Publisher::shutdown`] waits for the tasks before aborting them.
 pub const SHUTDOWN_GRACE: Duration = Duration::from_secs(2);
@@ -338,6 +344,7 @@ pub async fn start(
         client_queue: cfg.client_queue.max(1),
         latest: Arc::new(Mutex::new(None)),
         started: Utc::now(),
+        refusal_log_every: REFUSAL_LOG_EVERY,
     };
     let mut addrs = BoundAddrs::default();
 
@@ -478,7 +485,7 @@ impl Drop for ClientGuard {
 
 /// Accepts clients until shutdown and serves each in its own task; on shutdown waits a little
 /// for the clients to close gracefully, then aborts the rest. Refusals (the listener full) are
-/// counted and logged at most once per 10 s.
+/// counted and logged at most once per [`Shared::refusal_log_every`].
 pub(crate) async fn serve_clients(
     listener: TcpListener,
     tx: broadcast::Sender<Arc<HeadingReport>>,
@@ -487,7 +494,7 @@ pub(crate) async fn serve_clients(
 ) {
     let name = kind.sink.label();
     let mut clients = JoinSet::new();
-    let mut refused_log = nmea_out::RateLimit::new(Duration::from_secs(10));
+    let mut refused_log = nmea_out::RateLimit::new(shared.refusal_log_every);
     let stop = Shared::stopped(shared.shutdown.clone());
     tokio::pin!(stop);
     loop {

@@ -77,7 +77,11 @@ impl RateLimit {
 
     /// Some(number suppressed since the last one) when a warning may be logged now.
     pub(crate) fn check(&mut self) -> Option<u64> {
-        let now = Instant::now();
+        self.check_at(Instant::now())
+    }
+
+    /// [`RateLimit::check`] at `now`.
+    pub(crate) fn check_at(&mut self, now: Instant) -> Option<u64> {
         match self.last {
             Some(t) if now.duration_since(t) < self.every => {
                 self.suppressed += 1;

@@ -544,10 +544,11 @@ async fn http_never_ending_header_is_cut_off() {
     .await;
 }
 
-/// A server with `limits` on 127.0.0.1; returns its address and its stop switch.
-async fn http_server(limits: http::Limits) -> (SocketAddr, watch::Sender<bool>, Arc<Metrics>) {
-    let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
-    let addr = listener.local_addr().unwrap();
+/// The state a listener shares, with `max_clients` and refusal warnings every `refusal_log_every`.
+fn test_shared(
+    max_clients: usize,
+    refusal_log_every: Duration,
+) -> (Shared, watch::Sender<bool>, Arc<Metrics>) {
     let (stop, rx) = watch::channel(false);
     let metrics = Arc::new(Metrics::new());
     let shared = Shared {
@@ -555,18 +556,253 @@ async fn http_server(limits: http::Limits) -> (SocketAddr, watch::Sender<bool>, 
         health: Arc::new(Health::new()),
         shutdown: rx,
         write_timeout: Duration::from_secs(1),
-        max_clients: 4,
+        max_clients,
         client_queue: 4,
         latest: Default::default(),
         started: chrono::Utc::now(),
+        refusal_log_every,
     };
-    tokio::spawn(http::serve_with(
-        listener,
-        shared,
-        Duration::from_secs(2),
-        limits,
-    ));
+    (shared, stop, metrics)
+}
+
+/// A server with `limits` on 127.0.0.1; returns its address and its stop switch.
+async fn http_server(limits: http::Limits) -> (SocketAddr, watch::Sender<bool>, Arc<Metrics>) {
+    let (addr, stop, metrics, _) = http_server_logged(limits, REFUSAL_LOG_EVERY).await;
     (addr, stop, metrics)
+}
+
+/// [`http_server`] with refusal warnings every `refusal_log_every`, and what it logs.
+async fn http_server_logged(
+    limits: http::Limits,
+    refusal_log_every: Duration,
+) -> (SocketAddr, watch::Sender<bool>, Arc<Metrics>, Logs) {
+    use tracing::instrument::WithSubscriber;
+    let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
+    let addr = listener.local_addr().unwrap();
+    let (shared, stop, metrics) = test_shared(4, refusal_log_every);
+    let logs = Logs::default();
+    tokio::spawn(
+        http::serve_with(listener, shared, Duration::from_secs(2), limits)
+            .with_subscriber(logs.dispatch()),
+    );
+    (addr, stop, metrics, logs)
+}
+
+/// One logged event: when it was written, and its JSON line.
+type LoggedLine = (std::time::Instant, Vec<u8>);
+
+/// The events one task logs, in the daemon's JSON log format.
+#[derive(Debug, Clone, Default)]
+struct Logs(Arc<std::sync::Mutex<Vec<LoggedLine>>>);
+
+/// Writes one event into [`Logs`] when dropped.
+struct LogEvent(Logs, Vec<u8>);
+
+impl std::io::Write for LogEvent {
+    fn write(&mut self, b: &[u8]) -> std::io::Result<usize> {
+        self.1.extend_from_slice(b);
+        Ok(b.len())
+    }
+    fn flush(&mut self) -> std::io::Result<()> {
+        Ok(())
+    }
+}
+
+impl Drop for LogEvent {
+    fn drop(&mut self) {
+        let line = std::mem::take(&mut self.1);
+        if !line.is_empty() {
+            let mut v = self.0 .0.lock().unwrap_or_else(|e| e.into_inner());
+            v.push((std::time::Instant::now(), line));
+        }
+    }
+}
+
+impl Logs {
+    /// A subscriber that writes here.
+    fn dispatch(&self) -> tracing::Dispatch {
+        let logs = self.clone();
+        tracing_subscriber::fmt()
+            .json()
+            .with_max_level(tracing::Level::DEBUG)
+            .with_writer(move || LogEvent(logs.clone(), Vec::new()))
+            .finish()
+            .into()
+    }
+
+    /// The events with `message`: when each was written, and its fields.
+    fn events(&self, message: &str) -> Vec<(std::time::Instant, serde_json::Value)> {
+        let v = self.0.lock().unwrap_or_else(|e| e.into_inner());
+        v.iter()
+            .map(|(t, line)| {
+                let e: serde_json::Value = serde_json::from_slice(line)
+                    .unwrap_or_else(|e| panic!("log line {line:?} is not JSON: {e}"));
+                (*t, e["fields"].clone())
+            })
+            .filter(|(_, f)| f["message"] == message)
+            .collect()
+    }
+}
+
+/// Refusals in a burst: `burst` connections from `from` to a listener that refuses them
+/// (`refused` counts them), then one more a warning window after the last warning. Every
+/// refusal is counted; the warnings (`message`) come at most once per `window`, and with the
+/// numbers they say they held back they account for every refusal. Returns the warnings.
+async fn check_refusal_warnings(
+    addr: SocketAddr,
+    from: [u8; 4],
+    window: Duration,
+    logs: &Logs,
+    message: &str,
+    refused: impl Fn() -> u64,
+) -> Vec<serde_json::Value> {
+    let burst = 16;
+    let mut conns = Vec::new();
+    for _ in 0..burst {
+        conns.push(connect_from(from, addr).await);
+    }
+    until("the burst counted", || refused() == burst).await;
+    until("a warning", || !logs.events(message).is_empty()).await;
+    let last = logs.events(message).last().map(|(t, _)| *t).unwrap();
+    tokio::time::sleep((last + window).saturating_duration_since(std::time::Instant::now())).await;
+    let before = logs.events(message).len();
+    conns.push(connect_from(from, addr).await);
+    until("the last refusal counted", || refused() == burst + 1).await;
+    until("its warning", || logs.events(message).len() > before).await;
+    let warnings = logs.events(message);
+    println!(
+        "{} refusals, {} warnings: {:?}",
+        refused(),
+        warnings.len(),
+        warnings
+            .iter()
+            .map(|(_, f)| &f["suppressed"])
+            .collect::<Vec<_>>()
+    );
+    for pair in warnings.windows(2) {
+        let gap = pair[1].0 - pair[0].0;
+        assert!(
+            gap >= window.mul_f64(0.9),
+            "two warnings {gap:?} apart, within the window of {window:?}"
+        );
+    }
+    assert_eq!(warnings[0].1["suppressed"], 0, "{:?}", warnings[0].1);
+    let accounted: u64 = warnings
+        .iter()
+        .map(|(_, f)| 1 + f["suppressed"].as_u64().expect("suppressed"))
+        .sum();
+    assert_eq!(accounted, burst + 1, "warnings {warnings:?}");
+    drop(conns);
+    warnings.into_iter().map(|(_, f)| f).collect()
+}
+
+/// The metrics text has this line.
+fn assert_metric_line(metrics: &Metrics, line: &str) {
+    let text = metrics.render();
+    assert!(text.lines().any(|l| l == line), "no {line:?} in {text}");
+}
+
+/// The HTTP listener refuses connections beyond the per-address limit: all are counted in
+/// `skycompass_http_refused_total`, the warning comes once per window with the number held
+/// back.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn http_refusals_are_all_counted_and_warned_about_once_per_window() {
+    bounded(async {
+        let window = Duration::from_millis(500);
+        let limits = http::Limits {
+            head_timeout: LIMIT,
+            connection_timeout: LIMIT,
+            max_connections: 32,
+            max_per_peer: 1,
+        };
+        let (addr, stop, metrics, logs) = http_server_logged(limits, window).await;
+        // It holds the one slot of its address, sending nothing.
+        let _held = connect_from([127, 0, 0, 3], addr).await;
+        let m = metrics.clone();
+        let warnings = check_refusal_warnings(
+            addr,
+            [127, 0, 0, 3],
+            window,
+            &logs,
+            "refusing HTTP connection",
+            move || m.http_refused(),
+        )
+        .await;
+        assert_eq!(
+            warnings[0]["reason"],
+            "too many connections from this address"
+        );
+        assert!(
+            warnings[0]["peer"]
+                .as_str()
+                .unwrap()
+                .starts_with("127.0.0.3:"),
+            "{}",
+            warnings[0]
+        );
+        assert_metric_line(&metrics, "skycompass_http_refused_total 17");
+        stop.send(true).unwrap();
+    })
+    .await;
+}
+
+/// The same for a TCP listener with its most clients: `skycompass_tcp_clients_refused_total`.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn tcp_refusals_are_all_counted_and_warned_about_once_per_window() {
+    use tracing::instrument::WithSubscriber;
+    bounded(async {
+        let window = Duration::from_millis(500);
+        let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
+        let addr = listener.local_addr().unwrap();
+        let (shared, stop, metrics) = test_shared(1, window);
+        let (tx, _) = broadcast::channel(4);
+        let logs = Logs::default();
+        tokio::spawn(
+            nmea_out::serve_tcp(listener, tx, shared, nmea_out::NmeaStyle::default())
+                .with_subscriber(logs.dispatch()),
+        );
+        let _held = TcpStream::connect(addr).await.unwrap();
+        until("the client served", || metrics.tcp_clients() == 1).await;
+        let m = metrics.clone();
+        let warnings = check_refusal_warnings(
+            addr,
+            [127, 0, 0, 1],
+            window,
+            &logs,
+            "refusing TCP client: too many clients",
+            move || m.tcp_clients_refused(Sink::TcpNmea),
+        )
+        .await;
+        assert_eq!(warnings[0]["sink"], "tcp_nmea");
+        assert_eq!(warnings[0]["max"], 1);
+        assert_metric_line(
+            &metrics,
+            "skycompass_tcp_clients_refused_total{sink=\"tcp_nmea\"} 17",
+        );
+        stop.send(true).unwrap();
+    })
+    .await;
+}
+
+/// The limiter on explicit instants: the first event passes, the rest of its window is held
+/// back and counted, and the first event of the next window says how many were.
+#[test]
+fn rate_limit_passes_one_per_window_and_counts_the_rest() {
+    let t0 = std::time::Instant::now();
+    let at = |ms: u64| t0 + Duration::from_millis(ms);
+    let mut r = nmea_out::RateLimit::new(Duration::from_secs(10));
+    assert_eq!(r.check_at(at(0)), Some(0));
+    for ms in [0, 1, 5_000, 9_999] {
+        assert_eq!(r.check_at(at(ms)), None, "at {ms} ms");
+    }
+    assert_eq!(r.check_at(at(10_000)), Some(4));
+    assert_eq!(r.check_at(at(10_001)), None);
+    assert_eq!(r.check_at(at(19_999)), None);
+    // The window runs from the last event that passed, not from a fixed grid.
+    assert_eq!(r.check_at(at(25_000)), Some(2));
+    assert_eq!(r.check_at(at(34_999)), None);
+    assert_eq!(r.check_at(at(35_000)), Some(1));
+    assert_eq!(r.check_at(at(60_000)), Some(0));
 }
 
 /// A connection to `to` from the loopback address `from` (any 127.0.0.0/8 address is local).
