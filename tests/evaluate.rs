@@ -58,6 +58,21 @@ fn std_of(ev: &Value, model: &str, fov: f64, cal: Option<&str>) -> f64 {
         .unwrap_or_else(|| panic!("no series {model} {fov} {cal:?}"))
 }
 
+/// `calibrate` of the recording `simulate` wrote into `sim`, to `out`.
+fn calibrate_simulated(sim: &Path, out: &Path, extra: &[&str]) -> common::Run {
+    let mut args = vec![
+        "calibrate".to_string(),
+        "--recording".into(),
+        s(&sim.join("rec.mcap")),
+        "--config".into(),
+        s(&sim.join("skycompass.toml")),
+        "--out".into(),
+        s(out),
+    ];
+    args.extend(extra.iter().map(|a| a.to_string()));
+    skycompass(&args)
+}
+
 #[test]
 fn calibrate_then_evaluate_a_recording() {
     let dir = tempfile::tempdir().unwrap();
@@ -65,23 +80,15 @@ fn calibrate_then_evaluate_a_recording() {
     simulate(&sim, 8, 72, 5.0, &["--recording", "rec.mcap"]);
     let cal = dir.path().join("cal.npy");
     let report = dir.path().join("report.json");
-    let r = skycompass([
-        "calibrate",
-        "--recording",
-        &s(&sim.join("rec.mcap")),
-        "--config",
-        &s(&sim.join("skycompass.toml")),
-        "--out",
-        &s(&cal),
-        "--report",
-        &s(&report),
-    ]);
+    let r = calibrate_simulated(&sim, &cal, &["--report", &s(&report)]);
     assert_eq!(r.code, Some(0), "{}", r.stderr);
     assert!(
         r.stdout.contains("calibrated") && r.stdout.contains("72 frames"),
         "{}",
         r.stdout
     );
+    // A clean calibration leans on no bound.
+    assert!(!r.stdout.contains("warning"), "{}", r.stdout);
     let rep: Value = serde_json::from_str(&std::fs::read_to_string(&report).unwrap()).unwrap();
     assert_eq!(rep["frames"], 72);
     assert!(
@@ -282,26 +289,24 @@ fn a_signal_stops_the_calibration_without_writing() {
     assert_eq!(std::fs::read(&cal).unwrap(), b"previous calibration");
 }
 
-#[test]
-fn calibrate_a_recording_with_an_attitude_csv() {
-    use skycompass::calibration::ErrorBounds;
-    use skycompass::sim::SensorErrors;
+/// A recording of the binned camera with these sensor errors, turned 15° per frame, and its
+/// attitude as a CSV: (recording, CSV, configuration).
+fn recording_with_a_csv(
+    dir: &Path,
+    errors: skycompass::sim::SensorErrors,
+) -> (std::path::PathBuf, std::path::PathBuf, std::path::PathBuf) {
     use skycompass::sun::{sun_position, Atmosphere, Position};
-    let dir = tempfile::tempdir().unwrap();
     // The configuration (sensor, lens, location) of the binned camera.
-    let cfgdir = dir.path().join("cfg");
+    let cfgdir = dir.join("cfg");
     simulate(&cfgdir, 8, 1, 0.0, &[]);
     let mut cam = Camera::phx050s(8);
-    cam.errors = SensorErrors::Random {
-        seed: 7,
-        bounds: ErrorBounds::PAPER,
-    };
+    cam.errors = errors;
     let pos = Position {
         lat: LAT.parse().unwrap(),
         lon: LON.parse().unwrap(),
         alt: 0.0,
     };
-    let rec = dir.path().join("rec.mcap");
+    let rec = dir.join("rec.mcap");
     let mut w = RecordingWriter::create(&rec).unwrap();
     let t0: chrono::DateTime<chrono::Utc> = TIME.parse().unwrap();
     let mut csv = String::from("time,heading,pitch,roll\n");
@@ -323,25 +328,118 @@ fn calibrate_a_recording_with_an_attitude_csv() {
         csv += &format!("{},{heading},0,0\n", t.to_rfc3339());
     }
     w.finish().unwrap();
-    std::fs::write(dir.path().join("att.csv"), csv).unwrap();
-    let cal = dir.path().join("cal.npy");
-    let r = skycompass([
+    let att = dir.join("att.csv");
+    std::fs::write(&att, csv).unwrap();
+    (rec, att, cfgdir.join("skycompass.toml"))
+}
+
+/// `calibrate` of a recording with its attitude in a CSV.
+fn calibrate_with_a_csv(rec: &Path, att: &Path, cfg: &Path, out: &Path) -> common::Run {
+    skycompass([
         "calibrate",
         "--recording",
-        &s(&rec),
+        &s(rec),
         "--attitude",
-        &s(&dir.path().join("att.csv")),
+        &s(att),
         "--config",
-        &s(&cfgdir.join("skycompass.toml")),
+        &s(cfg),
         "--out",
-        &s(&cal),
+        &s(out),
         "--threads",
         "1",
-    ]);
+    ])
+}
+
+#[test]
+fn calibrate_a_recording_with_an_attitude_csv() {
+    use skycompass::calibration::ErrorBounds;
+    use skycompass::sim::SensorErrors;
+    let dir = tempfile::tempdir().unwrap();
+    let errors = SensorErrors::Random {
+        seed: 7,
+        bounds: ErrorBounds::PAPER,
+    };
+    let (rec, att, cfg) = recording_with_a_csv(dir.path(), errors);
+    let cal = dir.path().join("cal.npy");
+    let r = calibrate_with_a_csv(&rec, &att, &cfg, &cal);
     assert_eq!(r.code, Some(0), "{}", r.stderr);
     assert!(r.stdout.contains("24 frames (24 distinct"), "{}", r.stdout);
+    // Errors within the bounds of Sec. IV-C: no warning about bounds.
+    assert!(!r.stdout.contains("warning"), "{}", r.stdout);
     let c = skycompass::calibration::Calibration::load(&cal).unwrap();
     assert!(c.units.len() > 1500);
+}
+
+/// Sensor errors three times the bounds of Sec. IV-C: the unit fits end on the bounds, and
+/// the summary says how many parameters do, with a hint.
+#[test]
+fn calibrate_warns_when_the_sensor_errors_exceed_the_bounds() {
+    use skycompass::calibration::ErrorBounds;
+    use skycompass::sim::SensorErrors;
+    let dir = tempfile::tempdir().unwrap();
+    let p = ErrorBounds::PAPER;
+    let wide = |(lo, hi): (f64, f64)| {
+        let (mid, half) = ((lo + hi) / 2.0, (hi - lo) / 2.0);
+        (mid - 3.0 * half, mid + 3.0 * half)
+    };
+    let errors = SensorErrors::Random {
+        seed: 7,
+        bounds: ErrorBounds {
+            lambda: wide(p.lambda),
+            delta: wide(p.delta),
+            beta: wide(p.beta),
+            eta: wide(p.eta),
+            alpha_dev: 3.0 * p.alpha_dev,
+        },
+    };
+    let (rec, att, cfg) = recording_with_a_csv(dir.path(), errors);
+    let r = calibrate_with_a_csv(&rec, &att, &cfg, &dir.path().join("cal.npy"));
+    assert_eq!(r.code, Some(0), "{}", r.stderr);
+    println!("{}", r.stdout);
+    let line = r
+        .stdout
+        .lines()
+        .find(|l| l.contains("of the fitted unit parameters sit on a bound"))
+        .unwrap_or_else(|| panic!("no warning about the unit bounds: {}", r.stdout));
+    let share: f64 = line
+        .strip_prefix("warning: ")
+        .and_then(|l| l.split(" % ").next())
+        .and_then(|v| v.parse().ok())
+        .unwrap_or_else(|| panic!("{line}"));
+    assert!(share > 5.0 && share <= 100.0, "{line}");
+    assert!(
+        line.ends_with(
+            "sit on a bound of Sec. IV-C; the sensor's errors may exceed them, or the model or \
+             the reference attitude may not fit the data"
+        ),
+        "{line}"
+    );
+}
+
+/// A sky beyond the atmosphere's bounds (k2 = 4 where `solver.bounds.k2` ends at 2): the
+/// summary names the parameter, the bound and its key.
+#[test]
+fn calibrate_warns_when_the_atmosphere_sits_on_its_bound() {
+    let dir = tempfile::tempdir().unwrap();
+    let sim = dir.path().join("sim");
+    simulate(&sim, 8, 24, 15.0, &["--recording", "rec.mcap", "--k2", "4"]);
+    let r = calibrate_simulated(&sim, &dir.path().join("cal.npy"), &[]);
+    assert_eq!(r.code, Some(0), "{}", r.stderr);
+    let warnings: Vec<&str> = r
+        .stdout
+        .lines()
+        .filter(|l| l.starts_with("warning:"))
+        .collect();
+    assert_eq!(
+        warnings,
+        [
+            "warning: the fitted atmosphere's k2 = 2 sits on its upper bound in 24 of 24 frames \
+             (solver.bounds.k2 = [0.5, 2]); widen the bound or check the attitude reference and \
+             the model"
+        ],
+        "{}",
+        r.stdout
+    );
 }
 
 /// Frames without a heading are counted with their reasons: here the residual limit, set

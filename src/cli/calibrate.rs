@@ -234,3 +234,120 @@ fn bound_warnings(
     }
     out
 }
+
+#[cfg(test)]
+mod tests {
+    use super::bound_warnings;
+    use skycompass::calibrate::{CalibrationReport, FrameReport};
+    use skycompass::sky::ModelKind;
+    use skycompass::solver::Bounds;
+
+    /// A report of frames with these (A, k1, k2) and `at_bound` unit parameters on a bound
+    /// (of 8) on average.
+    fn report(atmospheres: &[(f64, f64, f64)], at_bound: f64) -> CalibrationReport {
+        CalibrationReport {
+            model: ModelKind::ImprovedBerry,
+            fov_deg: 88.0,
+            frames: atmospheres.len(),
+            sky_states: atmospheres.len(),
+            units_in_fov: 1000,
+            units_calibrated: 1000,
+            units_skipped: 0,
+            aop_rms_before_deg: 3.0,
+            aop_rms_after_deg: 0.5,
+            mean_iterations: 6.0,
+            mean_params_at_bound: at_bound,
+            parameters: Vec::new(),
+            frames_detail: atmospheres
+                .iter()
+                .enumerate()
+                .map(|(index, &(a, k1, k2))| FrameReport {
+                    index,
+                    heading_deg: 10.0 * index as f64,
+                    sun_azimuth_deg: 120.0,
+                    sun_elevation_deg: 40.0,
+                    valid_units: 1000,
+                    a,
+                    k1,
+                    k2,
+                    residual_rms_deg: 1.0,
+                    similarity: 0.99,
+                })
+                .collect(),
+        }
+    }
+
+    #[test]
+    fn a_fit_inside_its_bounds_gets_no_warning() {
+        let b = Bounds::default();
+        // Within the bounds (k2 1e-5 below the upper one, beyond the tolerance of 1.5e-6),
+        // and exactly 5 % of the unit parameters on a bound: no warning.
+        let r = report(&[(0.2, 1.0, 1.1), (0.3, 0.9, 2.0 - 1e-5)], 0.4);
+        assert_eq!(bound_warnings(&r, &b), Vec::<String>::new());
+        assert!(bound_warnings(&report(&[], 0.0), &b).is_empty());
+    }
+
+    #[test]
+    fn an_atmosphere_on_its_bound_is_named_with_its_key_and_a_hint() {
+        let b = Bounds::default();
+        // k2 on its upper bound in two frames (once within the tolerance), k1 on its lower
+        // bound in one; a frame without a fit is not counted.
+        let r = report(
+            &[
+                (0.2, 1.0, 2.0),
+                (0.2, 0.5 + 1e-7, 2.0 - 1e-6),
+                (0.2, 1.1, 1.2),
+                (f64::NAN, f64::NAN, f64::NAN),
+            ],
+            0.0,
+        );
+        assert_eq!(
+            bound_warnings(&r, &b),
+            [
+                "warning: the fitted atmosphere's k1 = 0.5000001 sits on its lower bound in 1 of 3 \
+                 frames (solver.bounds.k1 = [0.5, 2]); widen the bound or check the attitude \
+                 reference and the model",
+                "warning: the fitted atmosphere's k2 = 2 sits on its upper bound in 2 of 3 frames \
+                 (solver.bounds.k2 = [0.5, 2]); widen the bound or check the attitude reference \
+                 and the model",
+            ]
+        );
+        // The configured bounds decide, not the defaults.
+        let narrow = Bounds {
+            a: (0.2, 0.4),
+            ..Bounds::default()
+        };
+        let w = bound_warnings(&report(&[(0.2, 1.0, 1.0), (0.25, 1.0, 1.0)], 0.0), &narrow);
+        assert_eq!(w.len(), 1, "{w:?}");
+        assert!(
+            w[0].starts_with(
+                "warning: the fitted atmosphere's A = 0.2 sits on its lower bound in 1 of 2 \
+                 frames (solver.bounds.a = [0.2, 0.4])"
+            ),
+            "{w:?}"
+        );
+    }
+
+    #[test]
+    fn many_unit_parameters_on_a_bound_are_reported_as_a_share() {
+        let b = Bounds::default();
+        let line = |share: &str| {
+            format!(
+                "warning: {share} % of the fitted unit parameters sit on a bound of Sec. IV-C; \
+                 the sensor's errors may exceed them, or the model or the reference attitude \
+                 may not fit the data"
+            )
+        };
+        let ok = [(0.2, 1.0, 1.0)];
+        // 0.928 of 8 parameters per unit: 11.6 %.
+        assert_eq!(bound_warnings(&report(&ok, 0.928), &b), [line("11.6")]);
+        // The threshold is 5 %.
+        assert_eq!(bound_warnings(&report(&ok, 0.41), &b), [line("5.1")]);
+        assert!(bound_warnings(&report(&ok, 0.4), &b).is_empty());
+        // Both kinds at once, the atmosphere first.
+        let w = bound_warnings(&report(&[(0.2, 1.0, 2.0)], 2.0), &b);
+        assert_eq!(w.len(), 2, "{w:?}");
+        assert!(w[0].contains("k2 = 2 sits on its upper bound"), "{w:?}");
+        assert_eq!(w[1], line("25.0"));
+    }
+}
