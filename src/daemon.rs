@@ -963,6 +963,32 @@ pub fn record(
 mod tests {
     use super::*;
 
+    #[test]
+    fn the_ths_mode_is_a_for_the_camera_and_s_for_test_data_unless_configured() {
+        for (kind, mode, want) in [
+            (SourceKind::Camera, NmeaMode::Auto, ThsMode::Autonomous),
+            (SourceKind::Replay, NmeaMode::Auto, ThsMode::Simulator),
+            (SourceKind::Simulator, NmeaMode::Auto, ThsMode::Simulator),
+            (
+                SourceKind::Replay,
+                NmeaMode::Autonomous,
+                ThsMode::Autonomous,
+            ),
+            (
+                SourceKind::Simulator,
+                NmeaMode::Autonomous,
+                ThsMode::Autonomous,
+            ),
+            (SourceKind::Camera, NmeaMode::Simulator, ThsMode::Simulator),
+        ] {
+            let mut cfg = Config::default();
+            cfg.source.kind = kind;
+            cfg.publish.nmea_mode = mode;
+            let p = publish_config(&cfg).expect("publish config");
+            assert_eq!(p.nmea.mode, want, "{kind:?}, publish.nmea_mode = {mode:?}");
+        }
+    }
+
     fn failed(e: SolveFailure) -> HeadingSolution {
         HeadingSolution::failed_with(e)
     }

@@ -256,6 +256,24 @@ fn the_daemon_recovers_by_itself_when_the_camera_disappears_and_returns() {
     let (_, json_tcp, http) = d.addrs();
     let mut json = att_lines(json_tcp, 5, 20);
     assert_eq!(valid_headings(&json).len(), 5, "{json:?}");
+    // A camera is a live source: its THS sentences carry mode A (autonomous), where those of
+    // replays and the simulator carry S (tests/daemon.rs).
+    let ths: Vec<Vec<String>> = recv_nmea(&udp, 8, Duration::from_secs(5))
+        .iter()
+        .map(|s| nmea_fields(s))
+        .filter(|f| f[0] == "INTHS")
+        .collect();
+    let live: Vec<f64> = ths
+        .iter()
+        .filter(|f| f[2] == "A")
+        .map(|f| f[1].parse().unwrap())
+        .collect();
+    assert!(!live.is_empty(), "no valid $INTHS with mode A: {ths:?}");
+    assert!(worst_error(&live, truth) < 0.3, "{ths:?}");
+    for f in &ths {
+        // V only without a heading.
+        assert!(f[2] == "A" || (f[2] == "V" && f[1].is_empty()), "{f:?}");
+    }
 
     // Power cut: the device vanishes.
     drop(fake);

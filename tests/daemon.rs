@@ -255,6 +255,8 @@ fn flooding_drops_the_oldest_frames_keeps_memory_bounded_and_still_publishes() {
         &skycompass::optics::Lens::default_phx050s_fe185(),
     );
     cfg.pipeline.queue_depth = 2;
+    let (udp, udp_addr) = udp_receiver();
+    cfg.publish.nmea_udp = vec![udp_addr.to_string()];
     let path = write_config(dir.path(), &cfg);
     let mut d = Daemon::start(&path, &[]);
     let (_, _, http) = d.addrs();
@@ -281,6 +283,16 @@ fn flooding_drops_the_oldest_frames_keeps_memory_bounded_and_still_publishes() {
         after - before < 16.0,
         "memory grew from {before:.1} to {after:.1} MiB"
     );
+    // Simulated data: the THS mode of a valid heading is S, never A (that of the camera).
+    let ths: Vec<Vec<String>> = recv_nmea(&udp, 8, Duration::from_secs(5))
+        .iter()
+        .map(|s| nmea_fields(s))
+        .filter(|f| f[0] == "INTHS")
+        .collect();
+    assert!(ths.iter().any(|f| f[2] == "S"), "no valid $INTHS: {ths:?}");
+    for f in &ths {
+        assert!(f[2] == "S" || (f[2] == "V" && f[1].is_empty()), "{f:?}");
+    }
     d.signal("TERM");
     assert_eq!(d.wait_exit(Duration::from_secs(10)), 0);
 }
