@@ -298,6 +298,60 @@ impl Readout {
     pub fn is_mirrored(&self) -> bool {
         self.reverse_x || self.reverse_y
     }
+
+    /// A frame `img` delivered through this readout, laid out again as the full-sensor
+    /// readout `target` delivers it (the same sensor, mirrored as `target` says, no region
+    /// of interest). Sensor pixels outside this readout's region of interest read 0, dark, so
+    /// they are no sky. For the offline tools, which read every frame in one geometry.
+    pub fn relayout(
+        &self,
+        img: &crate::pixel::RawImage,
+        target: &Readout,
+    ) -> Result<crate::pixel::RawImage, ReadoutError> {
+        let (w, h) = (self.sensor_width, self.sensor_height);
+        if (target.sensor_width, target.sensor_height) != (w, h)
+            || target.offset_x != 0
+            || target.offset_y != 0
+        {
+            return Err(ReadoutError::Target {
+                width: target.sensor_width,
+                height: target.sensor_height,
+                sensor_width: w,
+                sensor_height: h,
+            });
+        }
+        let outside = self.offset_x.checked_add(img.width).is_none_or(|x| x > w)
+            || self.offset_y.checked_add(img.height).is_none_or(|y| y > h);
+        if outside {
+            return Err(ReadoutError::Roi {
+                width: img.width,
+                height: img.height,
+                offset_x: self.offset_x,
+                offset_y: self.offset_y,
+                sensor_width: w,
+                sensor_height: h,
+            });
+        }
+        // The size is the caller's to bound (the offline tools take only the configured
+        // sensor); here it must at least be a frame size of the format.
+        img.format.buffer_len(w, h)?;
+        let frame = img.as_frame()?;
+        let values = frame.to_u16();
+        let (wu, hu) = (w as usize, h as usize);
+        let mut out = vec![0u16; wu * hu];
+        for (y, row) in values.chunks_exact(img.width as usize).enumerate() {
+            let fy = self.offset_y as usize + y;
+            let sy = if self.reverse_y { hu - 1 - fy } else { fy };
+            let ty = if target.reverse_y { hu - 1 - sy } else { sy };
+            for (x, &v) in row.iter().enumerate() {
+                let fx = self.offset_x as usize + x;
+                let sx = if self.reverse_x { wu - 1 - fx } else { fx };
+                let tx = if target.reverse_x { wu - 1 - sx } else { sx };
+                out[ty * wu + tx] = v;
+            }
+        }
+        Ok(crate::pixel::RawImage::from_u16(w, h, img.format, &out)?)
+    }
 }
 
 /// Geometry and calibration of every unit in the FOV, built once at start-up.
@@ -335,6 +389,46 @@ pub struct UnitGeometry {
     pub site_neighbours: Vec<[u32; 16]>,
     /// Each unit's gradient site, an index into `gradient_sites`.
     pub site_of: Vec<u32>,
+}
+
+/// Errors of laying a frame out in another readout ([`Readout::relayout`]).
+#[derive(Debug, thiserror::Error)]
+pub enum ReadoutError {
+    /// The target is not the full sensor of this readout.
+    #[error(
+        "a readout of a {sensor_width}×{sensor_height} sensor cannot be laid out as a full {width}×{height} sensor"
+    )]
+    Target {
+        /// Target sensor width.
+        width: u32,
+        /// Target sensor height.
+        height: u32,
+        /// This readout's sensor width.
+        sensor_width: u32,
+        /// This readout's sensor height.
+        sensor_height: u32,
+    },
+    /// The region of interest does not lie on the sensor.
+    #[error(
+        "a {width}×{height} region of interest at +{offset_x}+{offset_y} does not lie on the {sensor_width}×{sensor_height} sensor"
+    )]
+    Roi {
+        /// Frame width.
+        width: u32,
+        /// Frame height.
+        height: u32,
+        /// Column offset.
+        offset_x: u32,
+        /// Row offset.
+        offset_y: u32,
+        /// Sensor width.
+        sensor_width: u32,
+        /// Sensor height.
+        sensor_height: u32,
+    },
+    /// The frame or the sensor size is not a valid frame.
+    #[error(transparent)]
+    Pixel(#[from] crate::pixel::PixelError),
 }
 
 /// Errors of building the unit geometry.

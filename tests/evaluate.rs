@@ -485,3 +485,156 @@ fn evaluate_names_why_frames_have_no_heading() {
             .unwrap();
     assert_eq!(ev["series"][0]["failed_reasons"]["residual_too_large"], 20);
 }
+
+/// The recording `simulate` wrote into `sim` as a camera mirrored in both axes with a 200×180
+/// region of interest at +50+40 (of the mirrored image) delivers it, with that readout in
+/// each frame's metadata; the attitude samples copied.
+fn mirrored_roi_copy(sim: &Path, out: &Path) {
+    use skycompass::measure::Readout;
+    use skycompass::recording::{RecordedMessage, Recording};
+    let readout = Readout {
+        offset_x: 50,
+        offset_y: 40,
+        reverse_x: true,
+        reverse_y: true,
+        ..Readout::full(306, 256)
+    };
+    let reader = Recording::open(sim.join("rec.mcap")).unwrap();
+    let mut w = RecordingWriter::create(out).unwrap();
+    let (mut frames, mut samples) = (0, 0);
+    for msg in reader.messages() {
+        match msg.unwrap() {
+            RecordedMessage::Frame(f) => {
+                let roi = skycompass::sim::read_out(&f.image, &readout, 200, 180).unwrap();
+                let meta = FrameMeta {
+                    reverse_x: true,
+                    reverse_y: true,
+                    sensor_width: Some(306),
+                    sensor_height: Some(256),
+                    offset_x: Some(50),
+                    offset_y: Some(40),
+                    ..f.meta.clone().unwrap_or_default()
+                };
+                w.write_frame(f.time, &roi, &meta).unwrap();
+                frames += 1;
+            }
+            RecordedMessage::Imu(i) => {
+                w.write_imu(i.time, i.heading_deg, i.pitch_deg, i.roll_deg)
+                    .unwrap();
+                samples += 1;
+            }
+            _ => {}
+        }
+    }
+    w.finish().unwrap();
+    assert_eq!((frames, samples), (36, 36));
+}
+
+/// Per-frame heading errors of the improved-Berry series at 88° with `calibration`.
+fn frame_errors(ev: &Value, calibration: &str) -> Vec<f64> {
+    ev["series"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|s| {
+            s["model"] == "improved-berry"
+                && (s["fov_deg"].as_f64().unwrap() - 88.0).abs() < 1e-9
+                && s["calibration"] == calibration
+        })
+        .unwrap_or_else(|| panic!("no series {calibration}"))["errors"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|e| e.as_f64().expect("a heading"))
+        .collect()
+}
+
+#[test]
+fn a_mirrored_cropped_recording_is_calibrated_and_evaluated_in_its_recorded_readout() {
+    let dir = tempfile::tempdir().unwrap();
+    let sim = dir.path().join("sim");
+    simulate(&sim, 8, 36, 10.0, &["--recording", "rec.mcap"]);
+    let roi = dir.path().join("roi.mcap");
+    mirrored_roi_copy(&sim, &roi);
+    let cfg = sim.join("skycompass.toml");
+    let truth = format!("truth={}", s(&sim.join("calibration_true.npy")));
+    let mut results = Vec::new();
+    for (name, rec) in [("full", sim.join("rec.mcap")), ("roi", roi.clone())] {
+        let cal = dir.path().join(format!("{name}.npy"));
+        let r = skycompass([
+            "calibrate",
+            "--recording",
+            &s(&rec),
+            "--config",
+            &s(&cfg),
+            "--out",
+            &s(&cal),
+            "--threads",
+            "1",
+        ]);
+        assert_eq!(r.code, Some(0), "{name}: {}", r.stderr);
+        let out = dir.path().join(format!("ev_{name}"));
+        let r = skycompass([
+            "evaluate",
+            "--recording",
+            &s(&rec),
+            "--config",
+            &s(&cfg),
+            "--out",
+            &s(&out),
+            "--calibration",
+            &truth,
+            "--calibration",
+            &format!("field={}", s(&cal)),
+        ]);
+        assert_eq!(r.code, Some(0), "{name}: {}", r.stderr);
+        let ev: Value =
+            serde_json::from_str(&std::fs::read_to_string(out.join("evaluation.json")).unwrap())
+                .unwrap();
+        assert_eq!(ev["frames"], 36, "{name}");
+        results.push((
+            std::fs::read(&cal).unwrap(),
+            frame_errors(&ev, "truth"),
+            frame_errors(&ev, "field"),
+        ));
+    }
+    // The region of interest holds the whole 88° field of view: read back through the
+    // recorded readout, every unit the tools use sees the same pixels, so the results are the
+    // full sensor's (to rounding: the dark margin outside the region changes the order of a
+    // few sums).
+    let (full, roi) = (&results[0], &results[1]);
+    let same = |a: &[f64], b: &[f64]| {
+        a.len() == b.len() && a.iter().zip(b).all(|(x, y)| (x - y).abs() < 1e-9)
+    };
+    assert!(
+        full.1.iter().any(|e| e.abs() > 1e-3),
+        "a heading error to compare"
+    );
+    assert!(
+        same(&full.1, &roi.1),
+        "true calibration: {:?} against {:?}",
+        full.1,
+        roi.1
+    );
+    assert!(
+        same(&full.2, &roi.2),
+        "fitted calibration: {:?} against {:?}",
+        full.2,
+        roi.2
+    );
+    let values = |bytes: &[u8]| -> Vec<f64> {
+        let path = std::env::temp_dir().join(format!("cal-{}.npy", std::process::id()));
+        std::fs::write(&path, bytes).unwrap();
+        let (_, data) = skycompass::npy::read_f64_file(&path).unwrap();
+        std::fs::remove_file(&path).unwrap();
+        data
+    };
+    let (a, b) = (values(&full.0), values(&roi.0));
+    let worst = a
+        .iter()
+        .zip(&b)
+        .map(|(x, y)| (x - y).abs())
+        .fold(0.0, f64::max);
+    println!("fitted calibrations: largest parameter difference {worst:e}");
+    assert!(a.len() == b.len() && worst < 1e-6, "{worst}");
+}

@@ -11,8 +11,11 @@ use skycompass::calibrate::FrameReference;
 use skycompass::config::Config;
 use skycompass::frame_file::{load_frame_with, LoadOptions};
 use skycompass::frames::Tilt;
+use skycompass::measure::Readout;
 use skycompass::pixel::RawImage;
-use skycompass::recording::{RecordedMessage, Recording, RecordingError, TimeSource};
+use skycompass::recording::{
+    RecordedFrame, RecordedMessage, Recording, RecordingError, TimeSource,
+};
 use skycompass::source::Attitude;
 use skycompass::sun::{sun_position, Atmosphere, Position};
 use std::collections::BTreeMap;
@@ -387,7 +390,12 @@ impl Dataset {
                     }
                     RecordedMessage::Frame(f) => {
                         *time_sources.entry(f.time_source).or_insert(0) += 1;
-                        size.get_or_insert((f.image.width, f.image.height));
+                        // A region of interest counts as the sensor it was read from.
+                        let sensor = recorded_readout(&f)
+                            .map_or((f.image.width, f.image.height), |r| {
+                                (r.sensor_width, r.sensor_height)
+                            });
+                        size.get_or_insert(sensor);
                         frames.push(f.time);
                     }
                     _ => {}
@@ -511,6 +519,16 @@ impl Dataset {
         })
     }
 
+    /// The readout the configuration describes: the full `[sensor]`, mirrored as its
+    /// `reverse_x`/`reverse_y` say (as for stored frames without a recorded readout).
+    fn config_readout(&self) -> Readout {
+        Readout {
+            reverse_x: self.config.sensor.reverse_x,
+            reverse_y: self.config.sensor.reverse_y,
+            ..Readout::full(self.config.sensor.width, self.config.sensor.height)
+        }
+    }
+
     /// Number of frames.
     pub fn len(&self) -> usize {
         self.references.len()
@@ -539,7 +557,23 @@ impl Dataset {
                         let Some(r) = self.references.get(index) else {
                             break;
                         };
-                        f(index, &fr.image, r)?;
+                        // Mirrored or cropped in the camera (the readout recorded with the
+                        // frame, which the replay uses too): laid out as the configured sensor.
+                        match recorded_readout(&fr) {
+                            Some(readout) => {
+                                let img = readout
+                                    .relayout(&fr.image, &self.config_readout())
+                                    .map_err(|e| {
+                                        usage(format!(
+                                            "{}: frame {}: {e}",
+                                            path.display(),
+                                            in_file - 1
+                                        ))
+                                    })?;
+                                f(index, &img, r)?;
+                            }
+                            None => f(index, &fr.image, r)?,
+                        }
                         index += 1;
                     }
                 }
@@ -554,6 +588,15 @@ impl Dataset {
         }
         Ok(())
     }
+}
+
+/// The readout recorded with a frame (`/camera/metadata`), when it is not simply the full,
+/// unmirrored sensor of the frame's size.
+fn recorded_readout(f: &RecordedFrame) -> Option<Readout> {
+    f.meta
+        .as_ref()?
+        .geometry(f.image.width, f.image.height)
+        .map(|g| g.readout)
 }
 
 /// A progress bar on stderr, hidden when stderr is not a terminal.

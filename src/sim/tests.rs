@@ -62,3 +62,75 @@ fn random_errors_stay_inside_the_bounds_and_depend_on_the_unit() {
         }
     }
 }
+
+#[test]
+fn a_readout_laid_out_again_gives_back_the_sensor_image() {
+    use crate::measure::{Readout, ReadoutError};
+    let (w, h) = (24u32, 16u32);
+    let values: Vec<u16> = (0..w * h).map(|n| (n % 4000 + 1) as u16).collect();
+    for format in [
+        PixelFormat::Mono8,
+        PixelFormat::Mono16,
+        PixelFormat::Mono12p,
+    ] {
+        let max = format.max_value();
+        let v: Vec<u16> = values.iter().map(|&x| x.min(max)).collect();
+        let sensor = RawImage::from_u16(w, h, format, &v).unwrap();
+        let packed = format == PixelFormat::Mono12p;
+        for (rx, ry) in [(false, false), (true, false), (false, true), (true, true)] {
+            if packed && rx {
+                continue; // read_out cannot mirror packed pairs
+            }
+            let readout = Readout {
+                offset_x: 4,
+                offset_y: 2,
+                reverse_x: rx,
+                reverse_y: ry,
+                ..Readout::full(w, h)
+            };
+            let roi = read_out(&sensor, &readout, 16, 12).unwrap();
+            // Back to the full, unmirrored sensor: the region matches, the rest is dark.
+            let back = readout.relayout(&roi, &Readout::full(w, h)).unwrap();
+            let (got, want) = (back.as_frame().unwrap(), sensor.as_frame().unwrap());
+            let mut covered = 0;
+            for y in 0..h {
+                for x in 0..w {
+                    let (fx, fy) = (
+                        if rx { w - 1 - x } else { x },
+                        if ry { h - 1 - y } else { y },
+                    );
+                    let inside = (4..20).contains(&fx) && (2..14).contains(&fy);
+                    let expected = if inside { want.pixel(x, y) } else { 0 };
+                    assert_eq!(got.pixel(x, y), expected, "{format} {rx} {ry} ({x}, {y})");
+                    covered += usize::from(inside);
+                }
+            }
+            assert_eq!(covered, 16 * 12);
+            // Into a mirrored layout: the same as mirroring the full sensor image.
+            let target = Readout {
+                reverse_x: !packed,
+                reverse_y: true,
+                ..Readout::full(w, h)
+            };
+            let full = readout.relayout(&roi, &target).unwrap();
+            let mirrored = read_out(&back, &target, w, h).unwrap();
+            assert_eq!(full, mirrored, "{format} {rx} {ry}");
+        }
+    }
+    // A region off the sensor and a target of another sensor are refused by name.
+    let img = RawImage::from_u16(8, 8, PixelFormat::Mono8, &[1; 64]).unwrap();
+    let off = Readout {
+        offset_x: 20,
+        ..Readout::full(24, 16)
+    };
+    let e = off.relayout(&img, &Readout::full(24, 16)).unwrap_err();
+    assert!(matches!(e, ReadoutError::Roi { .. }), "{e}");
+    assert!(
+        e.to_string().contains("8×8 region of interest at +20+0"),
+        "{e}"
+    );
+    let e = Readout::full(24, 16)
+        .relayout(&img, &Readout::full(306, 256))
+        .unwrap_err();
+    assert!(e.to_string().contains("full 306×256 sensor"), "{e}");
+}
