@@ -9,7 +9,7 @@ use clap::Args;
 use skycompass::attitude::AttitudeHistory;
 use skycompass::calibrate::FrameReference;
 use skycompass::config::Config;
-use skycompass::frame_file::{load_frame_with, LoadOptions};
+use skycompass::frame_file::{load_frame_with, FrameFileError, LoadOptions};
 use skycompass::frames::Tilt;
 use skycompass::pixel::RawImage;
 use skycompass::recording::{RecordedMessage, Recording, RecordingError, TimeSource};
@@ -46,9 +46,10 @@ pub struct DatasetArgs {
     /// Frames without both are skipped and counted.
     #[arg(long, value_name = "S", value_parser = parse_positive)]
     pub max_attitude_gap: Option<f64>,
-    /// Refuse the input when a frame has no attitude reference, or when any message of the
-    /// recording cannot be read (a bad message, a damaged chunk, a missing footer), instead of
-    /// using every good frame and reporting what was skipped.
+    /// Refuse the input when a frame has no attitude reference, when any message of the
+    /// recording cannot be read (a bad message, a damaged chunk, a missing footer), or when a
+    /// file of the frame folder cannot be read or decoded, instead of using every good frame
+    /// and reporting what was skipped.
     #[arg(long)]
     pub strict: bool,
     /// Configuration (sensor, lens, FOV, location); without it the bundled defaults.
@@ -119,6 +120,9 @@ pub struct Dataset {
     used: Vec<bool>,
     /// Frames skipped for want of an attitude reference, with the reason of the first.
     pub skipped: Skipped,
+    /// Files of a frame folder skipped because they cannot be read or decoded, with the
+    /// first's name and reason.
+    pub unreadable_files: Skipped,
     /// For a recording: how many frames took their time from each clock.
     pub time_sources: BTreeMap<TimeSource, usize>,
     /// The attitude gap limit applied, seconds (a recording).
@@ -128,7 +132,7 @@ pub struct Dataset {
     bits: Option<u32>,
 }
 
-/// Frames of a recording without an attitude reference at their capture time.
+/// Frames left out, with the reason of the first.
 #[derive(Debug, Clone, Default)]
 pub struct Skipped {
     /// How many.
@@ -162,12 +166,21 @@ impl Dataset {
                 self.skipped.first.as_deref().unwrap_or("")
             ));
         }
+        if self.unreadable_files.count > 0 {
+            parts.push(format!(
+                "{} frame files skipped as unreadable (first: {})",
+                self.unreadable_files.count,
+                self.unreadable_files.first.as_deref().unwrap_or("")
+            ));
+        }
         parts.extend(self.unreadable.lines());
         format!("{} frames used; {}", self.len(), parts.join("; "))
     }
 
     /// The same as JSON: `frames`, `frames_skipped_no_attitude`, `first_skipped`,
-    /// `frame_time_sources` (counts by `header.stamp` / `log time`), `attitude_max_gap_s`.
+    /// `frames_skipped_unreadable`, `first_unreadable` (a folder's files that cannot be read
+    /// or decoded), `frame_time_sources` (counts by `header.stamp` / `log time`),
+    /// `attitude_max_gap_s`, `unreadable` (a recording's skipped parts).
     pub fn summary_json(&self) -> serde_json::Value {
         let sources: serde_json::Map<String, serde_json::Value> = self
             .time_sources
@@ -178,6 +191,8 @@ impl Dataset {
             "frames": self.len(),
             "frames_skipped_no_attitude": self.skipped.count,
             "first_skipped": self.skipped.first,
+            "frames_skipped_unreadable": self.unreadable_files.count,
+            "first_unreadable": self.unreadable_files.first,
             "frame_time_sources": sources,
             "attitude_max_gap_s": self.max_attitude_gap_s,
             "unreadable": self.unreadable.lines(),
@@ -342,6 +357,7 @@ impl Dataset {
         let mut references = Vec::new();
         let mut used = Vec::new();
         let mut skipped = Skipped::default();
+        let mut unreadable_files = Skipped::default();
         let mut unreadable = Unreadable::default();
         let mut time_sources = BTreeMap::new();
         let mut max_attitude_gap_s = None;
@@ -479,13 +495,46 @@ impl Dataset {
                 });
                 files.push(dir.join(get(fc)));
             }
-            let Some(first) = files.first() else {
+            if files.is_empty() {
                 return Err(usage(format!("{}: lists no frames", csv_path.display())));
-            };
-            let img = load_frame_with(first, &load_options(&config, bits))
-                .map_err(|e| usage(e.to_string()))?;
-            size = Some((img.width, img.height));
-            Source::Folder(files)
+            }
+            // Every file decoded once here, so that what cannot be used is known before any
+            // frame is processed.
+            let listed = files.len();
+            let mut usable = Vec::with_capacity(listed);
+            let mut kept = Vec::with_capacity(listed);
+            for (path, r) in files.into_iter().zip(std::mem::take(&mut references)) {
+                match load_frame_with(&path, &load_options(&config, bits)) {
+                    Ok(img) => {
+                        size.get_or_insert((img.width, img.height));
+                        usable.push(path);
+                        kept.push(r);
+                    }
+                    // Frames that do not fit the configuration: the configuration is wrong.
+                    Err(e @ (FrameFileError::Size { .. } | FrameFileError::BitDepth { .. })) => {
+                        return Err(usage(e.to_string()))
+                    }
+                    Err(e) if args.strict => {
+                        return Err(usage(format!(
+                            "{e} (--strict; without it the file is skipped)"
+                        )))
+                    }
+                    Err(e) => {
+                        tracing::warn!("{e}; skipped");
+                        unreadable_files.first.get_or_insert(e.to_string());
+                        unreadable_files.count += 1;
+                    }
+                }
+            }
+            references = kept;
+            if usable.is_empty() {
+                return Err(usage(format!(
+                    "{}: none of the {listed} frame files listed can be read (first: {})",
+                    csv_path.display(),
+                    unreadable_files.first.as_deref().unwrap_or("")
+                )));
+            }
+            Source::Folder(usable)
         };
         let size = size.unwrap_or((0, 0));
         if size != (config.sensor.width, config.sensor.height) {
@@ -504,6 +553,7 @@ impl Dataset {
             references,
             used,
             skipped,
+            unreadable_files,
             time_sources,
             max_attitude_gap_s,
             unreadable,
