@@ -1,6 +1,7 @@
 //! Regression tests of the reported defects (`fixtures/repro/`): one bad message costs only
-//! itself, a frame's bad readout only that frame, every wait yields to SIGTERM, an early
-//! SIGHUP is harmless, and a killed `record` leaves a file the stock Python reader reads.
+//! itself, a frame's bad readout only that frame, every wait yields to SIGTERM, a SIGHUP is
+//! harmless from the first milliseconds after exec on, and a killed `record` leaves a file
+//! the stock Python reader reads.
 
 mod daemon_support;
 
@@ -113,16 +114,6 @@ fn sigterm_stops_a_replay_that_waits_for_its_next_frame() {
     }
 }
 
-/// Whether `pid` catches `signal` (its bit in /proc/PID/status SigCgt).
-fn catches(pid: u32, signal: u32) -> bool {
-    let status = std::fs::read_to_string(format!("/proc/{pid}/status")).unwrap_or_default();
-    status
-        .lines()
-        .find_map(|l| l.strip_prefix("SigCgt:"))
-        .and_then(|m| u64::from_str_radix(m.trim(), 16).ok())
-        .is_some_and(|mask| mask & (1 << (signal - 1)) != 0)
-}
-
 #[test]
 fn sighup_while_the_configuration_is_read_is_harmless() {
     let dir = tempfile::tempdir().unwrap();
@@ -137,7 +128,7 @@ fn sighup_while_the_configuration_is_read_is_harmless() {
     let mut d = Daemon::start(&fifo, &[]);
     let pid = d.child.id();
     let deadline = Instant::now() + Duration::from_secs(10);
-    while !catches(pid, 1) {
+    while !mask_has(pid, "SigCgt", libc::SIGHUP) {
         assert!(Instant::now() < deadline, "SIGHUP never caught");
         std::thread::sleep(Duration::from_millis(5));
     }
@@ -154,6 +145,92 @@ fn sighup_while_the_configuration_is_read_is_harmless() {
         "{}",
         d.log_text()
     );
+}
+
+/// Whether the `field` mask (SigCgt, SigIgn) of /proc/PID/status holds `signal`.
+fn mask_has(pid: u32, field: &str, signal: i32) -> bool {
+    let status = std::fs::read_to_string(format!("/proc/{pid}/status")).unwrap_or_default();
+    status
+        .lines()
+        .find_map(|l| l.strip_prefix(field)?.strip_prefix(':'))
+        .and_then(|m| u64::from_str_radix(m.trim(), 16).ok())
+        .is_some_and(|mask| mask & (1 << (signal - 1)) != 0)
+}
+
+fn send(pid: u32, signal: i32) {
+    // SAFETY: kill(2) on our own child.
+    assert_eq!(
+        unsafe { libc::kill(pid as libc::pid_t, signal) },
+        0,
+        "kill {signal}"
+    );
+}
+
+/// Waits until `pid` is stopped (state T in /proc/PID/stat).
+fn wait_stopped(pid: u32) {
+    let deadline = Instant::now() + Duration::from_secs(5);
+    loop {
+        let stat = std::fs::read_to_string(format!("/proc/{pid}/stat")).unwrap_or_default();
+        if stat
+            .rsplit(')')
+            .next()
+            .map(str::trim_start)
+            .is_some_and(|s| s.starts_with('T'))
+        {
+            return;
+        }
+        assert!(Instant::now() < deadline, "{pid} never stopped: {stat}");
+        std::thread::yield_now();
+    }
+}
+
+#[test]
+fn sighup_in_the_first_milliseconds_after_exec_is_harmless() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut cfg = fixture_config(None, 50.0);
+    cfg.source.replay.looping = false;
+    let path = write_config(dir.path(), &cfg);
+    // Each daemon is frozen with SIGSTOP at a time after exec. Once the Rust runtime has begun
+    // (SIGPIPE ignored, which std does before main), SIGHUP must already be caught: it is,
+    // from the executable's pre-initialisation array on, before any library constructor.
+    // A frozen daemon that catches it is sent SIGHUP and resumed: it must not die of it, and
+    // SIGTERM still ends it with exit 0. Earlier than that is the dynamic loader's time.
+    let mut hups = 0;
+    for delay_us in (0..=12_000).step_by(1500).chain([u64::MAX]) {
+        let mut d = Daemon::start(&path, &[]);
+        let pid = d.child.id();
+        if delay_us == u64::MAX {
+            // As early as it can be seen.
+            let deadline = Instant::now() + Duration::from_secs(10);
+            while !mask_has(pid, "SigCgt", libc::SIGHUP) {
+                assert!(Instant::now() < deadline, "SIGHUP never caught");
+            }
+        } else {
+            std::thread::sleep(Duration::from_micros(delay_us));
+        }
+        send(pid, libc::SIGSTOP);
+        wait_stopped(pid);
+        let caught = mask_has(pid, "SigCgt", libc::SIGHUP);
+        let runtime = mask_has(pid, "SigIgn", libc::SIGPIPE);
+        assert!(
+            caught || !runtime,
+            "{delay_us} µs: the runtime is up and SIGHUP is not caught"
+        );
+        if caught {
+            send(pid, libc::SIGHUP);
+            hups += 1;
+        }
+        send(pid, libc::SIGCONT);
+        d.wait_log("service ready", Duration::from_secs(20));
+        assert!(
+            d.child.try_wait().unwrap().is_none(),
+            "{delay_us} µs: died: {}",
+            d.log_text()
+        );
+        d.signal("TERM");
+        assert_eq!(d.wait_exit(Duration::from_secs(10)), 0, "{delay_us} µs");
+    }
+    assert!(hups >= 1);
 }
 
 fn s(p: &Path) -> String {

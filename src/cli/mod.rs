@@ -6,6 +6,7 @@
 
 mod calibrate;
 mod dataset;
+mod early_signal;
 mod evaluate;
 mod record;
 mod run;
@@ -111,6 +112,10 @@ fn init_logging(verbose: u8, default: &str, format: LogFormat) {
 /// Parses the arguments, runs the subcommand and maps its outcome to an exit code.
 pub fn main() -> ExitCode {
     let cli = Cli::parse();
+    // SIGHUP is caught from exec on (see early_signal); only the service keeps catching it.
+    if !matches!(cli.command, Command::Run(_)) {
+        early_signal::restore();
+    }
     let result = match cli.command {
         Command::Solve(args) => {
             init_logging(cli.verbose, "warn", LogFormat::Text);
