@@ -136,13 +136,18 @@ fn calibrate_then_evaluate_a_recording() {
     assert!(img.width() >= 800);
 }
 
+/// A folder of `count` simulated frames (binned by 8) in `dir`/sim and its truth.json.
+fn simulated_folder(dir: &Path, count: u32, step: f64) -> (std::path::PathBuf, Vec<Value>) {
+    let sim = dir.join("sim");
+    simulate(&sim, 8, count, step, &[]);
+    let truth = std::fs::read_to_string(sim.join("truth.json")).unwrap();
+    (sim, serde_json::from_str(&truth).unwrap())
+}
+
 #[test]
 fn evaluate_a_folder_of_frames_with_a_csv() {
     let dir = tempfile::tempdir().unwrap();
-    let sim = dir.path().join("sim");
-    simulate(&sim, 8, 8, 45.0, &[]);
-    let truth: Vec<Value> =
-        serde_json::from_str(&std::fs::read_to_string(sim.join("truth.json")).unwrap()).unwrap();
+    let (sim, truth) = simulated_folder(dir.path(), 8, 45.0);
     let mut csv = String::from("file,time,heading,pitch,roll\n");
     for t in &truth {
         csv += &format!(
@@ -386,4 +391,142 @@ fn evaluate_names_why_frames_have_no_heading() {
         serde_json::from_str(&std::fs::read_to_string(out.join("evaluation.json")).unwrap())
             .unwrap();
     assert_eq!(ev["series"][0]["failed_reasons"]["residual_too_large"], 20);
+}
+
+/// A folder of 24 good frames and three that cannot be used: a truncated PNG, a directory and
+/// a dangling symlink named like frames. `evaluate` and `calibrate` skip the three with a
+/// warning naming each and count them in their summaries; `--strict` refuses the folder at
+/// the first, named; a folder of nothing usable is refused.
+#[test]
+fn unreadable_files_of_a_frame_folder_are_skipped_and_counted() {
+    let dir = tempfile::tempdir().unwrap();
+    let (sim, truth) = simulated_folder(dir.path(), 24, 15.0);
+    let png = std::fs::read(sim.join(truth[0]["file"].as_str().unwrap())).unwrap();
+    std::fs::write(sim.join("truncated.png"), &png[..png.len() / 2]).unwrap();
+    std::fs::create_dir(sim.join("directory.png")).unwrap();
+    std::os::unix::fs::symlink(sim.join("gone.png"), sim.join("dangling.png")).unwrap();
+    let bad = ["truncated.png", "directory.png", "dangling.png"];
+    let row = |file: &str, t: &Value| {
+        format!(
+            "{file},{},{},0,0\n",
+            t["time"].as_str().unwrap(),
+            t["heading_deg"]
+        )
+    };
+    let mut csv = String::from("file,time,heading,pitch,roll\n");
+    for (i, t) in truth.iter().enumerate() {
+        if let Some(b) = bad.get(i) {
+            csv += &row(b, t);
+        }
+        csv += &row(t["file"].as_str().unwrap(), t);
+    }
+    let refs = dir.path().join("refs.csv");
+    std::fs::write(&refs, csv).unwrap();
+    let cfg = sim.join("skycompass.toml");
+    let input = |extra: &[&str]| -> Vec<String> {
+        let mut a: Vec<String> = ["--frames", &s(&sim), "--attitude", &s(&refs)]
+            .iter()
+            .map(|x| x.to_string())
+            .collect();
+        a.extend(["--config".to_string(), s(&cfg)]);
+        a.extend(extra.iter().map(|x| x.to_string()));
+        a
+    };
+    let warned = |stderr: &str| {
+        for (file, why) in [
+            ("truncated.png", "corrupt or truncated"),
+            ("directory.png", "cannot read file"),
+            ("dangling.png", "cannot read file"),
+        ] {
+            let line = stderr
+                .lines()
+                .find(|l| l.contains(file))
+                .unwrap_or_else(|| panic!("no warning for {file}: {stderr}"));
+            assert!(line.contains(why) && line.contains("skipped"), "{line}");
+        }
+    };
+    let summary = "3 frame files skipped as unreadable (first: ";
+
+    let out = dir.path().join("ev");
+    let mut args = vec!["evaluate".to_string()];
+    args.extend(input(&["--out", &s(&out), "--fovs", "88"]));
+    let r = skycompass(&args);
+    assert_eq!(r.code, Some(0), "{}", r.stderr);
+    warned(&r.stderr);
+    assert!(
+        r.stdout.contains(&format!("24 frames used; {summary}")),
+        "{}",
+        r.stdout
+    );
+    assert!(r.stdout.contains("truncated.png"), "{}", r.stdout);
+    let ev: Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("evaluation.json")).unwrap())
+            .unwrap();
+    assert_eq!(ev["frames"], 24);
+    assert_eq!(ev["input"]["frames"], 24);
+    assert_eq!(ev["input"]["frames_skipped_unreadable"], 3);
+    let first = ev["input"]["first_unreadable"].as_str().unwrap();
+    assert!(
+        first.contains("truncated.png") && first.contains("truncated"),
+        "{first}"
+    );
+    assert!(std_of(&ev, "improved-berry", 88.0, None) < 2.0);
+
+    let cal = dir.path().join("cal.npy");
+    let report = dir.path().join("cal.json");
+    let mut args = vec!["calibrate".to_string()];
+    args.extend(input(&[
+        "--out",
+        &s(&cal),
+        "--report",
+        &s(&report),
+        "--threads",
+        "2",
+    ]));
+    let r = skycompass(&args);
+    assert_eq!(r.code, Some(0), "{}", r.stderr);
+    warned(&r.stderr);
+    assert!(r.stdout.contains("24 frames (24 distinct"), "{}", r.stdout);
+    assert!(r.stdout.contains(summary), "{}", r.stdout);
+    let rep: Value = serde_json::from_str(&std::fs::read_to_string(&report).unwrap()).unwrap();
+    assert_eq!(rep["input"]["frames_skipped_unreadable"], 3);
+    assert_eq!(rep["frames"], 24);
+
+    // --strict: refused at the first, by name, before any work; nothing written.
+    std::fs::remove_file(&cal).unwrap();
+    for command in ["evaluate", "calibrate"] {
+        let out = dir.path().join("strict");
+        let mut args = vec![command.to_string()];
+        args.extend(input(&["--out", &s(&out), "--strict"]));
+        let r = skycompass(&args);
+        assert_eq!(r.code, Some(2), "{command}: {}", r.stderr);
+        let err = r.stderr.lines().last().unwrap_or("");
+        assert!(
+            err.contains("truncated.png")
+                && err.contains("corrupt or truncated")
+                && err.contains("--strict"),
+            "{command}: {}",
+            r.stderr
+        );
+        assert!(!out.exists(), "{command}");
+    }
+
+    // Nothing usable.
+    let csv: String = std::fs::read_to_string(&refs)
+        .unwrap()
+        .lines()
+        .filter(|l| l.starts_with("file") || bad.iter().any(|b| l.starts_with(b)))
+        .map(|l| format!("{l}\n"))
+        .collect();
+    std::fs::write(&refs, csv).unwrap();
+    let mut args = vec!["evaluate".to_string()];
+    args.extend(input(&["--out", &s(&out)]));
+    let r = skycompass(&args);
+    assert_eq!(r.code, Some(2), "{}", r.stderr);
+    assert!(
+        r.stderr
+            .contains("none of the 3 frame files listed can be read"),
+        "{}",
+        r.stderr
+    );
 }
