@@ -1,6 +1,7 @@
 //! `GET /metrics` (Prometheus text) and `GET /health` (JSON) over HTTP/1.1, served by hyper.
 //!
-//! One request per connection (`Connection: close`). hyper parses the request: a head larger
+//! One request per connection (`Connection: close`), answered also to a client that shuts
+//! its sending side after the request. hyper parses the request: a head larger
 //! than [`MAX_REQUEST`] bytes gets 431, a malformed one 400; other paths are 404, other methods
 //! 405. The request head must arrive within [`HEAD_TIMEOUT`] of the connection opening, and a
 //! connection may stay open at most [`CONNECTION_TIMEOUT`] in all; slower clients are cut off.
@@ -8,9 +9,12 @@
 //! from one IP address, so that one peer sending its request a byte at a time (slowloris)
 //! cannot starve the probes of others; connections beyond either cap are closed at once and
 //! counted (`skycompass_http_refused_total`), with at most one warning per 10 s.
+//!
+//! [`MemoryServer`] is the same server on in-memory connections, for tests and fuzzing.
 
 use super::nmea_out::RateLimit;
-use super::Shared;
+use super::{Health, Shared};
+use crate::metrics::Metrics;
 use http_body_util::Full;
 use hyper::body::{Bytes, Incoming};
 use hyper::header::{HeaderValue, ALLOW, CACHE_CONTROL, CONTENT_TYPE};
@@ -18,11 +22,14 @@ use hyper::{Method, Request, Response, StatusCode};
 use hyper_util::rt::{TokioIo, TokioTimer};
 use std::collections::HashMap;
 use std::convert::Infallible;
+use std::future::Future;
 use std::net::{IpAddr, SocketAddr};
 use std::sync::{Arc, Mutex};
 use std::time::Duration;
-use tokio::net::TcpListener;
-use tokio::task::JoinSet;
+use tokio::io::{AsyncRead, AsyncWrite, DuplexStream};
+use tokio::net::{TcpListener, TcpStream};
+use tokio::sync::{mpsc, watch};
+use tokio::task::{JoinHandle, JoinSet};
 
 /// Largest request head, bytes (hyper's smallest read buffer).
 pub const MAX_REQUEST: usize = 8 * 1024;
@@ -35,13 +42,17 @@ pub const MAX_CONNECTIONS: usize = 32;
 /// Connections served at once from one IP address.
 pub const MAX_PER_PEER: usize = 8;
 
-/// Limits of one server (the constants above, other values in tests).
+/// Limits of one server (the constants above by default).
 #[derive(Debug, Clone, Copy)]
-pub(crate) struct Limits {
-    pub(crate) head_timeout: Duration,
-    pub(crate) connection_timeout: Duration,
-    pub(crate) max_connections: usize,
-    pub(crate) max_per_peer: usize,
+pub struct Limits {
+    /// [`HEAD_TIMEOUT`].
+    pub head_timeout: Duration,
+    /// [`CONNECTION_TIMEOUT`].
+    pub connection_timeout: Duration,
+    /// [`MAX_CONNECTIONS`].
+    pub max_connections: usize,
+    /// [`MAX_PER_PEER`].
+    pub max_per_peer: usize,
 }
 
 impl Default for Limits {
@@ -136,8 +147,8 @@ impl Drop for PeerSlot {
 }
 
 /// Serves one connection with hyper.
-async fn handle(
-    stream: tokio::net::TcpStream,
+async fn handle<S: AsyncRead + AsyncWrite + Unpin + Send + 'static>(
+    stream: S,
     shared: Shared,
     stale: Duration,
     limits: Limits,
@@ -151,6 +162,9 @@ async fn handle(
         .timer(TokioTimer::new())
         .header_read_timeout(limits.head_timeout)
         .keep_alive(false)
+        // A client may shut its sending side once the request is out (`nc -N`): it still
+        // gets the answer.
+        .half_close(true)
         .title_case_headers(true)
         .max_buf_size(MAX_REQUEST)
         .serve_connection(TokioIo::new(stream), service);
@@ -161,14 +175,42 @@ async fn handle(
     }
 }
 
+/// Where a server's connections come from: a TCP listener, or a [`MemoryServer`]'s channel.
+pub(crate) trait Acceptor: Send {
+    /// A connection.
+    type Stream: AsyncRead + AsyncWrite + Unpin + Send + 'static;
+    /// The next connection and its peer's address.
+    fn accept(
+        &mut self,
+    ) -> impl Future<Output = std::io::Result<(Self::Stream, SocketAddr)>> + Send;
+}
+
+impl Acceptor for TcpListener {
+    type Stream = TcpStream;
+    fn accept(&mut self) -> impl Future<Output = std::io::Result<(TcpStream, SocketAddr)>> + Send {
+        TcpListener::accept(self)
+    }
+}
+
+impl Acceptor for mpsc::Receiver<(DuplexStream, SocketAddr)> {
+    type Stream = DuplexStream;
+    async fn accept(&mut self) -> std::io::Result<(DuplexStream, SocketAddr)> {
+        match self.recv().await {
+            Some(c) => Ok(c),
+            // No more connections: wait for shutdown.
+            None => std::future::pending().await,
+        }
+    }
+}
+
 /// Accepts connections until shutdown.
 pub(crate) async fn serve(listener: TcpListener, shared: Shared, stale: Duration) {
     serve_with(listener, shared, stale, Limits::default()).await;
 }
 
-/// [`serve`] with explicit limits.
-pub(crate) async fn serve_with(
-    listener: TcpListener,
+/// [`serve`] with explicit limits, on any [`Acceptor`].
+pub(crate) async fn serve_with<A: Acceptor>(
+    mut listener: A,
     shared: Shared,
     stale: Duration,
     limits: Limits,
@@ -213,6 +255,54 @@ pub(crate) async fn serve_with(
         .is_err()
     {
         conns.abort_all();
+    }
+}
+
+/// Buffer of each direction of a [`MemoryServer`] connection, bytes.
+const MEMORY_BUFFER: usize = 64 * 1024;
+
+/// The HTTP server of [`serve`] — routing, limits, per-peer caps, timeouts — on in-memory
+/// connections instead of a socket. Runs on the current tokio runtime (with paused time, its
+/// timeouts pass at once when nothing else can run).
+pub struct MemoryServer {
+    connect: mpsc::Sender<(DuplexStream, SocketAddr)>,
+    stop: watch::Sender<bool>,
+    task: JoinHandle<()>,
+}
+
+impl MemoryServer {
+    /// Starts a server with `limits`; `/health` counts a heading older than 2 s as stale.
+    /// Must be called inside a tokio runtime.
+    pub fn start(metrics: Arc<Metrics>, health: Arc<Health>, limits: Limits) -> Self {
+        let cfg = super::PublishConfig::default();
+        let (stop, shutdown) = watch::channel(false);
+        let shared = Shared::new(&cfg, metrics, health, shutdown);
+        let (connect, accepted) = mpsc::channel(1);
+        let stale = Duration::from_secs_f64(cfg.stale_after_s);
+        let task = tokio::spawn(serve_with(accepted, shared, stale, limits));
+        Self {
+            connect,
+            stop,
+            task,
+        }
+    }
+
+    /// Opens a connection from `peer`; the server accepts it in order, or refuses it (the
+    /// stream then reads its end at once).
+    pub async fn connect(&self, peer: IpAddr) -> DuplexStream {
+        let (client, server) = tokio::io::duplex(MEMORY_BUFFER);
+        // A stopped server drops the stream: the client sees it closed.
+        let _ = self
+            .connect
+            .send((server, SocketAddr::new(peer, 40000)))
+            .await;
+        client
+    }
+
+    /// Stops the server and waits for it.
+    pub async fn shutdown(self) {
+        let _ = self.stop.send(true);
+        let _ = self.task.await;
     }
 }
 

@@ -242,6 +242,51 @@ impl ClientSession for GpsdSession {
     }
 }
 
+/// One gpsd JSON client's conversation without its socket: the same command splitter,
+/// line limit and session as a TCP client of [`serve_tcp`]. For tests and fuzzing of the
+/// command handling.
+pub struct Conversation {
+    session: GpsdSession,
+    pending: Vec<u8>,
+    shared: Shared,
+    _stop: tokio::sync::watch::Sender<bool>,
+}
+
+impl Conversation {
+    /// A new client's conversation and the greeting it is sent on connect.
+    pub fn new(
+        metrics: Arc<crate::metrics::Metrics>,
+        health: Arc<super::Health>,
+    ) -> (Self, Option<String>) {
+        let (stop, shutdown) = tokio::sync::watch::channel(false);
+        let mut session = GpsdSession::default();
+        let greeting = session.greeting();
+        let conversation = Self {
+            session,
+            pending: Vec::new(),
+            shared: Shared::new(&super::PublishConfig::default(), metrics, health, shutdown),
+            _stop: stop,
+        };
+        (conversation, greeting)
+    }
+
+    /// The answers to the next bytes the client sends (a command may span several calls).
+    /// Err with the reason when the connection would be dropped.
+    pub fn input(&mut self, bytes: &[u8]) -> Result<Vec<String>, String> {
+        let commands =
+            super::split_commands(&mut self.pending, bytes).map_err(|e| e.to_string())?;
+        Ok(commands
+            .iter()
+            .flat_map(|c| self.session.command(c, &self.shared))
+            .collect())
+    }
+
+    /// What the client is sent of a report (nothing unless it watches).
+    pub fn report(&mut self, r: &HeadingReport) -> Option<String> {
+        self.session.report(r)
+    }
+}
+
 /// Serves gpsd JSON clients until shutdown.
 pub(crate) async fn serve_tcp(
     listener: TcpListener,

@@ -282,6 +282,26 @@ pub(crate) struct Shared {
 }
 
 impl Shared {
+    /// The state of publishers configured by `cfg` (its durations already checked), which
+    /// stop when `shutdown` turns true.
+    pub(crate) fn new(
+        cfg: &PublishConfig,
+        metrics: Arc<Metrics>,
+        health: Arc<Health>,
+        shutdown: watch::Receiver<bool>,
+    ) -> Self {
+        Self {
+            metrics,
+            health,
+            shutdown,
+            write_timeout: Duration::from_secs_f64(cfg.client_write_timeout_s),
+            max_clients: cfg.max_clients.max(1),
+            client_queue: cfg.client_queue.max(1),
+            latest: Arc::new(Mutex::new(None)),
+            started: Utc::now(),
+        }
+    }
+
     /// Resolves when shutdown is requested (or the publisher is gone).
     pub(crate) async fn stopped(mut rx: watch::Receiver<bool>) {
         while !*rx.borrow_and_update() {
@@ -329,16 +349,7 @@ pub async fn start(
     }
     let (tx, _) = broadcast::channel(cfg.client_queue.max(1));
     let (stop, stop_rx) = watch::channel(false);
-    let shared = Shared {
-        metrics: metrics.clone(),
-        health: health.clone(),
-        shutdown: stop_rx,
-        write_timeout: Duration::from_secs_f64(cfg.client_write_timeout_s),
-        max_clients: cfg.max_clients.max(1),
-        client_queue: cfg.client_queue.max(1),
-        latest: Arc::new(Mutex::new(None)),
-        started: Utc::now(),
-    };
+    let shared = Shared::new(&cfg, metrics.clone(), health.clone(), stop_rx);
     let mut addrs = BoundAddrs::default();
 
     // Bind everything first so that a failure leaves nothing running.
@@ -541,6 +552,17 @@ enum ClientEnd {
     Lagging(String),
     /// It broke the protocol.
     Dropped(String),
+}
+
+impl std::fmt::Display for ClientEnd {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            ClientEnd::Shutdown => f.write_str("shutdown"),
+            ClientEnd::Gone(why) | ClientEnd::Lagging(why) | ClientEnd::Dropped(why) => {
+                f.write_str(why)
+            }
+        }
+    }
 }
 
 /// Writes what the client's queue holds, each write within `wt`; ends when the queue closes

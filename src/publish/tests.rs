@@ -691,3 +691,116 @@ fn report_validity() {
         vec![sentence("INTHS,,V")]
     );
 }
+
+/// The in-memory server the fuzz target drives is the real one: a peer over its cap is
+/// refused, a slow head is cut off, other peers are answered, and slots come back.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn memory_server_caps_peers_cuts_slow_heads_and_answers() {
+    bounded(async {
+        let limits = http::Limits {
+            head_timeout: Duration::from_millis(300),
+            max_per_peer: 2,
+            ..Default::default()
+        };
+        let metrics = Arc::new(Metrics::new());
+        let server = http::MemoryServer::start(metrics.clone(), Arc::new(Health::new()), limits);
+        let (a, b) = ([127, 0, 0, 1].into(), [127, 0, 0, 2].into());
+        let get = |path: &str| format!("GET {path} HTTP/1.1\r\nHost: x\r\n\r\n");
+        async fn answer(mut s: tokio::io::DuplexStream) -> String {
+            let mut out = Vec::new();
+            let _ = s.read_to_end(&mut out).await;
+            String::from_utf8_lossy(&out).into_owned()
+        }
+        let mut slow = Vec::new();
+        for _ in 0..2 {
+            let mut s = server.connect(a).await;
+            s.write_all(b"GET /metr").await.unwrap();
+            slow.push(s);
+        }
+        // The third from the same peer is refused at once.
+        let third = server.connect(a).await;
+        assert_eq!(answer(third).await, "");
+        until("the refusal counted", || metrics.http_refused() == 1).await;
+        // Another peer is answered meanwhile.
+        let mut s = server.connect(b).await;
+        s.write_all(get("/metrics").as_bytes()).await.unwrap();
+        let text = answer(s).await;
+        assert!(text.starts_with("HTTP/1.1 200 OK\r\n"), "{text}");
+        assert!(text.contains("\r\nConnection: close\r\n"), "{text}");
+        assert!(text.contains("skycompass_http_refused_total 1"), "{text}");
+        // The slow heads are cut off; then the peer is served again, twice.
+        for s in slow {
+            let text = answer(s).await;
+            assert!(
+                text.is_empty() || text.starts_with("HTTP/1.1 408 "),
+                "{text}"
+            );
+        }
+        for path in ["/health", "/nope"] {
+            let mut s = server.connect(a).await;
+            s.write_all(get(path).as_bytes()).await.unwrap();
+            let text = answer(s).await;
+            let want = if path == "/health" { "503" } else { "404" };
+            assert!(
+                text.starts_with(&format!("HTTP/1.1 {want} ")),
+                "{path}: {text}"
+            );
+        }
+        server.shutdown().await;
+    })
+    .await;
+}
+
+/// The socket-free gpsd conversation the fuzz target drives: commands split across pieces,
+/// answered as a TCP client is, and a client dropped for an over-long line.
+#[test]
+fn gpsd_conversation_splits_answers_and_drops() {
+    let (mut c, greeting) =
+        json_out::Conversation::new(Arc::new(Metrics::new()), Arc::new(Health::new()));
+    assert!(greeting.unwrap().starts_with("{\"class\":\"VERSION\""));
+    assert!(c.input(b"?WATCH={\"enable\":tr").unwrap().is_empty());
+    let answers = c.input(b"ue,\"json\":true};?POLL;\n?DEVICES").unwrap();
+    let classes: Vec<String> = answers
+        .iter()
+        .map(|a| {
+            assert!(a.ends_with("\r\n"), "{a:?}");
+            let v: serde_json::Value = serde_json::from_str(a).unwrap();
+            v["class"].as_str().unwrap().to_string()
+        })
+        .collect();
+    assert_eq!(classes, ["DEVICES", "WATCH", "POLL"]);
+    assert!(c.report(&report(3, Some(1.0))).unwrap().contains("\"ATT\""));
+    assert_eq!(c.input(b";").unwrap().len(), 1);
+    let why = c.input(&[b'x'; MAX_CLIENT_LINE + 1]).unwrap_err();
+    assert!(why.contains("4096"), "{why}");
+}
+
+/// A client that shuts its sending side once the request is out (`nc -N`, scripts probing
+/// `/health`) still gets its answer, on a socket as on an in-memory connection.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn http_answers_a_client_that_half_closes() {
+    async fn ask<S: AsyncReadExt + AsyncWriteExt + Unpin>(mut s: S, path: &str) -> String {
+        let request = format!("GET {path} HTTP/1.1\r\nHost: x\r\n\r\n");
+        s.write_all(request.as_bytes()).await.unwrap();
+        s.shutdown().await.unwrap();
+        let mut out = Vec::new();
+        s.read_to_end(&mut out).await.unwrap();
+        String::from_utf8_lossy(&out).into_owned()
+    }
+    bounded(async {
+        let (addr, stop, _) = http_server(http::Limits::default()).await;
+        let text = ask(TcpStream::connect(addr).await.unwrap(), "/health").await;
+        assert!(text.starts_with("HTTP/1.1 503 "), "{text:?}");
+        stop.send(true).unwrap();
+
+        let server = http::MemoryServer::start(
+            Arc::new(Metrics::new()),
+            Arc::new(Health::new()),
+            http::Limits::default(),
+        );
+        let text = ask(server.connect([127, 0, 0, 1].into()).await, "/metrics").await;
+        assert!(text.starts_with("HTTP/1.1 200 "), "{text:?}");
+        server.shutdown().await;
+    })
+    .await;
+}
