@@ -194,16 +194,22 @@ fn sighup_in_the_first_milliseconds_after_exec_is_harmless() {
     // (SIGPIPE ignored, which std does before main), SIGHUP must already be caught: it is,
     // from the executable's pre-initialisation array on, before any library constructor.
     // A frozen daemon that catches it is sent SIGHUP and resumed: it must not die of it, and
-    // SIGTERM still ends it with exit 0. Earlier than that is the dynamic loader's time.
+    // SIGTERM still ends it with exit 0. Earlier than that is the dynamic loader's time. The
+    // last daemon is stopped the moment its runtime is seen up, when a handler installed by
+    // main would not be in place yet.
     let mut hups = 0;
     for delay_us in (0..=12_000).step_by(1500).chain([u64::MAX]) {
+        let when = match delay_us {
+            u64::MAX => "as the runtime came up".to_string(),
+            us => format!("{us} µs after spawn"),
+        };
         let mut d = Daemon::start(&path, &[]);
         let pid = d.child.id();
         if delay_us == u64::MAX {
-            // As early as it can be seen.
+            // The moment the runtime is seen up (before main parses the arguments).
             let deadline = Instant::now() + Duration::from_secs(10);
-            while !mask_has(pid, "SigCgt", libc::SIGHUP) {
-                assert!(Instant::now() < deadline, "SIGHUP never caught");
+            while !mask_has(pid, "SigIgn", libc::SIGPIPE) {
+                assert!(Instant::now() < deadline, "the runtime never came up");
             }
         } else {
             std::thread::sleep(Duration::from_micros(delay_us));
@@ -214,7 +220,7 @@ fn sighup_in_the_first_milliseconds_after_exec_is_harmless() {
         let runtime = mask_has(pid, "SigIgn", libc::SIGPIPE);
         assert!(
             caught || !runtime,
-            "{delay_us} µs: the runtime is up and SIGHUP is not caught"
+            "stopped {when}: the runtime is up and SIGHUP is not caught"
         );
         if caught {
             send(pid, libc::SIGHUP);
@@ -224,11 +230,11 @@ fn sighup_in_the_first_milliseconds_after_exec_is_harmless() {
         d.wait_log("service ready", Duration::from_secs(20));
         assert!(
             d.child.try_wait().unwrap().is_none(),
-            "{delay_us} µs: died: {}",
+            "stopped {when}: died: {}",
             d.log_text()
         );
         d.signal("TERM");
-        assert_eq!(d.wait_exit(Duration::from_secs(10)), 0, "{delay_us} µs");
+        assert_eq!(d.wait_exit(Duration::from_secs(10)), 0, "stopped {when}");
     }
     assert!(hups >= 1);
 }
