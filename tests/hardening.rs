@@ -34,8 +34,11 @@ fn a_broken_frame_is_skipped_counted_and_the_replay_goes_on() {
     let path = write_config(dir.path(), &cfg);
     let mut d = Daemon::start(&path, &[]);
     let (_, _, http) = d.addrs();
-    // Two passes through the looping recording: the broken frame is counted each time.
-    let deadline = Instant::now() + Duration::from_secs(30);
+    // Two passes through the looping recording: the broken frame is counted each time, and
+    // the frames after it are solved (on a loaded machine some are dropped as the oldest
+    // waiting, so this may take more than two passes).
+    let started = Instant::now();
+    let deadline = started + Duration::from_secs(30);
     let (skipped, solved) = loop {
         let (_, text) = http_get(http, "/metrics");
         let skipped = metric(
@@ -44,7 +47,7 @@ fn a_broken_frame_is_skipped_counted_and_the_replay_goes_on() {
         )
         .unwrap_or(0.0);
         let solved = metric(&text, "skycompass_frames_solved_total").unwrap_or(0.0);
-        if skipped >= 2.0 || Instant::now() > deadline {
+        if (skipped >= 2.0 && solved >= 19.0) || Instant::now() > deadline {
             break (skipped, solved);
         }
         std::thread::sleep(Duration::from_millis(100));
@@ -54,6 +57,7 @@ fn a_broken_frame_is_skipped_counted_and_the_replay_goes_on() {
     let warn = d.wait_log("skipped", Duration::from_secs(1));
     assert!(message(&warn).contains("needs 313344 bytes"), "{warn}");
     d.signal("TERM");
+    let ran = started.elapsed();
     assert_eq!(d.wait_exit(Duration::from_secs(10)), 0);
     // The warning is rate-limited: one per reason in ten seconds.
     let warnings = d
@@ -61,7 +65,12 @@ fn a_broken_frame_is_skipped_counted_and_the_replay_goes_on() {
         .iter()
         .filter(|v| message(v).contains("skipped"))
         .count();
-    assert_eq!(warnings, 1, "{}", d.log_text());
+    let allowed = 1 + (ran.as_secs() / 10) as usize;
+    assert!(
+        (1..=allowed).contains(&warnings),
+        "{warnings} warnings in {ran:?}: {}",
+        d.log_text()
+    );
 
     // Played once: 19 frames, all solved, exit 0.
     cfg.source.replay.looping = false;
