@@ -294,13 +294,34 @@ fn calibrate(f: &Fixture, rec: &Path, out: &Path) -> String {
     r.stdout
 }
 
-/// The per-unit polarizer angles α̃ of a calibration file, degrees.
-fn angles(path: &Path) -> Vec<f64> {
+/// The per-unit errors of a calibration file, in file order.
+fn units(path: &Path) -> Vec<skycompass::calibration::UnitErrors> {
     let (shape, data) = skycompass::npy::read_f64_file(path).expect("calibration file");
     assert_eq!(shape[1], 22);
     data.chunks(22)
-        .flat_map(|row| [6, 11, 16, 21].map(|c| row[c].to_degrees()))
+        .map(|row| {
+            let p: [f64; 20] = row[2..].try_into().unwrap();
+            skycompass::calibration::UnitErrors::from_array(&p)
+        })
         .collect()
+}
+
+/// Per unit, how far the AOP corrected by one calibration is from the AOP corrected by the
+/// other (either way round), degrees, sorted.
+fn aop_disagreement(a: &Path, b: &Path) -> Vec<f64> {
+    use skycompass::calibrate::unit_fit::aop_error_deg;
+    let (ua, ub) = (units(a), units(b));
+    assert_eq!(ua.len(), ub.len());
+    let mut d: Vec<f64> = ua
+        .iter()
+        .zip(&ub)
+        .map(|(x, y)| {
+            let e = aop_error_deg(x, y).zip(aop_error_deg(y, x));
+            e.map_or(90.0, |(p, q)| p.max(q))
+        })
+        .collect();
+    d.sort_by(f64::total_cmp);
+    d
 }
 
 #[test]
@@ -320,7 +341,6 @@ fn evaluate_and_calibrate_give_the_same_results_whatever_the_times_and_order() {
     let base_errors = errors(base_series);
     let base_cal = work.join("base.npy");
     calibrate(f, &f.base, &base_cal);
-    let base_angles = angles(&base_cal);
     for case in CASES {
         let rec = f.case(case);
         // Evaluation: the same reference for every frame.
@@ -353,13 +373,8 @@ fn evaluate_and_calibrate_give_the_same_results_whatever_the_times_and_order() {
         // Calibration: the fitted angles, and the headings it gives.
         let cal = work.join(format!("{case}.npy"));
         calibrate(f, &rec, &cal);
-        let mut d: Vec<f64> = angles(&cal)
-            .iter()
-            .zip(&base_angles)
-            .map(|(a, b)| (a - b).abs())
-            .collect();
-        d.sort_by(f64::total_cmp);
-        let p99 = d[d.len() * 99 / 100];
+        let d = aop_disagreement(&cal, &base_cal);
+        let (p50, p99, max) = (d[d.len() / 2], d[d.len() * 99 / 100], d[d.len() - 1]);
         let label = format!("case={}", common::s(&cal));
         let base_label = format!("ordered={}", common::s(&base_cal));
         let (v, _) = evaluate(
@@ -374,13 +389,13 @@ fn evaluate_and_calibrate_give_the_same_results_whatever_the_times_and_order() {
             .map(|(a, b)| (a - b).abs())
             .fold(0.0, f64::max);
         eprintln!(
-            "calibrate {case}: 99th percentile of the per-unit angle differences {p99:.5}°, \
-             largest difference of the calibrated headings {worst_cal:.5}°"
+            "calibrate {case}: per-unit AOP disagreement median {p50:.5}°, 99th percentile \
+             {p99:.5}°, largest {max:.4}°; largest difference of the calibrated headings \
+             {worst_cal:.5}°"
         );
-        // The per-unit angles move more than the headings they give: channels are brought to
-        // the unit's centre with the neighbours' brightness, which couples neighbouring units'
-        // fits (0.067° to 0.125° measured at the 99th percentile).
-        assert!(p99 <= 0.2, "{case}: {p99}°");
+        // Each unit's fit is a continuous function of its data: the AOP its calibration gives
+        // moves with the references' interpolation, not by a jump to another stopping point.
+        assert!(p99 <= TOLERANCE_DEG, "{case}: {p99}°");
         assert!(worst_cal <= TOLERANCE_DEG, "{case}: {worst_cal}°");
     }
 }

@@ -598,7 +598,7 @@ pub struct CalibrationReport {
     pub aop_rms_before_deg: f64,
     /// Median over units of it after calibration, degrees.
     pub aop_rms_after_deg: f64,
-    /// Mean LM iterations per unit.
+    /// Mean fit iterations (Levenberg–Marquardt and Newton, over every start) per unit.
     pub mean_iterations: f64,
     /// Mean number of parameters per unit on a bound.
     pub mean_params_at_bound: f64,

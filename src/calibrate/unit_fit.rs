@@ -50,7 +50,12 @@
 //! linear least-squares estimate of the offset differences and the rotation (large offsets make
 //! the AOP of weakly polarized light turn around, and a descent from nominal can end in a side
 //! valley); a fit that still ends against an offset bound, or explains little, is restarted from
-//! nominal and from offsets spread over their range, keeping the best. Bounds (Sec. IV-C) by
+//! nominal and from offsets spread over their range, keeping the best. Each descent ends with
+//! Newton's method on the exact Hessian (central differences of the analytic gradient), damped
+//! only where it is not positive definite, until the Newton decrement vanishes: Gauss–Newton
+//! alone converges only linearly along weakly determined directions (where the residuals' own
+//! curvature rivals the information), and a fit stopped there by an iteration or relative-gain
+//! limit jumps with tiny changes of the data. Bounds (Sec. IV-C) by
 //! projection with an active set. Nothing is allocated.
 
 use crate::calibration::{ErrorBounds, UnitErrors, NOMINAL_ALPHA};
@@ -83,7 +88,7 @@ pub struct UnitFitConfig {
     /// Weight of the prior toward nominal, per unit of total observation weight, on the
     /// parameters normalised by their bound half-widths.
     pub prior_weight: f64,
-    /// Iteration limit.
+    /// Iteration limit of the Levenberg–Marquardt descent (Newton's method follows it).
     pub max_iterations: usize,
 }
 
@@ -108,7 +113,7 @@ pub struct UnitFit {
     pub rms_after_deg: f64,
     /// Observations used.
     pub n: usize,
-    /// LM iterations.
+    /// Levenberg–Marquardt and Newton iterations, over every start.
     pub iterations: usize,
     /// Parameters that ended on a bound.
     pub at_bound: usize,
@@ -379,7 +384,7 @@ fn evaluate(
     t: &SMatrix<f64, NPARAM, NFIT>,
     u: &V8,
     obs: &[UnitObservation],
-    prior: f64,
+    prior: &M8,
 ) -> Option<Eval> {
     let theta = red.theta(u);
     let (k, d20) = correction_matrix(&theta, &[1.0; NPARAM], true)?;
@@ -388,15 +393,14 @@ fn evaluate(
     // nominal, so that the iteration does not crawl along it.
     let mean_gain = 0.25 * (u[0] + u[1] + u[2] + u[3]);
     let common = COMMON_GAIN_PRIOR * obs.len() as f64;
-    let cost = data_cost + prior * u.norm_squared() + common * mean_gain * mean_gain;
+    let pu: V8 = prior * u;
+    let cost = data_cost + u.dot(&pu) + common * mean_gain * mean_gain;
     let d: SMatrix<f64, 10, NFIT> = d20 * t;
     let gk = SVector::<f64, 10>::from_column_slice(&gk);
     let mut n: M8 = d.transpose() * nk * d;
     let mut g: V8 = d.transpose() * gk;
-    for j in 0..NFIT {
-        n[(j, j)] += prior;
-        g[j] += prior * u[j];
-    }
+    n += prior;
+    g += pu;
     for j in 0..4 {
         for k in 0..4 {
             n[(j, k)] += common / 16.0;
@@ -456,7 +460,7 @@ fn descend(
     red: &Reduced,
     t: &SMatrix<f64, NPARAM, NFIT>,
     obs: &[UnitObservation],
-    prior: f64,
+    prior: &M8,
     mut u: V8,
     mut cur: Eval,
     cfg: &UnitFitConfig,
@@ -550,6 +554,117 @@ fn descend(
     (u, cur, iterations)
 }
 
+/// Newton's method with the exact Hessian (central differences of the analytic gradient) from
+/// the end of the Levenberg–Marquardt descent, inside the bounds: Gauss–Newton alone converges
+/// only linearly along weakly determined directions, where the residuals' own curvature is
+/// comparable to the information. Ends when the Newton decrement of the free parameters falls
+/// below [`NEWTON_TOL`] per unit of observation weight, or when no step lowers the cost.
+#[allow(clippy::needless_range_loop)]
+fn polish(
+    red: &Reduced,
+    t: &SMatrix<f64, NPARAM, NFIT>,
+    obs: &[UnitObservation],
+    prior: &M8,
+    mut u: V8,
+    mut cur: Eval,
+    tol: f64,
+) -> (V8, Eval, usize) {
+    let mut iterations = 0;
+    let mut lam_prev: f64 = 0.0;
+    while iterations < NEWTON_MAX {
+        iterations += 1;
+        let mut free = [true; NFIT];
+        for j in 0..NFIT {
+            let at_lo = u[j] <= red.lo[j] + 1e-12 && cur.g[j] > 0.0;
+            let at_hi = u[j] >= red.hi[j] - 1e-12 && cur.g[j] < 0.0;
+            free[j] = !(at_lo || at_hi);
+        }
+        // Hessian (of half the cost, as N) by central differences of the gradient.
+        let mut h = M8::zeros();
+        let eps = 1e-5;
+        let mut ok = true;
+        for j in 0..NFIT {
+            if !free[j] {
+                continue;
+            }
+            let (mut up, mut dn) = (u, u);
+            up[j] += eps;
+            dn[j] -= eps;
+            match (
+                evaluate(red, t, &up, obs, prior),
+                evaluate(red, t, &dn, obs, prior),
+            ) {
+                (Some(a), Some(b)) => h.set_column(j, &((a.g - b.g) / (2.0 * eps))),
+                _ => ok = false,
+            }
+        }
+        if !ok {
+            break;
+        }
+        let h = 0.5 * (h + h.transpose());
+        let mut lam = if lam_prev > 1e-5 {
+            lam_prev / 10.0
+        } else {
+            0.0
+        };
+        let mut accepted = false;
+        let mut converged = false;
+        for _ in 0..40 {
+            let mut a = h;
+            let mut b = -cur.g;
+            for j in 0..NFIT {
+                if free[j] {
+                    a[(j, j)] += lam * cur.n[(j, j)].max(1e-12);
+                } else {
+                    for i in 0..NFIT {
+                        a[(i, j)] = 0.0;
+                        a[(j, i)] = 0.0;
+                    }
+                    a[(j, j)] = 1.0;
+                    b[j] = 0.0;
+                }
+            }
+            let Some(chol) = a.cholesky() else {
+                lam = if lam == 0.0 { 1e-6 } else { lam * 10.0 };
+                continue;
+            };
+            let step = chol.solve(&b);
+            if -cur.g.dot(&step) < tol && (lam == 0.0 || lam_prev == 0.0) {
+                converged = true;
+                break;
+            }
+            let mut trial = u + step;
+            for j in 0..NFIT {
+                trial[j] = trial[j].clamp(red.lo[j], red.hi[j]);
+            }
+            if (trial - u).amax() < 1e-14 {
+                converged = true;
+                break;
+            }
+            match evaluate(red, t, &trial, obs, prior) {
+                Some(e) if e.cost < cur.cost => {
+                    u = trial;
+                    cur = e;
+                    accepted = true;
+                    lam_prev = lam;
+                    break;
+                }
+                _ => lam = if lam == 0.0 { 1e-6 } else { lam * 10.0 },
+            }
+        }
+        if converged || !accepted {
+            break;
+        }
+    }
+    (u, cur, iterations)
+}
+
+/// Newton iterations at most after the descent.
+const NEWTON_MAX: usize = 50;
+
+/// Newton decrement, per unit of observation weight, that ends the iteration.
+const NEWTON_TOL: f64 = 1e-14;
+
 /// A step that lowers the cost by less than this fraction ends the descent: with noisy data
 /// the last few per mille come in a shallow curved valley at many iterations each, for AOP
 /// changes far below the noise.
@@ -573,8 +688,9 @@ pub fn fit_unit(obs: &[UnitObservation], cfg: &UnitFitConfig) -> Option<UnitFit>
     }
     let red = Reduced::new(&cfg.bounds);
     let t = red.jacobian();
-    let prior = cfg.prior_weight * wsum;
-    let start = evaluate(&red, &t, &V8::zeros(), obs, prior)?;
+    let prior_m = M8::identity() * (cfg.prior_weight * wsum);
+    let start = evaluate(&red, &t, &V8::zeros(), obs, &prior_m)?;
+    let prior = &prior_m;
     let start_cost = start.data_cost;
     let rms_before_deg = rms_deg(start_cost, wsum);
     // First from the linear estimate of the offsets and the rotation, then from nominal.
@@ -585,6 +701,8 @@ pub fn fit_unit(obs: &[UnitObservation], cfg: &UnitFitConfig) -> Option<UnitFit>
             return;
         };
         let (u1, e1, n) = descend(&red, &t, obs, prior, u0, e0, cfg);
+        *it += n;
+        let (u1, e1, n) = polish(&red, &t, obs, prior, u1, e1, NEWTON_TOL * wsum);
         *it += n;
         if best.as_ref().is_none_or(|(_, b)| e1.cost < b.cost) {
             *best = Some((u1, e1));

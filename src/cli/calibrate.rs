@@ -163,7 +163,7 @@ pub fn run(args: CalibrateArgs) -> anyhow::Result<()> {
         r.model.name()
     );
     println!(
-        "per-unit AOP residual (median): {:.2}° before, {:.2}° after; {:.1} LM iterations per unit; {} units left nominal",
+        "per-unit AOP residual (median): {:.2}° before, {:.2}° after; {:.1} fit iterations per unit; {} units left nominal",
         r.aop_rms_before_deg, r.aop_rms_after_deg, r.mean_iterations, r.units_skipped
     );
     println!(
