@@ -103,8 +103,9 @@ pub fn channel_offsets(layout: &MosaicLayout) -> [[f64; 2]; 4] {
 /// subtracting that from every channel (see [`channel_offsets`]) removes the error, before the
 /// calibration and with each pixel's own errors untouched.
 ///
-/// Every unit is its own gradient site: on the binned frames of `tests/trust.rs` a lattice of
-/// every second unit already left a measurable heading bias.
+/// The gradient is evaluated at every unit: on the binned frames of `tests/trust.rs`, a
+/// lattice of every second unit shared by its neighbours already left a measurable heading
+/// bias.
 pub fn intensity_gradients<R: UnitReader>(
     reader: &R,
     geom: &UnitGeometry,
@@ -112,7 +113,7 @@ pub fn intensity_gradients<R: UnitReader>(
     scratch: &mut GradientScratch,
     grad: &mut Vec<[f64; 2]>,
 ) {
-    let GradientScratch { s0, sites } = scratch;
+    let GradientScratch { s0 } = scratch;
     let n = geom.len();
     let scale = 0.5 / f64::from(max.max(1));
     s0.clear();
@@ -127,10 +128,9 @@ pub fn intensity_gradients<R: UnitReader>(
             q.iter().map(|&c| f64::from(c)).sum::<f64>() * scale
         });
     }
-    sites.clear();
+    grad.clear();
     let at = |j: u32| -> Option<f64> { s0.get(j as usize).copied().filter(|v| v.is_finite()) };
-    for (&i, nb) in geom.gradient_sites.iter().zip(&geom.site_neighbours) {
-        let own = s0[i as usize];
+    for (&own, nb) in s0.iter().zip(&geom.neighbours) {
         // Over four pixels (two units) on either side, in three neighbouring rows (columns):
         // a sensor's pixel-to-pixel gain differences average out of the gradient, which the
         // sky's smooth brightness does not need finer.
@@ -152,17 +152,14 @@ pub fn intensity_gradients<R: UnitReader>(
         };
         let gu = wide(0).unwrap_or_else(|| near(nb[12], nb[13]));
         let gv = wide(6).unwrap_or_else(|| near(nb[14], nb[15]));
-        sites.push([gu, gv]);
+        grad.push([gu, gv]);
     }
-    grad.clear();
-    grad.extend(geom.site_of.iter().map(|&k| sites[k as usize]));
 }
 
 /// Scratch buffers of [`intensity_gradients`].
 #[derive(Debug, Clone, Default)]
 pub struct GradientScratch {
     s0: Vec<f64>,
-    sites: Vec<[f64; 2]>,
 }
 
 impl GradientScratch {
@@ -170,26 +167,22 @@ impl GradientScratch {
     pub fn with_capacity(n: usize) -> Self {
         Self {
             s0: Vec::with_capacity(n),
-            sites: Vec::with_capacity(n),
         }
     }
 }
 
-/// The gradient sites of units at (`rows`, `cols`): every unit is its own. Returns the sites, their
-/// neighbours at [`NEIGHBOUR_OFFSETS`], and each unit's site (an index into the sites).
-fn gradient_lattice(rows: &[u32], cols: &[u32]) -> (Vec<u32>, Vec<[u32; 16]>, Vec<u32>) {
+/// The indices of the neighbours at [`NEIGHBOUR_OFFSETS`] of every unit at (`rows`, `cols`)
+/// (`u32::MAX`: not in the table).
+fn neighbour_table(rows: &[u32], cols: &[u32]) -> Vec<[u32; 16]> {
     let index: std::collections::HashMap<(u32, u32), u32> = rows
         .iter()
         .zip(cols)
         .enumerate()
         .map(|(i, (&r, &c))| ((r, c), i as u32))
         .collect();
-    let sites: Vec<u32> = (0..rows.len() as u32).collect();
-    let site_of = sites.clone();
-    let neighbours = sites
-        .iter()
-        .map(|&u| {
-            let (r, c) = (rows[u as usize], cols[u as usize]);
+    rows.iter()
+        .zip(cols)
+        .map(|(&r, &c)| {
             NEIGHBOUR_OFFSETS.map(|(dr, dc)| {
                 let (r, c) = (i64::from(r) + dr, i64::from(c) + dc);
                 match (u32::try_from(r), u32::try_from(c)) {
@@ -198,8 +191,7 @@ fn gradient_lattice(rows: &[u32], cols: &[u32]) -> (Vec<u32>, Vec<[u32; 16]>, Ve
                 }
             })
         })
-        .collect();
-    (sites, neighbours, site_of)
+        .collect()
 }
 
 /// Offsets (Δrow, Δcol) of the neighbours [`intensity_gradients`] reads: two units left and
@@ -381,14 +373,9 @@ pub struct UnitGeometry {
     /// Index of the first unit of every sensor tile after the first: units are stored tile by
     /// tile, and each tile is one cluster of the fit's cluster-robust covariance.
     pub tile_starts: Vec<usize>,
-    /// The units at which the brightness gradient is evaluated (see
-    /// [`intensity_gradients`]).
-    pub gradient_sites: Vec<u32>,
-    /// Indices of each gradient site's neighbours at [`NEIGHBOUR_OFFSETS`] (`u32::MAX`: not
-    /// in the table).
-    pub site_neighbours: Vec<[u32; 16]>,
-    /// Each unit's gradient site, an index into `gradient_sites`.
-    pub site_of: Vec<u32>,
+    /// Indices of each unit's neighbours at [`NEIGHBOUR_OFFSETS`], which
+    /// [`intensity_gradients`] reads (`u32::MAX`: not in the table).
+    pub neighbours: Vec<[u32; 16]>,
 }
 
 /// Errors of laying a frame out in another readout ([`Readout::relayout`]).
@@ -502,9 +489,7 @@ impl UnitGeometry {
             image_to_zeta: (!lens.is_rotationally_symmetric()).then(|| Vec::with_capacity(n)),
             correction: calibration.map(|_| Vec::with_capacity(n)),
             tile_starts: Vec::new(),
-            gradient_sites: Vec::new(),
-            site_neighbours: Vec::new(),
-            site_of: Vec::new(),
+            neighbours: Vec::new(),
         };
         let mut tile = None;
         for ray in &table.rays {
@@ -550,7 +535,7 @@ impl UnitGeometry {
                 c.push(packed);
             }
         }
-        (g.gradient_sites, g.site_neighbours, g.site_of) = gradient_lattice(&g.rows, &g.cols);
+        g.neighbours = neighbour_table(&g.rows, &g.cols);
         Ok(g)
     }
 

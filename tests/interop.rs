@@ -3,23 +3,13 @@
 //! pynmea2 with their checksums checked. `scripts/test.sh` provides the Python environment
 //! (SKYCOMPASS_PYTHON); without it, outside CI, the checks are skipped with a note.
 
+mod common;
+
+use common::python;
+
 use std::io::Write;
 use std::path::Path;
 use std::process::{Command, Stdio};
-
-fn python() -> Option<String> {
-    match std::env::var("SKYCOMPASS_PYTHON") {
-        Ok(p) if !p.is_empty() => Some(p),
-        _ => {
-            assert!(
-                std::env::var_os("CI").is_none(),
-                "SKYCOMPASS_PYTHON is not set: run the tests through scripts/test.sh"
-            );
-            eprintln!("skipped: SKYCOMPASS_PYTHON not set (scripts/test.sh sets it)");
-            None
-        }
-    }
-}
 
 fn script(name: &str) -> String {
     Path::new(env!("CARGO_MANIFEST_DIR"))

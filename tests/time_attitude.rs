@@ -12,7 +12,7 @@
 
 mod common;
 
-use common::{s, skycompass};
+use common::{python, s, skycompass};
 use std::path::{Path, PathBuf};
 use std::process::Command;
 use std::sync::OnceLock;
@@ -41,20 +41,6 @@ struct Fixture {
 impl Fixture {
     fn case(&self, name: &str) -> PathBuf {
         self.root.join(name).join(format!("{name}.mcap"))
-    }
-}
-
-fn python() -> Option<String> {
-    match std::env::var("SKYCOMPASS_PYTHON") {
-        Ok(p) if !p.is_empty() => Some(p),
-        _ => {
-            assert!(
-                std::env::var_os("CI").is_none(),
-                "SKYCOMPASS_PYTHON is not set: run the tests through scripts/test.sh"
-            );
-            eprintln!("skipped: SKYCOMPASS_PYTHON not set (scripts/test.sh sets it)");
-            None
-        }
     }
 }
 

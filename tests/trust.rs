@@ -14,25 +14,11 @@
 
 mod common;
 
-use common::{rms, s, skycompass};
+use common::{python, rms, s, skycompass};
 use serde_json::{json, Value};
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::process::Command;
-
-fn python() -> Option<String> {
-    match std::env::var("SKYCOMPASS_PYTHON") {
-        Ok(p) if !p.is_empty() => Some(p),
-        _ => {
-            assert!(
-                std::env::var_os("CI").is_none(),
-                "SKYCOMPASS_PYTHON is not set: run the tests through scripts/test.sh"
-            );
-            eprintln!("skipped: SKYCOMPASS_PYTHON not set (scripts/test.sh sets it)");
-            None
-        }
-    }
-}
 
 fn script(name: &str) -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR"))

@@ -47,7 +47,24 @@ impl Default for FitData {
     }
 }
 
+/// The columns of [`FitData`] the kernels read: x, y, mre, mim, w.
+type Columns<'a> = (&'a [f64], &'a [f64], &'a [f64], &'a [f64], &'a [f64]);
+
 impl FitData {
+    /// The columns x, y, mre, mim and w, each cut to [`FitData::len`] units (so that the
+    /// kernels index them without bounds checks past the first).
+    #[inline(always)]
+    fn columns(&self) -> Columns<'_> {
+        let n = self.len();
+        (
+            &self.x[..n],
+            &self.y[..n],
+            &self.mre[..n],
+            &self.mim[..n],
+            &self.w[..n],
+        )
+    }
+
     /// Empty buffers able to hold `n` units without reallocating.
     pub fn with_capacity(n: usize) -> Self {
         Self {
@@ -316,13 +333,7 @@ fn cost_unit<V: Lane>(k: &Consts, x: V, y: V, mre: V, mim: V, w: V, c: f64) -> V
 #[inline(always)]
 fn cost_run<V: Lane>(k: &Consts, data: &FitData) -> f64 {
     let n = data.len();
-    let (x, y, mre, mim, wt) = (
-        &data.x[..n],
-        &data.y[..n],
-        &data.mre[..n],
-        &data.mim[..n],
-        &data.w[..n],
-    );
+    let (x, y, mre, mim, wt) = data.columns();
     let c = data.huber;
     let w = V::WIDTH;
     let full = n / w * w;
@@ -564,13 +575,7 @@ impl<V: Lane> Sums<V> {
 #[inline(always)]
 fn normal_run<V: Lane>(k: &Consts, data: &FitData) -> Normal {
     let n = data.len();
-    let (x, y, mre, mim, wt) = (
-        &data.x[..n],
-        &data.y[..n],
-        &data.mre[..n],
-        &data.mim[..n],
-        &data.w[..n],
-    );
+    let (x, y, mre, mim, wt) = data.columns();
     let c = data.huber;
     let w = V::WIDTH;
     let mut sums = Sums::<V>::new();

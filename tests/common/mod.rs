@@ -91,3 +91,20 @@ where
 pub fn s(p: &std::path::Path) -> String {
     p.display().to_string()
 }
+
+/// The Python of the interoperability tests (`SKYCOMPASS_PYTHON`, which `scripts/test.sh` sets
+/// to its virtual environment). Without it the calling test is skipped with a note, except
+/// under CI, where that is a failure.
+pub fn python() -> Option<String> {
+    match std::env::var("SKYCOMPASS_PYTHON") {
+        Ok(p) if !p.is_empty() => Some(p),
+        _ => {
+            assert!(
+                std::env::var_os("CI").is_none(),
+                "SKYCOMPASS_PYTHON is not set: run the tests through scripts/test.sh"
+            );
+            eprintln!("skipped: SKYCOMPASS_PYTHON not set (scripts/test.sh sets it)");
+            None
+        }
+    }
+}
