@@ -225,11 +225,13 @@ fn sighup_in_the_first_milliseconds_after_exec_is_harmless() {
         }
         send(pid, libc::SIGSTOP);
         wait_stopped(pid);
-        let caught = mask_has(pid, "SigCgt", libc::SIGHUP);
+        // Ignored is harmless too: the daemon was started with SIGHUP ignored (`nohup`, or a
+        // CI runner that does), which it keeps until `run` installs its handlers.
+        let caught = mask_has(pid, "SigCgt", libc::SIGHUP) || mask_has(pid, "SigIgn", libc::SIGHUP);
         let runtime = mask_has(pid, "SigIgn", libc::SIGPIPE);
         assert!(
             caught || !runtime,
-            "stopped {when}: the runtime is up and SIGHUP is not caught"
+            "stopped {when}: the runtime is up and SIGHUP is neither caught nor ignored"
         );
         if caught {
             send(pid, libc::SIGHUP);
