@@ -21,6 +21,7 @@ pub mod daemon_config;
 pub mod engine;
 pub mod engine_cache;
 pub mod evaluate;
+pub mod figures;
 pub mod frame_file;
 pub mod frames;
 pub mod input_file;

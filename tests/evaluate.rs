@@ -80,8 +80,42 @@ fn calibrate_then_evaluate_a_recording() {
     simulate(&sim, 8, 72, 5.0, &["--recording", "rec.mcap"]);
     let cal = dir.path().join("cal.npy");
     let report = dir.path().join("report.json");
-    let r = calibrate_simulated(&sim, &cal, &["--report", &s(&report)]);
+    let maps = dir.path().join("maps");
+    let r = calibrate_simulated(
+        &sim,
+        &cal,
+        &["--report", &s(&report), "--report-dir", &s(&maps)],
+    );
     assert_eq!(r.code, Some(0), "{}", r.stderr);
+    // The calibration maps: the stated sizes, every map's title and colour bar, the bounds.
+    use skycompass::figures::calibration_maps::{
+        BOUND_LABEL, HIST_SIZE, MAPS_SIZE, RESIDUAL_LEGEND, RESIDUAL_TITLES, TITLES,
+    };
+    let png = image::open(maps.join("calibration_maps.png")).unwrap();
+    assert_eq!((png.width(), png.height()), MAPS_SIZE);
+    let png = image::open(maps.join("calibration_histograms.png")).unwrap();
+    assert_eq!((png.width(), png.height()), HIST_SIZE);
+    let texts = svg_texts(&maps.join("calibration_maps.svg"));
+    for t in TITLES.iter().chain(&RESIDUAL_TITLES) {
+        let at = texts
+            .iter()
+            .position(|x| x == t)
+            .unwrap_or_else(|| panic!("{t}"));
+        // Five colour-bar labels, rising, after each title.
+        let bar: Vec<f64> = texts[at + 1..at + 6]
+            .iter()
+            .map(|v| v.parse().unwrap())
+            .collect();
+        assert!(bar.windows(2).all(|w| w[1] > w[0]), "{t}: {bar:?}");
+    }
+    let texts = svg_texts(&maps.join("calibration_histograms.svg"));
+    assert_eq!(
+        texts.iter().filter(|t| t.starts_with(BOUND_LABEL)).count(),
+        7
+    );
+    for t in RESIDUAL_LEGEND {
+        assert!(texts.iter().any(|x| x == t), "{t}");
+    }
     assert!(
         r.stdout.contains("calibrated") && r.stdout.contains("72 frames"),
         "{}",
@@ -136,11 +170,73 @@ fn calibrate_then_evaluate_a_recording() {
     assert!(field < 1.3 * truth.max(0.03), "{field} vs {truth}");
     assert!(before > 3.0 * field, "{before} vs {field}");
     assert_eq!(ev["similarity"].as_array().unwrap().len(), 3);
-    for name in ["heading_error.png", "aop_frame_0.png", "tables.txt"] {
-        assert!(out.join(name).exists(), "{name}");
-    }
+    // The heading error figure: its axes, and a legend entry for exactly the series at the
+    // configured FOV, with their statistics from evaluation.json.
     let img = image::open(out.join("heading_error.png")).unwrap();
-    assert!(img.width() >= 800);
+    let texts = svg_texts(&out.join("heading_error.svg"));
+    use skycompass::figures::heading::{BEARING_AXIS, ERROR_AXIS, FRAME_AXIS};
+    for (axis, n) in [(FRAME_AXIS, 1), (BEARING_AXIS, 1), (ERROR_AXIS, 2)] {
+        assert_eq!(texts.iter().filter(|t| *t == axis).count(), n, "{axis}");
+    }
+    let legend: Vec<&String> = texts.iter().filter(|t| t.contains(": mean ")).collect();
+    let expected: Vec<String> = ev["series"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .filter(|s| s["fov_deg"] == 88.0)
+        .map(|s| {
+            let label = match s["calibration"].as_str() {
+                Some(c) => format!("{}, calibration {c}", s["model"].as_str().unwrap()),
+                None => format!("{}, uncalibrated", s["model"].as_str().unwrap()),
+            };
+            let f = |k: &str| format!("{:.3}°", s[k].as_f64().unwrap());
+            format!(
+                "{label}: mean {}, STD {}, RMS {}",
+                f("mean_deg"),
+                f("std_deg"),
+                f("rms_deg")
+            )
+        })
+        .collect();
+    assert_eq!(expected.len(), 9);
+    assert_eq!(legend, expected.iter().collect::<Vec<_>>());
+    assert_eq!((img.width(), img.height()), (1600, 60 + 960 + 30 + 9 * 30));
+    // Fig. 6 of frame 0: wide, with its caption naming the frame, model and calibration.
+    let img = image::open(out.join("aop_frame_0.png")).unwrap();
+    assert_eq!((img.width(), img.height()), (1976, 760));
+    let texts = svg_texts(&out.join("aop_frame_0.svg"));
+    assert!(
+        texts[0].starts_with(
+            "Frame 0, 2026-06-21 09:00:00.000 UTC: improved-berry model, calibration “field”"
+        ),
+        "{}",
+        texts[0]
+    );
+    assert!(
+        texts[1].starts_with("reference heading 0.00°, measured heading "),
+        "{}",
+        texts[1]
+    );
+    assert!(texts
+        .iter()
+        .any(|t| t == skycompass::figures::aop::RESIDUAL_BAR));
+}
+
+/// The text elements of an SVG file, unescaped.
+fn svg_texts(path: &Path) -> Vec<String> {
+    let svg = std::fs::read_to_string(path).unwrap();
+    svg.split("<text")
+        .skip(1)
+        .map(|t| {
+            let body = &t[t.find('>').unwrap() + 1..t.find("</text>").unwrap()];
+            body.trim()
+                .replace("&lt;", "<")
+                .replace("&gt;", ">")
+                .replace("&apos;", "'")
+                .replace("&quot;", "\"")
+                .replace("&amp;", "&")
+        })
+        .collect()
 }
 
 /// A folder of `count` simulated frames (binned by 8) in `dir`/sim and its truth.json.

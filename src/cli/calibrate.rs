@@ -10,6 +10,7 @@ use clap::Args;
 use skycompass::calibrate::{
     check_references, AtmosphereFit, CalibrateConfig, CalibrateError, Calibrator, Control,
 };
+use skycompass::figures::calibration_maps::CalibrationMaps;
 use skycompass::sky::ModelKind;
 use std::path::PathBuf;
 use std::sync::atomic::{AtomicUsize, Ordering};
@@ -28,6 +29,11 @@ pub struct CalibrateArgs {
     /// Report to write as JSON (per-frame atmosphere, residuals, parameter statistics).
     #[arg(long, value_name = "FILE.json")]
     report: Option<PathBuf>,
+    /// Directory for the calibration maps: calibration_maps.png/.svg (the AOP-relevant
+    /// parameter combinations and the residual before and after, across the sensor) and
+    /// calibration_histograms.png/.svg (created if missing).
+    #[arg(long, value_name = "DIR")]
+    report_dir: Option<PathBuf>,
     /// Model of the theoretical AOP: improved-berry, berry or rayleigh.
     #[arg(long, default_value = "improved-berry", value_parser = parse_model)]
     model: ModelKind,
@@ -59,6 +65,15 @@ pub fn run(args: CalibrateArgs) -> anyhow::Result<()> {
     if let Some(report) = &args.report {
         super::dataset::check_writable("--report", report)?;
     }
+    if let Some(dir) = &args.report_dir {
+        std::fs::create_dir_all(dir).map_err(|e| {
+            usage(format!(
+                "--report-dir: cannot create {}: {e}",
+                dir.display()
+            ))
+        })?;
+        super::dataset::check_writable("--report-dir", &dir.join("calibration_maps.png"))?;
+    }
     let stop = stop_flag()?;
     let t0 = Instant::now();
     let data = Dataset::open(&args.data)?;
@@ -79,6 +94,7 @@ pub fn run(args: CalibrateArgs) -> anyhow::Result<()> {
         cfg.min_sky_states,
     )
     .map_err(|e| usage(format!("{e}")))?;
+    let bounds = cfg.unit.bounds;
     let mut cal = Calibrator::new(cfg, data.len()).map_err(|e| usage(e.to_string()))?;
     tracing::info!(
         frames = data.len(),
@@ -153,6 +169,13 @@ pub fn run(args: CalibrateArgs) -> anyhow::Result<()> {
             std::fs::write(tmp, text + "\n").with_context(|| format!("writing {}", tmp.display()))
         })?;
     }
+    if let Some(dir) = &args.report_dir {
+        let maps = CalibrationMaps::new(&outcome.units, &outcome.fits, &bounds)
+            .context("the calibration maps")?;
+        let out = super::figures::FigureWriter::new(dir);
+        out.write("calibration_maps", &maps.maps()?)?;
+        out.write("calibration_histograms", &maps.histograms()?)?;
+    }
     println!(
         "calibrated {} of {} units in the {}° FOV from {} frames ({} distinct headings/sky states) with the {} model",
         r.units_calibrated,
@@ -177,7 +200,14 @@ pub fn run(args: CalibrateArgs) -> anyhow::Result<()> {
     for line in bound_warnings(r, &engine_cfg.solver.bounds) {
         println!("{line}");
     }
-    println!("wrote {}", args.out.display());
+    match &args.report_dir {
+        Some(dir) => println!(
+            "wrote {} and calibration_maps.png/.svg, calibration_histograms.png/.svg in {}",
+            args.out.display(),
+            dir.display()
+        ),
+        None => println!("wrote {}", args.out.display()),
+    }
     Ok(())
 }
 

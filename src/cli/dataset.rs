@@ -119,6 +119,8 @@ pub struct Dataset {
     pub config: Config,
     /// Frame references in order (of the frames used).
     pub references: Vec<FrameReference>,
+    /// The capture time of each used frame, beside its reference.
+    pub times: Vec<DateTime<Utc>>,
     /// For a recording: whether each of its frames, in file order, is used.
     used: Vec<bool>,
     /// Frames skipped for want of an attitude reference, with the reason of the first.
@@ -358,6 +360,7 @@ impl Dataset {
             _ => None,
         };
         let mut references = Vec::new();
+        let mut times = Vec::new();
         let mut used = Vec::new();
         let mut skipped = Skipped::default();
         let mut unreadable_files = Skipped::default();
@@ -426,6 +429,7 @@ impl Dataset {
             for (index, t) in frames.into_iter().enumerate() {
                 match history.at(t, gap) {
                     Ok(att) => {
+                        times.push(t);
                         references.push(FrameReference {
                             sun: sun_of(t)?,
                             heading_deg: att.heading_deg,
@@ -491,6 +495,7 @@ impl Dataset {
                 let v = split_csv(l);
                 let get = |i: usize| v.get(i).map(String::as_str).unwrap_or("");
                 let t = parse_csv_time(get(tc), csv_path, n + 1)?;
+                times.push(t);
                 references.push(FrameReference {
                     sun: sun_of(t)?,
                     heading_deg: parse_num(get(hc), "heading", csv_path, n + 1)?,
@@ -559,6 +564,7 @@ impl Dataset {
             source,
             config,
             references,
+            times,
             used,
             skipped,
             unreadable_files,

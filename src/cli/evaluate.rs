@@ -8,7 +8,8 @@ use anyhow::Context;
 use clap::Args;
 use skycompass::angles::heading_diff_deg;
 use skycompass::calibration::Calibration;
-use skycompass::evaluate::{plots, Evaluator, EvaluatorConfig};
+use skycompass::evaluate::{Evaluator, EvaluatorConfig};
+use skycompass::figures::{aop, heading};
 use skycompass::sky::ModelKind;
 use std::path::PathBuf;
 
@@ -18,7 +19,8 @@ pub struct EvaluateArgs {
     /// The input.
     #[command(flatten)]
     data: DatasetArgs,
-    /// Output directory: evaluation.json, tables.txt, heading_error.png, aop_frame_N.png.
+    /// Output directory: evaluation.json, tables.txt, heading_error.png/.svg,
+    /// aop_frame_N.png/.svg.
     #[arg(long, value_name = "DIR")]
     out: PathBuf,
     /// A calibration to compare (Table IV), as LABEL=FILE.npy or FILE.npy; repeatable.
@@ -114,7 +116,13 @@ pub fn run(args: EvaluateArgs) -> anyhow::Result<()> {
         Ok(())
     })?;
     pb.finish_and_clear();
-    let evaluation = ev.finish();
+    let mut evaluation = ev.finish();
+    for fig in &mut evaluation.figures {
+        fig.time = data
+            .times
+            .get(fig.frame)
+            .map(|t| t.format("%Y-%m-%d %H:%M:%S%.3f UTC").to_string());
+    }
 
     let text = format!("{}\n\n{}", data.describe(), evaluation.to_text());
     print!("{text}");
@@ -131,46 +139,43 @@ pub fn run(args: EvaluateArgs) -> anyhow::Result<()> {
     };
     write_text("evaluation.json", json + "\n")?;
     write_text("tables.txt", text)?;
-    let save_png = |name: &str, img: image::RgbImage| -> anyhow::Result<()> {
-        let path = args.out.join(name);
-        write_atomically(&path, |tmp| {
-            img.save_with_format(tmp, image::ImageFormat::Png)
-                .with_context(|| format!("writing {}", tmp.display()))
-        })
-    };
-    // Heading error against frame at the configured FOV, every model, with and without
-    // calibration.
-    let series: Vec<(String, Vec<Option<f64>>)> = evaluation
+    let figures = super::figures::FigureWriter::new(&args.out);
+    // Heading error against frame and sun bearing at the configured FOV, every model, with and
+    // without calibration.
+    let series: Vec<heading::Series<'_>> = evaluation
         .series
         .iter()
         .filter(|s| (s.fov_deg - evaluation.fov_deg).abs() < 1e-9)
-        .map(|s| {
-            let label = match &s.calibration {
-                Some(c) => format!("{} CAL {}", s.model.name(), c),
-                None => s.model.name().to_string(),
-            };
-            let fig = |v: Option<f64>| v.map_or_else(|| "-".to_string(), |v| format!("{v:.3}"));
-            let label = format!(
-                "{label}  MEAN {} RMS {} STD {}",
-                fig(s.mean_deg),
-                fig(s.rms_deg),
-                fig(s.std_deg)
-            );
-            (label, s.errors.clone())
+        .map(|s| heading::Series {
+            label: match &s.calibration {
+                Some(c) => format!("{}, calibration {c}", s.model.name()),
+                None => format!("{}, uncalibrated", s.model.name()),
+            },
+            errors: &s.errors,
+            sigma: &s.sigma_deg,
+            mean_deg: s.mean_deg,
+            std_deg: s.std_deg,
+            rms_deg: s.rms_deg,
         })
         .collect();
-    save_png(
-        "heading_error.png",
-        plots::heading_error_plot(&series, 30.0),
-    )?;
+    let fig = heading::HeadingErrorFigure {
+        title: format!(
+            "Heading error (measured − reference) over {} frames, FOV {}°",
+            evaluation.frames, evaluation.fov_deg
+        ),
+        series,
+        sun_bearing_deg: &evaluation.sun_bearing_deg,
+        clip_deg: 30.0,
+    };
+    figures.write("heading_error", &fig.render()?)?;
     for fig in &evaluation.figures {
-        save_png(
-            &format!("aop_frame_{}.png", fig.frame),
-            plots::aop_figure(fig),
+        figures.write(
+            &format!("aop_frame_{}", fig.frame),
+            &aop::AopPicture::new(fig)?.render()?,
         )?;
     }
     eprintln!(
-        "wrote evaluation.json, tables.txt, heading_error.png and {} AOP figures to {}",
+        "wrote evaluation.json, tables.txt, heading_error.png/.svg and {} AOP figures (aop_frame_N.png/.svg) to {}",
         evaluation.figures.len(),
         args.out.display()
     );

@@ -8,6 +8,7 @@ mod calibrate;
 mod dataset;
 mod early_signal;
 mod evaluate;
+mod figures;
 mod record;
 mod run;
 mod simulate;

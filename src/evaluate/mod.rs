@@ -1,14 +1,14 @@
 //! Evaluation (the paper's Sec. IV): the similarity coefficient of each sky model (Table II),
 //! the heading error STD per model and FOV (Table III, eq. 27) and before and after a field
-//! calibration (Table IV), with the pictures a person would rather look at ([`plots`]).
+//! calibration (Table IV), with the data of the pictures a person would rather look at (drawn
+//! by [`crate::figures`]).
 //!
 //! [`Evaluator`] takes frames with their reference one at a time and runs one engine per model,
 //! FOV and calibration; [`Evaluation`] holds the tables. No I/O happens here.
 
-pub mod plots;
 pub mod tables;
 
-pub use tables::{Evaluation, Evaluator, EvaluatorConfig, HeadingSeries};
+pub use tables::{AopFigure, Evaluation, Evaluator, EvaluatorConfig, HeadingSeries};
 
 fn wrapped(errors: &[Option<f64>]) -> Vec<f64> {
     errors

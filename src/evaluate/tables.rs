@@ -5,8 +5,11 @@ use crate::angles::heading_diff_deg;
 use crate::calibrate::{analyse_frame, CalibrateConfig, FrameAnalysis, FrameReference};
 use crate::calibration::Calibration;
 use crate::engine::{Engine, EngineConfig, EngineError, FrameContext};
+use crate::figures::sky::{OverlayGeometry, Overlays};
+use crate::frames::levelling_rotation;
 use crate::measure::UnitGeometry;
 use crate::pixel::RawFrame;
+use crate::sky::neutral_points;
 use crate::sky::ModelKind;
 use serde::Serialize;
 use std::fmt::Write as _;
@@ -42,6 +45,8 @@ pub struct HeadingSeries {
     pub calibration: Option<String>,
     /// Heading error per frame (measured − reference), degrees; None: no heading.
     pub errors: Vec<Option<f64>>,
+    /// The solver's 1-σ heading uncertainty per frame, degrees; None: not reported.
+    pub sigma_deg: Vec<Option<f64>>,
     /// STD of eq. (27), degrees.
     pub std_deg: Option<f64>,
     /// Mean error, degrees (what the STD removes).
@@ -62,8 +67,16 @@ pub struct AopFigure {
     /// Label of the calibration applied to the measured AOP (the first one given), None:
     /// uncalibrated.
     pub calibration: Option<String>,
+    /// Capture time of the frame, as the caller names it (None: not known here).
+    pub time: Option<String>,
     /// Reference heading, degrees.
     pub heading_deg: f64,
+    /// Heading measured with the model and calibration of the figure at its FOV, degrees.
+    pub measured_heading_deg: Option<f64>,
+    /// Its error (measured − reference), degrees.
+    pub heading_error_deg: Option<f64>,
+    /// FOV of the figure, degrees.
+    pub fov_deg: f64,
     /// Model.
     pub model: ModelKind,
     /// Grid width (units).
@@ -76,6 +89,9 @@ pub struct AopFigure {
     /// Model AOP per grid cell.
     #[serde(skip)]
     pub modelled: Vec<f32>,
+    /// The sky's geometry over the grid (FOV circle, solar meridian, sun, neutral points).
+    #[serde(skip)]
+    pub overlays: Overlays,
 }
 
 /// Table II row: similarity coefficient of a model (eq. 28): the fraction of units within 10° of
@@ -102,6 +118,9 @@ pub struct Evaluation {
     pub similarity: Vec<SimilarityRow>,
     /// Tables III and IV: every series.
     pub series: Vec<HeadingSeries>,
+    /// The sun's reference azimuth relative to the vehicle (clockwise from forward) per frame,
+    /// degrees in [0, 360).
+    pub sun_bearing_deg: Vec<f64>,
     /// Fig. 6 data.
     pub figures: Vec<AopFigure>,
 }
@@ -266,6 +285,7 @@ pub struct Evaluator {
     work: FrameAnalysis,
     similarity: Vec<SimilarityRow>,
     figures: Vec<AopFigure>,
+    sun_bearing_deg: Vec<f64>,
     frames: usize,
 }
 
@@ -284,6 +304,7 @@ impl Evaluator {
             fov_deg,
             calibration,
             errors: Vec::new(),
+            sigma_deg: Vec::new(),
             std_deg: None,
             mean_deg: None,
             rms_deg: None,
@@ -336,6 +357,7 @@ impl Evaluator {
             work: FrameAnalysis::default(),
             similarity,
             figures: Vec::new(),
+            sun_bearing_deg: Vec::new(),
             frames: 0,
         })
     }
@@ -367,7 +389,12 @@ impl Evaluator {
                 *run.series.failed_reasons.entry(reason.into()).or_insert(0) += 1;
             }
             run.series.errors.push(err);
+            run.series
+                .sigma_deg
+                .push(sol.heading_std_deg.filter(|_| err.is_some()));
         }
+        self.sun_bearing_deg
+            .push((reference.sun.azimuth_deg - reference.heading_deg).rem_euclid(360.0));
         let size_ok =
             frame.width() == self.cfg.engine.width && frame.height() == self.cfg.engine.height;
         for k in 0..self.similarity.len() {
@@ -398,14 +425,14 @@ impl Evaluator {
                     model,
                     &mut self.work,
                 );
-                let fig = self.figure(index, reference.heading_deg, model);
+                let fig = self.figure(index, reference, model);
                 self.figures.push(fig);
             }
         }
         self.frames += 1;
     }
 
-    fn figure(&self, frame: usize, heading_deg: f64, model: ModelKind) -> AopFigure {
+    fn figure(&self, frame: usize, reference: &FrameReference, model: ModelKind) -> AopFigure {
         let g = &self.figure_geom;
         let (r0, r1) = (
             g.rows.iter().min().copied().unwrap_or(0),
@@ -429,15 +456,35 @@ impl Evaluator {
                 modelled[cell] = (0.5 * m.arg()).to_degrees() as f32;
             }
         }
+        let mount = self.analysis_cfg.mount_yaw_offset_deg;
+        let sun = reference.sun_levelled(mount);
+        let neutral_zetas = match (model, self.work.atmos) {
+            (ModelKind::Rayleigh, _) | (_, None) => None,
+            (_, Some(a)) => Some(neutral_points(&sun, &model.effective(a.atmos)).zetas(sun.chi)),
+        };
+        let overlays = Overlays::compute(&OverlayGeometry {
+            lens: &self.cfg.engine.lens,
+            fov_deg: self.cfg.engine.fov_deg,
+            origin: (r0, c0),
+            sun,
+            camera_from_level: (!reference.tilt.is_level())
+                .then(|| levelling_rotation(mount, reference.tilt).transpose()),
+            neutral_zetas,
+        });
         AopFigure {
             frame,
+            time: None,
             calibration,
-            heading_deg,
+            heading_deg: reference.heading_deg,
+            measured_heading_deg: None,
+            heading_error_deg: None,
+            fov_deg: self.cfg.engine.fov_deg,
             model,
             width: w,
             height: h,
             measured,
             modelled,
+            overlays,
         }
     }
 
@@ -448,6 +495,18 @@ impl Evaluator {
             s.std_deg = heading_error_std(&s.errors);
             s.mean_deg = heading_error_mean(&s.errors);
             s.rms_deg = heading_error_rms(&s.errors);
+        }
+        let mut figures = self.figures;
+        for f in &mut figures {
+            let run = series.iter().find(|s| {
+                s.model == f.model
+                    && (s.fov_deg - f.fov_deg).abs() < 1e-9
+                    && s.calibration == f.calibration
+            });
+            f.heading_error_deg = run.and_then(|s| s.errors.get(f.frame).copied().flatten());
+            f.measured_heading_deg = f
+                .heading_error_deg
+                .map(|e| (f.heading_deg + e).rem_euclid(360.0));
         }
         let mut similarity = self.similarity;
         for r in &mut similarity {
@@ -462,7 +521,8 @@ impl Evaluator {
             fov_deg: self.cfg.engine.fov_deg,
             similarity,
             series,
-            figures: self.figures,
+            sun_bearing_deg: self.sun_bearing_deg,
+            figures,
         }
     }
 }
