@@ -563,3 +563,32 @@ fn calibrate_refuses_an_unwritable_output_before_the_work() {
     );
     assert!(r.stderr.contains("--out"), "{}", r.stderr);
 }
+
+#[test]
+fn calibrate_refuses_a_report_dir_it_cannot_create_before_the_work() {
+    let dir = tempfile::tempdir().unwrap();
+    // A regular file where the directory should be.
+    let blocker = dir.path().join("file");
+    std::fs::write(&blocker, b"x").unwrap();
+    let fixture = Path::new(env!("CARGO_MANIFEST_DIR")).join("fixtures/recordings/turning");
+    let t0 = std::time::Instant::now();
+    let r = skycompass([
+        "calibrate",
+        "--recording",
+        &s(&fixture.join("turning.mcap")),
+        "--config",
+        &s(&fixture.join("skycompass.toml")),
+        "--out",
+        &s(&dir.path().join("cal.npy")),
+        "--report-dir",
+        &s(&blocker.join("maps")),
+    ]);
+    assert_eq!(r.code, Some(2), "{}", r.stderr);
+    assert!(t0.elapsed() < std::time::Duration::from_secs(5));
+    assert!(
+        r.stderr.contains("--report-dir: cannot create") && r.stderr.contains("file/maps"),
+        "{}",
+        r.stderr
+    );
+    assert!(!dir.path().join("cal.npy").exists());
+}
