@@ -6,9 +6,10 @@ set -euo pipefail
 # Build: pkg-config, libaravis-dev (the camera feature). Tests: aravis-tools (the stock fake
 # camera), gpsd, gpsd-clients (gpspipe), python3-gps, libgps-dev (a libgps C client is
 # compiled) and prometheus (promtool checks the metrics text). g++: libFuzzer
-# (scripts/fuzz.sh) is C++.
+# (scripts/fuzz.sh) is C++. iproute2 and util-linux: the camera test that sets a loopback MTU
+# in a network namespace of its own (ip, unshare).
 packages=(pkg-config libaravis-dev libusb-1.0-0-dev aravis-tools gpsd gpsd-clients python3-gps
-    libgps-dev prometheus g++)
+    libgps-dev prometheus g++ iproute2 util-linux)
 
 missing=()
 for p in "${packages[@]}"; do

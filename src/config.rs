@@ -1523,6 +1523,11 @@ mod tests {
             float("source.camera.frame_rate_hz", 0.0, 1000.0, OPEN_LO),
             int("source.camera.packet_size", 576.0, 16_384.0),
             int(
+                "source.camera.packet_delay_ns",
+                0.0,
+                f64::from(crate::daemon_config::MAX_PACKET_DELAY_NS),
+            ),
+            int(
                 "source.camera.socket_buffer_bytes",
                 0.0,
                 f64::from(crate::daemon_config::MAX_SOCKET_BUFFER_BYTES),

@@ -935,6 +935,7 @@ pub fn record(
                 sensor_height: readout.map(|r| r.sensor_height),
                 offset_x: readout.map(|r| r.offset_x),
                 offset_y: readout.map(|r| r.offset_y),
+                device_temperature_c: frame.device_temperature_c,
             };
             let written = writer.write_frame(frame.capture_time, &image, &meta);
             if let Some(engines) = engines.as_mut() {

@@ -64,7 +64,8 @@ pub struct CameraSection {
     /// Which camera: its serial number, user-defined name, IP address or MAC address; ""
     /// opens the first PHX050S-P found.
     pub device: String,
-    /// `Mono8`, `Mono12Packed`, `Mono12p` or `Mono16`.
+    /// `Mono8`, `Mono12Packed`, `Mono12p` or `Mono16`, or LUCID's `Polarize…` name for one
+    /// of them; the camera is set by whichever name it offers.
     pub pixel_format: String,
     /// Region of interest `[offset_x, offset_y, width, height]` in full-sensor raw pixels;
     /// empty for the full sensor.
@@ -85,6 +86,10 @@ pub struct CameraSection {
     /// GigE Vision stream packet size (GevSCPSPacketSize), bytes; 0 negotiates the largest
     /// the path carries (jumbo frames where the NIC allows).
     pub packet_size: u32,
+    /// Inter-packet delay (GevSCPD), ns, for cameras that share a link: spreads each
+    /// frame's packets so that several cameras do not overrun the switch port; 0 leaves the
+    /// camera's setting.
+    pub packet_delay_ns: u32,
     /// Ask the camera to resend missing packets.
     pub packet_resend: bool,
     /// Receive socket buffer, bytes; 0 sizes it automatically from the frame size (raise
@@ -112,6 +117,7 @@ impl Default for CameraSection {
             gain_db: 0.0,
             frame_rate_hz: 22.0,
             packet_size: 0,
+            packet_delay_ns: 0,
             packet_resend: true,
             socket_buffer_bytes: 0,
             stream_buffers: 8,
@@ -303,6 +309,10 @@ pub struct LoggingSection {
 pub const MIN_RATE_HZ: f64 = 0.001;
 /// Longest age or staleness limit, seconds (`publish.stale_after_s`, `inputs.max_age_s`).
 pub const MAX_AGE_S: f64 = 3600.0;
+/// Largest inter-packet delay, ns (`source.camera.packet_delay_ns`): 1 ms between packets
+/// already holds a full-resolution frame for seconds.
+pub const MAX_PACKET_DELAY_NS: u32 = 1_000_000;
+
 /// Largest stream socket buffer, bytes (`source.camera.socket_buffer_bytes`).
 pub const MAX_SOCKET_BUFFER_BYTES: u32 = 1 << 30;
 
@@ -454,7 +464,7 @@ pub fn validate(
 fn validate_camera(c: &CameraSection) -> Result<(), (String, String)> {
     let bad = |key: &str, detail: String| Err((format!("source.camera.{key}"), detail));
     if let Err(e) = crate::pixel::PixelFormat::from_name(&c.pixel_format) {
-        return bad("pixel_format", e.to_string());
+        return bad("pixel_format", format!("source.camera.pixel_format: {e}"));
     }
     if !c.roi.is_empty() {
         if c.roi.len() != 4 {
@@ -527,6 +537,15 @@ fn validate_camera(c: &CameraSection) -> Result<(), (String, String)> {
             format!(
                 "packet_size = {}: must be 0 (negotiate) or in [576, 16384] bytes",
                 c.packet_size
+            ),
+        );
+    }
+    if c.packet_delay_ns > MAX_PACKET_DELAY_NS {
+        return bad(
+            "packet_delay_ns",
+            format!(
+                "packet_delay_ns = {}: must be in [0, {MAX_PACKET_DELAY_NS}] ns",
+                c.packet_delay_ns
             ),
         );
     }

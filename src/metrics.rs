@@ -325,6 +325,7 @@ pub struct Metrics {
     heading_std_deg: Gauge,
     residual_rms_deg: Gauge,
     similarity: Gauge,
+    camera_temperature_c: Gauge,
     units_used: AtomicU64,
     source_state: AtomicU8,
     queue_depth: AtomicI64,
@@ -364,6 +365,7 @@ impl Metrics {
             heading_std_deg: Gauge::new(),
             residual_rms_deg: Gauge::new(),
             similarity: Gauge::new(),
+            camera_temperature_c: Gauge::new(),
             units_used: AtomicU64::new(0),
             source_state: AtomicU8::new(0),
             queue_depth: AtomicI64::new(0),
@@ -484,6 +486,16 @@ impl Metrics {
     pub fn set_similarity(&self, v: f64) {
         self.similarity.set(v);
     }
+    /// Sets the camera's reported device temperature, °C (NaN: not known).
+    pub fn set_camera_temperature_c(&self, v: f64) {
+        self.camera_temperature_c.set(v);
+    }
+
+    /// The camera temperature gauge, °C (NaN: not known).
+    pub fn camera_temperature_c(&self) -> f64 {
+        self.camera_temperature_c.get()
+    }
+
     /// Sets the units-used gauge.
     pub fn set_units_used(&self, v: usize) {
         self.units_used.store(v as u64, Relaxed);
@@ -684,6 +696,12 @@ impl Metrics {
             "similarity",
             "Fraction of units within 10 degrees of the model in the last fit.",
             self.similarity.get(),
+        );
+        gauge(
+            &mut o,
+            "camera_temperature_celsius",
+            "The camera's DeviceTemperature, degrees Celsius (NaN: not offered or not read).",
+            self.camera_temperature_c.get(),
         );
         gauge(
             &mut o,

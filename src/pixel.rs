@@ -25,12 +25,29 @@ use thiserror::Error;
 const ACCEPTED_NAMES: &str = "Mono8, Mono12, Mono12p, Mono12Packed, Mono16, \
 PolarizeMono8, PolarizeMono12, PolarizeMono12p, PolarizeMono12Packed, PolarizeMono16";
 
+/// Whether `name` is one of LUCID's processed polarization pixel formats
+/// (`PolarizedAngles_0d_45d_90d_135d_Mono8`, `PolarizedDolpAolp_Mono8`,
+/// `PolarizedStokes_S0_S1_S2_Mono12`, `PolarizedDolp_Mono8`, …): images the camera computes
+/// from the mosaic, which are not the mosaic.
+pub fn is_processed_polarization_name(name: &str) -> bool {
+    name.starts_with("Polarized")
+}
+
 /// Errors from describing, validating, packing or unpacking raw mosaic buffers.
 #[derive(Debug, Clone, PartialEq, Eq, Error)]
 pub enum PixelError {
     /// A pixel format name that is not one of the accepted GenICam / LUCID names.
     #[error("unknown pixel format name {name:?}; accepted (case-sensitive): {accepted}")]
     UnknownFormatName {
+        /// The name that was given.
+        name: String,
+        /// The accepted names, comma-separated.
+        accepted: &'static str,
+    },
+    /// A LUCID processed polarization format (angles, DoLP/AoLP, Stokes): computed by the
+    /// camera from the mosaic, not the raw mosaic the engine reads.
+    #[error("pixel format {name:?} is computed by the camera from the polarizer mosaic (LUCID's processed output), not the raw mosaic skycompass reads; use one of {accepted}")]
+    ProcessedFormat {
         /// The name that was given.
         name: String,
         /// The accepted names, comma-separated.
@@ -160,6 +177,10 @@ impl PixelFormat {
             "Mono12p" | "PolarizeMono12p" => Ok(PixelFormat::Mono12p),
             "Mono12Packed" | "PolarizeMono12Packed" => Ok(PixelFormat::Mono12Packed),
             "Mono16" | "PolarizeMono16" => Ok(PixelFormat::Mono16),
+            _ if is_processed_polarization_name(name) => Err(PixelError::ProcessedFormat {
+                name: name.to_owned(),
+                accepted: ACCEPTED_NAMES,
+            }),
             _ => Err(PixelError::UnknownFormatName {
                 name: name.to_owned(),
                 accepted: ACCEPTED_NAMES,
@@ -178,6 +199,31 @@ impl PixelFormat {
         }
     }
 
+    /// LUCID's name for the same raw polarizer mosaic (`"PolarizeMono12p"`, …), which its
+    /// polarization cameras offer instead of, or beside, the generic name.
+    pub fn lucid_name(&self) -> &'static str {
+        match self {
+            PixelFormat::Mono8 => "PolarizeMono8",
+            PixelFormat::Mono12 => "PolarizeMono12",
+            PixelFormat::Mono12p => "PolarizeMono12p",
+            PixelFormat::Mono12Packed => "PolarizeMono12Packed",
+            PixelFormat::Mono16 => "PolarizeMono16",
+        }
+    }
+
+    /// LUCID's vendor-specific PFNC code of [`PixelFormat::lucid_name`] (bit 31 set), as
+    /// its cameras put it in the stream when that name is selected (from LUCID's Arena
+    /// headers).
+    pub fn lucid_pfnc(&self) -> u32 {
+        match self {
+            PixelFormat::Mono8 => 0x8108_0001,
+            PixelFormat::Mono12 => 0x8110_0008,
+            PixelFormat::Mono12p => 0x810C_0047,
+            PixelFormat::Mono12Packed => 0x810C_0006,
+            PixelFormat::Mono16 => 0x8110_0007,
+        }
+    }
+
     /// The GenICam PFNC / GigE Vision pixel format code.
     pub fn pfnc(&self) -> u32 {
         match self {
@@ -189,12 +235,13 @@ impl PixelFormat {
         }
     }
 
-    /// The format with the given standard PFNC / GigE Vision code, if any.
-    ///
-    /// LUCID's vendor-specific `Polarize*` codes are deliberately not
-    /// accepted: use [`PixelFormat::from_name`] with the alias instead.
+    /// The format with the given PFNC / GigE Vision code: the standard one, or LUCID's
+    /// vendor-specific code of the same raw mosaic ([`PixelFormat::lucid_pfnc`]). Any other
+    /// code (LUCID's processed polarization formats among them) is `None`.
     pub fn from_pfnc(code: u32) -> Option<Self> {
-        PixelFormat::ALL.into_iter().find(|f| f.pfnc() == code)
+        PixelFormat::ALL
+            .into_iter()
+            .find(|f| f.pfnc() == code || f.lucid_pfnc() == code)
     }
 
     /// Number of significant bits per pixel: 8, 12 or 16.
@@ -831,7 +878,49 @@ mod tests {
             assert_eq!(PixelFormat::from_pfnc(f.pfnc()), Some(f));
         }
         assert_eq!(PixelFormat::from_pfnc(0), None);
-        assert_eq!(PixelFormat::from_pfnc(0x8108_0001), None);
+        // LUCID's vendor codes (Arena headers) decode as the same raw mosaic.
+        let lucid = [
+            (0x8108_0001, PixelFormat::Mono8, "PolarizeMono8"),
+            (0x810C_0047, PixelFormat::Mono12p, "PolarizeMono12p"),
+            (
+                0x810C_0006,
+                PixelFormat::Mono12Packed,
+                "PolarizeMono12Packed",
+            ),
+            (0x8110_0008, PixelFormat::Mono12, "PolarizeMono12"),
+            (0x8110_0007, PixelFormat::Mono16, "PolarizeMono16"),
+        ];
+        for (code, f, name) in lucid {
+            assert_eq!(PixelFormat::from_pfnc(code), Some(f), "{code:#x}");
+            assert_eq!(f.lucid_pfnc(), code);
+            assert_eq!(f.lucid_name(), name);
+            assert_eq!(PixelFormat::from_name(name), Ok(f));
+        }
+        // A vendor code that is not one of them (LUCID's processed formats use such codes).
+        assert_eq!(PixelFormat::from_pfnc(0x8108_0002), None);
+        assert_eq!(PixelFormat::from_pfnc(0x8000_0000), None);
+    }
+
+    #[test]
+    fn processed_polarization_formats_are_refused_by_name() {
+        for name in [
+            "PolarizedAngles_0d_45d_90d_135d_Mono8",
+            "PolarizedDolpAolp_Mono8",
+            "PolarizedStokes_S0_S1_S2_S3_Mono12p",
+            "PolarizedDolp_Mono8",
+        ] {
+            let err = PixelFormat::from_name(name).unwrap_err();
+            assert!(
+                matches!(err, PixelError::ProcessedFormat { .. }),
+                "{name}: {err:?}"
+            );
+            let msg = err.to_string();
+            assert!(
+                msg.contains(name) && msg.contains("not the raw mosaic"),
+                "{msg}"
+            );
+            assert!(msg.contains("PolarizeMono8"), "{msg}");
+        }
     }
 
     #[test]

@@ -88,6 +88,9 @@ pub struct FrameMeta {
     /// ROI row offset (GenICam `OffsetY`, in the mirrored image).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub offset_y: Option<u32>,
+    /// The camera's `DeviceTemperature` at the frame, °C (dark offsets rise with it).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub device_temperature_c: Option<f64>,
 }
 
 impl FrameMeta {

@@ -1404,6 +1404,11 @@ mod tests {
             sensor_height: Some(2048),
             offset_x: Some(200),
             offset_y: Some(0),
+            device_temperature_c: if n.is_multiple_of(3) {
+                None
+            } else {
+                Some(38.5 + n as f64 * 0.1)
+            },
         }
     }
 

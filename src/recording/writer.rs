@@ -181,7 +181,12 @@ pub const METADATA_SCHEMA: &str = r#"{
     "camera_serial": {"type": ["string", "null"]},
     "frame_id": {"type": ["integer", "null"], "minimum": 0},
     "reverse_x": {"type": "boolean"},
-    "reverse_y": {"type": "boolean"}
+    "reverse_y": {"type": "boolean"},
+    "sensor_width": {"type": "integer", "minimum": 1},
+    "sensor_height": {"type": "integer", "minimum": 1},
+    "offset_x": {"type": "integer", "minimum": 0},
+    "offset_y": {"type": "integer", "minimum": 0},
+    "device_temperature_c": {"type": "number", "description": "camera DeviceTemperature, degrees Celsius"}
   },
   "required": ["pixel_format", "bits", "reverse_x", "reverse_y"]
 }"#;

@@ -101,6 +101,8 @@ pub struct Frame {
     pub device_timestamp_ns: Option<u64>,
     /// The camera's frame counter (gaps mean frames the camera sent that did not arrive).
     pub device_frame_id: Option<u64>,
+    /// The camera's last reported `DeviceTemperature`, °C.
+    pub device_temperature_c: Option<f64>,
     /// The attitude reference at this frame's capture time, when the source carries one.
     pub attitude: Option<Attitude>,
     /// Why `attitude` is missing although the source carries an attitude reference (a
@@ -127,6 +129,7 @@ impl Frame {
             gain_db: None,
             device_timestamp_ns: None,
             device_frame_id: None,
+            device_temperature_c: None,
             attitude: None,
             attitude_gap: None,
             geometry: None,

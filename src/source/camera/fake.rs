@@ -3,6 +3,12 @@
 //! 2448×2048 polarization sensor (Mono8, Mono12Packed, Mono12p, Mono16, ReverseX/ReverseY,
 //! exposure, gain, frame rate) and image content from frames the caller supplies (rendered by
 //! the simulator). For tests and benchmarks of the camera path without a camera.
+//!
+//! Like a LUCID camera out of the box, it ignores `AcquisitionFrameRate` while
+//! `AcquisitionFrameRateEnable` is off, and starts with its own `ExposureAuto` and `GainAuto`
+//! on. [`FakeOptions`] gives it more of LUCID's ways: only the `Polarize…` pixel format names
+//! with LUCID's vendor PFNC codes in the stream, a preferred packet size, a
+//! `DeviceTemperature`, an automatic exposure that cannot be turned off.
 
 use crate::pixel::{PixelFormat, RawImage};
 use crate::sim::read_out_into;
@@ -38,6 +44,13 @@ mod reg {
     pub const REVERSE_Y: u64 = 0x404;
     pub const FRAME_RATE_ENABLE: u64 = 0x408;
     pub const EXPOSURE_AUTO: u64 = 0x40c;
+    pub const TEMPERATURE: u64 = 0x410;
+    /// Where `AcquisitionFrameRate` writes while `AcquisitionFrameRateEnable` is off: a
+    /// LUCID camera ignores the rate then, and so does this one.
+    pub const FRAME_PERIOD_IGNORED: u64 = 0x414;
+    // GigE Vision stream channel 0 (bootstrap registers).
+    pub const SCPS: u64 = 0xd04;
+    pub const SCPD: u64 = 0xd08;
     // GigE Vision bootstrap registers (strings).
     pub const MANUFACTURER: u64 = 0x48;
     pub const MODEL: u64 = 0x68;
@@ -54,8 +67,58 @@ pub const VENDOR: &str = "Lucid Vision Labs";
 /// The firmware version the device reports.
 pub const FIRMWARE: &str = "1.65.0.0-fake";
 
+/// Which names the device gives the raw mosaic formats.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum FormatNaming {
+    /// The generic GenICam names (`Mono8`, `Mono12p`, …) and codes.
+    #[default]
+    Generic,
+    /// Only LUCID's names (`PolarizeMono8`, `PolarizeMono12p`, …) with their vendor codes,
+    /// beside LUCID's processed polarization formats, as LUCID's polarization models do.
+    Lucid,
+}
+
+/// How the simulated device differs from the plain description.
+#[derive(Debug, Clone, PartialEq)]
+pub struct FakeOptions {
+    /// The names and codes of its pixel formats.
+    pub naming: FormatNaming,
+    /// The stream packet size it starts with and prefers (`GevSCPSPacketSize`, bytes,
+    /// 576–9000 in steps of 4); `None`: aravis's default.
+    pub packet_size: Option<u32>,
+    /// The temperature it reports as `DeviceTemperature`, °C; `None`: no such feature.
+    pub temperature_c: Option<f64>,
+    /// Whether its own `ExposureAuto` and `GainAuto` cannot be turned off (they offer only
+    /// `Continuous`).
+    pub camera_auto_stuck: bool,
+}
+
+impl Default for FakeOptions {
+    fn default() -> Self {
+        Self {
+            naming: FormatNaming::Generic,
+            packet_size: None,
+            temperature_c: Some(41.5),
+            camera_auto_stuck: false,
+        }
+    }
+}
+
+/// Processed formats a LUCID polarization camera offers beside the raw mosaic, with codes of
+/// their own that are not raw mosaic codes.
+const LUCID_PROCESSED: [(&str, u32); 3] = [
+    ("PolarizedAngles_0d_45d_90d_135d_Mono8", 0x8120_0001),
+    ("PolarizedDolpAolp_Mono8", 0x8110_0002),
+    ("PolarizedStokes_S0_S1_S2_Mono12", 0x8130_0003),
+];
+
 /// The GenICam description of the device.
 pub fn genicam_xml(sensor: (u32, u32)) -> String {
+    genicam_xml_with(sensor, &FakeOptions::default())
+}
+
+/// The GenICam description of a device with `options`.
+pub fn genicam_xml_with(sensor: (u32, u32), options: &FakeOptions) -> String {
     let mut x = String::new();
     let int_reg = |x: &mut String, name: &str, addr: u64, access: &str| {
         let _ = writeln!(
@@ -204,15 +267,20 @@ pub fn genicam_xml(sensor: (u32, u32)) -> String {
     int_reg(&mut x, "OffsetYRegister", reg::OFFSET_Y, "RW");
     int_reg(&mut x, "BinningHorizontalRegister", reg::BINNING_H, "RW");
     int_reg(&mut x, "BinningVerticalRegister", reg::BINNING_V, "RW");
-    let formats: Vec<(&str, u32)> = [
+    let raw = [
         PixelFormat::Mono8,
         PixelFormat::Mono12Packed,
         PixelFormat::Mono12p,
         PixelFormat::Mono16,
-    ]
-    .iter()
-    .map(|f| (f.name(), f.pfnc()))
-    .collect();
+    ];
+    let formats: Vec<(&str, u32)> = match options.naming {
+        FormatNaming::Generic => raw.iter().map(|f| (f.name(), f.pfnc())).collect(),
+        FormatNaming::Lucid => raw
+            .iter()
+            .map(|f| (f.lucid_name(), f.lucid_pfnc()))
+            .chain(LUCID_PROCESSED)
+            .collect(),
+    };
     enumeration(&mut x, "PixelFormat", "PixelFormatRegister", &formats);
     int_reg(&mut x, "PixelFormatRegister", reg::PIXEL_FORMAT, "RW");
     boolean(&mut x, "ReverseX", "ReverseXRegister");
@@ -251,11 +319,19 @@ pub fn genicam_xml(sensor: (u32, u32)) -> String {
         "(1000000 / TO)",
         "AcquisitionFramePeriodRegister",
     );
-    int_reg(
-        &mut x,
-        "AcquisitionFramePeriodRegister",
+    // While AcquisitionFrameRateEnable is off, a written rate lands in a register the
+    // device does not use, as on a LUCID camera (it ignores the rate then).
+    let _ = writeln!(
+        x,
+        "<IntReg Name=\"AcquisitionFramePeriodRegister\" NameSpace=\"Custom\"><Address>{:#x}</Address>\
+         <pAddress>FramePeriodRedirect</pAddress><Length>4</Length><AccessMode>RW</AccessMode>\
+         <pPort>Device</pPort><Cachable>NoCache</Cachable><Sign>Unsigned</Sign>\
+         <Endianess>BigEndian</Endianess></IntReg>\n\
+         <IntSwissKnife Name=\"FramePeriodRedirect\" NameSpace=\"Custom\">\
+         <pVariable Name=\"ENABLE\">FrameRateEnableRegister</pVariable>\
+         <Formula>(ENABLE = 0) * {}</Formula></IntSwissKnife>",
         reg::FRAME_PERIOD_US,
-        "RW",
+        reg::FRAME_PERIOD_IGNORED - reg::FRAME_PERIOD_US
     );
     boolean(
         &mut x,
@@ -319,11 +395,16 @@ pub fn genicam_xml(sensor: (u32, u32)) -> String {
         "ExposureTimeRegister",
     );
     int_reg(&mut x, "ExposureTimeRegister", reg::EXPOSURE_US, "RW");
+    let exposure_auto: &[(&str, u32)] = if options.camera_auto_stuck {
+        &[("Continuous", 2)]
+    } else {
+        &[("Off", 0), ("Continuous", 2)]
+    };
     enumeration(
         &mut x,
         "ExposureAuto",
         "ExposureAutoRegister",
-        &[("Off", 0), ("Continuous", 2)],
+        exposure_auto,
     );
     int_reg(&mut x, "ExposureAutoRegister", reg::EXPOSURE_AUTO, "RW");
 
@@ -343,13 +424,48 @@ pub fn genicam_xml(sensor: (u32, u32)) -> String {
         "GainRegister",
     );
     int_reg(&mut x, "GainRegister", reg::GAIN, "RW");
-    enumeration(
-        &mut x,
-        "GainAuto",
-        "GainAutoRegister",
-        &[("Off", 1), ("Continuous", 2)],
-    );
+    let gain_auto: &[(&str, u32)] = if options.camera_auto_stuck {
+        &[("Continuous", 2)]
+    } else {
+        &[("Off", 1), ("Continuous", 2)]
+    };
+    enumeration(&mut x, "GainAuto", "GainAutoRegister", gain_auto);
     int_reg(&mut x, "GainAutoRegister", reg::GAIN_AUTO, "RW");
+
+    if options.temperature_c.is_some() {
+        // Tenths of a degree Celsius, signed.
+        float(
+            &mut x,
+            "DeviceTemperature",
+            "DeviceTemperatureConverter",
+            -60.0,
+            150.0,
+            "(FROM * 10)",
+            "(TO / 10)",
+            "DeviceTemperatureRegister",
+        );
+        let _ = writeln!(
+            x,
+            "<IntReg Name=\"DeviceTemperatureRegister\" NameSpace=\"Custom\"><Address>{:#x}</Address>\
+             <Length>4</Length><AccessMode>RO</AccessMode><pPort>Device</pPort><Cachable>NoCache</Cachable>\
+             <Sign>Signed</Sign><Endianess>BigEndian</Endianess></IntReg>",
+            reg::TEMPERATURE
+        );
+    }
+    // Stream channel 0: packet size (with the device's range and step) and inter-packet
+    // delay, in timestamp ticks.
+    let _ = writeln!(
+        x,
+        "<Integer Name=\"GevSCPSPacketSize\" NameSpace=\"Standard\"><pValue>GevSCPSPacketSizeReg</pValue>\
+         <Min>576</Min><Max>9000</Max><Inc>4</Inc></Integer>\n\
+         <MaskedIntReg Name=\"GevSCPSPacketSizeReg\" NameSpace=\"Custom\"><Address>{:#x}</Address><Length>4</Length>\
+         <AccessMode>RW</AccessMode><pPort>Device</pPort><Cachable>NoCache</Cachable><LSB>31</LSB><MSB>16</MSB>\
+         <Sign>Unsigned</Sign><Endianess>BigEndian</Endianess></MaskedIntReg>\n\
+         <Integer Name=\"GevSCPD\" NameSpace=\"Standard\"><pValue>GevSCPDReg</pValue><Min>0</Min>\
+         <Max>100000000</Max><Inc>1</Inc></Integer>",
+        reg::SCPS
+    );
+    int_reg(&mut x, "GevSCPDReg", reg::SCPD, "RW");
 
     x.push_str(
         "<Category Name=\"TransportLayerControl\" NameSpace=\"Standard\"><pFeature>PayloadSize</pFeature></Category>\n\
@@ -504,6 +620,16 @@ impl FakePhx050s {
         serial: &str,
         frames: Vec<RawImage>,
     ) -> Result<Self, FakeCameraError> {
+        Self::start_with(address, serial, frames, &FakeOptions::default())
+    }
+
+    /// As [`FakePhx050s::start`], for a device that differs as `options` say.
+    pub fn start_with(
+        address: &str,
+        serial: &str,
+        frames: Vec<RawImage>,
+        options: &FakeOptions,
+    ) -> Result<Self, FakeCameraError> {
         let sensor = frames
             .first()
             .map(|f| (f.width, f.height))
@@ -514,7 +640,7 @@ impl FakePhx050s {
             .tempfile()
             .map_err(FakeCameraError::Xml)?;
         use std::io::Write;
-        file.write_all(genicam_xml(sensor).as_bytes())
+        file.write_all(genicam_xml_with(sensor, options).as_bytes())
             .map_err(FakeCameraError::Xml)?;
         let xml = file.into_temp_path();
         let path = xml.to_string_lossy().into_owned();
@@ -539,11 +665,21 @@ impl FakePhx050s {
             (reg::FRAME_PERIOD_US, (1e6 / 22.0) as u32),
             (reg::REVERSE_X, 0),
             (reg::REVERSE_Y, 0),
-            (reg::FRAME_RATE_ENABLE, 1),
-            (reg::EXPOSURE_AUTO, 0),
+            // As a LUCID camera out of the box: the rate not enabled, its own auto-exposure
+            // and auto-gain on.
+            (reg::FRAME_RATE_ENABLE, 0),
+            (reg::EXPOSURE_AUTO, 2),
+            (reg::GAIN_AUTO, 2),
             (reg::GAIN, 0),
+            (reg::SCPD, 0),
         ] {
             camera.write_register(addr as u32, v);
+        }
+        if let Some(size) = options.packet_size {
+            camera.write_register(reg::SCPS as u32, size & 0xffff);
+        }
+        if let Some(t) = options.temperature_c {
+            camera.write_register(reg::TEMPERATURE as u32, (t * 10.0).round() as i32 as u32);
         }
         write_string(&camera, reg::MANUFACTURER, VENDOR, 32);
         write_string(&camera, reg::MODEL, MODEL, 32);
@@ -631,6 +767,37 @@ impl FakePhx050s {
         self.camera
             .read_register(reg::EXPOSURE_US as u32)
             .unwrap_or(0)
+    }
+
+    /// The frame period the device runs at, µs (what a frame-rate setting changed).
+    pub fn frame_period_us(&self) -> u32 {
+        self.camera
+            .read_register(reg::FRAME_PERIOD_US as u32)
+            .unwrap_or(0)
+    }
+
+    /// Its own `ExposureAuto` and `GainAuto` register values (0 and 1 are off).
+    pub fn camera_auto(&self) -> (u32, u32) {
+        let read = |r: u64| self.camera.read_register(r as u32).unwrap_or(u32::MAX);
+        (read(reg::EXPOSURE_AUTO), read(reg::GAIN_AUTO))
+    }
+
+    /// The stream packet size it sends, bytes (`GevSCPSPacketSize`).
+    pub fn packet_size(&self) -> u32 {
+        self.camera.read_register(reg::SCPS as u32).unwrap_or(0) & 0xffff
+    }
+
+    /// The inter-packet delay it was given (`GevSCPD`), timestamp ticks.
+    pub fn packet_delay_ticks(&self) -> u32 {
+        self.camera.read_register(reg::SCPD as u32).unwrap_or(0)
+    }
+
+    /// Sets the temperature it reports (`DeviceTemperature`, when it has the feature), °C.
+    pub fn set_temperature(&self, celsius: f64) {
+        self.camera.write_register(
+            reg::TEMPERATURE as u32,
+            (celsius * 10.0).round() as i32 as u32,
+        );
     }
 
     /// Loses this fraction of stream packets (0 to 1), as a bad link would.

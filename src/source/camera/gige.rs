@@ -9,8 +9,8 @@
 //! backoff, and acquisition resumes without restarting the daemon.
 
 use super::{
-    bright_level, bright_level_of, describe_found, region, select_device, AutoExposure, Backoff,
-    DeviceEntry,
+    bright_level, bright_level_of, describe_found, link, pixel_format_name, region, select_device,
+    AutoExposure, Backoff, DeviceEntry,
 };
 use crate::daemon_config::{CameraSection, ExposureMode};
 use crate::measure::Readout;
@@ -24,6 +24,9 @@ use crossbeam_channel::{unbounded, Receiver, Sender};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
+
+/// How often the camera's `DeviceTemperature` is read while streaming.
+const TEMPERATURE_PERIOD: Duration = Duration::from_secs(2);
 
 /// aravis keeps one global device list; discovery and opening go through this lock.
 static DISCOVERY: Mutex<()> = Mutex::new(());
@@ -96,6 +99,8 @@ struct Applied {
     gain_db: Option<f64>,
     frame_rate_hz: Option<f64>,
     packet_size: Option<u32>,
+    /// The camera's own auto-exposure or auto-gain stayed on.
+    camera_auto_conflict: bool,
 }
 
 struct Connection {
@@ -107,6 +112,8 @@ struct Connection {
     generation: u64,
     last_frame: Instant,
     frames: u64,
+    /// The last `DeviceTemperature` read, °C, and when it is next read (`None`: not offered).
+    temperature: Option<(f64, Instant)>,
 }
 
 impl Drop for Connection {
@@ -245,22 +252,19 @@ impl CameraSource {
         let _ = camera.stop_acquisition();
         let mut unsupported: Vec<String> = Vec::new();
 
-        // Pixel format.
+        // Pixel format, by whichever name the camera gives the raw mosaic (LUCID's
+        // polarization models: PolarizeMono8, …).
         let format = PixelFormat::from_name(&self.cfg.pixel_format).map_err(|e| e.to_string())?;
         let available: Vec<String> = camera
             .dup_available_pixel_formats_as_strings()
             .map(|v| v.iter().map(|s| s.to_string()).collect())
             .unwrap_or_default();
-        if !available.iter().any(|a| a == format.name()) {
-            return Err(format!(
-                "camera {model} {serial} does not offer pixel format {} (source.camera.pixel_format); it offers {}",
-                format.name(),
-                available.join(", ")
-            ));
-        }
+        let format_name = pixel_format_name(&self.cfg.pixel_format, format, &available)
+            .map_err(|e| format!("camera {model} {serial} {e}"))?
+            .to_string();
         camera
-            .set_pixel_format_from_string(format.name())
-            .map_err(|e| format!("setting PixelFormat {}: {}", format.name(), e.message()))?;
+            .set_pixel_format_from_string(&format_name)
+            .map_err(|e| format!("setting PixelFormat {format_name}: {}", e.message()))?;
 
         // Region of interest.
         let (sw, sh) = camera
@@ -289,8 +293,22 @@ impl CameraSource {
             }
         }
 
-        // Exposure and gain: the daemon runs its own auto-exposure, so the camera's is off.
+        // Exposure and gain: the daemon runs its own auto-exposure, so the camera's own
+        // auto-exposure and auto-gain are off, as read back.
         let _ = camera.set_exposure_time_auto(aravis::Auto::Off);
+        let _ = camera.set_gain_auto(aravis::Auto::Off);
+        let mut auto_conflict: Vec<String> = Vec::new();
+        for (feature, mode) in [
+            ("ExposureAuto", camera.exposure_time_auto()),
+            ("GainAuto", camera.gain_auto()),
+        ] {
+            // A camera without the feature has nothing of its own running.
+            if let Ok(mode) = mode {
+                if mode != aravis::Auto::Off {
+                    auto_conflict.push(format!("{feature} = {mode:?}"));
+                }
+            }
+        }
         let start_us = self.exposure_us.unwrap_or(self.cfg.exposure_us);
         let exposure_us = match camera.set_exposure_time(start_us) {
             Ok(()) => camera.exposure_time().ok(),
@@ -299,7 +317,6 @@ impl CameraSource {
                 None
             }
         };
-        let _ = camera.set_gain_auto(aravis::Auto::Off);
         let gain_db = match camera.set_gain(self.cfg.gain_db) {
             Ok(()) => camera.gain().ok(),
             Err(e) => {
@@ -307,7 +324,8 @@ impl CameraSource {
                 None
             }
         };
-        // (LUCID and most GenICam cameras; the frame rate is free-running without it.)
+        // LUCID and most GenICam cameras ignore AcquisitionFrameRate unless
+        // AcquisitionFrameRateEnable is set first (they run free-running without it).
         let _ = camera.set_boolean("AcquisitionFrameRateEnable", true);
         let frame_rate_hz = match camera.set_frame_rate(self.cfg.frame_rate_hz) {
             Ok(()) => camera.frame_rate().ok(),
@@ -317,16 +335,37 @@ impl CameraSource {
             }
         };
 
-        // Packet size: negotiated (jumbo frames where the path allows) or as configured.
-        let packet = if self.cfg.packet_size == 0 {
-            camera.gv_auto_packet_size()
-        } else {
-            camera.gv_set_packet_size(self.cfg.packet_size as i32)
-        };
-        if let Err(e) = packet {
-            unsupported.push(format!("packet size ({})", e.message()));
+        // Packet size: negotiated and clamped to the path MTU, or as configured; then the
+        // inter-packet delay.
+        let gv_device = camera
+            .device()
+            .and_then(|d| d.downcast::<aravis::GvDevice>().ok());
+        // The camera's address from discovery (opened by a user-defined name, it was not
+        // matched before opening: by its serial number now).
+        let address: Option<std::net::Ipv4Addr> = entry.address.parse().ok().or_else(|| {
+            discover()
+                .into_iter()
+                .find(|d| d.serial == serial)
+                .and_then(|d| d.address.parse().ok())
+        });
+        let path = address.map(link::path_to).unwrap_or_default();
+        let packet_size = self.packet_size(&camera, &path, &mut unsupported);
+        if let Some(gv) = &gv_device {
+            // Keep the chosen size: no renegotiation when the stream is created.
+            gv.set_packet_size_adjustment(aravis::GvPacketSizeAdjustment::Never);
         }
-        let packet_size = camera.gv_get_packet_size().ok();
+        let packet_delay_ns = if self.cfg.packet_delay_ns > 0 {
+            match camera.gv_set_packet_delay(i64::from(self.cfg.packet_delay_ns)) {
+                Ok(()) => camera.gv_get_packet_delay().ok(),
+                Err(e) => {
+                    unsupported.push(format!("inter-packet delay GevSCPD ({})", e.message()));
+                    None
+                }
+            }
+        } else {
+            camera.gv_get_packet_delay().ok()
+        };
+        let temperature_c = camera.float("DeviceTemperature").ok();
 
         let stream = camera
             .create_stream()
@@ -348,6 +387,22 @@ impl CameraSource {
             .payload()
             .map_err(|e| format!("reading the payload size: {}", e.message()))?
             as usize;
+        let final_packet = camera.gv_get_packet_size().ok().or(packet_size);
+        let link_warning = match (final_packet, path.speed_mbps) {
+            (Some(size), Some(speed)) => link::link_warning(
+                &path,
+                link::StreamLoad {
+                    payload_bytes: payload as u64,
+                    packet_size: size,
+                    packet_delay_ns: packet_delay_ns
+                        .and_then(|d| u32::try_from(d).ok())
+                        .unwrap_or(0),
+                    link_mbps: speed,
+                },
+                frame_rate_hz.unwrap_or(self.cfg.frame_rate_hz),
+            ),
+            _ => None,
+        };
         self.generation += 1;
         for _ in 0..self.cfg.stream_buffers {
             stream.push_buffer(Buffer::new_allocate(payload));
@@ -368,7 +423,8 @@ impl CameraSource {
             exposure_us,
             gain_db,
             frame_rate_hz,
-            packet_size,
+            packet_size: final_packet,
+            camera_auto_conflict: !auto_conflict.is_empty(),
         };
         let opt = |v: Option<f64>| v.map(|v| format!("{v}")).unwrap_or_else(|| "n/a".into());
         self.metadata = vec![
@@ -380,6 +436,7 @@ impl CameraSource {
             ("address".into(), entry.address.clone()),
             ("mac".into(), entry.mac.clone()),
             ("pixel_format".into(), format.name().into()),
+            ("camera_pixel_format".into(), format_name.clone()),
             ("roi".into(), format!("{w}x{h}+{ox}+{oy}")),
             ("sensor".into(), format!("{sw}x{sh}")),
             ("reverse_x".into(), reverse[0].to_string()),
@@ -393,18 +450,61 @@ impl CameraSource {
             ("frame_rate_hz".into(), opt(frame_rate_hz)),
             (
                 "packet_size".into(),
-                packet_size.map(|p| p.to_string()).unwrap_or_default(),
+                final_packet.map(|p| p.to_string()).unwrap_or_default(),
+            ),
+            (
+                "packet_delay_ns".into(),
+                packet_delay_ns.map(|p| p.to_string()).unwrap_or_default(),
             ),
             ("packet_resend".into(), self.cfg.packet_resend.to_string()),
+            (
+                "interface".into(),
+                path.interface.clone().unwrap_or_default(),
+            ),
+            (
+                "path_mtu".into(),
+                path.mtu.map(|m| m.to_string()).unwrap_or_default(),
+            ),
+            (
+                "link_speed_mbps".into(),
+                path.speed_mbps.map(|m| m.to_string()).unwrap_or_default(),
+            ),
+            ("device_temperature_c".into(), opt(temperature_c)),
         ];
         tracing::info!(
             %vendor, %model, %serial, %firmware, address = %entry.address,
-            pixel_format = format.name(), roi = %format!("{w}x{h}+{ox}+{oy}"),
+            pixel_format = format.name(), camera_pixel_format = %format_name,
+            roi = %format!("{w}x{h}+{ox}+{oy}"),
             reverse_x = reverse[0], reverse_y = reverse[1],
             exposure_us = %shown(exposure_us), gain_db = %shown(gain_db),
-            frame_rate_hz = %shown(frame_rate_hz), packet_size = %shown(packet_size), payload,
+            frame_rate_hz = %shown(frame_rate_hz), packet_size = %shown(final_packet),
+            packet_delay_ns = %shown(packet_delay_ns),
+            interface = %shown(path.interface.as_deref()), path_mtu = %shown(path.mtu),
+            link_speed_mbps = %shown(path.speed_mbps),
+            device_temperature_c = %shown(temperature_c), payload,
             "camera connected"
         );
+        if let Some(warning) = &link_warning {
+            tracing::warn!(%model, %serial, "{warning}");
+            self.metadata.push(("link_warning".into(), warning.clone()));
+        }
+        if !auto_conflict.is_empty() {
+            let conflict = auto_conflict.join(", ");
+            let consequence = if self.auto_exposure.is_some() {
+                "the daemon's auto-exposure is suspended so that the two do not fight"
+            } else {
+                "the fixed exposure_us and gain_db are not what the camera uses"
+            };
+            tracing::warn!(
+                %model, %serial,
+                "the camera's own automatic control stays on ({conflict}) although it was switched off: {consequence}; turn it off on the camera"
+            );
+            self.metadata
+                .push(("camera_auto_conflict".into(), conflict));
+        }
+        if let Some(m) = &self.metrics {
+            m.set_camera_temperature_c(temperature_c.unwrap_or(f64::NAN));
+        }
         if !unsupported.is_empty() {
             tracing::warn!(
                 %model, %serial,
@@ -436,8 +536,73 @@ impl CameraSource {
             generation: self.generation,
             last_frame: Instant::now(),
             frames: 0,
+            temperature: temperature_c.map(|t| (t, Instant::now() + TEMPERATURE_PERIOD)),
         });
         Ok(())
+    }
+
+    /// Sets the stream packet size: the configured one, or aravis's negotiated one clamped
+    /// to the path MTU (aravis can negotiate past it, and a fragmented stream is several
+    /// times slower). Returns the size set.
+    fn packet_size(
+        &self,
+        camera: &Camera,
+        path: &link::Path,
+        unsupported: &mut Vec<String>,
+    ) -> Option<u32> {
+        let configured = self.cfg.packet_size;
+        let set = if configured == 0 {
+            camera.gv_auto_packet_size()
+        } else {
+            camera.gv_set_packet_size(configured as i32)
+        };
+        if let Err(e) = set {
+            unsupported.push(format!("packet size ({})", e.message()));
+        }
+        let current = camera.gv_get_packet_size().ok()?;
+        let Some(mtu) = path.mtu else {
+            tracing::warn!(
+                packet_size = current,
+                "the MTU of the path to the camera is not known: the packet size is not checked against it"
+            );
+            return Some(current);
+        };
+        if current <= mtu {
+            return Some(current);
+        }
+        let interface = path.interface.as_deref().unwrap_or("?");
+        if configured != 0 {
+            tracing::warn!(
+                packet_size = current, path_mtu = mtu, %interface,
+                "source.camera.packet_size is larger than the path MTU: every packet is fragmented, which slows the stream several times"
+            );
+            return Some(current);
+        }
+        let range = link::PacketRange::from_feature(
+            camera.integer_bounds("GevSCPSPacketSize").ok(),
+            camera.integer_increment("GevSCPSPacketSize").ok(),
+        );
+        let Some(fit) = link::fitting_packet_size(current, mtu, range) else {
+            tracing::warn!(
+                packet_size = current, path_mtu = mtu, %interface,
+                "no packet size the camera accepts fits the path MTU"
+            );
+            return Some(current);
+        };
+        match camera.gv_set_packet_size(fit as i32) {
+            Ok(()) => {
+                let now = camera.gv_get_packet_size().unwrap_or(fit);
+                tracing::info!(
+                    negotiated = current, packet_size = now, path_mtu = mtu, %interface,
+                    "the negotiated packet size exceeded the path MTU: clamped"
+                );
+                Some(now)
+            }
+            Err(e) => {
+                unsupported.push(format!("packet size {fit} ({})", e.message()));
+                Some(current)
+            }
+        }
     }
 
     /// Drops the connection after a loss, counting it.
@@ -473,6 +638,9 @@ impl CameraSource {
         let (Some(ae), Some(conn)) = (self.auto_exposure.as_mut(), self.conn.as_ref()) else {
             return;
         };
+        if conn.applied.camera_auto_conflict {
+            return;
+        }
         let Some(current) = self.exposure_us else {
             return;
         };
@@ -652,6 +820,18 @@ impl FrameSource for CameraSource {
         frame.device_frame_id = Some(buffer.frame_id());
         frame.exposure_us = exposure_us;
         frame.gain_db = conn.applied.gain_db;
+        if let Some((_, due)) = conn.temperature {
+            if Instant::now() >= due {
+                // One GVCP read every TEMPERATURE_PERIOD; a failed read keeps the last value.
+                let last = conn.temperature.map_or(f64::NAN, |t| t.0);
+                let t = conn.camera.float("DeviceTemperature").unwrap_or(last);
+                conn.temperature = Some((t, Instant::now() + TEMPERATURE_PERIOD));
+                if let Some(m) = &self.metrics {
+                    m.set_camera_temperature_c(t);
+                }
+            }
+        }
+        frame.device_temperature_c = conn.temperature.map(|t| t.0);
         frame.attitude = None;
         frame.attitude_gap = None;
         frame.geometry = self.geometry;

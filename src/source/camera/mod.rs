@@ -2,7 +2,8 @@
 //!
 //! This module holds what does not need the camera itself and is tested alone: choosing a
 //! device from the discovered ones, the daemon's auto-exposure, the reconnection backoff and
-//! the region of interest. [`gige`] drives a real camera through aravis (the `camera` cargo
+//! the region of interest, the pixel format's name on the camera, and the network path
+//! ([`link`]). [`gige`] drives a real camera through aravis (the `camera` cargo
 //! feature); [`fake`] is an in-process GigE Vision camera speaking real GVCP/GVSP, serving
 //! simulator frames, for tests and benchmarks.
 
@@ -10,8 +11,53 @@
 pub mod fake;
 #[cfg(feature = "camera")]
 pub mod gige;
+pub mod link;
 
 use crate::daemon_config::CameraSection;
+use crate::pixel::{is_processed_polarization_name, PixelFormat};
+
+/// The GigE Vision control (GVCP) port of every camera.
+pub const GVCP_PORT: u16 = 3956;
+
+/// The name that selects `format` among the pixel formats the camera `offered`: the configured
+/// name when the camera offers it, else the generic GenICam name or LUCID's name for the same
+/// raw mosaic (`Mono8` / `PolarizeMono8`), whichever it offers. The error names what it offers,
+/// and says when all of it is processed output rather than the mosaic.
+pub fn pixel_format_name<'a>(
+    configured: &str,
+    format: PixelFormat,
+    offered: &'a [String],
+) -> Result<&'a str, String> {
+    let wanted = [configured, format.name(), format.lucid_name()];
+    if let Some(name) = wanted
+        .iter()
+        .find_map(|w| offered.iter().find(|o| o.as_str() == *w))
+    {
+        return Ok(name.as_str());
+    }
+    let processed = offered
+        .iter()
+        .filter(|o| is_processed_polarization_name(o))
+        .count();
+    let note = if processed > 0 {
+        format!(
+            "; {processed} of those (Polarized…) are images the camera computes from the mosaic, not the mosaic"
+        )
+    } else {
+        String::new()
+    };
+    Err(format!(
+        "does not offer pixel format {} (source.camera.pixel_format) under either of its names ({}, {}); it offers {}{note}",
+        configured,
+        format.name(),
+        format.lucid_name(),
+        if offered.is_empty() {
+            "none".to_string()
+        } else {
+            offered.join(", ")
+        }
+    ))
+}
 use std::time::Duration;
 
 /// One device found by discovery.
@@ -256,6 +302,46 @@ pub fn capture_time(system_ns: u64, exposure_us: Option<f64>) -> chrono::DateTim
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    fn names(v: &[&str]) -> Vec<String> {
+        v.iter().map(|s| s.to_string()).collect()
+    }
+
+    #[test]
+    fn the_pixel_format_is_selected_by_whichever_name_the_camera_offers() {
+        let generic = names(&["Mono8", "Mono12p", "Mono16"]);
+        let lucid = names(&[
+            "PolarizeMono8",
+            "PolarizeMono12p",
+            "PolarizedDolpAolp_Mono8",
+            "PolarizedStokes_S0_S1_S2_Mono12",
+        ]);
+        let both = names(&["Mono8", "PolarizeMono8"]);
+        let pick = |configured: &str, offered: &[String]| {
+            let f = PixelFormat::from_name(configured).unwrap();
+            pixel_format_name(configured, f, offered).map(str::to_string)
+        };
+        assert_eq!(pick("Mono8", &generic).as_deref(), Ok("Mono8"));
+        assert_eq!(pick("Mono8", &lucid).as_deref(), Ok("PolarizeMono8"));
+        assert_eq!(pick("PolarizeMono12p", &generic).as_deref(), Ok("Mono12p"));
+        assert_eq!(pick("Mono12p", &lucid).as_deref(), Ok("PolarizeMono12p"));
+        // Both offered: the configured one.
+        assert_eq!(pick("PolarizeMono8", &both).as_deref(), Ok("PolarizeMono8"));
+        assert_eq!(pick("Mono8", &both).as_deref(), Ok("Mono8"));
+        // Not offered under any name.
+        let e = pick("Mono16", &lucid).unwrap_err();
+        assert!(e.contains("(Mono16, PolarizeMono16)"), "{e}");
+        assert!(
+            e.contains("it offers PolarizeMono8, PolarizeMono12p"),
+            "{e}"
+        );
+        assert!(
+            e.contains("2 of those (Polarized…) are images the camera computes"),
+            "{e}"
+        );
+        let e = pick("Mono16", &[]).unwrap_err();
+        assert!(e.ends_with("it offers none"), "{e}");
+    }
 
     #[test]
     fn capture_time_is_the_middle_of_the_exposure() {
