@@ -795,8 +795,13 @@ impl FrameSource for CameraSource {
             return Err(SourceError::Stream {
                 source_name: "camera".into(),
                 message: format!(
-                    "the camera sent a {w}×{h} frame in pixel format {:#010x}, which is not a monochrome format the engine reads",
-                    code.raw()
+                    "the camera sent a {w}×{h} frame in pixel format {:#010x}, which is not a raw mosaic format the engine reads{}",
+                    code.raw(),
+                    if code.raw() & 0x8000_0000 != 0 {
+                        " (a vendor-specific code: LUCID's processed polarization formats use such codes)"
+                    } else {
+                        ""
+                    }
                 ),
             });
         };
