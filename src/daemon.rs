@@ -11,9 +11,8 @@
 
 use crate::config::Config;
 use crate::daemon_config::{parse_addr, NmeaMode, SourceKind};
-use crate::engine::{Engine, FrameContext, HeadingSolution, SolveFailure};
-use crate::engine_cache::Engines;
-use crate::frames::Tilt;
+use crate::engine::{HeadingSolution, SolveFailure};
+use crate::frame_solver::{Engines, FrameSolver, TiltFrom};
 use crate::metrics::{Metrics, SourceState, Stage};
 use crate::nmea::ThsMode;
 use crate::pipeline::{start_acquisition, EndReason, Message};
@@ -22,8 +21,7 @@ use crate::publish::nmea_out::NmeaStyle;
 use crate::publish::{self, HeadingReport, Health, PublishConfig};
 use crate::source::replay::{ReplaySettings, ReplaySource};
 use crate::source::simulator::{SimulatorSettings, SimulatorSource};
-use crate::source::{FrameSource, SourceGeometry};
-use crate::stokes::MosaicLayout;
+use crate::source::FrameSource;
 use crossbeam_channel::{bounded, Receiver, RecvTimeoutError};
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -125,23 +123,6 @@ pub fn make_source(cfg: &Config) -> Result<Box<dyn FrameSource>, DaemonError> {
                 .into(),
         )),
     }
-}
-
-/// The engine for frames of `geometry` (a camera's region of interest and mirroring), or for
-/// the configured `[sensor]` when `None`. The lens intrinsics and the calibration refer to the
-/// full sensor; the frames are read through the camera's readout.
-pub fn engine_for(cfg: &Config, geometry: Option<SourceGeometry>) -> Result<Engine, DaemonError> {
-    let mut engine_cfg = cfg.engine_config()?;
-    let calibration = cfg.load_calibration()?;
-    if let Some(g) = geometry {
-        engine_cfg.width = g.width;
-        engine_cfg.height = g.height;
-        let r = g.readout;
-        engine_cfg.readout = Some(r);
-        engine_cfg.layout =
-            MosaicLayout::for_readout(cfg.polarizer.angle_direction, r.reverse_x, r.reverse_y);
-    }
-    Ok(Engine::new(engine_cfg, calibration.as_ref())?)
 }
 
 /// Checks what the configured source needs before anything is bound or started: a replay's
@@ -318,46 +299,20 @@ pub fn run(
     // Everything that can be checked, before any socket is bound: a bad configuration fails
     // once, with its reason, instead of after the listeners came up.
     let publish_cfg = publish_config(&cfg)?;
-    let mut input_addrs = Vec::new();
-    for (key, value, kind) in [
-        (
-            "inputs.position_udp",
-            &cfg.inputs.position_udp,
-            InputKind::Position,
-        ),
-        (
-            "inputs.attitude_udp",
-            &cfg.inputs.attitude_udp,
-            InputKind::Attitude,
-        ),
-    ] {
-        if let Some(addr) = parse_addr(key, value).map_err(DaemonError::Source)? {
-            input_addrs.push((addr, kind));
-        }
-    }
-    let engine_cfg = cfg.engine_config()?;
-    let calibration = cfg.load_calibration()?;
-    let engine = Engine::new(engine_cfg.clone(), calibration.as_ref())?;
+    let input_addrs = input_addrs(&cfg)?;
+    let engines = Engines::build(&cfg)?;
     let source = prepare_source(&cfg)?;
     tracing::info!(
-        units = engine.units_in_fov(),
-        fov_deg = engine_cfg.fov_deg,
-        model = engine_cfg.solver.model.name(),
-        calibrated = calibration.is_some(),
+        units = engines.configured().units_in_fov(),
+        fov_deg = cfg.optics.fov_deg,
+        model = cfg.solver.model.name(),
+        calibrated = engines.calibrated(),
         "engine ready"
     );
 
     let publisher =
         runtime.block_on(publish::start(publish_cfg, metrics.clone(), health.clone()))?;
-    for (addr, kind) in input_addrs {
-        let (_task, bound) = runtime.block_on(listen_nmea_udp_addr(
-            addr,
-            inputs.clone(),
-            metrics.clone(),
-            kind,
-        ))?;
-        tracing::info!(addr = %bound, input = kind.label(), "listening for NMEA input");
-    }
+    listen_inputs(&runtime, input_addrs, &inputs, &metrics)?;
     let bound = publisher.local_addrs();
     tracing::info!(
         nmea_udp = %cfg.publish.nmea_udp.join(","),
@@ -367,14 +322,13 @@ pub fn run(
         "publishing"
     );
 
-    health.set_source_state(SourceState::Starting);
-    metrics.set_source_state(SourceState::Starting);
+    set_source_state(&health, &metrics, SourceState::Starting);
     let acquisition = start_source(source, &cfg, &metrics)?;
     (hooks.ready)();
     tracing::info!("configuration loaded and listeners up; service ready");
 
     // Reloads are built off the processing thread and handed over whole.
-    let (reload_tx, reload_rx) = bounded::<(Config, Engine)>(1);
+    let (reload_tx, reload_rx) = bounded::<Engines>(1);
     let stop_flag = acquisition.stop_flag();
 
     let summary = std::thread::scope(|scope| {
@@ -383,12 +337,11 @@ pub fn run(
             .spawn_scoped(scope, || {
                 process_loop(
                     &cfg,
-                    engine,
+                    FrameSolver::new(engines, inputs.clone()),
                     &Loop {
                         frames: &acquisition.frames,
                         returns: &acquisition.returns,
                         reloads: &reload_rx,
-                        inputs: &inputs,
                         metrics: &metrics,
                         health: &health,
                         publisher: &publisher,
@@ -436,8 +389,7 @@ pub fn run(
             .map_err(|_| DaemonError::Thread("processing thread panicked".into()))
     })?;
     acquisition.join();
-    health.set_source_state(SourceState::Finished);
-    metrics.set_source_state(SourceState::Finished);
+    set_source_state(&health, &metrics, SourceState::Finished);
     runtime.block_on(publisher.shutdown());
     runtime.shutdown_timeout(Duration::from_secs(2));
     Ok(summary)
@@ -484,7 +436,7 @@ fn reload_engine(
     path: Option<&Path>,
     overrides: &RunOverrides,
     running: &Config,
-) -> Result<(Config, Engine), DaemonError> {
+) -> Result<Engines, DaemonError> {
     let path = path.ok_or_else(|| {
         DaemonError::Source("no configuration file to reload (started without one)".into())
     })?;
@@ -508,9 +460,7 @@ fn reload_engine(
             restart.join(", ")
         );
     }
-    let engine_cfg = new.engine_config()?;
-    let calibration = new.load_calibration()?;
-    let engine = Engine::new(engine_cfg, calibration.as_ref())?;
+    let engines = Engines::build(&new)?;
     let applied: Vec<&str> = changed
         .iter()
         .map(String::as_str)
@@ -521,16 +471,62 @@ fn reload_engine(
     } else {
         format!("changed {}", applied.join(", "))
     };
-    tracing::info!(path = %path.display(), changed = %applied.join(","), units = engine.units_in_fov(), "configuration reloaded: {what}");
-    Ok((new, engine))
+    tracing::info!(path = %path.display(), changed = %applied.join(","), units = engines.configured().units_in_fov(), "configuration reloaded: {what}");
+    Ok(engines)
 }
 
-/// What the processing loop works with, besides the configuration and the engine.
+/// The configured live inputs' addresses (`inputs.position_udp`, `inputs.attitude_udp`).
+fn input_addrs(cfg: &Config) -> Result<Vec<(std::net::SocketAddr, InputKind)>, DaemonError> {
+    let mut addrs = Vec::new();
+    for (key, value, kind) in [
+        (
+            "inputs.position_udp",
+            &cfg.inputs.position_udp,
+            InputKind::Position,
+        ),
+        (
+            "inputs.attitude_udp",
+            &cfg.inputs.attitude_udp,
+            InputKind::Attitude,
+        ),
+    ] {
+        if let Some(addr) = parse_addr(key, value).map_err(DaemonError::Source)? {
+            addrs.push((addr, kind));
+        }
+    }
+    Ok(addrs)
+}
+
+/// Listens for the live NMEA inputs at `addrs`, into `inputs`.
+fn listen_inputs(
+    runtime: &tokio::runtime::Runtime,
+    addrs: Vec<(std::net::SocketAddr, InputKind)>,
+    inputs: &Arc<LiveInputs>,
+    metrics: &Arc<Metrics>,
+) -> Result<(), DaemonError> {
+    for (addr, kind) in addrs {
+        let (_task, bound) = runtime.block_on(listen_nmea_udp_addr(
+            addr,
+            inputs.clone(),
+            metrics.clone(),
+            kind,
+        ))?;
+        tracing::info!(addr = %bound, input = kind.label(), "listening for NMEA input");
+    }
+    Ok(())
+}
+
+/// Publishes the source's state to the health report and the metrics together.
+fn set_source_state(health: &Health, metrics: &Metrics, state: SourceState) {
+    health.set_source_state(state);
+    metrics.set_source_state(state);
+}
+
+/// What the processing loop works with, besides the configuration and the frame solver.
 struct Loop<'a> {
     frames: &'a Receiver<Message>,
     returns: &'a crate::pipeline::FrameReturn,
-    reloads: &'a Receiver<(Config, Engine)>,
-    inputs: &'a LiveInputs,
+    reloads: &'a Receiver<Engines>,
     metrics: &'a Metrics,
     health: &'a Health,
     publisher: &'a publish::Publisher,
@@ -608,38 +604,26 @@ impl FailureLog {
     }
 }
 
-fn process_loop(cfg: &Config, engine: Engine, l: &Loop<'_>) -> RunSummary {
+fn process_loop(cfg: &Config, mut solver: FrameSolver, l: &Loop<'_>) -> RunSummary {
     let Loop {
         frames,
         returns,
         reloads,
-        inputs,
         metrics,
         health,
         publisher,
         alive,
         strict,
     } = *l;
-    let static_position = cfg.position();
-    let max_age = Duration::from_secs_f64(cfg.inputs.max_age_s);
-    let tilt_from = TiltFrom {
-        recorded: cfg.source.replay.use_recorded_attitude,
-        live: cfg.inputs.use_attitude_for_tilt && !cfg.inputs.attitude_udp.is_empty(),
-        max_gap_s: Some(cfg.inputs.attitude_max_gap_s),
-    };
     let print = cfg.publish.stdout;
     let mut failures = FailureLog::default();
     let (mut count, mut solved) = (0u64, 0u64);
     let mut last_frame = Instant::now();
     let mut last_status = Instant::now();
-    // The configuration the engines were built from, and an engine per frame geometry.
-    let mut tuning = cfg.clone();
-    let mut engines = Engines::new(engine);
     let end = loop {
         alive();
-        if let Ok((c, e)) = reloads.try_recv() {
-            tuning = c;
-            engines = Engines::new(e);
+        if let Ok(engines) = reloads.try_recv() {
+            solver.reload(engines);
         }
         let frame = match frames.recv_timeout(Duration::from_millis(250)) {
             Ok(Message::Frame(f)) => f,
@@ -652,8 +636,7 @@ fn process_loop(cfg: &Config, engine: Engine, l: &Loop<'_>) -> RunSummary {
                         s @ (SourceState::Lost | SourceState::Starting) => s,
                         _ => SourceState::Stalled,
                     };
-                    health.set_source_state(state);
-                    metrics.set_source_state(state);
+                    set_source_state(health, metrics, state);
                 }
                 // Without frames, listeners still hear about it once a second: status V.
                 if quiet > Duration::from_secs(1) && last_status.elapsed() >= Duration::from_secs(1)
@@ -674,11 +657,10 @@ fn process_loop(cfg: &Config, engine: Engine, l: &Loop<'_>) -> RunSummary {
             Err(RecvTimeoutError::Disconnected) => break EndReason::Stopped,
         };
         last_frame = Instant::now();
-        health.set_source_state(SourceState::Streaming);
-        metrics.set_source_state(SourceState::Streaming);
+        set_source_state(health, metrics, SourceState::Streaming);
         metrics.observe_stage(Stage::Queue, frame.arrival.elapsed().as_secs_f64());
 
-        let attitude = tilt_from.attitude(&frame, inputs);
+        let attitude = solver.attitude(&frame);
         if let (true, Err(message)) = (strict, &attitude) {
             let why = format!("frame {}: {message}", frame.index);
             tracing::error!(
@@ -687,42 +669,9 @@ fn process_loop(cfg: &Config, engine: Engine, l: &Loop<'_>) -> RunSummary {
             returns.give_back(frame);
             break EndReason::Refused(why);
         }
-        // A heading is never built on a live input that was refused: status V says why.
-        let live_tilt = tilt_from.live && !(tilt_from.recorded && frame.attitude.is_some());
-        let refused = inputs
-            .position_problem(max_age)
-            .map(|detail| SolveFailure::Position { detail })
-            .or_else(|| {
-                live_tilt
-                    .then(|| inputs.attitude_problem(max_age))
-                    .flatten()
-                    .map(|detail| SolveFailure::Attitude {
-                        message: format!("live $PASHR refused: {detail}"),
-                    })
-            });
-        let ctx = FrameContext {
-            time: Some(frame.capture_time),
-            position: inputs.position(max_age).or(static_position),
-            tilt: attitude.as_ref().ok().copied().flatten().map(|a| Tilt {
-                roll_deg: a.roll_deg,
-                pitch_deg: a.pitch_deg,
-            }),
-            sun: None,
-        };
         let t0 = Instant::now();
-        // A frame whose readout is refused fails by itself; the other frames keep theirs.
-        let mut solution = match (refused, engines.for_geometry(&tuning, frame.geometry)) {
-            (Some(failure), _) => HeadingSolution::failed_with(failure),
-            (None, Ok(engine)) => match frame.raw() {
-                Ok(raw) => engine.process(&raw, &ctx),
-                Err(e) => undecodable(e.to_string()),
-            },
-            (None, Err(why)) => undecodable(why),
-        };
-        // Solved as level although tilt is configured: published, but not as valid.
-        if let (Err(message), None) = (attitude, &solution.error) {
-            solution.error = Some(SolveFailure::Attitude { message });
-        }
+        let raw = frame.raw().map_err(|e| e.to_string());
+        let solution = solver.solve(&frame, raw, attitude);
         metrics.observe_stage(Stage::MeasureFit, t0.elapsed().as_secs_f64());
         count += 1;
         metrics.record_solution(&solution);
@@ -752,48 +701,6 @@ fn process_loop(cfg: &Config, engine: Engine, l: &Loop<'_>) -> RunSummary {
         frames: count,
         solved,
     }
-}
-
-/// Where a frame's attitude comes from.
-#[derive(Debug, Clone, Copy)]
-struct TiltFrom {
-    /// The source's own (a recording's `/ins/imu`, the simulator's truth).
-    recorded: bool,
-    /// The live `$PASHR` input.
-    live: bool,
-    /// `inputs.attitude_max_gap_s`.
-    max_gap_s: Option<f64>,
-}
-
-impl TiltFrom {
-    /// The frame's attitude at its capture time: the source's, else the live input's
-    /// (interpolated, waiting briefly for the sample after the frame). `Ok(None)` when no
-    /// attitude is configured or the source carries none; `Err` when one is expected and
-    /// none covers the frame.
-    fn attitude(&self, frame: &crate::source::Frame, inputs: &LiveInputs) -> AttitudeResult {
-        if self.recorded {
-            if let Some(a) = frame.attitude {
-                return Ok(Some(a));
-            }
-        }
-        if self.live {
-            return inputs
-                .attitude_at(frame.capture_time, self.max_gap_s)
-                .map(Some)
-                .map_err(|e| format!("live $PASHR: {}", e));
-        }
-        match frame.attitude_gap.as_ref().filter(|_| self.recorded) {
-            Some(why) => Err(format!("recorded /ins/imu: {why}")),
-            None => Ok(None),
-        }
-    }
-}
-
-/// A frame's attitude, none, or why the expected one is missing.
-type AttitudeResult = Result<Option<crate::source::Attitude>, String>;
-
-fn undecodable(message: String) -> HeadingSolution {
-    HeadingSolution::failed_with(SolveFailure::Decode { message })
 }
 
 /// What `record` wrote.
@@ -835,22 +742,11 @@ pub fn record(
         .enable_all()
         .build()
         .map_err(DaemonError::Runtime)?;
-    if let Some(addr) =
-        parse_addr("inputs.attitude_udp", &cfg.inputs.attitude_udp).map_err(DaemonError::Source)?
-    {
-        runtime.block_on(listen_nmea_udp_addr(
-            addr,
-            inputs.clone(),
-            metrics.clone(),
-            InputKind::Attitude,
-        ))?;
-    }
-    let mut engines = if solve {
-        let calibration = cfg.load_calibration()?;
-        Some(Engines::new(Engine::new(
-            cfg.engine_config()?,
-            calibration.as_ref(),
-        )?))
+    // The live attitude for /ins/imu; the live position, like the attitude, for the headings.
+    listen_inputs(&runtime, input_addrs(&cfg)?, &inputs, &metrics)?;
+    // The headings are solved as `run` solves them, with its tilt policy and input checks.
+    let mut solver = if solve {
+        Some(FrameSolver::new(Engines::build(&cfg)?, inputs.clone()))
     } else {
         None
     };
@@ -867,14 +763,10 @@ pub fn record(
         .iter()
         .find(|(k, _)| k == "serial")
         .map(|(_, v)| v.clone());
-    let max_age = Duration::from_secs_f64(cfg.inputs.max_age_s);
-    let static_position = cfg.position();
     // The source's own attitude, else the live one interpolated to each frame's capture time.
-    let tilt_from = TiltFrom {
-        recorded: true,
-        live: !cfg.inputs.attitude_udp.is_empty(),
-        max_gap_s: Some(cfg.inputs.attitude_max_gap_s),
-    };
+    let tilt_from = TiltFrom::for_recording(&cfg);
+    // Where the two policies agree, the attitude found for /ins/imu is the one solved with.
+    let solver_tilt_is_recorded = TiltFrom::for_solving(&cfg) == tilt_from;
     let mut summary = RecordSummary {
         end: EndReason::Stopped,
         frames: 0,
@@ -901,8 +793,9 @@ pub fn record(
                 Err(RecvTimeoutError::Timeout) => continue,
                 Err(RecvTimeoutError::Disconnected) => return Ok(()),
             };
-            let attitude = match tilt_from.attitude(&frame, &inputs) {
-                Ok(a) => a,
+            let attitude_result = tilt_from.attitude(&frame, &inputs);
+            let attitude = match &attitude_result {
+                Ok(a) => *a,
                 Err(why) => {
                     tracing::debug!(frame = frame.index, "no attitude sample recorded: {why}");
                     summary.attitudes_missing += 1;
@@ -938,23 +831,14 @@ pub fn record(
                 device_temperature_c: frame.device_temperature_c,
             };
             let written = writer.write_frame(frame.capture_time, &image, &meta);
-            if let Some(engines) = engines.as_mut() {
-                let ctx = FrameContext {
-                    time: Some(frame.capture_time),
-                    position: inputs.position(max_age).or(static_position),
-                    tilt: attitude.map(|a| Tilt {
-                        roll_deg: a.roll_deg,
-                        pitch_deg: a.pitch_deg,
-                    }),
-                    sun: None,
+            if let Some(solver) = solver.as_mut() {
+                let tilt = if solver_tilt_is_recorded {
+                    attitude_result.clone()
+                } else {
+                    solver.attitude(&frame)
                 };
-                let solution = match engines.for_geometry(&cfg, frame.geometry) {
-                    Ok(engine) => match image.as_frame() {
-                        Ok(raw) => engine.process(&raw, &ctx),
-                        Err(e) => undecodable(e.to_string()),
-                    },
-                    Err(why) => undecodable(why),
-                };
+                let raw = image.as_frame().map_err(|e| e.to_string());
+                let solution = solver.solve(&frame, raw, tilt);
                 let value = serde_json::to_value(&solution).unwrap_or_default();
                 writer
                     .write_heading(frame.capture_time, &value)

@@ -595,3 +595,86 @@ fn frames_without_the_configured_live_attitude_are_published_degraded() {
         assert!(v["residual_rms"].as_f64().is_some_and(|r| r < 5.0), "{v}");
     }
 }
+
+#[test]
+fn record_solves_its_headings_as_run_does_on_the_same_frames() {
+    use skycompass::recording::{RecordedMessage, Recording};
+    // No fixed place in the configuration: the position comes from a live GGA, sent every
+    // 20 ms throughout, 100 km east of the recording's. `run` publishes headings for it, and
+    // `record` must write the same ones.
+    let dir = tempfile::tempdir().unwrap();
+    let mut cfg = fixture_config(None, 20.0);
+    cfg.location = None;
+    cfg.source.replay.looping = false;
+    cfg.source.replay.speed = skycompass::daemon_config::ReplaySpeed::Fast;
+    let input = UdpSocket::bind("127.0.0.1:0").unwrap();
+    let input_addr = input.local_addr().unwrap();
+    drop(input);
+    cfg.inputs.position_udp = input_addr.to_string();
+    let p = write_config(dir.path(), &cfg);
+    let lon = 11.575 + 100.0 / (111.32 * 48.137f64.to_radians().cos());
+    let body = format!(
+        "GPGGA,073000.00,4808.220,N,{:03}{:07.4},E,1,10,0.8,520.0,M,47.0,M,,",
+        lon.trunc() as u32,
+        lon.fract() * 60.0
+    );
+    let sum = body.bytes().fold(0u8, |a, b| a ^ b);
+    let gga = format!("${body}*{sum:02X}\r\n");
+    let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+    let sender = {
+        let stop = stop.clone();
+        let gnss = UdpSocket::bind("127.0.0.1:0").unwrap();
+        std::thread::spawn(move || {
+            while !stop.load(std::sync::atomic::Ordering::SeqCst) {
+                let _ = gnss.send_to(gga.as_bytes(), input_addr);
+                std::thread::sleep(Duration::from_millis(20));
+            }
+        })
+    };
+    let run = skycompass(["run", "--stdout", "--config", &s(&p)]);
+    let out = dir.path().join("copy.mcap");
+    let rec = skycompass(["record", "--config", &s(&p), "--out", &s(&out)]);
+    stop.store(true, std::sync::atomic::Ordering::SeqCst);
+    sender.join().unwrap();
+    assert_eq!(run.code, Some(0), "{}", run.stderr);
+    assert_eq!(rec.code, Some(0), "{}", rec.stderr);
+    // Headings by frame time, None where not valid.
+    let published: std::collections::BTreeMap<String, Option<f64>> = run
+        .stdout
+        .lines()
+        .filter_map(|l| serde_json::from_str::<serde_json::Value>(l).ok())
+        .filter_map(|v| {
+            let valid = v["status"] == "valid";
+            Some((
+                v["time"].as_str()?.to_string(),
+                v["heading"].as_f64().filter(|_| valid),
+            ))
+        })
+        .collect();
+    let mut recorded = std::collections::BTreeMap::new();
+    for m in Recording::open(&out).unwrap().messages() {
+        if let RecordedMessage::Heading { time, value } = m.unwrap() {
+            let t = time.to_rfc3339_opts(chrono::SecondsFormat::AutoSi, true);
+            let valid = value["error"].is_null();
+            recorded.insert(t, value["heading_deg"].as_f64().filter(|_| valid));
+        }
+    }
+    assert_eq!(
+        (published.len(), recorded.len()),
+        (20, 20),
+        "{}",
+        run.stderr
+    );
+    let valid = |v: &std::collections::BTreeMap<String, Option<f64>>| v.values().flatten().count();
+    // Frames solved before the first fix reached the process have no place, in either.
+    assert!(valid(&published) >= 10, "{published:?}");
+    assert!(valid(&recorded) >= 10, "record solved {recorded:?}");
+    let mut compared = 0;
+    for (time, p) in &published {
+        if let (Some(p), Some(Some(r))) = (p, recorded.get(time)) {
+            assert!((p - r).abs() < 1e-6, "{time}: run {p}°, record {r}°");
+            compared += 1;
+        }
+    }
+    assert!(compared >= 5, "{compared} frames with a heading from both");
+}
