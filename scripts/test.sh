@@ -17,6 +17,9 @@ if [ ! -x "$venv/bin/python" ] || ! "$venv/bin/python" -c "import mcap, mcap_ros
     "$venv/bin/python" -c "import pyskylumos.sky_models.Pan, pyskylumos.sky_models.QuEEN"
 fi
 export SKYCOMPASS_PYTHON="$PWD/$venv/bin/python"
+# The suite needs no debug info (the release profile keeps it for benchmarks and profiling):
+# without it, building and linking the test binaries and fuzz targets is quicker.
+export CARGO_PROFILE_RELEASE_DEBUG=0
 cargo fmt --all -- --check
 cargo clippy --release --all-targets -- -D warnings
 # Everything but the camera builds and lints without libaravis.
