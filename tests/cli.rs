@@ -532,23 +532,28 @@ fn simulate_says_what_it_wrote() {
     }
 }
 
+/// `calibrate` on the bundled recording with `extra` arguments, which must refuse it with exit
+/// code 2 before the work (within 5 s).
+fn calibrate_fixture_refused(extra: &[&str]) -> common::Run {
+    let fixture = Path::new(env!("CARGO_MANIFEST_DIR")).join("fixtures/recordings/turning");
+    let (rec, cfg) = (
+        s(&fixture.join("turning.mcap")),
+        s(&fixture.join("skycompass.toml")),
+    );
+    let mut args = vec!["calibrate", "--recording", &rec, "--config", &cfg];
+    args.extend_from_slice(extra);
+    let t0 = std::time::Instant::now();
+    let r = skycompass(args);
+    assert_eq!(r.code, Some(2), "{}", r.stderr);
+    assert!(t0.elapsed() < std::time::Duration::from_secs(5));
+    r
+}
+
 #[test]
 fn calibrate_refuses_an_unwritable_output_before_the_work() {
     let dir = tempfile::tempdir().unwrap();
     let out = dir.path().join("no/such/dir/cal.npy");
-    let fixture = Path::new(env!("CARGO_MANIFEST_DIR")).join("fixtures/recordings/turning");
-    let t0 = std::time::Instant::now();
-    let r = skycompass([
-        "calibrate",
-        "--recording",
-        &s(&fixture.join("turning.mcap")),
-        "--config",
-        &s(&fixture.join("skycompass.toml")),
-        "--out",
-        &s(&out),
-    ]);
-    assert_eq!(r.code, Some(2), "{}", r.stderr);
-    assert!(t0.elapsed() < std::time::Duration::from_secs(5));
+    let r = calibrate_fixture_refused(&["--out", &s(&out)]);
     assert_eq!(
         r.stderr.matches("cannot write in").count(),
         1,
@@ -570,21 +575,12 @@ fn calibrate_refuses_a_report_dir_it_cannot_create_before_the_work() {
     // A regular file where the directory should be.
     let blocker = dir.path().join("file");
     std::fs::write(&blocker, b"x").unwrap();
-    let fixture = Path::new(env!("CARGO_MANIFEST_DIR")).join("fixtures/recordings/turning");
-    let t0 = std::time::Instant::now();
-    let r = skycompass([
-        "calibrate",
-        "--recording",
-        &s(&fixture.join("turning.mcap")),
-        "--config",
-        &s(&fixture.join("skycompass.toml")),
+    let r = calibrate_fixture_refused(&[
         "--out",
         &s(&dir.path().join("cal.npy")),
         "--report-dir",
         &s(&blocker.join("maps")),
     ]);
-    assert_eq!(r.code, Some(2), "{}", r.stderr);
-    assert!(t0.elapsed() < std::time::Duration::from_secs(5));
     assert!(
         r.stderr.contains("--report-dir: cannot create") && r.stderr.contains("file/maps"),
         "{}",
