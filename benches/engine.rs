@@ -58,13 +58,35 @@ fn frame_benches(c: &mut Criterion) {
 }
 
 fn stage_benches(c: &mut Criterion) {
+    let mut g = c.benchmark_group("stages_fov88");
+    g.sample_size(30);
+    // The measurement with the calibrated sensor's per-unit corrections folded in.
+    {
+        let (cam, img, engine, _ctx) = setup(true);
+        let frame = img.as_frame().expect("frame");
+        let cal = true_calibration(&cam, 88.0).expect("calibration");
+        let geom = UnitGeometry::build(&cam.lens, cam.width, cam.height, 88.0, Some(&cal))
+            .expect("geometry");
+        let mut m = Measurement::with_capacity(geom.len());
+        let cfg = engine.config().clone();
+        g.bench_function("measure_decode_stokes_calibrated", |b| {
+            b.iter(|| {
+                measure(
+                    black_box(&frame),
+                    &geom,
+                    &cfg.layout,
+                    &cfg.filter,
+                    &cfg.noise,
+                    &mut m,
+                )
+            })
+        });
+    }
     let (cam, img, engine, _ctx) = setup(false);
     let frame = img.as_frame().expect("frame");
     let geom = UnitGeometry::build(&cam.lens, cam.width, cam.height, 88.0, None).expect("geometry");
     let mut m = Measurement::with_capacity(geom.len());
     let cfg = engine.config().clone();
-    let mut g = c.benchmark_group("stages_fov88");
-    g.sample_size(30);
     g.bench_function("measure_decode_stokes", |b| {
         b.iter(|| {
             measure(

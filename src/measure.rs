@@ -113,85 +113,150 @@ pub fn intensity_gradients<R: UnitReader>(
     scratch: &mut GradientScratch,
     grad: &mut Vec<[f64; 2]>,
 ) {
-    let GradientScratch { s0 } = scratch;
-    let n = geom.len();
-    let scale = 0.5 / f64::from(max.max(1));
-    s0.clear();
-    for i in 0..n {
-        let q = reader.unit(geom.rows[i], geom.cols[i]);
-        let saturated = q.iter().any(|&c| c >= max);
-        // The raw intensity, also with a calibration loaded: `skycompass calibrate` fits the
-        // calibration to channels corrected with this same gradient.
-        s0.push(if saturated {
-            f64::NAN
-        } else {
-            q.iter().map(|&c| f64::from(c)).sum::<f64>() * scale
-        });
-    }
+    let s0 = scratch.fill(reader, geom, max);
+    let offsets = geom.grid.offsets();
     grad.clear();
-    let at = |j: u32| -> Option<f64> { s0.get(j as usize).copied().filter(|v| v.is_finite()) };
-    for (&own, nb) in s0.iter().zip(&geom.neighbours) {
-        // Over four pixels (two units) on either side, in three neighbouring rows (columns):
-        // a sensor's pixel-to-pixel gain differences average out of the gradient, which the
-        // sky's smooth brightness does not need finer.
-        let wide = |first: usize| {
-            let (mut sum, mut count) = (0.0, 0);
-            for k in first..first + 3 {
-                if let (Some(lo), Some(hi)) = (at(nb[k]), at(nb[k + 3])) {
-                    sum += hi - lo;
-                    count += 1;
-                }
-            }
-            (count > 0).then(|| sum / (8.0 * f64::from(count)))
-        };
-        let near = |lo: u32, hi: u32| match (at(lo), at(hi)) {
-            (Some(a), Some(b)) => (b - a) / 4.0,
-            (None, Some(b)) if own.is_finite() => (b - own) / 2.0,
-            (Some(a), None) if own.is_finite() => (own - a) / 2.0,
-            _ => 0.0,
-        };
-        let gu = wide(0).unwrap_or_else(|| near(nb[12], nb[13]));
-        let gv = wide(6).unwrap_or_else(|| near(nb[14], nb[15]));
-        grad.push([gu, gv]);
-    }
+    grad.extend(geom.grid.cell.iter().map(|&c| gradient_at(s0, c, &offsets)));
+    scratch.reset(geom);
 }
 
-/// Scratch buffers of [`intensity_gradients`].
+/// The brightness gradient (∂s0/∂u, ∂s0/∂v) of the unit in `cell` of the intensity grid `s0`
+/// (NaN: no usable unit there), whose neighbours at [`NEIGHBOUR_OFFSETS`] are `offsets` cells
+/// away (see [`intensity_gradients`]).
+#[inline(always)]
+fn gradient_at(s0: &[f64], cell: usize, offsets: &[usize; 16]) -> [f64; 2] {
+    let at = |k: usize| s0[cell.wrapping_add(offsets[k])];
+    // Over four pixels (two units) on either side, in three neighbouring rows (columns): a
+    // sensor's pixel-to-pixel gain differences average out of the gradient, which the sky's
+    // smooth brightness does not need finer. Where all six neighbours are usable (nearly
+    // every unit) the sum is finite; a missing or saturated one makes it NaN, and the careful
+    // path below takes the pairs that are there.
+    let wide = |first: usize| {
+        let (mut sum, mut count) = (0.0, 0);
+        for k in first..first + 3 {
+            let d = at(k + 3) - at(k);
+            if d.is_finite() {
+                sum += d;
+                count += 1;
+            }
+        }
+        (count > 0).then(|| sum / (8.0 * f64::from(count)))
+    };
+    let fast = |first: usize| {
+        (at(first + 3) - at(first) + (at(first + 4) - at(first + 1))
+            + (at(first + 5) - at(first + 2)))
+            / 24.0
+    };
+    let own = s0[cell];
+    let near = |lo: usize, hi: usize| {
+        let (a, b) = (at(lo), at(hi));
+        match (a.is_finite(), b.is_finite()) {
+            (true, true) => (b - a) / 4.0,
+            (false, true) if own.is_finite() => (b - own) / 2.0,
+            (true, false) if own.is_finite() => (own - a) / 2.0,
+            _ => 0.0,
+        }
+    };
+    let gu = fast(0);
+    let gu = if gu.is_finite() {
+        gu
+    } else {
+        wide(0).unwrap_or_else(|| near(12, 13))
+    };
+    let gv = fast(6);
+    let gv = if gv.is_finite() {
+        gv
+    } else {
+        wide(6).unwrap_or_else(|| near(14, 15))
+    };
+    [gu, gv]
+}
+
+/// Scratch of [`intensity_gradients`]: the grid of the units' raw intensities. Between uses
+/// every cell is NaN, whatever geometry used it last.
 #[derive(Debug, Clone, Default)]
 pub struct GradientScratch {
     s0: Vec<f64>,
 }
 
 impl GradientScratch {
-    /// Buffers for `n` units.
+    /// A grid for `n` cells.
     pub fn with_capacity(n: usize) -> Self {
         Self {
-            s0: Vec::with_capacity(n),
+            s0: vec![f64::NAN; n],
+        }
+    }
+
+    /// Every unit's raw intensity, full scale (also with a calibration loaded: `skycompass
+    /// calibrate` fits the calibration to channels corrected with this same gradient), in its
+    /// cell of the grid; NaN for a saturated unit.
+    fn fill<R: UnitReader>(&mut self, reader: &R, geom: &UnitGeometry, max: u16) -> &[f64] {
+        if self.s0.len() < geom.grid.cells {
+            self.s0.resize(geom.grid.cells, f64::NAN);
+        }
+        let scale = 0.5 / f64::from(max.max(1));
+        for ((&r, &c), &cell) in geom.rows.iter().zip(&geom.cols).zip(&geom.grid.cell) {
+            let q = reader.unit(r, c);
+            let saturated = q[0].max(q[1]).max(q[2].max(q[3])) >= max;
+            self.s0[cell] = if saturated {
+                f64::NAN
+            } else {
+                (f64::from(q[0]) + f64::from(q[1]) + f64::from(q[2]) + f64::from(q[3])) * scale
+            };
+        }
+        &self.s0
+    }
+
+    /// Back to all NaN after [`GradientScratch::fill`] with `geom`.
+    fn reset(&mut self, geom: &UnitGeometry) {
+        for &cell in &geom.grid.cell {
+            self.s0[cell] = f64::NAN;
         }
     }
 }
 
-/// The indices of the neighbours at [`NEIGHBOUR_OFFSETS`] of every unit at (`rows`, `cols`)
-/// (`u32::MAX`: not in the table).
-fn neighbour_table(rows: &[u32], cols: &[u32]) -> Vec<[u32; 16]> {
-    let index: std::collections::HashMap<(u32, u32), u32> = rows
-        .iter()
-        .zip(cols)
-        .enumerate()
-        .map(|(i, (&r, &c))| ((r, c), i as u32))
-        .collect();
-    rows.iter()
-        .zip(cols)
-        .map(|(&r, &c)| {
-            NEIGHBOUR_OFFSETS.map(|(dr, dc)| {
-                let (r, c) = (i64::from(r) + dr, i64::from(c) + dc);
-                match (u32::try_from(r), u32::try_from(c)) {
-                    (Ok(r), Ok(c)) => index.get(&(r, c)).copied().unwrap_or(u32::MAX),
-                    _ => u32::MAX,
-                }
-            })
-        })
-        .collect()
+/// A dense grid over the units of a [`UnitGeometry`], with a margin of two cells on every
+/// side: every unit's neighbours at [`NEIGHBOUR_OFFSETS`] lie at the same cell offsets, so
+/// [`intensity_gradients`] finds them without a per-unit table, in a grid that stays in cache.
+#[derive(Debug, Clone, Default)]
+pub struct UnitGrid {
+    /// Cells per grid row.
+    pub stride: usize,
+    /// Number of cells.
+    pub cells: usize,
+    /// Every unit's cell, in the geometry's unit order.
+    pub cell: Vec<usize>,
+}
+
+impl UnitGrid {
+    /// The grid over the units at (`rows`, `cols`).
+    fn build(rows: &[u32], cols: &[u32]) -> Self {
+        let (Some(&r0), Some(&r1), Some(&c0), Some(&c1)) = (
+            rows.iter().min(),
+            rows.iter().max(),
+            cols.iter().min(),
+            cols.iter().max(),
+        ) else {
+            return Self::default();
+        };
+        let stride = (c1 - c0) as usize + 5;
+        let cells = ((r1 - r0) as usize + 5) * stride;
+        let cell = rows
+            .iter()
+            .zip(cols)
+            .map(|(&r, &c)| (r - r0) as usize * stride + 2 * stride + (c - c0) as usize + 2)
+            .collect();
+        Self {
+            stride,
+            cells,
+            cell,
+        }
+    }
+
+    /// The cell offsets of [`NEIGHBOUR_OFFSETS`], as wrapping additions.
+    fn offsets(&self) -> [usize; 16] {
+        NEIGHBOUR_OFFSETS.map(|(dr, dc)| (dr * self.stride as i64 + dc) as usize)
+    }
 }
 
 /// Offsets (Δrow, Δcol) of the neighbours [`intensity_gradients`] reads: two units left and
@@ -373,9 +438,8 @@ pub struct UnitGeometry {
     /// Index of the first unit of every sensor tile after the first: units are stored tile by
     /// tile, and each tile is one cluster of the fit's cluster-robust covariance.
     pub tile_starts: Vec<usize>,
-    /// Indices of each unit's neighbours at [`NEIGHBOUR_OFFSETS`], which
-    /// [`intensity_gradients`] reads (`u32::MAX`: not in the table).
-    pub neighbours: Vec<[u32; 16]>,
+    /// The units in a dense grid, where [`intensity_gradients`] finds their neighbours.
+    pub grid: UnitGrid,
 }
 
 /// Errors of laying a frame out in another readout ([`Readout::relayout`]).
@@ -489,7 +553,7 @@ impl UnitGeometry {
             image_to_zeta: (!lens.is_rotationally_symmetric()).then(|| Vec::with_capacity(n)),
             correction: calibration.map(|_| Vec::with_capacity(n)),
             tile_starts: Vec::new(),
-            neighbours: Vec::new(),
+            grid: UnitGrid::default(),
         };
         let mut tile = None;
         for ray in &table.rays {
@@ -535,7 +599,7 @@ impl UnitGeometry {
                 c.push(packed);
             }
         }
-        g.neighbours = neighbour_table(&g.rows, &g.cols);
+        g.grid = UnitGrid::build(&g.rows, &g.cols);
         Ok(g)
     }
 
@@ -565,8 +629,6 @@ pub struct Measurement {
     pub rejected: Rejections,
     /// Scratch of the brightness gradients.
     scratch: GradientScratch,
-    /// Every unit's brightness gradient (see [`intensity_gradients`]).
-    pub gradient: Vec<[f64; 2]>,
 }
 
 impl Measurement {
@@ -578,8 +640,7 @@ impl Measurement {
             bright_y: Vec::with_capacity(n),
             bright_s0: Vec::with_capacity(n),
             rejected: Rejections::default(),
-            scratch: GradientScratch::with_capacity(n),
-            gradient: Vec::with_capacity(n),
+            scratch: GradientScratch::default(),
         }
     }
 
@@ -651,12 +712,13 @@ impl UnitVisitor for MeasureUnits<'_> {
         } = self;
         let scale = 1.0 / f64::from(max);
         let mut scratch = std::mem::take(&mut out.scratch);
-        let mut gradient = std::mem::take(&mut out.gradient);
-        intensity_gradients(&reader, geom, max, &mut scratch, &mut gradient);
+        let s0_grid = scratch.fill(&reader, geom, max);
+        let grid_offsets = geom.grid.offsets();
         let mut next_tile = geom.tile_starts.iter().peekable();
         let dark = filter.dark_floor;
         let floor2 = filter.dop_floor * filter.dop_floor;
         let n = geom.len();
+        let cells = &geom.grid.cell[..n];
         let rows = &geom.rows[..n];
         let cols = &geom.cols[..n];
         let zeta = &geom.zeta[..n];
@@ -668,7 +730,7 @@ impl UnitVisitor for MeasureUnits<'_> {
             let q = reader.unit(rows[i], cols[i]);
             let saturated = q[0].max(q[1]).max(q[2].max(q[3])) >= max;
             // Each channel at the unit's centre (see `intensity_gradients`).
-            let [gu, gv] = gradient[i];
+            let [gu, gv] = gradient_at(s0_grid, cells[i], &grid_offsets);
             let at_centre = |k: usize, code: u16| {
                 f64::from(code) * scale - 0.5 * (gu * offsets[k][0] + gv * offsets[k][1])
             };
@@ -678,19 +740,11 @@ impl UnitVisitor for MeasureUnits<'_> {
                 at_centre(2, q[p90]),
                 at_centre(3, q[p135]),
             );
-            // Stokes and the variances of s1, s2 and their covariance.
-            let v = [c0, c45, c90, c135].map(|c| va * c.max(0.0) + vb);
-            let (s0, s1, s2, v11, v22, v12) = match &geom.correction {
-                None => (
-                    0.5 * (c0 + c45 + c90 + c135),
-                    c0 - c90,
-                    c45 - c135,
-                    v[0] + v[2],
-                    v[1] + v[3],
-                    0.0,
-                ),
-                Some(c) => {
-                    let f = &c[i];
+            // Stokes, with the unit's correction folded into F (3×4, row-major) and g.
+            let correction = geom.correction.as_ref().map(|c| &c[i]);
+            let (s0, s1, s2) = match correction {
+                None => (0.5 * (c0 + c45 + c90 + c135), c0 - c90, c45 - c135),
+                Some(f) => {
                     let row = |r: usize| {
                         f64::from(f[4 * r]) * c0
                             + f64::from(f[4 * r + 1]) * c45
@@ -698,12 +752,7 @@ impl UnitVisitor for MeasureUnits<'_> {
                             + f64::from(f[4 * r + 3]) * c135
                             + f64::from(f[12 + r])
                     };
-                    let cov = |a: usize, b: usize| {
-                        (0..4)
-                            .map(|k| f64::from(f[4 * a + k]) * f64::from(f[4 * b + k]) * v[k])
-                            .sum::<f64>()
-                    };
-                    (row(0), row(1), row(2), cov(1, 1), cov(2, 2), cov(1, 2))
+                    (row(0), row(1), row(2))
                 }
             };
             if s0 < dark {
@@ -728,14 +777,26 @@ impl UnitVisitor for MeasureUnits<'_> {
             if let Some(t) = &geom.image_to_zeta {
                 m *= t[i];
             }
+            // The variances of s1, s2 and their covariance.
+            let v = [c0, c45, c90, c135].map(|c| va * c.max(0.0) + vb);
+            let (v11, v22, v12) = match correction {
+                None => (v[0] + v[2], v[1] + v[3], 0.0),
+                Some(f) => {
+                    let cov = |a: usize, b: usize| {
+                        let t = |k: usize| f64::from(f[4 * a + k]) * f64::from(f[4 * b + k]) * v[k];
+                        t(0) + t(1) + t(2) + t(3)
+                    };
+                    (cov(1, 1), cov(2, 2), cov(1, 2))
+                }
+            };
             // ψ = ½·atan2(s2, s1): var ψ = (s2²·v11 + s1²·v22 − 2·s1·s2·v12) / (4·P⁴).
             let var_psi =
                 (s2 * s2 * v11 + s1 * s1 * v22 - 2.0 * s1 * s2 * v12) / (4.0 * pol2 * pol2);
             let w = if var_psi > 0.0 { 1.0 / var_psi } else { 0.0 };
             out.fit.push_weighted(z.re, z.im, m.re, m.im, w);
         }
+        scratch.reset(geom);
         out.scratch = scratch;
-        out.gradient = gradient;
     }
 }
 
