@@ -143,7 +143,8 @@ fn gradient_at(s0: &[f64], cell: usize, offsets: &[usize; 16]) -> [f64; 2] {
         (count > 0).then(|| sum / (8.0 * f64::from(count)))
     };
     let fast = |first: usize| {
-        (at(first + 3) - at(first) + (at(first + 4) - at(first + 1))
+        (at(first + 3) - at(first)
+            + (at(first + 4) - at(first + 1))
             + (at(first + 5) - at(first + 2)))
             / 24.0
     };

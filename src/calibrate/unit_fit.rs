@@ -354,13 +354,14 @@ fn accumulate(k: &[[f64; 5]; 2], obs: &[UnitObservation], normal: bool) -> (f64,
             for j in i..5 {
                 n[(i, j)] = syy[t];
                 n[(5 + i, 5 + j)] = sxx[t];
+                // The cross blocks: Σ a·x·y·vvᵀ is symmetric, so each holds it whole.
                 n[(i, 5 + j)] = -sxy[t];
                 n[(j, 5 + i)] = -sxy[t];
+                n[(5 + i, j)] = -sxy[t];
+                n[(5 + j, i)] = -sxy[t];
                 if i != j {
                     n[(j, i)] = syy[t];
                     n[(5 + j, 5 + i)] = sxx[t];
-                    n[(5 + i, j)] = -sxy[t];
-                    n[(5 + j, i)] = -sxy[t];
                 }
                 t += 1;
             }
@@ -866,6 +867,69 @@ pub fn aop_error_deg(fitted: &UnitErrors, truth: &UnitErrors) -> Option<f64> {
 mod tests {
     use super::*;
     use crate::sim::random_unit_errors;
+
+    /// The K-space normal matrix is the Gauss–Newton matrix of the residuals √w·sin Δ, built
+    /// here independently from the definition: Σ w·cos²Δ·(½·∂θ)(½·∂θ)ᵀ, with the corrected
+    /// angle θ = atan2(y, x) differentiated numerically in the ten entries of K.
+    #[test]
+    fn the_normal_matrix_in_k_space_is_the_gauss_newton_matrix_of_the_residuals() {
+        let obs: Vec<UnitObservation> = (0..40)
+            .map(|m| {
+                let f = m as f64;
+                let psi = 0.37 * f;
+                UnitObservation {
+                    i: [
+                        0.31 + 0.1 * (0.5 * f).sin(),
+                        0.27 + 0.1 * (0.3 * f).cos(),
+                        0.22 + 0.05 * (0.7 * f).sin(),
+                        0.29 + 0.05 * (0.2 * f).cos(),
+                    ],
+                    c: (2.0 * psi).cos(),
+                    s: (2.0 * psi).sin(),
+                    w: 1.0 + 0.1 * f,
+                }
+            })
+            .collect();
+        let k = [
+            [1.02, 0.03, -0.97, -0.02, 0.004],
+            [0.01, 0.99, -0.03, -1.01, -0.003],
+        ];
+        let (_, n, _) = accumulate(&k, &obs, true);
+        let theta = |k: &[[f64; 5]; 2], o: &UnitObservation| {
+            let v = [o.i[0], o.i[1], o.i[2], o.i[3], 1.0];
+            let dot = |r: &[f64; 5]| r.iter().zip(&v).map(|(a, b)| a * b).sum::<f64>();
+            dot(&k[1]).atan2(dot(&k[0]))
+        };
+        let mut want = M10::zeros();
+        for o in &obs {
+            let t0 = theta(&k, o);
+            let c2 = (t0 - o.s.atan2(o.c)).cos();
+            let h = 1e-6;
+            let mut grad = [0.0; 10];
+            for (p, g) in grad.iter_mut().enumerate() {
+                let (mut up, mut down) = (k, k);
+                up[p / 5][p % 5] += h;
+                down[p / 5][p % 5] -= h;
+                *g = 0.5 * (theta(&up, o) - theta(&down, o)) / (2.0 * h);
+            }
+            for a in 0..10 {
+                for b in 0..10 {
+                    want[(a, b)] += o.w * 0.5 * (1.0 + c2) * grad[a] * grad[b];
+                }
+            }
+        }
+        let scale = want.abs().max();
+        for a in 0..10 {
+            for b in 0..10 {
+                assert!(
+                    (n[(a, b)] - want[(a, b)]).abs() < 1e-6 * scale,
+                    "N[{a}][{b}] = {}, the Gauss–Newton matrix has {}",
+                    n[(a, b)],
+                    want[(a, b)]
+                );
+            }
+        }
+    }
 
     fn synthetic(truth: &UnitErrors, n: usize) -> Vec<UnitObservation> {
         (0..n)
