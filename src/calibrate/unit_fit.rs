@@ -302,14 +302,56 @@ fn correction_matrix(
     Some((k, d))
 }
 
-/// Σ w·sin²Δ over the observations and, when `normal`, the normal equations in K-space.
+/// Sums over the observations, in K-space (x = K row 0 · v, y = K row 1 · v).
+struct KSums {
+    /// Σ w·sin²Δ.
+    cost: f64,
+    /// Gauss–Newton normal matrix of half the cost.
+    n: M10,
+    /// Gradient of half the cost.
+    g: SVector<f64, 10>,
+    /// Exact Hessian of half the cost, when asked for.
+    h: Option<M10>,
+}
+
+/// The 10×10 matrix of the K-space blocks [[xx, xy], [xy, yy]], each Σ (weight)·vvᵀ given by
+/// the upper triangle of its 5×5 sum.
+fn k_blocks(xx: &[f64; 15], xy: &[f64; 15], yy: &[f64; 15]) -> M10 {
+    let mut n = M10::zeros();
+    let mut t = 0;
+    for i in 0..5 {
+        for j in i..5 {
+            n[(i, j)] = xx[t];
+            n[(5 + i, 5 + j)] = yy[t];
+            n[(i, 5 + j)] = xy[t];
+            n[(j, 5 + i)] = xy[t];
+            n[(5 + i, j)] = xy[t];
+            n[(5 + j, i)] = xy[t];
+            if i != j {
+                n[(j, i)] = xx[t];
+                n[(5 + j, 5 + i)] = yy[t];
+            }
+            t += 1;
+        }
+    }
+    n
+}
+
+/// Σ w·sin²Δ over the observations with the normal equations in K-space and, when `exact`, the
+/// exact Hessian. With φ = atan2(y, x) the corrected doubled AOP and θ the theoretical one,
+/// half the cost of a frame is ¼w·(1 − cos(φ − θ)): its Gauss–Newton matrix is
+/// ⅛w·(1 + cos)·∇φ∇φᵀ and its Hessian ¼w·(cos·∇φ∇φᵀ + sin·∇²φ), both times vvᵀ.
 #[inline]
-fn accumulate(k: &[[f64; 5]; 2], obs: &[UnitObservation], normal: bool) -> (f64, M10, [f64; 10]) {
+fn accumulate(k: &[[f64; 5]; 2], obs: &[UnitObservation], exact: bool) -> KSums {
     let mut cost = 0.0;
-    // Upper triangles of Σ a·y²·vvᵀ, Σ a·x·y·vvᵀ, Σ a·x²·vvᵀ over v = (I0..I135, 1).
-    let mut syy = [0.0f64; 15];
-    let mut sxy = [0.0f64; 15];
-    let mut sxx = [0.0f64; 15];
+    // Upper triangles of the per-frame weights times vvᵀ over v = (I0..I135, 1): the
+    // Gauss–Newton blocks (xx, xy, yy) and the exact ones.
+    let mut nxx = [0.0f64; 15];
+    let mut nxy = [0.0f64; 15];
+    let mut nyy = [0.0f64; 15];
+    let mut hxx = [0.0f64; 15];
+    let mut hxy = [0.0f64; 15];
+    let mut hyy = [0.0f64; 15];
     let mut gx = [0.0f64; 5];
     let mut gy = [0.0f64; 5];
     for o in obs {
@@ -326,9 +368,6 @@ fn accumulate(k: &[[f64; 5]; 2], obs: &[UnitObservation], normal: bool) -> (f64,
         let c2 = (x * o.c + y * o.s) * inv;
         let s2 = (y * o.c - x * o.s) * inv;
         cost += o.w * 0.5 * (1.0 - c2);
-        if !normal {
-            continue;
-        }
         let inv2 = inv * inv;
         let a = o.w * (1.0 + c2) * 0.125 * inv2 * inv2;
         let b = o.w * s2 * 0.25 * inv2;
@@ -337,58 +376,80 @@ fn accumulate(k: &[[f64; 5]; 2], obs: &[UnitObservation], normal: bool) -> (f64,
         for i in 0..5 {
             for j in i..5 {
                 let vv = v[i] * v[j];
-                syy[t] += ayy * vv;
-                sxy[t] += axy * vv;
-                sxx[t] += axx * vv;
+                nxx[t] += ayy * vv;
+                nxy[t] -= axy * vv;
+                nyy[t] += axx * vv;
                 t += 1;
             }
             gx[i] -= b * y * v[i];
             gy[i] += b * x * v[i];
         }
-    }
-    let mut n = M10::zeros();
-    let mut g = [0.0; 10];
-    if normal {
-        let mut t = 0;
-        for i in 0..5 {
-            for j in i..5 {
-                n[(i, j)] = syy[t];
-                n[(5 + i, 5 + j)] = sxx[t];
-                n[(i, 5 + j)] = -sxy[t];
-                n[(j, 5 + i)] = -sxy[t];
-                if i != j {
-                    n[(j, i)] = syy[t];
-                    n[(5 + j, 5 + i)] = sxx[t];
-                    n[(5 + i, j)] = -sxy[t];
-                    n[(5 + j, i)] = -sxy[t];
+        if exact {
+            let q = 0.25 * o.w * inv2 * inv2;
+            let (xx, xy, yy) = (x * x, x * y, y * y);
+            let exx = q * (c2 * yy + 2.0 * s2 * xy);
+            let exy = q * (s2 * (yy - xx) - c2 * xy);
+            let eyy = q * (c2 * xx - 2.0 * s2 * xy);
+            let mut t = 0;
+            for i in 0..5 {
+                for j in i..5 {
+                    let vv = v[i] * v[j];
+                    hxx[t] += exx * vv;
+                    hxy[t] += exy * vv;
+                    hyy[t] += eyy * vv;
+                    t += 1;
                 }
-                t += 1;
             }
         }
-        g[..5].copy_from_slice(&gx);
-        g[5..].copy_from_slice(&gy);
     }
-    (cost, n, g)
+    let mut g = SVector::<f64, 10>::zeros();
+    for i in 0..5 {
+        g[i] = gx[i];
+        g[5 + i] = gy[i];
+    }
+    KSums {
+        cost,
+        n: k_blocks(&nxx, &nxy, &nyy),
+        g,
+        h: exact.then(|| k_blocks(&hxx, &hxy, &hyy)),
+    }
 }
 
 /// Data cost, normal matrix and gradient in the fitted parameters, prior included.
+#[derive(Clone, Copy)]
 struct Eval {
     data_cost: f64,
     cost: f64,
     n: M8,
     g: V8,
+    /// The exact Hessian of half the cost, when asked for.
+    h: Option<M8>,
 }
 
+/// Step of the central differences of ∂K/∂u in the exact Hessian.
+const HESSIAN_EPS: f64 = 1e-5;
+
+/// (∂K/∂θ)ᵀ·g_K at `u`: the gradient in θ of K's inner product with a fixed K-space gradient.
+fn k_gradient(red: &Reduced, u: &V8, gk: &SVector<f64, 10>) -> Option<SVector<f64, NPARAM>> {
+    let (_, d20) = correction_matrix(&red.theta(u), &[1.0; NPARAM], true)?;
+    Some(d20.transpose() * gk)
+}
+
+/// The cost, normal equations and gradient at `u` and, when `exact`, the exact Hessian:
+/// DᵀH_K·D + Σ_i g_K,i·∇²K_i with D = ∂K/∂u, the second derivatives of K by central
+/// differences of the analytic D (no further pass over the frames).
 fn evaluate(
     red: &Reduced,
     t: &SMatrix<f64, NPARAM, NFIT>,
     u: &V8,
     obs: &[UnitObservation],
     prior: &M8,
+    exact: bool,
 ) -> Option<Eval> {
     let theta = red.theta(u);
     let (k, d20) = correction_matrix(&theta, &[1.0; NPARAM], true)?;
-    let (data_cost, nk, gk) = accumulate(&k, obs, true);
+    let sums = accumulate(&k, obs, exact);
+    let data_cost = sums.cost;
     // The common gain (mean of u₀…u₃) is invisible to the AOP: a firm prior holds it at
     // nominal, so that the iteration does not crawl along it.
     let mean_gain = 0.25 * (u[0] + u[1] + u[2] + u[3]);
@@ -396,22 +457,40 @@ fn evaluate(
     let pu: V8 = prior * u;
     let cost = data_cost + u.dot(&pu) + common * mean_gain * mean_gain;
     let d: SMatrix<f64, 10, NFIT> = d20 * t;
-    let gk = SVector::<f64, 10>::from_column_slice(&gk);
-    let mut n: M8 = d.transpose() * nk * d;
-    let mut g: V8 = d.transpose() * gk;
-    n += prior;
-    g += pu;
+    let mut quadratic: M8 = *prior;
     for j in 0..4 {
         for k in 0..4 {
-            n[(j, k)] += common / 16.0;
+            quadratic[(j, k)] += common / 16.0;
         }
+    }
+    let n: M8 = d.transpose() * sums.n * d + quadratic;
+    let mut g: V8 = d.transpose() * sums.g + pu;
+    for j in 0..4 {
         g[j] += common * mean_gain / 4.0;
     }
+    let h = match sums.h {
+        Some(hk) => {
+            let mut h: M8 = d.transpose() * hk * d + quadratic;
+            for j in 0..NFIT {
+                let (mut up, mut dn) = (*u, *u);
+                up[j] += HESSIAN_EPS;
+                dn[j] -= HESSIAN_EPS;
+                let dg = k_gradient(red, &up, &sums.g)? - k_gradient(red, &dn, &sums.g)?;
+                let col: V8 = t.transpose() * dg / (2.0 * HESSIAN_EPS);
+                for i in 0..NFIT {
+                    h[(i, j)] += col[i];
+                }
+            }
+            Some(0.5 * (h + h.transpose()))
+        }
+        None => None,
+    };
     Some(Eval {
         data_cost,
         cost,
         n,
         g,
+        h,
     })
 }
 
@@ -455,212 +534,201 @@ fn linear_start(obs: &[UnitObservation], red: &Reduced) -> V8 {
     u
 }
 
-/// Levenberg–Marquardt from `u` (evaluated as `cur`) inside the bounds.
-fn descend(
-    red: &Reduced,
-    t: &SMatrix<f64, NPARAM, NFIT>,
-    obs: &[UnitObservation],
-    prior: &M8,
-    mut u: V8,
-    mut cur: Eval,
-    cfg: &UnitFitConfig,
-) -> (V8, Eval, usize) {
-    let mut mu = 1e-2;
-    let mut nu = 2.0;
-    let mut iterations = 0;
-    let mut free = [true; NFIT];
-    let mut use_active_set = true;
-    let mut tries = 0;
-    while iterations < cfg.max_iterations {
-        iterations += 1;
-        // Active set: a parameter on a bound whose gradient points outward stays there.
-        for j in 0..NFIT {
-            let at_lo = u[j] <= red.lo[j] + 1e-12 && cur.g[j] > 0.0;
-            let at_hi = u[j] >= red.hi[j] - 1e-12 && cur.g[j] < 0.0;
-            free[j] = !(use_active_set && (at_lo || at_hi));
-        }
-        let mut improved = false;
-        let mut small_step = false;
-        while mu < 1e10 {
-            let mut a = cur.n;
-            let mut b = -cur.g;
-            for j in 0..NFIT {
-                if free[j] {
-                    a[(j, j)] += mu * cur.n[(j, j)] + 1e-15;
-                } else {
-                    for i in 0..NFIT {
-                        a[(i, j)] = 0.0;
-                        a[(j, i)] = 0.0;
-                    }
-                    a[(j, j)] = 1.0;
-                    b[j] = 0.0;
-                }
-            }
-            let Some(chol) = a.cholesky() else {
-                mu *= 10.0;
-                continue;
-            };
-            let step = chol.solve(&b);
-            let mut trial = u + step;
-            for j in 0..NFIT {
-                trial[j] = trial[j].clamp(red.lo[j], red.hi[j]);
-            }
-            let moved = (trial - u).amax();
-            if !moved.is_finite() {
-                mu *= 10.0;
-                continue;
-            }
-            // Predicted reduction of the Gauss–Newton model: −2gᵀδ − δᵀNδ.
-            let delta = trial - u;
-            let predicted = -2.0 * cur.g.dot(&delta) - (delta.transpose() * cur.n * delta)[(0, 0)];
-            match evaluate(red, t, &trial, obs, prior) {
-                Some(e) if e.cost < cur.cost => {
-                    let gain = cur.cost - e.cost;
-                    small_step = moved < 1e-6 || gain < STOP_GAIN * cur.cost;
-                    u = trial;
-                    cur = e;
-                    // Nielsen's update: keep the damping that the model's accuracy earns.
-                    let rho = if predicted > 0.0 {
-                        gain / predicted
-                    } else {
-                        0.0
-                    };
-                    mu = (mu * (1.0 - (2.0 * rho - 1.0).powi(3)).max(1.0 / 3.0)).max(1e-9);
-                    nu = 2.0;
-                    improved = true;
-                    break;
-                }
-                _ => {
-                    if moved < 1e-9 {
-                        break;
-                    }
-                    mu *= nu;
-                    nu *= 2.0;
-                }
-            }
-        }
-        if !improved && use_active_set && free.iter().any(|f| !f) && tries < 3 {
-            // Stuck against a bound: try once more with every parameter free (projected).
-            use_active_set = false;
-            tries += 1;
-            mu = 1e-2;
-            continue;
-        }
-        use_active_set = true;
-        if !improved || small_step {
-            break;
-        }
-    }
-    (u, cur, iterations)
+/// One unit's fit problem: the parameterisation, its Jacobian dθ/du, the observations and the
+/// prior.
+struct Problem<'a> {
+    red: Reduced,
+    t: SMatrix<f64, NPARAM, NFIT>,
+    obs: &'a [UnitObservation],
+    prior: M8,
 }
 
-/// Newton's method with the exact Hessian (central differences of the analytic gradient) from
-/// the end of the Levenberg–Marquardt descent, inside the bounds: Gauss–Newton alone converges
-/// only linearly along weakly determined directions, where the residuals' own curvature is
-/// comparable to the information. Ends when the Newton decrement of the free parameters falls
-/// below [`NEWTON_TOL`] per unit of observation weight, or when no step lowers the cost.
-#[allow(clippy::needless_range_loop)]
-fn polish(
-    red: &Reduced,
-    t: &SMatrix<f64, NPARAM, NFIT>,
-    obs: &[UnitObservation],
-    prior: &M8,
-    mut u: V8,
-    mut cur: Eval,
-    tol: f64,
-) -> (V8, Eval, usize) {
-    let mut iterations = 0;
-    let mut lam_prev: f64 = 0.0;
-    while iterations < NEWTON_MAX {
-        iterations += 1;
-        let mut free = [true; NFIT];
+impl Problem<'_> {
+    fn evaluate(&self, u: &V8, exact: bool) -> Option<Eval> {
+        evaluate(&self.red, &self.t, u, self.obs, &self.prior, exact)
+    }
+
+    /// The active set: a parameter on a bound whose gradient points outward is held there.
+    fn free(&self, u: &V8, g: &V8) -> [bool; NFIT] {
+        std::array::from_fn(|j| {
+            let at_lo = u[j] <= self.red.lo[j] + 1e-12 && g[j] > 0.0;
+            let at_hi = u[j] >= self.red.hi[j] - 1e-12 && g[j] < 0.0;
+            !(at_lo || at_hi)
+        })
+    }
+
+    /// The damped step from `u`: (A + diag(damping))·δ = −g over the free parameters, the
+    /// others held, and the trial point u + δ projected onto the bounds. `None` when the
+    /// damped matrix is not positive definite.
+    fn bounded_step(
+        &self,
+        a: &M8,
+        damping: impl Fn(usize) -> f64,
+        g: &V8,
+        free: &[bool; NFIT],
+        u: &V8,
+    ) -> Option<(V8, V8)> {
+        let mut a = *a;
+        let mut b = -g;
         for j in 0..NFIT {
-            let at_lo = u[j] <= red.lo[j] + 1e-12 && cur.g[j] > 0.0;
-            let at_hi = u[j] >= red.hi[j] - 1e-12 && cur.g[j] < 0.0;
-            free[j] = !(at_lo || at_hi);
-        }
-        // Hessian (of half the cost, as N) by central differences of the gradient.
-        let mut h = M8::zeros();
-        let eps = 1e-5;
-        let mut ok = true;
-        for j in 0..NFIT {
-            if !free[j] {
-                continue;
-            }
-            let (mut up, mut dn) = (u, u);
-            up[j] += eps;
-            dn[j] -= eps;
-            match (
-                evaluate(red, t, &up, obs, prior),
-                evaluate(red, t, &dn, obs, prior),
-            ) {
-                (Some(a), Some(b)) => h.set_column(j, &((a.g - b.g) / (2.0 * eps))),
-                _ => ok = false,
+            if free[j] {
+                a[(j, j)] += damping(j);
+            } else {
+                a.row_mut(j).fill(0.0);
+                a.column_mut(j).fill(0.0);
+                a[(j, j)] = 1.0;
+                b[j] = 0.0;
             }
         }
-        if !ok {
-            break;
+        let step = a.cholesky()?.solve(&b);
+        let mut trial = u + step;
+        for j in 0..NFIT {
+            trial[j] = trial[j].clamp(self.red.lo[j], self.red.hi[j]);
         }
-        let h = 0.5 * (h + h.transpose());
-        let mut lam = if lam_prev > 1e-5 {
-            lam_prev / 10.0
-        } else {
-            0.0
-        };
-        let mut accepted = false;
-        let mut converged = false;
-        for _ in 0..40 {
-            let mut a = h;
-            let mut b = -cur.g;
-            for j in 0..NFIT {
-                if free[j] {
-                    a[(j, j)] += lam * cur.n[(j, j)].max(1e-12);
-                } else {
-                    for i in 0..NFIT {
-                        a[(i, j)] = 0.0;
-                        a[(j, i)] = 0.0;
+        Some((step, trial))
+    }
+
+    /// Levenberg–Marquardt from `u` (evaluated as `cur`) inside the bounds.
+    fn descend(&self, mut u: V8, mut cur: Eval, max_iterations: usize) -> (V8, Eval, usize) {
+        let mut mu = 1e-2;
+        let mut nu = 2.0;
+        let mut iterations = 0;
+        let mut use_active_set = true;
+        let mut tries = 0;
+        while iterations < max_iterations {
+            iterations += 1;
+            let free = if use_active_set {
+                self.free(&u, &cur.g)
+            } else {
+                [true; NFIT]
+            };
+            let mut improved = false;
+            let mut small_step = false;
+            while mu < 1e10 {
+                let damping = |j: usize| mu * cur.n[(j, j)] + 1e-15;
+                let Some((_, trial)) = self.bounded_step(&cur.n, damping, &cur.g, &free, &u) else {
+                    mu *= 10.0;
+                    continue;
+                };
+                let moved = (trial - u).amax();
+                if !moved.is_finite() {
+                    mu *= 10.0;
+                    continue;
+                }
+                // Predicted reduction of the Gauss–Newton model: −2gᵀδ − δᵀNδ.
+                let delta = trial - u;
+                let predicted =
+                    -2.0 * cur.g.dot(&delta) - (delta.transpose() * cur.n * delta)[(0, 0)];
+                match self.evaluate(&trial, false) {
+                    Some(e) if e.cost < cur.cost => {
+                        let gain = cur.cost - e.cost;
+                        small_step = moved < 1e-6 || gain < STOP_GAIN * cur.cost;
+                        u = trial;
+                        cur = e;
+                        // Nielsen's update: keep the damping that the model's accuracy earns.
+                        let rho = if predicted > 0.0 {
+                            gain / predicted
+                        } else {
+                            0.0
+                        };
+                        mu = (mu * (1.0 - (2.0 * rho - 1.0).powi(3)).max(1.0 / 3.0)).max(1e-9);
+                        nu = 2.0;
+                        improved = true;
+                        break;
                     }
-                    a[(j, j)] = 1.0;
-                    b[j] = 0.0;
+                    _ => {
+                        if moved < 1e-9 {
+                            break;
+                        }
+                        mu *= nu;
+                        nu *= 2.0;
+                    }
                 }
             }
-            let Some(chol) = a.cholesky() else {
-                lam = if lam == 0.0 { 1e-6 } else { lam * 10.0 };
+            if !improved && use_active_set && free.iter().any(|f| !f) && tries < 3 {
+                // Stuck against a bound: try once more with every parameter free (projected).
+                use_active_set = false;
+                tries += 1;
+                mu = 1e-2;
                 continue;
+            }
+            use_active_set = true;
+            if !improved || small_step {
+                break;
+            }
+        }
+        (u, cur, iterations)
+    }
+
+    /// Newton's method with the exact Hessian (see [`evaluate`]) from the end of the
+    /// Levenberg–Marquardt descent, inside the bounds: Gauss–Newton alone converges only
+    /// linearly along weakly determined directions, where the residuals' own curvature is
+    /// comparable to the information. Damped (Levenberg-style, on the Gauss–Newton diagonal)
+    /// only where the Hessian is not positive definite or a step does not lower the cost. Ends
+    /// when the Newton decrement of the free parameters falls below `tol`, or when no step
+    /// lowers the cost.
+    fn polish(&self, mut u: V8, cur: Eval, tol: f64) -> (V8, Eval, usize) {
+        let mut cur = match cur.h {
+            Some(_) => cur,
+            None => match self.evaluate(&u, true) {
+                Some(e) => e,
+                None => return (u, cur, 0),
+            },
+        };
+        let mut iterations = 0;
+        let mut lam_prev: f64 = 0.0;
+        while iterations < NEWTON_MAX {
+            iterations += 1;
+            let Some(h) = cur.h else {
+                break;
             };
-            let step = chol.solve(&b);
-            if -cur.g.dot(&step) < tol && (lam == 0.0 || lam_prev == 0.0) {
-                converged = true;
-                break;
-            }
-            let mut trial = u + step;
-            for j in 0..NFIT {
-                trial[j] = trial[j].clamp(red.lo[j], red.hi[j]);
-            }
-            if (trial - u).amax() < 1e-14 {
-                converged = true;
-                break;
-            }
-            match evaluate(red, t, &trial, obs, prior) {
-                Some(e) if e.cost < cur.cost => {
-                    u = trial;
-                    cur = e;
-                    accepted = true;
-                    lam_prev = lam;
+            let free = self.free(&u, &cur.g);
+            let mut lam = if lam_prev > 1e-5 {
+                lam_prev / 10.0
+            } else {
+                0.0
+            };
+            let mut accepted = false;
+            let mut converged = false;
+            for _ in 0..40 {
+                let damping = |j: usize| lam * cur.n[(j, j)].max(1e-12);
+                let Some((step, trial)) = self.bounded_step(&h, damping, &cur.g, &free, &u) else {
+                    lam = if lam == 0.0 { 1e-6 } else { lam * 10.0 };
+                    continue;
+                };
+                if -cur.g.dot(&step) < tol && (lam == 0.0 || lam_prev == 0.0) {
+                    converged = true;
                     break;
                 }
-                _ => lam = if lam == 0.0 { 1e-6 } else { lam * 10.0 },
+                if (trial - u).amax() < 1e-14 {
+                    converged = true;
+                    break;
+                }
+                match self.evaluate(&trial, true) {
+                    Some(e) if e.cost < cur.cost => {
+                        u = trial;
+                        cur = e;
+                        accepted = true;
+                        lam_prev = lam;
+                        break;
+                    }
+                    _ => lam = if lam == 0.0 { 1e-6 } else { lam * 10.0 },
+                }
+            }
+            if converged || !accepted {
+                break;
             }
         }
-        if converged || !accepted {
-            break;
-        }
+        (u, cur, iterations)
     }
-    (u, cur, iterations)
 }
 
 /// Newton iterations at most after the descent.
 const NEWTON_MAX: usize = 50;
+
+/// A start whose descent ends above the best fit so far by more than this fraction of its
+/// cost is not refined by Newton's method (the descent leaves far less than this).
+const POLISH_MARGIN: f64 = 0.1;
 
 /// Newton decrement, per unit of observation weight, that ends the iteration.
 const NEWTON_TOL: f64 = 1e-14;
@@ -687,41 +755,47 @@ pub fn fit_unit(obs: &[UnitObservation], cfg: &UnitFitConfig) -> Option<UnitFit>
         return None;
     }
     let red = Reduced::new(&cfg.bounds);
-    let t = red.jacobian();
-    let prior_m = M8::identity() * (cfg.prior_weight * wsum);
-    let start = evaluate(&red, &t, &V8::zeros(), obs, &prior_m)?;
-    let prior = &prior_m;
+    let p = Problem {
+        red,
+        t: red.jacobian(),
+        obs,
+        prior: M8::identity() * (cfg.prior_weight * wsum),
+    };
+    let start = p.evaluate(&V8::zeros(), false)?;
     let start_cost = start.data_cost;
     let rms_before_deg = rms_deg(start_cost, wsum);
     // First from the linear estimate of the offsets and the rotation, then from nominal.
     let mut best: Option<(V8, Eval)> = None;
     let mut iterations = 0;
-    let consider = |u0: V8, e0: Option<Eval>, best: &mut Option<(V8, Eval)>, it: &mut usize| {
+    let mut consider = |u0: V8, e0: Option<Eval>, best: &mut Option<(V8, Eval)>| {
         let Some(e0) = e0 else {
             return;
         };
-        let (u1, e1, n) = descend(&red, &t, obs, prior, u0, e0, cfg);
-        *it += n;
-        let (u1, e1, n) = polish(&red, &t, obs, prior, u1, e1, NEWTON_TOL * wsum);
-        *it += n;
+        let (u1, e1, n) = p.descend(u0, e0, cfg.max_iterations);
+        iterations += n;
+        // Newton's method only refines the valley the descent found: a start that ended
+        // clearly above the best so far is not worth it.
+        if best
+            .as_ref()
+            .is_some_and(|(_, b)| e1.cost > b.cost * (1.0 + POLISH_MARGIN))
+        {
+            return;
+        }
+        let (u1, e1, n) = p.polish(u1, e1, NEWTON_TOL * wsum);
+        iterations += n;
         if best.as_ref().is_none_or(|(_, b)| e1.cost < b.cost) {
             *best = Some((u1, e1));
         }
     };
     let lin = linear_start(obs, &red);
-    consider(
-        lin,
-        evaluate(&red, &t, &lin, obs, prior),
-        &mut best,
-        &mut iterations,
-    );
+    consider(lin, p.evaluate(&lin, false), &mut best);
     // An offset against its bound, or a fit that explains little, may be a side valley.
     let stuck = |u: &V8, e: &Eval| {
         (4..6).any(|j| u[j] <= red.lo[j] + 1e-9 || u[j] >= red.hi[j] - 1e-9)
             || (e.data_cost > 0.25 * start_cost && rms_deg(e.data_cost, wsum) > STUCK_RMS_DEG)
     };
     if best.as_ref().is_none_or(|(u, e)| stuck(u, e)) {
-        consider(V8::zeros(), Some(start), &mut best, &mut iterations);
+        consider(V8::zeros(), Some(start), &mut best);
     }
     if best.as_ref().is_none_or(|(u, e)| stuck(u, e)) {
         // Large offsets turn the AOP of weakly polarized light around: start again from
@@ -739,12 +813,7 @@ pub fn fit_unit(obs: &[UnitObservation], cfg: &UnitFitConfig) -> Option<UnitFit>
             let mut u0 = lin;
             u0[4] = a;
             u0[5] = b;
-            consider(
-                u0,
-                evaluate(&red, &t, &u0, obs, prior),
-                &mut best,
-                &mut iterations,
-            );
+            consider(u0, p.evaluate(&u0, false), &mut best);
         }
     }
     let (mut u, cur) = best?;
@@ -905,6 +974,63 @@ mod tests {
                     );
                 }
             }
+        }
+    }
+
+    #[test]
+    fn exact_hessian_matches_finite_differences_of_the_gradient() {
+        // Noisy, badly fitted data away from nominal, so that the residuals' own curvature
+        // (what Gauss–Newton leaves out) matters.
+        let truth = random_unit_errors(5, 9, 1, &ErrorBounds::PAPER);
+        let mut obs = synthetic(&truth, 200);
+        for (m, o) in obs.iter_mut().enumerate() {
+            for (k, v) in o.i.iter_mut().enumerate() {
+                *v += 0.01 * ((((m * 7 + k * 13) % 17) as f64) / 8.0 - 1.0);
+            }
+            o.w = 0.5 + ((m % 5) as f64) * 0.25;
+        }
+        let red = Reduced::new(&ErrorBounds::PAPER);
+        let t = red.jacobian();
+        let prior = M8::identity() * 1e-3;
+        let u = V8::from_column_slice(&[0.3, -0.2, 0.1, 0.25, 0.4, -0.3, 0.5, -0.2]);
+        let e = evaluate(&red, &t, &u, &obs, &prior, true).unwrap();
+        let h = e.h.unwrap();
+        let mut worst_gn: f64 = 0.0;
+        for j in 0..NFIT {
+            let eps = 1e-6;
+            let (mut up, mut dn) = (u, u);
+            up[j] += eps;
+            dn[j] -= eps;
+            let gu = evaluate(&red, &t, &up, &obs, &prior, false).unwrap().g;
+            let gd = evaluate(&red, &t, &dn, &obs, &prior, false).unwrap().g;
+            let fd = (gu - gd) / (2.0 * eps);
+            for i in 0..NFIT {
+                let scale = (h[(i, i)] * h[(j, j)]).abs().sqrt();
+                assert!(
+                    (fd[i] - h[(i, j)]).abs() < 1e-6 * scale,
+                    "H[{i}][{j}]: analytic {}, numeric {}",
+                    h[(i, j)],
+                    fd[i]
+                );
+                worst_gn = worst_gn.max((fd[i] - e.n[(i, j)]).abs() / scale);
+            }
+        }
+        // The check can tell: the Gauss–Newton matrix differs from the Hessian here.
+        assert!(worst_gn > 1e-3, "{worst_gn}");
+        // And the gradient is the derivative of half the cost.
+        for j in 0..NFIT {
+            let eps = 1e-6;
+            let (mut up, mut dn) = (u, u);
+            up[j] += eps;
+            dn[j] -= eps;
+            let cu = evaluate(&red, &t, &up, &obs, &prior, false).unwrap().cost;
+            let cd = evaluate(&red, &t, &dn, &obs, &prior, false).unwrap().cost;
+            let fd = 0.5 * (cu - cd) / (2.0 * eps);
+            assert!(
+                (fd - e.g[j]).abs() < 1e-6 * (1.0 + e.g[j].abs()),
+                "g[{j}]: {} vs {fd}",
+                e.g[j]
+            );
         }
     }
 
