@@ -50,9 +50,11 @@
 //! linear least-squares estimate of the offset differences and the rotation (large offsets make
 //! the AOP of weakly polarized light turn around, and a descent from nominal can end in a side
 //! valley); a fit that still ends against an offset bound, or explains little, is restarted from
-//! nominal and from offsets spread over their range, keeping the best. Each descent ends with
-//! Newton's method on the exact Hessian (central differences of the analytic gradient), damped
-//! only where it is not positive definite, until the Newton decrement vanishes: Gauss–Newton
+//! nominal and from offsets spread over their range, keeping the best. The descent that ends
+//! lowest (and any other within [`POLISH_MARGIN`] of it) is finished by Newton's method on the
+//! exact Hessian (accumulated in K-space in the same pass as the normal equations, with K's
+//! second derivatives by central differences of the analytic ∂K/∂u), damped only where it is
+//! not positive definite, until the Newton decrement vanishes: Gauss–Newton
 //! alone converges only linearly along weakly determined directions (where the residuals' own
 //! curvature rivals the information), and a fit stopped there by an iteration or relative-gain
 //! limit jumps with tiny changes of the data. Bounds (Sec. IV-C) by
@@ -728,7 +730,7 @@ const NEWTON_MAX: usize = 50;
 
 /// A start whose descent ends above the best fit so far by more than this fraction of its
 /// cost is not refined by Newton's method (the descent leaves far less than this).
-const POLISH_MARGIN: f64 = 0.1;
+pub const POLISH_MARGIN: f64 = 0.1;
 
 /// Newton decrement, per unit of observation weight, that ends the iteration.
 const NEWTON_TOL: f64 = 1e-14;
