@@ -699,6 +699,14 @@ impl Problem<'_> {
                     continue;
                 };
                 if -cur.g.dot(&step) < tol && (lam == 0.0 || lam_prev == 0.0) {
+                    // The last step is still taken: it squares the remaining error, so that
+                    // the result does not depend on where the iteration happened to stop.
+                    if let Some(e) = self.evaluate(&trial, false) {
+                        if e.cost <= cur.cost {
+                            u = trial;
+                            cur = e;
+                        }
+                    }
                     converged = true;
                     break;
                 }
