@@ -701,12 +701,14 @@ fn a_mirrored_cropped_recording_is_calibrated_and_evaluated_in_its_recorded_read
     }
     // The region of interest holds the whole 88° field of view: read back through the
     // recorded readout, every unit the tools use sees the same pixels, so the results are the
-    // full sensor's (to rounding: the dark margin outside the region changes the order of a
-    // few sums).
+    // full sensor's, to rounding: the dark margin outside the region changes the order of a
+    // few sums, and the per-unit fits, which stop at their Newton tolerance, carry that
+    // last-bit difference to about 2e-8 of a parameter and 1e-8° of a heading.
     let (full, roi) = (&results[0], &results[1]);
-    let same = |a: &[f64], b: &[f64]| {
-        a.len() == b.len() && a.iter().zip(b).all(|(x, y)| (x - y).abs() < 1e-9)
+    let close = |a: &[f64], b: &[f64], tol: f64| {
+        a.len() == b.len() && a.iter().zip(b).all(|(x, y)| (x - y).abs() < tol)
     };
+    let same = |a: &[f64], b: &[f64]| close(a, b, 1e-9);
     assert!(
         full.1.iter().any(|e| e.abs() > 1e-3),
         "a heading error to compare"
@@ -718,7 +720,7 @@ fn a_mirrored_cropped_recording_is_calibrated_and_evaluated_in_its_recorded_read
         roi.1
     );
     assert!(
-        same(&full.2, &roi.2),
+        close(&full.2, &roi.2, 1e-7),
         "fitted calibration: {:?} against {:?}",
         full.2,
         roi.2
