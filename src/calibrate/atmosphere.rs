@@ -1,7 +1,7 @@
 //! Step 2 of Sec. III-C: a frame's atmospheric parameters [A, k1, k2] fitted to its measured
 //! AOP with the sun held at its theoretical position (eq. 26).
 
-use crate::sky::{AtmosParams, ModelKind, SunPos};
+use crate::sky::{AtmosParam, AtmosParams, FitKernel, ModelKind, SunPos};
 use crate::solver::residuals::normal_equations;
 use crate::solver::{Bounds, FitData, Params};
 use nalgebra::{Matrix3, Vector3};
@@ -65,37 +65,39 @@ pub fn fit_atmosphere_joint(
     k_prior_weight: f64,
     max_iterations: usize,
 ) -> (AtmosParams, Vec<AtmosFit>) {
-    let free: &[usize] = match model {
-        ModelKind::Rayleigh => &[],
-        ModelKind::Berry => &[2],
-        ModelKind::ImprovedBerry => &[2, 3, 4],
-    };
-    let lo = [0.0, 0.0, bounds.a.0, bounds.k1.0, bounds.k2.0];
-    let hi = [0.0, 0.0, bounds.a.1, bounds.k1.1, bounds.k2.1];
+    // Indices into [A, k1, k2] of what the model fits.
+    let free: Vec<usize> = model.free_atmosphere().iter().map(|p| p.index()).collect();
+    let lo = [bounds.a.0, bounds.k1.0, bounds.k2.0];
+    let hi = [bounds.a.1, bounds.k1.1, bounds.k2.1];
     let clamp = |p: [f64; 3]| -> [f64; 3] {
         let mut q = p;
-        for &j in free {
-            q[j - 2] = q[j - 2].clamp(lo[j], hi[j]);
+        for &j in &free {
+            q[j] = q[j].clamp(lo[j], hi[j]);
         }
         q
     };
     let start = model.effective(start);
     let mut x = clamp([start.a, start.k1, start.k2]);
     let units: usize = frames.iter().map(|(d, _)| d.len()).sum();
-    let prior = if model == ModelKind::ImprovedBerry {
-        k_prior_weight * units as f64
-    } else {
-        0.0
-    };
+    let prior = k_prior_weight * units as f64;
+    // The anti-sun scales the prior holds near 1: those the model fits.
+    let prior_on: Vec<usize> = [AtmosParam::K1, AtmosParam::K2]
+        .into_iter()
+        .filter(|k| model.fits(*k))
+        .map(AtmosParam::index)
+        .collect();
     let params =
         |x: &[f64; 3], sun: &SunPos| Params::from_array([sun.chi, sun.elevation, x[0], x[1], x[2]]);
+    let normal = |data: &FitData, p: &Params| match model.fit_kernel() {
+        FitKernel::BerryFamily => normal_equations(data, p),
+    };
     // Summed normal equations over the frames, in [A, k1, k2].
     let eval = |x: &[f64; 3]| {
         let mut jtj = [[0.0; 3]; 3];
         let mut jtr = [0.0; 3];
         let mut cost = 0.0;
         for (data, sun) in frames {
-            let ne = normal_equations(data, &params(x, sun));
+            let ne = normal(data, &params(x, sun));
             for r in 0..3 {
                 for c in 0..3 {
                     jtj[r][c] += ne.jtj[r + 2][c + 2];
@@ -105,7 +107,7 @@ pub fn fit_atmosphere_joint(
             cost += ne.cost;
         }
         if prior > 0.0 {
-            for j in [1usize, 2] {
+            for &j in &prior_on {
                 jtj[j][j] += prior;
                 jtr[j] += prior * (x[j] - 1.0);
                 cost += prior * (x[j] - 1.0) * (x[j] - 1.0);
@@ -124,10 +126,10 @@ pub fn fit_atmosphere_joint(
                 let mut b = Vector3::<f64>::zeros();
                 for (r, &i) in free.iter().enumerate() {
                     for (c, &j) in free.iter().enumerate() {
-                        a[(r, c)] = cur.0[i - 2][j - 2];
+                        a[(r, c)] = cur.0[i][j];
                     }
-                    a[(r, r)] += mu * cur.0[i - 2][i - 2].max(1e-12) + 1e-15;
-                    b[r] = -cur.1[i - 2];
+                    a[(r, r)] += mu * cur.0[i][i].max(1e-12) + 1e-15;
+                    b[r] = -cur.1[i];
                 }
                 let Some(chol) = a.cholesky() else {
                     mu *= 10.0;
@@ -136,7 +138,7 @@ pub fn fit_atmosphere_joint(
                 let step = chol.solve(&b);
                 let mut trial = x;
                 for (r, &i) in free.iter().enumerate() {
-                    trial[i - 2] += step[r];
+                    trial[i] += step[r];
                 }
                 let trial = clamp(trial);
                 let moved = (0..3).map(|i| (trial[i] - x[i]).abs()).fold(0.0, f64::max);
@@ -167,7 +169,7 @@ pub fn fit_atmosphere_joint(
     let fits = frames
         .iter()
         .map(|(data, sun)| {
-            let plain = normal_equations(data, &params(&x, sun));
+            let plain = normal(data, &params(&x, sun));
             AtmosFit {
                 atmos,
                 residual_rms_deg: rms_deg(plain.cost, plain.n),

@@ -23,7 +23,7 @@ use crate::frames::{levelling_rotation, stereo, sun_direction, transfer_axial, T
 use crate::measure::{GeometryError, Measurement, UnitGeometry};
 use crate::optics::Lens;
 use crate::pixel::RawFrame;
-use crate::sky::{berry_field, rayleigh_field, AtmosParams, ModelKind, SunPos};
+use crate::sky::{AtmosParams, ModelField, ModelKind, SunPos};
 use crate::solver::{Bounds, FitData};
 use crate::stokes::MosaicLayout;
 use crate::sun::SunAngles;
@@ -419,10 +419,7 @@ fn atmosphere_data(
 /// What the theoretical AOP of one frame needs, computed once per frame.
 #[derive(Debug, Clone, Copy)]
 struct FrameModel {
-    model: ModelKind,
-    sun: SunPos,
-    s_l: nalgebra::Vector3<f64>,
-    atmos: AtmosParams,
+    field: ModelField,
     tilted: bool,
     r: nalgebra::Matrix3<f64>,
 }
@@ -436,10 +433,7 @@ impl FrameModel {
     ) -> Self {
         let sun = reference.sun_levelled(cfg.mount_yaw_offset_deg);
         Self {
-            model,
-            sun,
-            s_l: sun.direction(),
-            atmos: model.effective(atmos),
+            field: ModelField::new(model, sun, atmos),
             tilted: !reference.tilt.is_level(),
             r: levelling_rotation(cfg.mount_yaw_offset_deg, reference.tilt),
         }
@@ -459,10 +453,7 @@ impl FrameModel {
         } else {
             (d_c, geom.zeta[i])
         };
-        let w = match self.model {
-            ModelKind::Rayleigh => rayleigh_field(&d_l, &self.s_l),
-            _ => berry_field(&self.sun, &self.atmos, z_l),
-        };
+        let w = self.field.at(&d_l, z_l);
         let norm = w.norm();
         if !norm.is_finite() || norm <= 1e-12 {
             return zero;

@@ -458,10 +458,11 @@ impl Evaluator {
         }
         let mount = self.analysis_cfg.mount_yaw_offset_deg;
         let sun = reference.sun_levelled(mount);
-        let neutral_zetas = match (model, self.work.atmos) {
-            (ModelKind::Rayleigh, _) | (_, None) => None,
-            (_, Some(a)) => Some(neutral_points(&sun, &model.effective(a.atmos)).zetas(sun.chi)),
-        };
+        let neutral_zetas = self
+            .work
+            .atmos
+            .filter(|_| model.has_neutral_points())
+            .map(|a| neutral_points(&sun, &model.effective(a.atmos)).zetas(sun.chi));
         let overlays = Overlays::compute(&OverlayGeometry {
             lens: &self.cfg.engine.lens,
             fov_deg: self.cfg.engine.fov_deg,

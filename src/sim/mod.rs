@@ -10,7 +10,7 @@ use crate::calibration::{Calibration, ErrorBounds, UnitErrors, NOMINAL_ALPHA};
 use crate::frames::{levelling_rotation, stereo, sun_direction, transfer_axial, Tilt, C64};
 use crate::optics::Lens;
 use crate::pixel::{PixelFormat, RawImage};
-use crate::sky::{berry_field, rayleigh_field, AtmosParams, ModelKind, SunPos};
+use crate::sky::{AtmosParams, ModelField, ModelKind};
 use crate::stokes::MosaicLayout;
 use crate::sun::SunAngles;
 use rand::SeedableRng;
@@ -319,8 +319,7 @@ pub fn render(scene: &Scene, cam: &Camera, noise_seed: u64) -> Result<RawImage, 
         (scene.sun.azimuth_deg - up_heading).to_radians(),
         scene.sun.elevation_deg.to_radians(),
     );
-    let sun = SunPos::from_direction(&s_l);
-    let atmos = scene.model.effective(scene.atmos);
+    let field = ModelField::from_direction(scene.model, &s_l, scene.atmos);
     let (cx, cy) = cam.lens.principal_point();
     let sun_cos = SUN_GLARE_RADIUS_DEG.to_radians().cos();
     let lens_cos = cam.lens_limit_deg.to_radians().cos();
@@ -368,10 +367,7 @@ pub fn render(scene: &Scene, cam: &Camera, noise_seed: u64) -> Result<RawImage, 
         }
         let (dop, psi_pol) = match stereo(&d_l) {
             Some(z_l) => {
-                let wfield = match scene.model {
-                    ModelKind::Rayleigh => rayleigh_field(&d_l, &s_l),
-                    _ => berry_field(&sun, &atmos, z_l),
-                };
+                let wfield = field.at(&d_l, z_l);
                 let dop = (wfield.norm() * scene.dop_max).clamp(0.0, 1.0);
                 let m_l = if wfield.norm() > 0.0 {
                     wfield / wfield.norm()

@@ -90,7 +90,50 @@ impl Default for AtmosParams {
     }
 }
 
-/// Which sky model to use.
+/// One atmospheric parameter of the Berry family, in the order [A, k1, k2] in which the
+/// solver and the calibration lay them out (after χ and β).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum AtmosParam {
+    /// Turbidity A = tan(a).
+    A,
+    /// Anti-sun scale k1.
+    K1,
+    /// Anti-sun scale k2.
+    K2,
+}
+
+impl AtmosParam {
+    /// Position in [A, k1, k2].
+    pub fn index(self) -> usize {
+        match self {
+            AtmosParam::A => 0,
+            AtmosParam::K1 => 1,
+            AtmosParam::K2 => 2,
+        }
+    }
+
+    /// This parameter's value in `p`.
+    pub fn get(self, p: &AtmosParams) -> f64 {
+        match self {
+            AtmosParam::A => p.a,
+            AtmosParam::K1 => p.k1,
+            AtmosParam::K2 => p.k2,
+        }
+    }
+
+    /// Sets this parameter of `p` to `v`.
+    pub fn set(self, p: &mut AtmosParams, v: f64) {
+        match self {
+            AtmosParam::A => p.a = v,
+            AtmosParam::K1 => p.k1 = v,
+            AtmosParam::K2 => p.k2 = v,
+        }
+    }
+}
+
+/// Which sky model to use. Everything that depends on the model — its name, which parameters
+/// it fits, its field, how it is fitted — is asked of this type; every `match` on it is
+/// exhaustive, so that a new model is a compile error wherever it needs a decision.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
 pub enum ModelKind {
@@ -100,6 +143,23 @@ pub enum ModelKind {
     Berry,
     /// The improved Berry model: free anti-sun scales k1, k2.
     ImprovedBerry,
+}
+
+/// How the solver and the calibration fit a model's AOP to a measured one.
+///
+/// Only the Berry family has a residual kernel with analytic derivatives
+/// ([`crate::solver::residuals`]: the residual and its Jacobian in [χ, β, A, k1, k2] for
+/// w = −e^{2iχ}·F₁F₂F₃F₄). All three models are fitted with it: Berry and the improved Berry
+/// model are members, and Rayleigh's AOP is exactly the family's at A = 0, k1 = k2 = 1
+/// (`berry_with_a_zero_is_rayleigh_everywhere`), so Rayleigh is fitted as that member with
+/// A, k1, k2 held. There is no finite-difference fallback: a model outside the family needs a
+/// kernel of its own, added here as a variant, and the solver and the calibration refuse to
+/// compile until they handle it.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum FitKernel {
+    /// The Berry-family residual with analytic derivatives; the parameters a model does not
+    /// fit are held at their [`AtmosParams::RAYLEIGH`] values.
+    BerryFamily,
 }
 
 impl ModelKind {
@@ -119,30 +179,118 @@ impl ModelKind {
         ModelKind::ImprovedBerry,
     ];
 
-    /// The parameters this model actually uses: Rayleigh ignores A, k1, k2; Berry ignores k1, k2.
-    pub fn effective(&self, p: AtmosParams) -> AtmosParams {
+    /// The atmospheric parameters this model fits, in [A, k1, k2] order: none for Rayleigh,
+    /// A for Berry, all three for the improved Berry model. The others are held at their
+    /// [`AtmosParams::RAYLEIGH`] values (A = 0, k1 = k2 = 1). The sun's χ and β are always
+    /// fitted.
+    pub fn free_atmosphere(&self) -> &'static [AtmosParam] {
         match self {
-            ModelKind::Rayleigh => AtmosParams::RAYLEIGH,
-            ModelKind::Berry => AtmosParams {
-                a: p.a,
-                k1: 1.0,
-                k2: 1.0,
-            },
-            ModelKind::ImprovedBerry => p,
+            ModelKind::Rayleigh => &[],
+            ModelKind::Berry => &[AtmosParam::A],
+            ModelKind::ImprovedBerry => &[AtmosParam::A, AtmosParam::K1, AtmosParam::K2],
         }
+    }
+
+    /// Whether this model fits the parameter `p`.
+    pub fn fits(&self, p: AtmosParam) -> bool {
+        self.free_atmosphere().contains(&p)
+    }
+
+    /// Whether the model's neutral points stand apart from the sun and the anti-sun, so that
+    /// a figure can mark them: exactly when it fits the turbidity A (Rayleigh's coincide with
+    /// the sun and the anti-sun).
+    pub fn has_neutral_points(&self) -> bool {
+        self.fits(AtmosParam::A)
+    }
+
+    /// How the solver and the calibration fit this model (see [`FitKernel`]).
+    pub fn fit_kernel(&self) -> FitKernel {
+        match self {
+            ModelKind::Rayleigh | ModelKind::Berry | ModelKind::ImprovedBerry => {
+                FitKernel::BerryFamily
+            }
+        }
+    }
+
+    /// The parameters this model actually uses: those it fits from `p`, the others at their
+    /// [`AtmosParams::RAYLEIGH`] values (Rayleigh ignores A, k1, k2; Berry ignores k1, k2).
+    pub fn effective(&self, p: AtmosParams) -> AtmosParams {
+        let mut out = AtmosParams::RAYLEIGH;
+        for q in self.free_atmosphere() {
+            q.set(&mut out, q.get(&p));
+        }
+        out
     }
 }
 
 impl std::str::FromStr for ModelKind {
     type Err = String;
     fn from_str(s: &str) -> Result<Self, Self::Err> {
-        match s {
-            "rayleigh" => Ok(ModelKind::Rayleigh),
-            "berry" => Ok(ModelKind::Berry),
-            "improved-berry" | "improved_berry" => Ok(ModelKind::ImprovedBerry),
-            other => Err(format!(
-                "unknown sky model '{other}': expected rayleigh, berry or improved-berry"
-            )),
+        let s = if s == "improved_berry" {
+            "improved-berry"
+        } else {
+            s
+        };
+        ModelKind::ALL
+            .into_iter()
+            .find(|m| m.name() == s)
+            .ok_or_else(|| {
+                let names: Vec<&str> = ModelKind::ALL.iter().map(|m| m.name()).collect();
+                let (last, rest) = names.split_last().unwrap_or((&"", &[]));
+                format!(
+                    "unknown sky model '{s}': expected {} or {last}",
+                    rest.join(", ")
+                )
+            })
+    }
+}
+
+/// A model's field for one sun and atmosphere, evaluated at many view directions: the one
+/// place that dispatches on the model to its field function.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ModelField {
+    model: ModelKind,
+    sun: SunPos,
+    sun_dir: Vector3<f64>,
+    atmos: AtmosParams,
+}
+
+impl ModelField {
+    /// The field of `model` for the sun at `sun` and the parameters `atmos` (of which the
+    /// model uses what [`ModelKind::effective`] keeps).
+    pub fn new(model: ModelKind, sun: SunPos, atmos: AtmosParams) -> Self {
+        Self::with_direction(model, sun, sun.direction(), atmos)
+    }
+
+    /// The field of `model` for the sun in the unit direction `s`.
+    pub fn from_direction(model: ModelKind, s: &Vector3<f64>, atmos: AtmosParams) -> Self {
+        Self::with_direction(model, SunPos::from_direction(s), *s, atmos)
+    }
+
+    fn with_direction(
+        model: ModelKind,
+        sun: SunPos,
+        sun_dir: Vector3<f64>,
+        atmos: AtmosParams,
+    ) -> Self {
+        Self {
+            model,
+            sun,
+            sun_dir,
+            atmos: model.effective(atmos),
+        }
+    }
+
+    /// The complex field at the unit view direction `d`, whose stereographic coordinate is
+    /// `zeta`: its argument is the doubled E-vector angle in the ζ-plane, its modulus the
+    /// degree of polarization before scaling.
+    #[inline]
+    pub fn at(&self, d: &Vector3<f64>, zeta: C64) -> C64 {
+        match self.model {
+            ModelKind::Rayleigh => rayleigh_field(d, &self.sun_dir),
+            ModelKind::Berry | ModelKind::ImprovedBerry => {
+                berry_field(&self.sun, &self.atmos, zeta)
+            }
         }
     }
 }
@@ -165,22 +313,10 @@ pub fn evaluate(
     zeta: C64,
     dop_max: f64,
 ) -> SkyPolarization {
-    match model {
-        ModelKind::Rayleigh => {
-            let d = inverse_stereo(zeta);
-            let (aop, dop) = rayleigh_aop_dop(&d, &sun.direction());
-            SkyPolarization {
-                aop,
-                dop: (dop * dop_max).clamp(0.0, 1.0),
-            }
-        }
-        ModelKind::Berry | ModelKind::ImprovedBerry => {
-            let w = berry_field(sun, &model.effective(*p), zeta);
-            SkyPolarization {
-                aop: crate::angles::wrap_axial(w.arg() * 0.5),
-                dop: (w.norm() * dop_max).clamp(0.0, 1.0),
-            }
-        }
+    let w = ModelField::new(model, *sun, *p).at(&inverse_stereo(zeta), zeta);
+    SkyPolarization {
+        aop: crate::angles::wrap_axial(w.arg() * 0.5),
+        dop: (w.norm() * dop_max).clamp(0.0, 1.0),
     }
 }
 

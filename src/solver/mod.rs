@@ -2,7 +2,10 @@
 //!
 //! A coarse global search over χ and β on a subsample of units finds the basin when there is no
 //! prior; Levenberg–Marquardt with analytic derivatives (module [`residuals`]) refines on the
-//! subsample and then on every unit. When tracking, the previous frame's solution starts the
+//! subsample and then on every unit. Which parameters are free, and the kernel a model is
+//! fitted with, are the model's ([`ModelKind::free_atmosphere`], [`ModelKind::fit_kernel`]):
+//! only the Berry family has analytic derivatives, and every model today is fitted as a member
+//! of it (Rayleigh with A, k1, k2 held); there is no finite-difference path. When tracking, the previous frame's solution starts the
 //! refinement directly and nothing is allocated.
 
 mod lanes;
@@ -10,7 +13,7 @@ pub mod residuals;
 
 pub use residuals::{FitData, Normal, Params, MAX_CLUSTERS, NP};
 
-use crate::sky::{AtmosParams, ModelKind};
+use crate::sky::{AtmosParam, AtmosParams, FitKernel, ModelKind};
 use nalgebra::{Matrix5, Vector5};
 use std::f64::consts::PI;
 
@@ -82,13 +85,14 @@ impl Default for SolverConfig {
 }
 
 impl SolverConfig {
-    /// Which of [χ, β, A, k1, k2] the model fits.
+    /// Which of [χ, β, A, k1, k2] the model fits: χ and β always, the atmosphere as
+    /// [`ModelKind::free_atmosphere`] says.
     pub fn free(&self) -> [bool; NP] {
-        match self.model {
-            ModelKind::Rayleigh => [true, true, false, false, false],
-            ModelKind::Berry => [true, true, true, false, false],
-            ModelKind::ImprovedBerry => [true; NP],
+        let mut free = [true, true, false, false, false];
+        for p in self.model.free_atmosphere() {
+            free[ATMOS_START + p.index()] = true;
         }
+        free
     }
 
     /// Lower and upper bounds as arrays over [χ, β, A, k1, k2] (χ unbounded).
@@ -115,6 +119,9 @@ impl SolverConfig {
         }
     }
 }
+
+/// Index of A in [χ, β, A, k1, k2]: the atmosphere follows the sun's two angles.
+const ATMOS_START: usize = 2;
 
 /// Result of one refinement.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -169,7 +176,9 @@ impl Fit {
 
 /// Normal equations of the data plus the prior on k1, k2.
 fn normal_with_prior(data: &FitData, p: &Params, cfg: &SolverConfig) -> Normal {
-    let mut ne = residuals::normal_equations(data, p);
+    let mut ne = match cfg.model.fit_kernel() {
+        FitKernel::BerryFamily => residuals::normal_equations(data, p),
+    };
     add_prior(&mut ne, p, cfg);
     ne
 }
@@ -177,17 +186,26 @@ fn normal_with_prior(data: &FitData, p: &Params, cfg: &SolverConfig) -> Normal {
 /// Information of the k prior (0: none).
 fn k_prior_information(cfg: &SolverConfig) -> f64 {
     let s = cfg.k_prior_sigma;
-    if cfg.model == ModelKind::ImprovedBerry && s > 0.0 && s.is_finite() {
+    if s > 0.0 && s.is_finite() {
         1.0 / (s * s)
     } else {
         0.0
     }
 }
 
+/// The anti-sun scales the model fits, each with its value in `p`: what the k prior holds.
+fn fitted_ks(p: &Params, model: ModelKind) -> impl Iterator<Item = (AtmosParam, f64)> + '_ {
+    [AtmosParam::K1, AtmosParam::K2]
+        .into_iter()
+        .filter(move |k| model.fits(*k))
+        .map(|k| (k, k.get(&p.atmos)))
+}
+
 fn add_prior(ne: &mut Normal, p: &Params, cfg: &SolverConfig) {
     let w = k_prior_information(cfg);
     if w > 0.0 {
-        for (i, k) in [(3, p.atmos.k1), (4, p.atmos.k2)] {
+        for (param, k) in fitted_ks(p, cfg.model) {
+            let i = ATMOS_START + param.index();
             ne.jtj[i][i] += w;
             ne.jtr[i] += w * (k - 1.0);
             ne.cost += w * (k - 1.0) * (k - 1.0);
@@ -199,11 +217,16 @@ fn add_prior(ne: &mut Normal, p: &Params, cfg: &SolverConfig) {
 fn cost_with_prior(data: &FitData, p: &Params, cfg: &SolverConfig) -> f64 {
     let w = k_prior_information(cfg);
     let prior = if w > 0.0 {
-        w * ((p.atmos.k1 - 1.0).powi(2) + (p.atmos.k2 - 1.0).powi(2))
+        w * fitted_ks(p, cfg.model)
+            .map(|(_, k)| (k - 1.0).powi(2))
+            .sum::<f64>()
     } else {
         0.0
     };
-    residuals::cost(data, p) + prior
+    let cost = match cfg.model.fit_kernel() {
+        FitKernel::BerryFamily => residuals::cost(data, p),
+    };
+    cost + prior
 }
 
 /// Solves the damped normal equations for the free parameters.
@@ -461,10 +484,10 @@ pub fn solve_cold(data: &FitData, cfg: &SolverConfig) -> (Fit, Fit) {
     let (seeds, b) = coarse_search(&sub, cfg);
     // The turbidity trades against the sun's elevation when a neutral point is near the
     // zenith; start each basin's refinement from a spread of A and keep the best.
-    let spread: &[f64] = if cfg.model == ModelKind::Rayleigh {
-        &[]
-    } else {
+    let spread: &[f64] = if cfg.model.fits(AtmosParam::A) {
         &[0.1, 0.5, 0.9]
+    } else {
+        &[]
     };
     let mut fa: Option<Fit> = None;
     for seed in &seeds {
