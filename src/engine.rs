@@ -5,9 +5,10 @@
 //! search when there is none or the tracked fit is lost. Its buffers are allocated at
 //! construction; a tracked frame allocates nothing.
 
-use crate::angles::{wrap_360, wrap_pi};
 use crate::calibration::Calibration;
-use crate::frames::{bearing_from_chi, Tilt};
+use crate::geometry::angles::{wrap_360, wrap_pi};
+use crate::geometry::coordinates::{bearing_from_chi, Tilt};
+use crate::geometry::sun::{sun_position, Position, SunAngles};
 use crate::measure::{
     self, GeometryError, Measurement, Readout, Rejections, SensorNoise, UnitFilter, UnitGeometry,
 };
@@ -15,7 +16,6 @@ use crate::optics::Lens;
 use crate::pixel::RawFrame;
 use crate::solver::{self, Fit, Params, SolverConfig};
 use crate::stokes::MosaicLayout;
-use crate::sun::{sun_position, Position, SunAngles};
 use chrono::{DateTime, Utc};
 use serde::Serialize;
 use std::f64::consts::PI;

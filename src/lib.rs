@@ -2,42 +2,50 @@
 //!
 //! A fisheye polarization camera looks at the sky; the angle-of-polarization pattern, fitted
 //! with the improved Berry model, gives the sun's bearing relative to the camera, and the sun's
-//! computed position turns that into a true heading. The modules follow the data:
+//! computed position turns that into a true heading. The modules follow the data, in layers
+//! that only look down:
 //!
-//! [`pixel`] (raw mosaic formats) → [`stokes`] (polarization units, Stokes) → [`calibration`]
-//! (per-unit sensor errors) → [`optics`] (lens, per-unit view directions) → [`measure`]
-//! (a frame's usable units) → [`sky`] (polarization models) → [`solver`] (the fit) →
-//! [`engine`] (heading). [`frames`] and [`angles`] hold the conventions, [`attitude`] the
-//! attitude reference at a frame's capture time, [`sun`] the solar
-//! position, [`sim`] the simulator, [`frame_file`] and [`npy`] the file formats.
+//! 1. The numerical core, without I/O: [`pixel`] (raw mosaic formats) → [`stokes`]
+//!    (polarization units, Stokes) → [`calibration`] (per-unit sensor errors; its [`fit`]
+//!    the offline field calibration) → [`optics`] (lens, per-unit view directions) →
+//!    [`measure`] (a frame's usable units) → [`sky`] (polarization models) → [`solver`] (the
+//!    fit) → [`engine`] (heading). [`geometry`] holds the conventions under all of them:
+//!    angles, coordinate frames, the solar position and the attitude reference.
+//! 2. [`formats`]: the files and sentences — `.npy`, frame image files, NMEA 0183, MCAP
+//!    recordings.
+//! 3. The service: frame sources behind one trait ([`source`]), the daemon's pipeline, frame
+//!    solver, live inputs, metrics and wiring ([`service`]), and the publishers ([`publish`]).
+//!
+//! Beside them: [`sim`] the simulator, [`evaluate`] the paper's evaluation, [`figures`] its
+//! pictures, [`config`] and [`daemon_config`] the TOML configuration. The numerical core
+//! imports no tokio, no socket and nothing of the service side; `tests/layers.rs` enforces it.
+//!
+//! [`fit`]: calibration::fit
 
-pub mod angles;
-pub mod attitude;
-pub mod calibrate;
 pub mod calibration;
 pub mod config;
-pub mod daemon;
 pub mod daemon_config;
 pub mod engine;
 pub mod evaluate;
 pub mod figures;
-pub mod frame_file;
-pub mod frame_solver;
-pub mod frames;
-pub mod input_file;
+pub mod formats;
+pub mod geometry;
 pub mod measure;
-pub mod metrics;
-pub mod nmea;
-pub mod npy;
 pub mod optics;
-pub mod pipeline;
 pub mod pixel;
-pub mod position;
 pub mod publish;
-pub mod recording;
+pub mod service;
 pub mod sim;
 pub mod sky;
 pub mod solver;
 pub mod source;
 pub mod stokes;
-pub mod sun;
+
+// The modules of the layer folders are also reachable from the crate root, so that paths such
+// as `skycompass::npy` or `skycompass::sun` stay short.
+pub use calibration::fit as calibrate;
+pub use formats::{frame_file, input_file, nmea, npy, recording};
+pub use geometry::coordinates as frames;
+pub use geometry::{angles, attitude, sun};
+pub use service::inputs as position;
+pub use service::{daemon, frame_solver, metrics, pipeline};

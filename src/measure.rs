@@ -4,7 +4,7 @@
 //! stereographic coordinate and measured doubled E-vector angle in the camera's ζ-plane.
 
 use crate::calibration::Calibration;
-use crate::frames::{levelling_rotation, stereo, transfer_axial, Tilt, C64};
+use crate::geometry::coordinates::{levelling_rotation, stereo, transfer_axial, Tilt, C64};
 use crate::optics::{Lens, UnitTable};
 use crate::pixel::{RawFrame, UnitReader, UnitVisitor};
 use crate::solver::FitData;
@@ -745,13 +745,16 @@ impl UnitVisitor for MeasureUnits<'_> {
 pub fn level(out: &mut Measurement, mount_yaw_offset_deg: f64, tilt: Tilt) {
     let r = levelling_rotation(mount_yaw_offset_deg, tilt);
     out.fit.retain_map(|x, y, mre, mim| {
-        let d = crate::frames::inverse_stereo(C64::new(x, y));
+        let d = crate::geometry::coordinates::inverse_stereo(C64::new(x, y));
         let (d2, m2) = transfer_axial(&r, &d, C64::new(mre, mim))?;
         let z2 = stereo(&d2)?;
         Some([z2.re, z2.im, m2.re, m2.im])
     });
     for i in 0..out.bright_x.len() {
-        let d = crate::frames::inverse_stereo(C64::new(out.bright_x[i], out.bright_y[i]));
+        let d = crate::geometry::coordinates::inverse_stereo(C64::new(
+            out.bright_x[i],
+            out.bright_y[i],
+        ));
         if let Some(z2) = stereo(&(r * d)) {
             out.bright_x[i] = z2.re;
             out.bright_y[i] = z2.im;
@@ -872,7 +875,7 @@ mod tests {
                     let k = *k.unwrap_or_else(|| panic!("{format:?}: unit ({r}, {c}) unused"));
                     let got = 0.5 * m.fit.mim[k].atan2(m.fit.mre[k]);
                     let want = layout.e_vector_sign * psis[(r * 32 + c) as usize];
-                    let err = crate::angles::wrap_axial(got - want).to_degrees();
+                    let err = crate::geometry::angles::wrap_axial(got - want).to_degrees();
                     assert!(
                         err.abs() < tol,
                         "{format:?} {dir:?} unit ({r}, {c}): {err}°"
@@ -936,12 +939,19 @@ mod tests {
                 .find(|&k| m.fit.x[k] == geom.zeta[i].re && m.fit.y[k] == geom.zeta[i].im)
                 .unwrap();
             let got = 0.5 * m.fit.mim[k].atan2(m.fit.mre[k]);
-            worst = worst.max(crate::angles::wrap_axial(got - want).to_degrees().abs());
+            worst = worst.max(
+                crate::geometry::angles::wrap_axial(got - want)
+                    .to_degrees()
+                    .abs(),
+            );
             // The four pixels as they are.
             let q = layout.to_channels(frame.unit(r, c)).map(f64::from);
             let naive = 0.5 * (layout.e_vector_sign * (q[1] - q[3])).atan2(q[0] - q[2]);
-            worst_naive =
-                worst_naive.max(crate::angles::wrap_axial(naive - want).to_degrees().abs());
+            worst_naive = worst_naive.max(
+                crate::geometry::angles::wrap_axial(naive - want)
+                    .to_degrees()
+                    .abs(),
+            );
         }
         assert!(worst < 0.05, "at the centre: {worst}°");
         assert!(worst_naive > 0.5, "as they are: {worst_naive}°");

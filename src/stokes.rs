@@ -154,7 +154,7 @@ mod tests {
             let s = Stokes::from_intensities(malus(0.8, 0.35, psi));
             assert!((s.s0 - 0.8).abs() < 1e-12);
             assert!((s.dop() - 0.35).abs() < 1e-12);
-            assert!(crate::angles::wrap_axial(s.aop() - psi).abs() < 1e-12);
+            assert!(crate::geometry::angles::wrap_axial(s.aop() - psi).abs() < 1e-12);
         }
         assert_eq!(Stokes::default().dop(), 0.0);
     }

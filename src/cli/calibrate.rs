@@ -7,7 +7,7 @@ use super::dataset::{
 use super::{parse_model, usage};
 use anyhow::Context;
 use clap::Args;
-use skycompass::calibrate::{
+use skycompass::calibration::fit::{
     check_references, AtmosphereFit, CalibrateConfig, CalibrateError, Calibrator, Control,
 };
 use skycompass::figures::calibration_maps::CalibrationMaps;
@@ -214,7 +214,7 @@ pub fn run(args: CalibrateArgs) -> anyhow::Result<()> {
 /// Warnings for a fit that leans on its bounds: the atmosphere at a bound of
 /// `[solver.bounds]`, many unit parameters at the bounds of Sec. IV-C.
 fn bound_warnings(
-    r: &skycompass::calibrate::CalibrationReport,
+    r: &skycompass::calibration::fit::CalibrationReport,
     bounds: &skycompass::solver::Bounds,
 ) -> Vec<String> {
     let mut out = Vec::new();
@@ -254,7 +254,7 @@ fn bound_warnings(
             ));
         }
     }
-    let share = r.mean_params_at_bound / skycompass::calibrate::unit_fit::NFIT as f64;
+    let share = r.mean_params_at_bound / skycompass::calibration::fit::unit_fit::NFIT as f64;
     if share > 0.05 {
         out.push(format!(
             "warning: {:.1} % of the fitted unit parameters sit on a bound of Sec. IV-C; the sensor's \
@@ -268,7 +268,7 @@ fn bound_warnings(
 #[cfg(test)]
 mod tests {
     use super::bound_warnings;
-    use skycompass::calibrate::{CalibrationReport, FrameReport};
+    use skycompass::calibration::fit::{CalibrationReport, FrameReport};
     use skycompass::sky::ModelKind;
     use skycompass::solver::Bounds;
 

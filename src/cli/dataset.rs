@@ -6,18 +6,18 @@ use super::{parse_alt, parse_finite, parse_lat, parse_lon, usage};
 use anyhow::Context;
 use chrono::{DateTime, Utc};
 use clap::Args;
-use skycompass::attitude::AttitudeHistory;
-use skycompass::calibrate::FrameReference;
+use skycompass::calibration::fit::FrameReference;
 use skycompass::config::Config;
-use skycompass::frame_file::{load_frame_with, FrameFileError, LoadOptions};
-use skycompass::frames::Tilt;
-use skycompass::measure::Readout;
-use skycompass::pixel::RawImage;
-use skycompass::recording::{
+use skycompass::formats::frame_file::{load_frame_with, FrameFileError, LoadOptions};
+use skycompass::formats::recording::{
     RecordedFrame, RecordedMessage, Recording, RecordingError, TimeSource,
 };
+use skycompass::geometry::attitude::AttitudeHistory;
+use skycompass::geometry::coordinates::Tilt;
+use skycompass::geometry::sun::{sun_position, Atmosphere, Position};
+use skycompass::measure::Readout;
+use skycompass::pixel::RawImage;
 use skycompass::source::Attitude;
-use skycompass::sun::{sun_position, Atmosphere, Position};
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -263,9 +263,11 @@ fn parse_csv_time(v: &str, path: &Path, line: usize) -> anyhow::Result<DateTime<
 
 /// Reads an attitude CSV: header line, then time,heading,pitch,roll.
 fn read_attitude_csv(path: &Path) -> anyhow::Result<AttitudeHistory> {
-    let text =
-        skycompass::input_file::read_capped_string(path, skycompass::input_file::MAX_CSV_BYTES)
-            .with_context(|| format!("reading the attitude file {}", path.display()))?;
+    let text = skycompass::formats::input_file::read_capped_string(
+        path,
+        skycompass::formats::input_file::MAX_CSV_BYTES,
+    )
+    .with_context(|| format!("reading the attitude file {}", path.display()))?;
     let mut lines = text
         .lines()
         .enumerate()
@@ -467,9 +469,9 @@ impl Dataset {
             let (Some(dir), Some(csv_path)) = (&args.frames, &args.attitude) else {
                 return Err(usage("give --recording, or --frames with --attitude"));
             };
-            let text = skycompass::input_file::read_capped_string(
+            let text = skycompass::formats::input_file::read_capped_string(
                 csv_path,
-                skycompass::input_file::MAX_CSV_BYTES,
+                skycompass::formats::input_file::MAX_CSV_BYTES,
             )
             .with_context(|| format!("reading {}", csv_path.display()))?;
             let mut lines = text

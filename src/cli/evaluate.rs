@@ -6,10 +6,10 @@ use super::dataset::{check_stop, progress_bar, stop_flag, write_atomically, Data
 use super::{parse_floats, usage, Floats};
 use anyhow::Context;
 use clap::Args;
-use skycompass::angles::heading_diff_deg;
 use skycompass::calibration::Calibration;
 use skycompass::evaluate::{Evaluator, EvaluatorConfig};
 use skycompass::figures::{aop, heading};
+use skycompass::geometry::angles::heading_diff_deg;
 use skycompass::sky::ModelKind;
 use std::path::PathBuf;
 

@@ -173,7 +173,7 @@ pub fn main() -> ExitCode {
 /// the last instant of second 59.
 pub fn parse_time(s: &str) -> Result<DateTime<Utc>, String> {
     DateTime::parse_from_rfc3339(s)
-        .map(|t| skycompass::sun::clamp_leap_second(t.with_timezone(&Utc)))
+        .map(|t| skycompass::geometry::sun::clamp_leap_second(t.with_timezone(&Utc)))
         .map_err(|e| {
             let local = s.parse::<chrono::NaiveDateTime>().is_ok();
             if local {

@@ -3,7 +3,7 @@
 use anyhow::Context;
 use clap::Args;
 use signal_hook::consts::{SIGINT, SIGTERM};
-use skycompass::daemon::{self, Control};
+use skycompass::service::daemon::{self, Control};
 use std::path::PathBuf;
 use std::sync::Arc;
 
@@ -45,7 +45,9 @@ pub fn run(args: RecordArgs) -> anyhow::Result<()> {
         "recording finished"
     );
     match s.end {
-        skycompass::pipeline::EndReason::Failed(why) => anyhow::bail!("source failed: {why}"),
+        skycompass::service::pipeline::EndReason::Failed(why) => {
+            anyhow::bail!("source failed: {why}")
+        }
         _ => Ok(()),
     }
 }

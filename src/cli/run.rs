@@ -1,11 +1,11 @@
 //! `skycompass run`: the long-running service. Signals and systemd integration live here; the
-//! pipeline itself is `skycompass::daemon`.
+//! pipeline itself is `skycompass::service::daemon`.
 
 use anyhow::Context;
 use clap::Args;
 use signal_hook::consts::{SIGHUP, SIGINT, SIGTERM};
 use skycompass::config::Config;
-use skycompass::daemon::{self, Control, Hooks, RunOverrides};
+use skycompass::service::daemon::{self, Control, Hooks, RunOverrides};
 use std::path::PathBuf;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::Arc;
@@ -154,8 +154,10 @@ pub fn run(args: RunArgs, cfg: Config, control: Arc<Control>) -> anyhow::Result<
         "daemon stopped"
     );
     match summary.end {
-        skycompass::pipeline::EndReason::Failed(why) => anyhow::bail!("source failed: {why}"),
-        skycompass::pipeline::EndReason::Refused(why) => Err(super::usage(format!(
+        skycompass::service::pipeline::EndReason::Failed(why) => {
+            anyhow::bail!("source failed: {why}")
+        }
+        skycompass::service::pipeline::EndReason::Refused(why) => Err(super::usage(format!(
             "{why} (--strict; without it the frame is published degraded)"
         ))),
         _ => Ok(()),

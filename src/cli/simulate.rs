@@ -10,13 +10,13 @@ use clap::{Args, ValueEnum};
 use serde::Serialize;
 use skycompass::calibration::ErrorBounds;
 use skycompass::config::{Config, LensSection, LocationSection};
-use skycompass::frame_file::save_frame;
-use skycompass::frames::Tilt;
+use skycompass::formats::frame_file::save_frame;
+use skycompass::formats::recording::{FrameMeta, RecordingWriter};
+use skycompass::geometry::coordinates::Tilt;
+use skycompass::geometry::sun::{sun_position, Atmosphere, Position, SunAngles};
 use skycompass::pixel::PixelFormat;
-use skycompass::recording::{FrameMeta, RecordingWriter};
 use skycompass::sim::{self, Camera, Occluder, Scene, SensorErrors, Truth};
 use skycompass::sky::{AtmosParams, ModelKind};
-use skycompass::sun::{sun_position, Atmosphere, Position, SunAngles};
 use std::path::PathBuf;
 
 /// Image file format of the frames.

@@ -11,11 +11,11 @@ use serde::Serialize;
 use serde_json::{Map, Value};
 use skycompass::config::{Config, LensSection};
 use skycompass::engine::{Engine, FrameContext, HeadingSolution, SolveFailure};
-use skycompass::frame_file::{load_frame, load_frame_with, FrameFileError, LoadOptions};
-use skycompass::frames::Tilt;
+use skycompass::formats::frame_file::{load_frame, load_frame_with, FrameFileError, LoadOptions};
+use skycompass::geometry::coordinates::Tilt;
+use skycompass::geometry::sun::Position;
 use skycompass::optics::Lens;
 use skycompass::sky::ModelKind;
-use skycompass::sun::Position;
 use std::io::Write;
 use std::path::PathBuf;
 

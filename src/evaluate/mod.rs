@@ -14,7 +14,7 @@ fn wrapped(errors: &[Option<f64>]) -> Vec<f64> {
     errors
         .iter()
         .flatten()
-        .map(|v| crate::angles::wrap_180(*v))
+        .map(|v| crate::geometry::angles::wrap_180(*v))
         .collect()
 }
 
@@ -51,7 +51,7 @@ pub fn heading_error_std(errors: &[Option<f64>]) -> Option<f64> {
     let mean = heading_error_mean(errors)?;
     let var = e
         .iter()
-        .map(|v| crate::angles::wrap_180(v - mean).powi(2))
+        .map(|v| crate::geometry::angles::wrap_180(v - mean).powi(2))
         .sum::<f64>()
         / e.len() as f64;
     Some(var.sqrt())

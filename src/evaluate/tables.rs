@@ -1,12 +1,12 @@
 //! The tables of the paper's Sec. IV for a sequence of frames with reference headings.
 
 use super::{heading_error_mean, heading_error_rms, heading_error_std};
-use crate::angles::heading_diff_deg;
-use crate::calibrate::{analyse_frame, CalibrateConfig, FrameAnalysis, FrameReference};
+use crate::calibration::fit::{analyse_frame, CalibrateConfig, FrameAnalysis, FrameReference};
 use crate::calibration::Calibration;
 use crate::engine::{Engine, EngineConfig, EngineError, FrameContext};
 use crate::figures::sky::{OverlayGeometry, Overlays};
-use crate::frames::levelling_rotation;
+use crate::geometry::angles::heading_diff_deg;
+use crate::geometry::coordinates::levelling_rotation;
 use crate::measure::UnitGeometry;
 use crate::pixel::RawFrame;
 use crate::sky::neutral_points;
@@ -384,7 +384,7 @@ impl Evaluator {
             if err.is_none() {
                 run.series.failed += 1;
                 let reason = sol.error.as_ref().map_or("sun_position", |e| {
-                    crate::metrics::FailReason::of(e).label()
+                    crate::service::metrics::FailReason::of(e).label()
                 });
                 *run.series.failed_reasons.entry(reason.into()).or_insert(0) += 1;
             }

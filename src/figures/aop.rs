@@ -72,7 +72,7 @@ impl<'a> AopPicture<'a> {
             .zip(&fig.modelled)
             .map(|(m, s)| {
                 if m.is_finite() && s.is_finite() {
-                    crate::angles::wrap_axial_deg(f64::from(s - m)) as f32
+                    crate::geometry::angles::wrap_axial_deg(f64::from(s - m)) as f32
                 } else {
                     f32::NAN
                 }

@@ -7,7 +7,7 @@ use super::aop::{bar_ticks, vertical_bar};
 use super::canvas::{both, tick, Drawing, Raster, FONT};
 use super::sky::{self, Colormap, Reduce, SkyGrid};
 use super::{FigureError, Rendered};
-use crate::calibrate::unit_fit::{AopCombinations, UnitFit};
+use crate::calibration::fit::unit_fit::{AopCombinations, UnitFit};
 use crate::calibration::ErrorBounds;
 use plotters::coord::Shift;
 use plotters::prelude::*;

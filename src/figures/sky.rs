@@ -7,7 +7,7 @@
 //! (x + 0.5, y + 0.5); a grid starts at unit (`origin.1`, `origin.0`) of the sensor.
 
 use super::canvas::ensure_font;
-use crate::frames::{inverse_stereo, C64};
+use crate::geometry::coordinates::{inverse_stereo, C64};
 use crate::optics::Lens;
 use crate::sky::SunPos;
 use image::RgbImage;

@@ -14,7 +14,7 @@
 
 use super::nmea_out::RateLimit;
 use super::{Health, Shared};
-use crate::metrics::Metrics;
+use crate::service::metrics::Metrics;
 use http_body_util::Full;
 use hyper::body::{Bytes, Incoming};
 use hyper::header::{HeaderValue, ALLOW, CACHE_CONTROL, CONTENT_TYPE};

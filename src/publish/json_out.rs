@@ -8,7 +8,7 @@
 
 use super::{ClientKind, ClientSession, HeadingReport, Shared};
 use crate::engine::SolveMode;
-use crate::metrics::Sink;
+use crate::service::metrics::Sink;
 use chrono::SecondsFormat;
 use serde::Serialize;
 use std::sync::Arc;
@@ -255,7 +255,7 @@ pub struct Conversation {
 impl Conversation {
     /// A new client's conversation and the greeting it is sent on connect.
     pub fn new(
-        metrics: Arc<crate::metrics::Metrics>,
+        metrics: Arc<crate::service::metrics::Metrics>,
         health: Arc<super::Health>,
     ) -> (Self, Option<String>) {
         let (stop, shutdown) = tokio::sync::watch::channel(false);

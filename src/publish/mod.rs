@@ -21,7 +21,7 @@ pub mod json_out;
 pub mod nmea_out;
 
 use crate::engine::HeadingSolution;
-use crate::metrics::{Metrics, Sink, SourceState};
+use crate::service::metrics::{Metrics, Sink, SourceState};
 use chrono::{DateTime, Utc};
 use std::net::{Ipv4Addr, SocketAddr};
 use std::sync::{Arc, Mutex};
@@ -755,8 +755,10 @@ impl Publisher {
         self.health.note_report(&report);
         // From the frame's arrival on this host: a replayed frame's capture time lies in the
         // past by as long as the recording is old.
-        self.metrics
-            .observe_stage(crate::metrics::Stage::CaptureToPublish, report.latency_s);
+        self.metrics.observe_stage(
+            crate::service::metrics::Stage::CaptureToPublish,
+            report.latency_s,
+        );
         let report = Arc::new(report);
         *self.latest.lock().unwrap_or_else(|e| e.into_inner()) = Some(report.clone());
         // No receiver (nothing configured, or no client yet) is not an error.

@@ -5,8 +5,8 @@
 //! per address family. TCP: every client gets the same sentences as one write per report.
 
 use super::{ClientKind, ClientSession, HeadingReport, PublishError, Shared};
-use crate::metrics::{Metrics, Sink, Stage};
-use crate::nmea;
+use crate::formats::nmea;
+use crate::service::metrics::{Metrics, Sink, Stage};
 use std::net::{Ipv4Addr, Ipv6Addr, SocketAddr};
 use std::sync::Arc;
 use std::time::{Duration, Instant};

@@ -2,7 +2,7 @@
 
 use super::testutil::{local_config, report};
 use super::*;
-use crate::metrics::{Sink, SourceState};
+use crate::service::metrics::{Sink, SourceState};
 use std::future::Future;
 use tokio::io::{AsyncBufReadExt, AsyncReadExt, AsyncWriteExt, BufReader};
 use tokio::net::{TcpStream, UdpSocket};
@@ -69,7 +69,9 @@ async fn udp_sentences() {
             let got = std::str::from_utf8(&buf[..n]).unwrap();
             assert_eq!(got, want);
             assert_eq!(got, sentence(&got[1..got.len() - 5]));
-            if let Ok(crate::nmea::Sentence::Hdt { heading_deg }) = crate::nmea::parse(got) {
+            if let Ok(crate::formats::nmea::Sentence::Hdt { heading_deg }) =
+                crate::formats::nmea::parse(got)
+            {
                 assert!(heading_deg == 123.46 || heading_deg == 0.0);
             }
         }
@@ -113,7 +115,7 @@ async fn nmea_tcp_clients() {
         let mut cfg = local_config();
         cfg.nmea = nmea_out::NmeaStyle {
             talker: "HC".parse().unwrap(),
-            mode: crate::nmea::ThsMode::Simulator,
+            mode: crate::formats::nmea::ThsMode::Simulator,
         };
         let (p, metrics, _) = start_with(cfg).await;
         let addr = p.local_addrs().nmea_tcp.unwrap();
@@ -435,7 +437,7 @@ async fn http_endpoints() {
         for _ in 0..3 {
             metrics.inc_frames_in();
         }
-        metrics.inc_input_errors(crate::metrics::InputSource::Position);
+        metrics.inc_input_errors(crate::service::metrics::InputSource::Position);
         let (st, head, body) = http(addr, b"GET /metrics HTTP/1.1\r\nHost: x\r\n\r\n").await;
         assert_eq!(st, 200);
         assert!(

@@ -7,12 +7,14 @@ mod brightness;
 pub use brightness::{cie_clear_sky, SUN_GLARE_RADIUS_DEG};
 
 use crate::calibration::{Calibration, ErrorBounds, UnitErrors, NOMINAL_ALPHA};
-use crate::frames::{levelling_rotation, stereo, sun_direction, transfer_axial, Tilt, C64};
+use crate::geometry::coordinates::{
+    levelling_rotation, stereo, sun_direction, transfer_axial, Tilt, C64,
+};
+use crate::geometry::sun::SunAngles;
 use crate::optics::Lens;
 use crate::pixel::{PixelFormat, RawImage};
 use crate::sky::{berry_field, rayleigh_field, AtmosParams, ModelKind, SunPos};
 use crate::stokes::MosaicLayout;
-use crate::sun::SunAngles;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, StandardNormal};
@@ -275,10 +277,12 @@ impl Truth {
     /// The truth of a scene.
     pub fn of(scene: &Scene) -> Self {
         Self {
-            heading_deg: crate::angles::wrap_360(scene.heading_deg),
+            heading_deg: crate::geometry::angles::wrap_360(scene.heading_deg),
             sun_azimuth_deg: scene.sun.azimuth_deg,
             sun_elevation_deg: scene.sun.elevation_deg,
-            sun_bearing_deg: crate::angles::wrap_360(scene.sun.azimuth_deg - scene.heading_deg),
+            sun_bearing_deg: crate::geometry::angles::wrap_360(
+                scene.sun.azimuth_deg - scene.heading_deg,
+            ),
             roll_deg: scene.tilt.roll_deg,
             pitch_deg: scene.tilt.pitch_deg,
             a: scene.atmos.a,

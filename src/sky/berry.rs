@@ -15,7 +15,7 @@
 //! test `field_is_continuous_when_a_neutral_point_crosses_the_zenith` shows it.
 
 use super::{AtmosParams, SunPos};
-use crate::frames::C64;
+use crate::geometry::coordinates::C64;
 
 /// Positions of the four singular points along the solar meridian, as numerators and
 /// denominators so that points at infinity stay representable.

@@ -12,7 +12,7 @@ mod rayleigh;
 pub use berry::{berry_field, neutral_points, NeutralPoints};
 pub use rayleigh::{rayleigh_aop_dop, rayleigh_field};
 
-use crate::frames::{inverse_stereo, stereo, C64};
+use crate::geometry::coordinates::{inverse_stereo, stereo, C64};
 use nalgebra::Vector3;
 use serde::{Deserialize, Serialize};
 use std::f64::consts::FRAC_PI_2;
@@ -177,7 +177,7 @@ pub fn evaluate(
         ModelKind::Berry | ModelKind::ImprovedBerry => {
             let w = berry_field(sun, &model.effective(*p), zeta);
             SkyPolarization {
-                aop: crate::angles::wrap_axial(w.arg() * 0.5),
+                aop: crate::geometry::angles::wrap_axial(w.arg() * 0.5),
                 dop: (w.norm() * dop_max).clamp(0.0, 1.0),
             }
         }

@@ -1,7 +1,7 @@
 //! The single-scattering Rayleigh sky: the E-vector is perpendicular to the plane of the sun
 //! and the view direction (E ∝ d × s).
 
-use crate::frames::{tangent_to_zeta, C64};
+use crate::geometry::coordinates::{tangent_to_zeta, C64};
 use nalgebra::Vector3;
 
 /// Rayleigh field in the ζ-plane at direction `d` (unit) for the sun direction `s` (unit): a
@@ -24,5 +24,5 @@ pub fn rayleigh_field(d: &Vector3<f64>, s: &Vector3<f64>) -> C64 {
 /// Rayleigh AOP (ζ-plane, radians in (−π/2, π/2]) and DOP (for a maximum DOP of one).
 pub fn rayleigh_aop_dop(d: &Vector3<f64>, s: &Vector3<f64>) -> (f64, f64) {
     let w = rayleigh_field(d, s);
-    (crate::angles::wrap_axial(w.arg() * 0.5), w.norm())
+    (crate::geometry::angles::wrap_axial(w.arg() * 0.5), w.norm())
 }

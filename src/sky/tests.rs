@@ -1,6 +1,6 @@
 use super::*;
-use crate::angles::wrap_axial;
-use crate::frames::{stereo, sun_direction};
+use crate::geometry::angles::wrap_axial;
+use crate::geometry::coordinates::{stereo, sun_direction};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
@@ -137,7 +137,9 @@ fn neutral_points_are_unpolarised_and_two_arctan_a_from_the_sun() {
         assert!(w.norm() < 1e-12, "point {j} has |w| = {}", w.norm());
     }
     for z in &zs[..2] {
-        let sep = crate::frames::inverse_stereo(*z).dot(&sun_dir).acos();
+        let sep = crate::geometry::coordinates::inverse_stereo(*z)
+            .dot(&sun_dir)
+            .acos();
         assert!((sep - 2.0 * p.a.atan()).abs() < 1e-12);
     }
 }

@@ -109,7 +109,7 @@ impl SolverConfig {
             k2: p.atmos.k2.clamp(b.k2.0, b.k2.1),
         });
         Params {
-            chi: crate::angles::wrap_pi(p.chi),
+            chi: crate::geometry::angles::wrap_pi(p.chi),
             beta: p.beta.clamp(b.beta.0, b.beta.1),
             atmos,
         }
@@ -352,7 +352,7 @@ fn refine_from(
         // Heading and sun elevation settled; the weakly determined k's may still creep.
         // Gauss–Newton on these residuals converges linearly, about tenfold a step: a χ step
         // under 5e-5 rad (0.003°) leaves some 5e-6 rad once taken, far below the noise.
-        let small = crate::angles::wrap_pi(ca[0] - xa[0]).abs() < 5e-5
+        let small = crate::geometry::angles::wrap_pi(ca[0] - xa[0]).abs() < 5e-5
             && taken(1) < 1e-4
             && taken(2) < 1e-3
             && taken(3) < 2e-2
@@ -436,7 +436,7 @@ pub fn coarse_search(data: &FitData, cfg: &SolverConfig) -> (Vec<Params>, Params
         }
         if seeds
             .iter()
-            .all(|q| crate::angles::wrap_pi(q.chi - p.chi).abs() > 20f64.to_radians())
+            .all(|q| crate::geometry::angles::wrap_pi(q.chi - p.chi).abs() > 20f64.to_radians())
         {
             seeds.push(*p);
         }
@@ -444,7 +444,7 @@ pub fn coarse_search(data: &FitData, cfg: &SolverConfig) -> (Vec<Params>, Params
     let target = best.1.chi + PI;
     let partner = grid
         .iter()
-        .filter(|(_, p)| crate::angles::wrap_pi(p.chi - target).abs() < PI / 3.0)
+        .filter(|(_, p)| crate::geometry::angles::wrap_pi(p.chi - target).abs() < PI / 3.0)
         .min_by(|a, b| a.0.total_cmp(&b.0))
         .map(|g| g.1)
         .unwrap_or(Params {
@@ -489,7 +489,7 @@ pub fn solve_cold(data: &FitData, cfg: &SolverConfig) -> (Fit, Fit) {
     let fb = refine(&sub, b, cfg, cfg.max_iterations * 2);
     // The partner basin: if its refinement fell into the first one, restart it from the exact
     // half turn of the first solution.
-    let fb = if crate::angles::wrap_pi(fb.params.chi - fa.params.chi).abs() < PI / 2.0 {
+    let fb = if crate::geometry::angles::wrap_pi(fb.params.chi - fa.params.chi).abs() < PI / 2.0 {
         let start = Params {
             chi: fa.params.chi + PI,
             ..fa.params
@@ -529,7 +529,7 @@ pub fn refine_full(data: &FitData, fit: &Fit, cfg: &SolverConfig) -> Fit {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::frames::C64;
+    use crate::geometry::coordinates::C64;
     use crate::sky::{berry_field, SunPos};
 
     fn disc_data(truth: &Params, radius: f64) -> FitData {
@@ -574,7 +574,7 @@ mod tests {
             ..truth
         };
         let fit = refine_tracking(&data, near, &cfg, cfg.max_iterations, 3.0).expect("tracked");
-        assert!(crate::angles::wrap_pi(fit.params.chi - truth.chi).abs() < 1e-4);
+        assert!(crate::geometry::angles::wrap_pi(fit.params.chi - truth.chi).abs() < 1e-4);
         assert_eq!(fit, refine(&data, near, &cfg, cfg.max_iterations));
         // A 21.5° jump: the start explains the sky far worse than 3° RMS; no iteration spent.
         let far = Params {
@@ -621,11 +621,12 @@ mod tests {
                     ..SolverConfig::default()
                 };
                 let (fit, alt) = solve_cold(&data, &cfg);
-                let err = crate::angles::wrap_pi(fit.params.chi - truth.chi).to_degrees();
+                let err = crate::geometry::angles::wrap_pi(fit.params.chi - truth.chi).to_degrees();
                 assert!(err.abs() < 1e-4, "{model:?} χ {chi_deg}: error {err}°");
                 assert!((fit.params.beta - truth.beta).abs() < 1e-4);
                 assert!(fit.residual_rms_deg() < 1e-4);
-                let alt_err = crate::angles::wrap_pi(alt.params.chi - truth.chi - PI).to_degrees();
+                let alt_err =
+                    crate::geometry::angles::wrap_pi(alt.params.chi - truth.chi - PI).to_degrees();
                 assert!(alt_err.abs() < 30.0, "partner {alt_err}");
             }
         }

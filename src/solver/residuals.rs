@@ -622,7 +622,7 @@ fn normal_run<V: Lane>(k: &Consts, data: &FitData) -> Normal {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::frames::C64;
+    use crate::geometry::coordinates::C64;
     use crate::sky::berry_field;
 
     fn sample_data(truth: &Params, noise_turn: f64) -> FitData {

@@ -7,6 +7,7 @@ pub mod camera;
 pub mod replay;
 pub mod simulator;
 
+pub use crate::geometry::attitude::Attitude;
 use crate::pixel::{PixelError, PixelFormat, RawFrame};
 use chrono::{DateTime, Utc};
 use std::time::{Duration, Instant};
@@ -24,17 +25,6 @@ pub fn wait_until(due: Instant) -> bool {
     let left = due - now;
     std::thread::sleep(left.min(WAIT_SLICE));
     left <= WAIT_SLICE
-}
-
-/// Heading, pitch and roll of an attitude reference (an INS, or a simulation's truth), degrees.
-#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
-pub struct Attitude {
-    /// True heading of the vehicle's forward axis.
-    pub heading_deg: f64,
-    /// Pitch, positive nose up.
-    pub pitch_deg: f64,
-    /// Roll, positive right side down.
-    pub roll_deg: f64,
 }
 
 /// Pixel memory a source lends to a frame instead of copying into it (a camera's stream
@@ -234,7 +224,7 @@ pub trait FrameSource: Send {
     }
     /// Hands the source the daemon's metrics, before `start`, so that it can count what it
     /// drops and show its state.
-    fn attach_metrics(&mut self, metrics: std::sync::Arc<crate::metrics::Metrics>) {
+    fn attach_metrics(&mut self, metrics: std::sync::Arc<crate::service::metrics::Metrics>) {
         let _ = metrics;
     }
 }

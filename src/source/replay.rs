@@ -10,10 +10,10 @@
 //! their frame still count.
 
 use super::{Attitude, Frame, FrameSource, Next, SourceError};
-use crate::attitude::AttitudeHistory;
 use crate::daemon_config::ReplaySpeed;
-use crate::metrics::{Metrics, ReplayError};
-use crate::recording::{RecordedFrame, RecordedMessage, Recording, RecordingError};
+use crate::formats::recording::{RecordedFrame, RecordedMessage, Recording, RecordingError};
+use crate::geometry::attitude::AttitudeHistory;
+use crate::service::metrics::{Metrics, ReplayError};
 use chrono::{DateTime, Utc};
 use crossbeam_channel::{bounded, Receiver, RecvTimeoutError, Sender};
 use std::collections::VecDeque;
@@ -197,7 +197,7 @@ impl Pass {
 }
 
 fn read_passes(
-    reader: crate::recording::RecordingReader,
+    reader: crate::formats::recording::RecordingReader,
     settings: PassSettings,
     tx: Sender<Item>,
     stop: Arc<AtomicBool>,

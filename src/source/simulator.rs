@@ -75,7 +75,7 @@ impl FrameSource for SimulatorSource {
                 }
             })?;
             let att = Attitude {
-                heading_deg: crate::angles::wrap_360(scene.heading_deg),
+                heading_deg: crate::geometry::angles::wrap_360(scene.heading_deg),
                 pitch_deg: scene.tilt.pitch_deg,
                 roll_deg: scene.tilt.roll_deg,
             };

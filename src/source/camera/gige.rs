@@ -14,8 +14,8 @@ use super::{
 };
 use crate::daemon_config::{CameraSection, ExposureMode};
 use crate::measure::Readout;
-use crate::metrics::{Metrics, SourceState};
 use crate::pixel::PixelFormat;
+use crate::service::metrics::{Metrics, SourceState};
 use crate::source::{Frame, FrameSource, LentBytes, Next, SourceError, SourceGeometry};
 use aravis::glib::prelude::Cast;
 use aravis::prelude::*;

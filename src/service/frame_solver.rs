@@ -14,13 +14,13 @@
 
 use crate::calibration::Calibration;
 use crate::config::Config;
-use crate::daemon::DaemonError;
 use crate::engine::{Engine, FrameContext, HeadingSolution, SolveFailure};
-use crate::frames::Tilt;
-use crate::position::LiveInputs;
+use crate::geometry::coordinates::Tilt;
+use crate::geometry::sun::Position;
+use crate::service::daemon::DaemonError;
+use crate::service::inputs::LiveInputs;
 use crate::source::{Attitude, Frame, SourceGeometry};
 use crate::stokes::MosaicLayout;
-use crate::sun::Position;
 use std::sync::Arc;
 use std::time::Duration;
 

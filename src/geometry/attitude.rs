@@ -13,10 +13,19 @@
 //! [`AttitudeHistory::default_max_gap`] derives it from the sample rate (1.5 sample intervals,
 //! so that one lost sample is bridged) and never lets it exceed [`MAX_GAP_LIMIT_S`].
 
-use crate::recording::{attitude_to_quaternion, quaternion_to_attitude};
-use crate::source::Attitude;
 use chrono::{DateTime, Utc};
 use std::time::Duration;
+
+/// Heading, pitch and roll of an attitude reference (an INS, or a simulation's truth), degrees.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct Attitude {
+    /// True heading of the vehicle's forward axis.
+    pub heading_deg: f64,
+    /// Pitch, positive nose up.
+    pub pitch_deg: f64,
+    /// Roll, positive right side down.
+    pub roll_deg: f64,
+}
 
 /// The largest default gap limit, seconds.
 pub const MAX_GAP_LIMIT_S: f64 = 0.1;
@@ -247,6 +256,76 @@ impl AttitudeHistory {
             (None, None) => Err(none("no attitude samples".into())),
         }
     }
+}
+
+/// Converts true heading, pitch and roll (degrees, aerospace convention) to the ROS ENU
+/// orientation quaternion `[x, y, z, w]` (REP 103).
+///
+/// * `heading_deg`: the forward axis clockwise from true north.
+/// * `pitch_deg`: positive nose up.
+/// * `roll_deg`: positive right side down.
+///
+/// The quaternion rotates body vectors (x forward, y left, z up) into ENU (x east, y north,
+/// z up): `R = Rz(90° − heading) · Ry(−pitch) · Rx(roll)`. ROS's pitch about +y (left) is
+/// positive nose down, hence the sign; a positive rotation about +x (forward) lifts the left
+/// side, which is the aerospace "right side down", so roll keeps its sign. The result has
+/// `w ≥ 0`.
+pub fn attitude_to_quaternion(heading_deg: f64, pitch_deg: f64, roll_deg: f64) -> [f64; 4] {
+    let yaw = (90.0 - heading_deg).to_radians();
+    let pitch = (-pitch_deg).to_radians();
+    let roll = roll_deg.to_radians();
+    let (sy, cy) = (0.5 * yaw).sin_cos();
+    let (sp, cp) = (0.5 * pitch).sin_cos();
+    let (sr, cr) = (0.5 * roll).sin_cos();
+    let w = cr * cp * cy + sr * sp * sy;
+    let x = sr * cp * cy - cr * sp * sy;
+    let y = cr * sp * cy + sr * cp * sy;
+    let z = cr * cp * sy - sr * sp * cy;
+    if w < 0.0 {
+        [-x, -y, -z, -w]
+    } else {
+        [x, y, z, w]
+    }
+}
+
+/// Inverse of [`attitude_to_quaternion`]: `(heading_deg, pitch_deg, roll_deg)` of an ENU
+/// orientation quaternion `[x, y, z, w]`, heading in `[0, 360)`, pitch in `[-90, 90]`, roll in
+/// `(-180, 180]`.
+///
+/// The quaternion is normalized first; a zero or non-finite quaternion gives NaNs. At pitch
+/// ±90° heading and roll are not separable and heading takes the whole rotation.
+pub fn quaternion_to_attitude(q: [f64; 4]) -> (f64, f64, f64) {
+    let norm = q.iter().map(|v| v * v).sum::<f64>().sqrt();
+    if !(norm.is_finite() && norm > 0.0) {
+        return (f64::NAN, f64::NAN, f64::NAN);
+    }
+    let [x, y, z, w] = q.map(|v| v / norm);
+    // Body axes in ENU: columns of the rotation matrix.
+    let forward = [
+        1.0 - 2.0 * (y * y + z * z),
+        2.0 * (x * y + w * z),
+        2.0 * (x * z - w * y),
+    ];
+    let left_up = 2.0 * (y * z + w * x);
+    let up_up = 1.0 - 2.0 * (x * x + y * y);
+    let horizontal = forward[0].hypot(forward[1]);
+    let pitch = forward[2].atan2(horizontal).to_degrees();
+    let (heading, roll) = if horizontal < 1e-12 {
+        // Forward points straight up or down: report the rotation as heading of the up axis.
+        let up = [2.0 * (x * z + w * y), 2.0 * (y * z - w * x)];
+        let sign = -forward[2].signum();
+        ((sign * up[0]).atan2(sign * up[1]).to_degrees(), 0.0)
+    } else {
+        (
+            forward[0].atan2(forward[1]).to_degrees(),
+            left_up.atan2(up_up).to_degrees(),
+        )
+    };
+    let heading = heading.rem_euclid(360.0);
+    // rem_euclid can round a tiny negative value up to exactly 360.
+    let heading = if heading >= 360.0 { 0.0 } else { heading };
+    let roll = if roll <= -180.0 { roll + 360.0 } else { roll };
+    (heading, pitch, roll)
 }
 
 #[cfg(test)]

@@ -337,7 +337,7 @@ impl RecordingReader {
     /// file cut inside its 8 magic bytes. A file that is truncated or damaged later opens, and
     /// [`messages`](Self::messages) ends with the error.
     pub fn open(path: &Path) -> Result<Self, RecordingError> {
-        let (file, file_len) = crate::input_file::open_regular(path)
+        let (file, file_len) = crate::formats::input_file::open_regular(path)
             .map_err(|e| RecordingError::io(path, "open the file", e))?;
         let mut src = Source { file, path };
         if file_len == 0 {
@@ -1354,9 +1354,9 @@ mod tests {
     use chrono::{DateTime, TimeZone, Utc};
     use mcap::records::MessageHeader;
 
-    use crate::recording::cdr::{self, Header, ImageMsg, ImuMsg, Time};
-    use crate::recording::writer::IMAGE_SCHEMA;
-    use crate::recording::{
+    use crate::formats::recording::cdr::{self, Header, ImageMsg, ImuMsg, Time};
+    use crate::formats::recording::writer::IMAGE_SCHEMA;
+    use crate::formats::recording::{
         attitude_to_quaternion, FrameMeta, RecordedMessage, Recording, RecordingError,
         RecordingOptions, RecordingWriter, HEADING_TOPIC, IMAGE_TOPIC, IMU_TOPIC, METADATA_TOPIC,
     };
@@ -2146,7 +2146,7 @@ mod tests {
             assert_eq!(f.meta, None);
             // The capture time is the header stamp (1 s 2 ns), not the log time.
             assert_eq!(f.time, DateTime::from_timestamp_nanos(1_000_000_002));
-            assert_eq!(f.time_source, crate::recording::TimeSource::Stamp);
+            assert_eq!(f.time_source, crate::formats::recording::TimeSource::Stamp);
             assert_eq!(f.log_time, DateTime::from_timestamp_nanos(1_000));
             let Err(e) = &items[1] else {
                 panic!("{:?}", items[1]);
@@ -2296,7 +2296,10 @@ mod tests {
         assert!((s.pitch_deg - 5.0).abs() < 1e-9);
         assert!((s.roll_deg + 5.0).abs() < 1e-9);
         // A zero stamp: the log time.
-        assert_eq!(s.time_source, crate::recording::TimeSource::LogTime);
+        assert_eq!(
+            s.time_source,
+            crate::formats::recording::TimeSource::LogTime
+        );
         assert_eq!(s.time, DateTime::from_timestamp_nanos(1));
         // Without orientation: passed over, not an error.
         assert_eq!(
@@ -2356,7 +2359,7 @@ mod tests {
             let Ok(RecordedMessage::Imu(s)) = item else {
                 panic!("{item:?}");
             };
-            assert_eq!(s.time_source, crate::recording::TimeSource::Stamp);
+            assert_eq!(s.time_source, crate::formats::recording::TimeSource::Stamp);
             assert_eq!(s.time.timestamp_millis(), 1_750_507_200_250);
             assert_eq!(s.log_time.timestamp(), 1_750_507_260);
             assert!((s.heading_deg - 300.0).abs() < 1e-9, "{s:?}");

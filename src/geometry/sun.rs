@@ -212,7 +212,7 @@ mod tests {
             let az: f64 = f[3].parse().unwrap();
             let zen: f64 = f[4].parse().unwrap();
             let s = sun_position_with_delta_t(&t, &pos, Some(atm), 0.0).unwrap();
-            let daz = crate::angles::heading_diff_deg(s.azimuth_deg, az).abs();
+            let daz = crate::geometry::angles::heading_diff_deg(s.azimuth_deg, az).abs();
             // Azimuth is ill-defined for a sun at the zenith; the table has none so close.
             worst_az = worst_az.max(daz);
             worst_zen = worst_zen.max((90.0 - s.elevation_deg - zen).abs());

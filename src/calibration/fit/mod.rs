@@ -17,16 +17,18 @@
 pub mod atmosphere;
 pub mod unit_fit;
 
-use crate::angles::wrap_360;
 use crate::calibration::Calibration;
-use crate::frames::{levelling_rotation, stereo, sun_direction, transfer_axial, Tilt, C64};
+use crate::geometry::angles::wrap_360;
+use crate::geometry::coordinates::{
+    levelling_rotation, stereo, sun_direction, transfer_axial, Tilt, C64,
+};
+use crate::geometry::sun::SunAngles;
 use crate::measure::{GeometryError, Measurement, UnitGeometry};
 use crate::optics::Lens;
 use crate::pixel::RawFrame;
 use crate::sky::{berry_field, rayleigh_field, AtmosParams, ModelKind, SunPos};
 use crate::solver::{Bounds, FitData};
 use crate::stokes::MosaicLayout;
-use crate::sun::SunAngles;
 use atmosphere::{fit_atmosphere, fit_atmosphere_joint, AtmosFit};
 use rayon::prelude::*;
 use serde::Serialize;

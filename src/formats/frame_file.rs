@@ -262,7 +262,7 @@ pub fn load_frame_with(path: &Path, options: &LoadOptions<'_>) -> Result<RawImag
         path: path.to_owned(),
         source,
     };
-    let (mut file, len) = crate::input_file::open_regular(path).map_err(read_err)?;
+    let (mut file, len) = crate::formats::input_file::open_regular(path).map_err(read_err)?;
     let mut head = Vec::new();
     (&mut file)
         .take(MAX_PGM_HEADER_BYTES as u64)

@@ -10,7 +10,7 @@
 //! The vendors' tables give the field layout but not the signs; NovAtel prints an explicit
 //! sign on roll and pitch, and the common reading (e.g. the `nmea-kit` crate: roll negative =
 //! port down, pitch negative = bow down) is roll positive right (starboard) side down and pitch
-//! positive bow up, which is the convention of `crate::frames::Tilt`, so the angles pass
+//! positive bow up, which is the convention of `crate::geometry::coordinates::Tilt`, so the angles pass
 //! through unchanged. Applanix lets the user choose Tait-Bryan or TSS angles for this sentence;
 //! the two differ only at large combined roll and pitch. The Ashtech form whose first field is
 //! alphabetic (`$PASHR,ATT,…`, `$PASHR,POS,…`) is a different sentence and is reported as

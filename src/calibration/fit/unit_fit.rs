@@ -854,7 +854,7 @@ pub fn aop_error_deg(fitted: &UnitErrors, truth: &UnitErrors) -> Option<f64> {
             for step in 0..36 {
                 let psi = f64::from(step) * 5f64.to_radians();
                 let s = f.apply(truth.response(i, d, psi));
-                let err = crate::angles::wrap_axial(0.5 * s[2].atan2(s[1]) - psi);
+                let err = crate::geometry::angles::wrap_axial(0.5 * s[2].atan2(s[1]) - psi);
                 worst = worst.max(err.abs());
             }
         }

@@ -12,13 +12,13 @@
 use crate::config::Config;
 use crate::daemon_config::{parse_addr, NmeaMode, SourceKind};
 use crate::engine::{HeadingSolution, SolveFailure};
-use crate::frame_solver::{Engines, FrameSolver, TiltFrom};
-use crate::metrics::{Metrics, SourceState, Stage};
-use crate::nmea::ThsMode;
-use crate::pipeline::{start_acquisition, EndReason, Message};
-use crate::position::{listen_nmea_udp_addr, InputKind, LiveInputs};
+use crate::formats::nmea::ThsMode;
 use crate::publish::nmea_out::NmeaStyle;
 use crate::publish::{self, HeadingReport, Health, PublishConfig};
+use crate::service::frame_solver::{Engines, FrameSolver, TiltFrom};
+use crate::service::inputs::{listen_nmea_udp_addr, InputKind, LiveInputs};
+use crate::service::metrics::{Metrics, SourceState, Stage};
+use crate::service::pipeline::{start_acquisition, EndReason, Message};
 use crate::source::replay::{ReplaySettings, ReplaySource};
 use crate::source::simulator::{SimulatorSettings, SimulatorSource};
 use crate::source::FrameSource;
@@ -93,7 +93,7 @@ pub fn make_source(cfg: &Config) -> Result<Box<dyn FrameSource>, DaemonError> {
                     "source.kind = \"simulator\" needs [location] for the sun's position".into(),
                 )
             })?;
-            let sun = crate::sun::sun_position(&time, &pos, Some(Default::default()))
+            let sun = crate::geometry::sun::sun_position(&time, &pos, Some(Default::default()))
                 .map_err(|e| DaemonError::Source(e.to_string()))?;
             let mut camera = crate::sim::Camera::phx050s(s.scale);
             camera.mount_yaw_offset_deg = cfg.mount.yaw_offset_deg;
@@ -148,7 +148,7 @@ fn start_source(
     source: Box<dyn FrameSource>,
     cfg: &Config,
     metrics: &Arc<Metrics>,
-) -> Result<crate::pipeline::Acquisition, DaemonError> {
+) -> Result<crate::service::pipeline::Acquisition, DaemonError> {
     let description = source.describe();
     let frame_bytes = crate::pixel::PixelFormat::Mono16
         .buffer_len(cfg.sensor.width, cfg.sensor.height)
@@ -525,7 +525,7 @@ fn set_source_state(health: &Health, metrics: &Metrics, state: SourceState) {
 /// What the processing loop works with, besides the configuration and the frame solver.
 struct Loop<'a> {
     frames: &'a Receiver<Message>,
-    returns: &'a crate::pipeline::FrameReturn,
+    returns: &'a crate::service::pipeline::FrameReturn,
     reloads: &'a Receiver<Engines>,
     metrics: &'a Metrics,
     health: &'a Health,
@@ -570,9 +570,12 @@ impl FailureLog {
     pub fn note(&mut self, solution: &HeadingSolution) {
         let failure = match (&solution.error, solution.heading_deg) {
             (None, Some(_)) => None,
-            (Some(e), _) => Some((crate::metrics::FailReason::of(e).label(), e.to_string())),
+            (Some(e), _) => Some((
+                crate::service::metrics::FailReason::of(e).label(),
+                e.to_string(),
+            )),
             (None, None) => Some((
-                crate::metrics::FailReason::SunPosition.label(),
+                crate::service::metrics::FailReason::SunPosition.label(),
                 "no time or position for the sun".to_string(),
             )),
         };
@@ -734,7 +737,7 @@ pub fn record(
     solve: bool,
     control: Arc<Control>,
 ) -> Result<RecordSummary, DaemonError> {
-    use crate::recording::{FrameMeta, RecordingWriter};
+    use crate::formats::recording::{FrameMeta, RecordingWriter};
     let metrics = Arc::new(Metrics::new());
     let inputs = Arc::new(LiveInputs::new());
     let runtime = tokio::runtime::Builder::new_multi_thread()
@@ -775,7 +778,8 @@ pub fn record(
         headings: 0,
         dropped: 0,
     };
-    let write_err = |e: crate::recording::RecordingError| DaemonError::Source(e.to_string());
+    let write_err =
+        |e: crate::formats::recording::RecordingError| DaemonError::Source(e.to_string());
     let result = (|| -> Result<(), DaemonError> {
         loop {
             if control.stop.load(Ordering::SeqCst)

@@ -99,7 +99,7 @@ pub fn sun_direction(bearing: f64, elevation: f64) -> Vector3<f64> {
 /// The sun's ζ-plane angle χ for a relative bearing δ (radians): χ = −π/2 − δ.
 #[inline]
 pub fn chi_from_bearing(bearing: f64) -> f64 {
-    crate::angles::wrap_pi(-std::f64::consts::FRAC_PI_2 - bearing)
+    crate::geometry::angles::wrap_pi(-std::f64::consts::FRAC_PI_2 - bearing)
 }
 
 /// The relative bearing δ (radians, clockwise from image up) for a ζ-plane angle χ:
@@ -175,12 +175,12 @@ mod tests {
             let s = sun_direction(delta, 0.4);
             let chi = s.y.atan2(s.x);
             close(
-                crate::angles::wrap_pi(chi_from_bearing(delta) - chi),
+                crate::geometry::angles::wrap_pi(chi_from_bearing(delta) - chi),
                 0.0,
                 1e-12,
             );
             close(
-                crate::angles::wrap_pi(bearing_from_chi(chi) - delta),
+                crate::geometry::angles::wrap_pi(bearing_from_chi(chi) - delta),
                 0.0,
                 1e-12,
             );
@@ -206,7 +206,11 @@ mod tests {
             let t = zeta_to_tangent(z, dir);
             close(t.dot(&d), 0.0, 1e-14);
             let back = tangent_to_zeta(&d, &t);
-            close(crate::angles::wrap_pi(back.arg() - dir.arg()), 0.0, 1e-12);
+            close(
+                crate::geometry::angles::wrap_pi(back.arg() - dir.arg()),
+                0.0,
+                1e-12,
+            );
         }
     }
 

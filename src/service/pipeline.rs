@@ -10,7 +10,7 @@
 //! fast as possible) waits for room instead, so that no recorded frame is lost. The stream
 //! ends with a message that says why.
 
-use crate::metrics::Metrics;
+use crate::service::metrics::Metrics;
 use crate::source::{Frame, FrameSource, Next, SourceError};
 use crossbeam_channel::{bounded, Receiver, RecvTimeoutError, Sender, TrySendError};
 use std::sync::atomic::{AtomicBool, Ordering};

@@ -8,8 +8,13 @@
 //! The calibration file is a NumPy `.npy` array of shape (N, 22), float64, one row per unit:
 //! `[row, col, λ0, λ45, λ90, λ135, δ0, δ45, δ90, δ135, β0, …, η0, …, α̃0, α̃45, α̃90, α̃135]`
 //! with δ in units of full scale and α̃ in radians; units not listed keep nominal values.
+//!
+//! [`fit`] estimates this model offline from recorded frames (`skycompass calibrate`); this
+//! module applies it, frame after frame.
 
-use crate::npy;
+pub mod fit;
+
+use crate::formats::npy;
 use nalgebra::{Matrix3, Matrix3x4, Vector3};
 use std::collections::HashMap;
 use std::path::Path;
@@ -415,7 +420,7 @@ mod tests {
         // The ideal formula on the same data is off by degrees.
         let ideal = UnitErrors::NOMINAL.fold().unwrap();
         let s = ideal.apply(e.response(0.5, 0.4, 0.7));
-        let err = crate::angles::wrap_axial(0.5 * s[2].atan2(s[1]) - 0.7);
+        let err = crate::geometry::angles::wrap_axial(0.5 * s[2].atan2(s[1]) - 0.7);
         assert!(err.abs() > 1f64.to_radians(), "{err}");
     }
 

@@ -10,12 +10,12 @@
 //! capture time. Other sentences are ignored; HDT is not used. Refused sentences count in `skycompass_input_errors_total` and are logged at
 //! most once per 10 s per listener; the listener never stops on bad input.
 
-use crate::attitude::{AttitudeHistory, NoAttitude};
-use crate::metrics::{InputSource, Metrics};
-use crate::nmea::{self, Sentence};
+use crate::formats::nmea::{self, Sentence};
+use crate::geometry::attitude::{AttitudeHistory, NoAttitude};
+use crate::geometry::sun::Position;
 use crate::publish::PublishError;
+use crate::service::metrics::{InputSource, Metrics};
 use crate::source::Attitude;
-use crate::sun::Position;
 use chrono::{DateTime, NaiveDate, NaiveTime, Utc};
 use std::net::SocketAddr;
 use std::sync::{Arc, Condvar, Mutex, MutexGuard};
@@ -154,7 +154,7 @@ pub fn sentence_time(time: Option<NaiveTime>, received: DateTime<Utc>) -> DateTi
     let best = [day.pred_opt(), Some(day), day.succ_opt()]
         .into_iter()
         .flatten()
-        .map(|d| crate::sun::clamp_leap_second(d.and_time(time).and_utc()))
+        .map(|d| crate::geometry::sun::clamp_leap_second(d.and_time(time).and_utc()))
         .min_by_key(|t| {
             (*t - received)
                 .num_microseconds()
@@ -554,7 +554,7 @@ mod tests {
     const RMC: &str = "$GPRMC,123519,A,4807.038,N,01131.000,E,022.4,084.4,230394,003.1,W*6A";
 
     fn with_checksum(body: &str) -> String {
-        format!("${body}*{:02X}\r\n", crate::nmea::checksum(body))
+        format!("${body}*{:02X}\r\n", crate::formats::nmea::checksum(body))
     }
 
     #[test]

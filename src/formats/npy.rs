@@ -610,7 +610,7 @@ pub fn write_f64_file(path: &Path, shape: &[usize], data: &[f64]) -> Result<(), 
 /// Reads a `.npy` file with [`read_f64`], refusing bytes after the array;
 /// errors name the path.
 pub fn read_f64_file(path: &Path) -> Result<(Vec<usize>, Vec<f64>), NpyError> {
-    let (file, _) = crate::input_file::open_regular(path)
+    let (file, _) = crate::formats::input_file::open_regular(path)
         .map_err(io_err("opening the file"))
         .map_err(in_file(path))?;
     let mut r = BufReader::new(file);
