@@ -1,4 +1,4 @@
-//! Frames and angles (DESIGN.md §1, §2, §7): the camera frame C, the levelled frame L, the
+//! Coordinate frames (DESIGN.md §1, §2, §7): the camera frame C, the levelled frame L, the
 //! stereographic coordinate ζ, the sun direction, the relation between the sun's angle χ in the
 //! ζ-plane, the relative sun bearing δ and the heading H, and the transfer of an axial E-vector
 //! sample between frames.
