@@ -87,6 +87,18 @@ fn calibrate_then_evaluate_a_recording() {
         &["--report", &s(&report), "--report-dir", &s(&maps)],
     );
     assert_eq!(r.code, Some(0), "{}", r.stderr);
+    // numpy loads what `calibrate` and `simulate` wrote: (N, 22) float64, C order, the values
+    // skycompass reads back.
+    if let Some(py) = common::python() {
+        let truth = sim.join("calibration_true.npy");
+        let views = common::numpy_reads(&py, &[&cal, &truth]);
+        for (path, view) in [&cal, &truth].into_iter().zip(&views) {
+            let (shape, values) = skycompass::npy::read_f64_file(path).unwrap();
+            assert_eq!(shape.len(), 2);
+            assert!(shape[0] > 0 && shape[1] == 22, "{shape:?}");
+            common::assert_numpy_read(view, &shape, &values);
+        }
+    }
     // The calibration maps: the stated sizes, every map's title and colour bar, the bounds.
     use skycompass::figures::calibration_maps::{
         BOUND_LABEL, HIST_SIZE, MAPS_SIZE, RESIDUAL_LEGEND, RESIDUAL_TITLES, TITLES,

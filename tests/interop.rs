@@ -84,15 +84,7 @@ fn published_nmea_parses_in_pynmea2() {
         .write_all(text.as_bytes())
         .unwrap();
     let out = child.wait_with_output().unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    let parsed: Vec<serde_json::Value> = String::from_utf8_lossy(&out.stdout)
-        .lines()
-        .map(|l| serde_json::from_str(l).unwrap())
-        .collect();
+    let parsed = common::json_lines(&out);
     assert_eq!(parsed.len(), 2 * headings.len() + 1);
     for (i, h) in headings.iter().enumerate() {
         let (ths, hdt) = (&parsed[2 * i], &parsed[2 * i + 1]);
@@ -111,4 +103,70 @@ fn published_nmea_parses_in_pynmea2() {
     let last = parsed.last().unwrap();
     assert_eq!(last["status"], "V");
     assert!(last["heading"].is_null());
+}
+
+#[test]
+fn numpy_loads_the_npy_files_the_project_writes_with_the_values_written() {
+    let Some(py) = python() else { return };
+    let dir = tempfile::tempdir().unwrap();
+    // Shapes whose order shows (3 × 22 is not 22 × 3), a long first axis (the header keeps
+    // room for it to grow, as numpy's does), 1-D, 3-D and empty arrays; values that name their
+    // index, and the awkward ones: −0.0, a subnormal, the extremes, infinities and a NaN.
+    let indexed = |shape: &[usize]| -> Vec<f64> {
+        let n: usize = shape.iter().product();
+        (0..n).map(|i| i as f64 * 1.5 - 7.25).collect()
+    };
+    let mut special = indexed(&[3, 22]);
+    special[..8].copy_from_slice(&[
+        -0.0,
+        5e-324,
+        f64::MAX,
+        f64::MIN_POSITIVE,
+        f64::INFINITY,
+        f64::NEG_INFINITY,
+        f64::NAN,
+        std::f64::consts::PI,
+    ]);
+    let arrays: Vec<(&str, Vec<usize>, Vec<f64>)> = vec![
+        ("special.npy", vec![3, 22], special),
+        ("long.npy", vec![123_457, 2], indexed(&[123_457, 2])),
+        ("flat.npy", vec![5], indexed(&[5])),
+        ("cube.npy", vec![2, 3, 4], indexed(&[2, 3, 4])),
+        ("empty.npy", vec![0, 22], Vec::new()),
+    ];
+    let mut files = Vec::new();
+    for (name, shape, values) in &arrays {
+        let path = dir.path().join(name);
+        skycompass::npy::write_f64_file(&path, shape, values).unwrap();
+        files.push(path);
+    }
+    // A calibration, saved the way `calibrate` and `simulate` save theirs.
+    let mut cal = skycompass::calibration::Calibration::default();
+    for (i, key) in [(3u32, 1001u32), (0, 0), (1023, 7)].into_iter().enumerate() {
+        let mut e = skycompass::calibration::UnitErrors::default();
+        e.lambda[i] = 1.0 + 0.01 * (i as f64 + 1.0);
+        e.alpha[3] += 0.001 * i as f64;
+        cal.units.insert(key, e);
+    }
+    let cal_path = dir.path().join("calibration.npy");
+    cal.save(&cal_path).unwrap();
+    let mut rows: Vec<_> = cal.units.iter().collect();
+    rows.sort_by_key(|(k, _)| **k);
+    let cal_values: Vec<f64> = rows
+        .iter()
+        .flat_map(|((r, c), e)| {
+            [f64::from(*r), f64::from(*c)]
+                .into_iter()
+                .chain(e.to_array())
+        })
+        .collect();
+    files.push(cal_path);
+
+    let refs: Vec<&Path> = files.iter().map(|p| p.as_path()).collect();
+    let views = common::numpy_reads(&py, &refs);
+    for ((_, shape, values), view) in arrays.iter().zip(&views) {
+        common::assert_numpy_read(view, shape, values);
+    }
+    common::assert_numpy_read(&views[arrays.len()], &[3, 22], &cal_values);
+    assert_eq!(cal_values[..2], [0.0, 0.0], "rows sorted by (row, col)");
 }

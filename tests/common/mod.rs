@@ -108,3 +108,67 @@ pub fn python() -> Option<String> {
         }
     }
 }
+
+/// The JSON lines a helper program printed, after checking that it succeeded (its standard
+/// error is the failure message).
+pub fn json_lines(out: &std::process::Output) -> Vec<serde_json::Value> {
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    String::from_utf8_lossy(&out.stdout)
+        .lines()
+        .map(|l| serde_json::from_str(l).expect("a JSON line"))
+        .collect()
+}
+
+/// What numpy reads in `.npy` files (`scripts/interop/check_npy.py`): one JSON object per
+/// file with the header as numpy parses it, where the data starts, whether the header is the
+/// one `np.save` writes for the array, and the values' bit patterns.
+pub fn numpy_reads(py: &str, files: &[&std::path::Path]) -> Vec<serde_json::Value> {
+    let script =
+        std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("scripts/interop/check_npy.py");
+    let out = std::process::Command::new(py)
+        .arg(script)
+        .args(files)
+        .output()
+        .expect("run python");
+    let views = json_lines(&out);
+    assert_eq!(views.len(), files.len());
+    views
+}
+
+/// Asserts that numpy read `view` as a version 1.0, little-endian float64, C-order array of
+/// `shape` holding exactly `values` (bit for bit), behind a header that ends on a 64-byte
+/// boundary and is byte for byte the one numpy writes itself.
+pub fn assert_numpy_read(view: &serde_json::Value, shape: &[usize], values: &[f64]) {
+    let path = &view["path"];
+    assert_eq!(view["version"], serde_json::json!([1, 0]), "{path}");
+    assert_eq!(view["descr"], "<f8", "{path}");
+    assert_eq!(view["fortran_order"], false, "{path}");
+    assert_eq!(view["shape"], serde_json::json!(shape), "{path}");
+    let offset = view["data_offset"].as_u64().expect("data_offset");
+    assert_eq!(offset % 64, 0, "{path}: the data starts at byte {offset}");
+    assert_eq!(
+        view["header_as_numpy"], true,
+        "{path}: the header differs from np.save's"
+    );
+    let bits: Vec<u64> = view["bits"]
+        .as_array()
+        .expect("float64 bits")
+        .iter()
+        .map(|b| b.as_u64().expect("a u64"))
+        .collect();
+    let want: Vec<u64> = values.iter().map(|v| v.to_bits()).collect();
+    assert_eq!(bits.len(), want.len(), "{path}");
+    for (i, (got, want)) in bits.iter().zip(&want).enumerate() {
+        assert_eq!(
+            got,
+            want,
+            "{path}: value {i} (C order) is {} in numpy, {} written",
+            f64::from_bits(*got),
+            f64::from_bits(*want)
+        );
+    }
+}
