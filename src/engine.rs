@@ -202,14 +202,6 @@ pub enum SolveFailure {
         /// Why there is none.
         message: String,
     },
-    /// No frame has arrived for a while (the camera is lost or stalled): a status report
-    /// without a frame behind it.
-    NoFrame {
-        /// Seconds since the last frame (or since start).
-        seconds: f64,
-        /// The source's state (`lost`, `stalled`, `starting`).
-        source_state: String,
-    },
     /// The live position cannot be true (out of range, or a jump no vehicle makes): no
     /// heading is built on it.
     Position {
@@ -275,10 +267,6 @@ impl std::fmt::Display for SolveFailure {
             SolveFailure::SunPosition { message } => write!(f, "sun position: {message}"),
             SolveFailure::Decode { message } => write!(f, "undecodable frame: {message}"),
             SolveFailure::Attitude { message } => write!(f, "attitude: {message}"),
-            SolveFailure::NoFrame {
-                seconds,
-                source_state,
-            } => write!(f, "no frame for {seconds:.1} s (source {source_state})"),
             SolveFailure::Position { detail } => write!(f, "live position refused: {detail}"),
         }
     }
@@ -350,6 +338,15 @@ pub struct HeadingSolution {
 }
 
 impl HeadingSolution {
+    /// A heading and no error: what the publishers send as valid (status `valid`, THS mode
+    /// not `V`, an HDT sentence), what `/health` counts as a valid heading and the metrics as
+    /// solved. A solution can have a heading and an error (an integrity check or a refused
+    /// input failed after the heading was computed), or neither (no time or place for the
+    /// sun); both are invalid.
+    pub fn is_valid(&self) -> bool {
+        self.heading_deg.is_some() && self.error.is_none()
+    }
+
     /// A solution that failed before any unit was measured.
     pub fn failed_with(error: SolveFailure) -> Self {
         Self::failed(error, 0, Rejections::default())

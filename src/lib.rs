@@ -26,6 +26,7 @@ pub mod calibration;
 pub mod config;
 pub mod daemon_config;
 pub mod engine;
+pub mod error_text;
 pub mod evaluate;
 pub mod figures;
 pub mod formats;

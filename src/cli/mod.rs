@@ -157,7 +157,12 @@ pub fn main() -> ExitCode {
     match result {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
-            eprintln!("skycompass: error: {e:#}");
+            // The error and its causes, each once (many name their cause themselves).
+            let chain: &(dyn std::error::Error + 'static) = e.as_ref();
+            eprintln!(
+                "skycompass: error: {}",
+                skycompass::error_text::chain(chain)
+            );
             if e.downcast_ref::<UsageError>().is_some() {
                 ExitCode::from(2)
             } else if e.downcast_ref::<dataset::Interrupted>().is_some() {

@@ -85,24 +85,26 @@ pub struct Att {
 impl Att {
     /// The ATT object of a report.
     pub fn of(r: &HeadingReport) -> Self {
-        let s = &r.solution;
+        // A status report without a frame has none of the solution's fields.
+        let s = r.solution();
+        let field = |f: fn(&crate::engine::HeadingSolution) -> Option<f64>| s.and_then(f);
         Self {
             class: "ATT",
             device: DEVICE,
             heading: r.valid_heading(),
             time: r.capture_time.to_rfc3339_opts(SecondsFormat::Millis, true),
-            heading_std: s.heading_std_deg,
-            heading_alt: s.heading_alt_deg,
+            heading_std: field(|s| s.heading_std_deg),
+            heading_alt: field(|s| s.heading_alt_deg),
             status: if r.is_valid() { "valid" } else { "invalid" },
-            mode: s.mode,
-            ambiguity_resolved: s.ambiguity_resolved,
-            sun_bearing: s.sun_bearing_deg,
-            sun_elevation: s.sun_elevation_deg,
-            sun_azimuth: s.sun_azimuth_deg,
-            residual_rms: s.residual_rms_deg,
-            similarity: s.similarity,
-            units_used: s.units_used,
-            error: s.error.as_ref().map(|e| e.to_string()),
+            mode: s.and_then(|s| s.mode),
+            ambiguity_resolved: s.is_some_and(|s| s.ambiguity_resolved),
+            sun_bearing: field(|s| s.sun_bearing_deg),
+            sun_elevation: field(|s| s.sun_elevation_deg),
+            sun_azimuth: field(|s| s.sun_azimuth_deg),
+            residual_rms: field(|s| s.residual_rms_deg),
+            similarity: field(|s| s.similarity),
+            units_used: s.map_or(0, |s| s.units_used),
+            error: r.error(),
             frame: r.frame_index,
             latency: r.latency_s,
         }

@@ -31,28 +31,72 @@ use tokio::net::{TcpListener, TcpSocket, TcpStream};
 use tokio::sync::{broadcast, watch};
 use tokio::task::{JoinHandle, JoinSet};
 
-/// One frame's outcome, as the publishers see it.
+/// One report, as the publishers see it: a frame's outcome, or a status report while no
+/// frames arrive.
 #[derive(Debug, Clone, PartialEq)]
 pub struct HeadingReport {
-    /// Frame sequence number.
+    /// Frame sequence number (for a status report, the frames processed so far).
     pub frame_index: u64,
-    /// Capture time of the frame.
+    /// Capture time of the frame (for a status report, when it was made).
     pub capture_time: DateTime<Utc>,
-    /// The engine's answer.
-    pub solution: HeadingSolution,
+    /// What the report says.
+    pub outcome: Outcome,
     /// Capture to solution, seconds.
     pub latency_s: f64,
 }
 
+/// What a report says.
+// Nearly every report is a frame's, moved once into the `Arc` the publishers share: boxing the
+// solution would cost an allocation per frame to shrink the rare status report.
+#[allow(clippy::large_enum_variant)]
+#[derive(Debug, Clone, PartialEq)]
+pub enum Outcome {
+    /// The engine's answer for a frame.
+    Frame(HeadingSolution),
+    /// No frame has arrived for a while (the camera is lost or stalled): a report without a
+    /// frame behind it, so that listeners hear of it (status invalid, THS mode `V`).
+    NoFrame {
+        /// Seconds since the last frame (or since start).
+        seconds: f64,
+        /// The source's state then (`lost`, `stalled`, `starting`).
+        source_state: SourceState,
+    },
+}
+
 impl HeadingReport {
-    /// A heading and no error.
+    /// The engine's answer, when the report is about a frame.
+    pub fn solution(&self) -> Option<&HeadingSolution> {
+        match &self.outcome {
+            Outcome::Frame(s) => Some(s),
+            Outcome::NoFrame { .. } => None,
+        }
+    }
+
+    /// A frame with a valid solution ([`HeadingSolution::is_valid`]).
     pub fn is_valid(&self) -> bool {
-        self.solution.heading_deg.is_some() && self.solution.error.is_none()
+        self.solution().is_some_and(HeadingSolution::is_valid)
     }
 
     /// The heading when the report is valid.
     pub fn valid_heading(&self) -> Option<f64> {
-        self.solution.heading_deg.filter(|_| self.is_valid())
+        self.solution()
+            .filter(|s| s.is_valid())
+            .and_then(|s| s.heading_deg)
+    }
+
+    /// Why there is no valid heading, as published (`error` of ATT); None when there is none
+    /// to tell.
+    pub fn error(&self) -> Option<String> {
+        match &self.outcome {
+            Outcome::Frame(s) => s.error.as_ref().map(|e| e.to_string()),
+            Outcome::NoFrame {
+                seconds,
+                source_state,
+            } => Some(format!(
+                "no frame for {seconds:.1} s (source {})",
+                source_state.label()
+            )),
+        }
     }
 }
 
@@ -214,8 +258,12 @@ impl Health {
         self.lock().last_valid = Some((Instant::now(), capture_time, heading_deg));
     }
 
-    /// Notes a report: a frame, and a valid heading when it is one.
+    /// Notes a report: a frame, and a valid heading when it is one. A status report without a
+    /// frame notes nothing.
     pub fn note_report(&self, r: &HeadingReport) {
+        if r.solution().is_none() {
+            return;
+        }
         let now = Instant::now();
         let mut g = self.lock();
         g.last_frame = Some(now);
@@ -791,7 +839,7 @@ mod tests;
 #[cfg(test)]
 pub(crate) mod testutil {
     //! Reports for the tests.
-    use super::HeadingReport;
+    use super::{HeadingReport, Outcome};
     use crate::engine::{HeadingSolution, SolveFailure, SolveMode};
 
     /// A valid report with `heading` or an invalid one (too few units) when None.
@@ -832,7 +880,7 @@ pub(crate) mod testutil {
                 1_782_000_000_000 + index as i64 * 100,
             )
             .unwrap_or_default(),
-            solution,
+            outcome: Outcome::Frame(solution),
             latency_s: 0.05,
         }
     }

@@ -919,7 +919,10 @@ fn report_validity() {
     assert!(report(0, Some(1.0)).is_valid());
     assert!(!report(0, None).is_valid());
     let mut r = report(0, Some(1.0));
-    r.solution.error = Some(crate::engine::SolveFailure::SunPosition {
+    let Outcome::Frame(s) = &mut r.outcome else {
+        unreachable!("a frame's report")
+    };
+    s.error = Some(crate::engine::SolveFailure::SunPosition {
         message: "x".into(),
     });
     assert!(!r.is_valid());
@@ -928,6 +931,47 @@ fn report_validity() {
         nmea_out::sentences(&r, Default::default()),
         vec![sentence("INTHS,,V")]
     );
+}
+
+#[test]
+fn a_report_without_a_frame_is_invalid_names_the_source_state_and_is_no_frame_for_health() {
+    let r = HeadingReport {
+        frame_index: 7,
+        capture_time: chrono::DateTime::from_timestamp_millis(1_782_000_000_000).unwrap(),
+        outcome: Outcome::NoFrame {
+            seconds: 2.34,
+            source_state: SourceState::Stalled,
+        },
+        latency_s: 0.0,
+    };
+    assert!(!r.is_valid());
+    assert_eq!(r.valid_heading(), None);
+    assert_eq!(
+        nmea_out::sentences(&r, Default::default()),
+        vec![sentence("INTHS,,V")]
+    );
+    let v: serde_json::Value = serde_json::from_str(&json_out::att_line(&r)).unwrap();
+    assert_eq!(v["status"], "invalid");
+    assert_eq!(v["error"], "no frame for 2.3 s (source stalled)");
+    assert_eq!(v["frame"], 7);
+    assert_eq!(v["units_used"], 0);
+    assert_eq!(v["ambiguity_resolved"], false);
+    assert!(v.get("heading").is_none(), "{v}");
+    for key in [
+        "heading_std",
+        "heading_alt",
+        "mode",
+        "sun_bearing",
+        "residual_rms",
+    ] {
+        assert!(v[key].is_null(), "{key}: {v}");
+    }
+    // Status reports while the source is stalled do not pass for frames: /health goes down.
+    let h = Health::new();
+    h.note_report(&r);
+    let health = h.report(Duration::from_secs(60));
+    assert_eq!(health.status, HealthStatus::Down);
+    assert_eq!(health.last_frame_age_s, None);
 }
 
 /// The in-memory server the fuzz target drives is the real one: a peer over its cap is

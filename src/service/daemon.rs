@@ -10,11 +10,11 @@
 //! ```
 
 use crate::config::Config;
-use crate::daemon_config::{parse_addr, NmeaMode, SourceKind};
-use crate::engine::{HeadingSolution, SolveFailure};
+use crate::daemon_config::{NmeaMode, SourceKind};
+use crate::engine::HeadingSolution;
 use crate::formats::nmea::ThsMode;
 use crate::publish::nmea_out::NmeaStyle;
-use crate::publish::{self, HeadingReport, Health, PublishConfig};
+use crate::publish::{self, HeadingReport, Health, Outcome, PublishConfig};
 use crate::service::frame_solver::{Engines, FrameSolver, TiltFrom};
 use crate::service::inputs::{listen_nmea_udp_addr, InputKind, LiveInputs};
 use crate::service::metrics::{Metrics, SourceState, Stage};
@@ -28,7 +28,8 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
-/// Errors that stop the daemon.
+/// Errors that stop the daemon. Each keeps its cause as [`std::error::Error::source`], so that
+/// the command line (or [`crate::error_text::chain`]) prints it after the message.
 #[derive(Debug, thiserror::Error)]
 pub enum DaemonError {
     /// The configuration is unusable.
@@ -37,18 +38,69 @@ pub enum DaemonError {
     /// The engine could not be built.
     #[error(transparent)]
     Engine(#[from] crate::engine::EngineError),
-    /// A source could not be made or started.
+    /// The configured source lacks what it needs (a replay's path, a simulator's place, the
+    /// camera feature).
     #[error("source: {0}")]
-    Source(String),
+    SourceNeeds(&'static str),
+    /// `source.simulator.time` is not an RFC 3339 time.
+    #[error("source.simulator.time = {value:?}: not an RFC 3339 time")]
+    SimulatorTime {
+        /// The configured value.
+        value: String,
+        /// Why it does not parse.
+        #[source]
+        source: chrono::ParseError,
+    },
+    /// The simulated sun's position could not be computed.
+    #[error("source: the simulator's sun position")]
+    SimulatorSun(#[source] crate::geometry::sun::SunError),
+    /// The recording to replay cannot be opened.
+    #[error("source.replay.path = {}: cannot be opened", path.display())]
+    ReplayOpen {
+        /// The recording.
+        path: PathBuf,
+        /// The OS error.
+        #[source]
+        source: std::io::Error,
+    },
+    /// Acquisition did not start (the source failed to open, or its thread).
+    #[error("source: acquisition did not start")]
+    Acquisition(#[from] crate::service::pipeline::PipelineError),
+    /// An address key is not an IP address and port.
+    #[error("{key} = \"{value}\": not an IP address and port")]
+    Address {
+        /// The key (`inputs.position_udp`, `publish.nmea_tcp`, …).
+        key: String,
+        /// Its value.
+        value: String,
+        /// Why it does not parse.
+        #[source]
+        source: std::net::AddrParseError,
+    },
+    /// The recording being written (`record`).
+    #[error(transparent)]
+    Recording(#[from] crate::formats::recording::RecordingError),
     /// A publisher or input could not bind.
     #[error(transparent)]
     Publish(#[from] publish::PublishError),
+    /// A reload was asked for, but the service was started without a configuration file.
+    #[error("no configuration file to reload (started without one)")]
+    NoConfigFile,
     /// The async runtime could not start.
-    #[error("async runtime: {0}")]
-    Runtime(std::io::Error),
-    /// A thread could not be spawned or died.
-    #[error("{0}")]
-    Thread(String),
+    #[error("async runtime")]
+    Runtime(#[source] std::io::Error),
+    /// A thread could not be spawned.
+    #[error("{what} thread could not be spawned")]
+    Spawn {
+        /// Which thread.
+        what: &'static str,
+        /// The OS error.
+        #[source]
+        source: std::io::Error,
+    },
+    /// The processing thread panicked.
+    #[error("processing thread panicked")]
+    Panicked,
 }
 
 /// How a run ended.
@@ -67,12 +119,9 @@ pub fn make_source(cfg: &Config) -> Result<Box<dyn FrameSource>, DaemonError> {
     match cfg.source.kind {
         SourceKind::Replay => {
             let r = &cfg.source.replay;
-            let path = r.path.clone().ok_or_else(|| {
-                DaemonError::Source(
-                    "source.kind = \"replay\" needs source.replay.path (the recording to play)"
-                        .into(),
-                )
-            })?;
+            let path = r.path.clone().ok_or(DaemonError::SourceNeeds(
+                "source.kind = \"replay\" needs source.replay.path (the recording to play)",
+            ))?;
             Ok(Box::new(ReplaySource::new(ReplaySettings {
                 path,
                 speed: r.speed,
@@ -84,17 +133,18 @@ pub fn make_source(cfg: &Config) -> Result<Box<dyn FrameSource>, DaemonError> {
         }
         SourceKind::Simulator => {
             let s = &cfg.source.simulator;
-            let time: chrono::DateTime<chrono::Utc> = s
-                .time
-                .parse()
-                .map_err(|e| DaemonError::Source(format!("source.simulator.time: {e}")))?;
-            let pos = cfg.position().ok_or_else(|| {
-                DaemonError::Source(
-                    "source.kind = \"simulator\" needs [location] for the sun's position".into(),
-                )
-            })?;
+            let time: chrono::DateTime<chrono::Utc> =
+                s.time
+                    .parse()
+                    .map_err(|source| DaemonError::SimulatorTime {
+                        value: s.time.clone(),
+                        source,
+                    })?;
+            let pos = cfg.position().ok_or(DaemonError::SourceNeeds(
+                "source.kind = \"simulator\" needs [location] for the sun's position",
+            ))?;
             let sun = crate::geometry::sun::sun_position(&time, &pos, Some(Default::default()))
-                .map_err(|e| DaemonError::Source(e.to_string()))?;
+                .map_err(DaemonError::SimulatorSun)?;
             let mut camera = crate::sim::Camera::phx050s(s.scale);
             camera.mount_yaw_offset_deg = cfg.mount.yaw_offset_deg;
             camera.render_limit_deg = (cfg.optics.fov_deg / 2.0 + 2.0).min(92.5);
@@ -118,9 +168,8 @@ pub fn make_source(cfg: &Config) -> Result<Box<dyn FrameSource>, DaemonError> {
             cfg.source.camera.clone(),
         ))),
         #[cfg(not(feature = "camera"))]
-        SourceKind::Camera => Err(DaemonError::Source(
-            "source.kind = \"camera\" needs skycompass built with the `camera` feature (libaravis)"
-                .into(),
+        SourceKind::Camera => Err(DaemonError::SourceNeeds(
+            "source.kind = \"camera\" needs skycompass built with the `camera` feature (libaravis)",
         )),
     }
 }
@@ -131,11 +180,9 @@ pub fn make_source(cfg: &Config) -> Result<Box<dyn FrameSource>, DaemonError> {
 pub fn prepare_source(cfg: &Config) -> Result<Box<dyn FrameSource>, DaemonError> {
     if cfg.source.kind == SourceKind::Replay {
         if let Some(path) = &cfg.source.replay.path {
-            std::fs::File::open(path).map_err(|e| {
-                DaemonError::Source(format!(
-                    "source.replay.path = {}: cannot be opened: {e}",
-                    path.display()
-                ))
+            std::fs::File::open(path).map_err(|source| DaemonError::ReplayOpen {
+                path: path.clone(),
+                source,
             })?;
         }
     }
@@ -158,8 +205,7 @@ fn start_source(
         cfg.pipeline.queue_depth,
         frame_bytes,
         metrics.clone(),
-    )
-    .map_err(|e| DaemonError::Source(e.to_string()))?;
+    )?;
     tracing::info!(source = %description, queue_depth = cfg.pipeline.queue_depth, "acquisition started");
     Ok(acquisition)
 }
@@ -167,18 +213,9 @@ fn start_source(
 /// The publishers' settings from the configuration.
 pub fn publish_config(cfg: &Config) -> Result<PublishConfig, DaemonError> {
     let p = &cfg.publish;
-    let addr = |key: &str, v: &str| {
-        parse_addr(key, v).map_err(|detail| {
-            DaemonError::Config(crate::config::ConfigError::Invalid {
-                origin: None,
-                key: key.into(),
-                detail,
-            })
-        })
-    };
     let mut udp = Vec::new();
     for (i, a) in p.nmea_udp.iter().enumerate() {
-        if let Some(s) = addr(&format!("publish.nmea_udp[{i}]"), a)? {
+        if let Some(s) = config_addr(&format!("publish.nmea_udp[{i}]"), a)? {
             udp.push(s);
         }
     }
@@ -195,13 +232,28 @@ pub fn publish_config(cfg: &Config) -> Result<PublishConfig, DaemonError> {
     };
     Ok(PublishConfig {
         nmea_udp: udp,
-        nmea_tcp: addr("publish.nmea_tcp", &p.nmea_tcp)?,
-        json_tcp: addr("publish.json_tcp", &p.json_tcp)?,
-        http: addr("publish.http", &p.http)?,
+        nmea_tcp: config_addr("publish.nmea_tcp", &p.nmea_tcp)?,
+        json_tcp: config_addr("publish.json_tcp", &p.json_tcp)?,
+        http: config_addr("publish.http", &p.http)?,
         stale_after_s: p.stale_after_s,
         nmea: NmeaStyle { talker, mode },
         ..PublishConfig::default()
     })
+}
+
+/// The address configured at `key` (None: empty, not configured).
+fn config_addr(key: &str, value: &str) -> Result<Option<std::net::SocketAddr>, DaemonError> {
+    if value.is_empty() {
+        return Ok(None);
+    }
+    value
+        .parse()
+        .map(Some)
+        .map_err(|source| DaemonError::Address {
+            key: key.into(),
+            value: value.into(),
+            source,
+        })
 }
 
 /// Shared flags the signal handlers set.
@@ -350,7 +402,10 @@ pub fn run(
                     },
                 )
             })
-            .map_err(|e| DaemonError::Thread(format!("processing thread: {e}")))?;
+            .map_err(|source| DaemonError::Spawn {
+                what: "processing",
+                source,
+            })?;
         // The controlling thread: signals, reloads and the source's state for the supervisor.
         let mut reported: Option<SourceState> = None;
         let mut streamed = false;
@@ -377,16 +432,15 @@ pub fn run(
                             tracing::warn!("a reload is already pending; this one is skipped");
                         }
                     }
-                    Err(e) => {
-                        tracing::error!("reload refused, keeping the running configuration: {e}")
-                    }
+                    Err(e) => tracing::error!(
+                        "reload refused, keeping the running configuration: {}",
+                        crate::error_text::chain(&e)
+                    ),
                 }
             }
             std::thread::sleep(Duration::from_millis(20));
         }
-        processing
-            .join()
-            .map_err(|_| DaemonError::Thread("processing thread panicked".into()))
+        processing.join().map_err(|_| DaemonError::Panicked)
     })?;
     acquisition.join();
     set_source_state(&health, &metrics, SourceState::Finished);
@@ -437,9 +491,7 @@ fn reload_engine(
     overrides: &RunOverrides,
     running: &Config,
 ) -> Result<Engines, DaemonError> {
-    let path = path.ok_or_else(|| {
-        DaemonError::Source("no configuration file to reload (started without one)".into())
-    })?;
+    let path = path.ok_or(DaemonError::NoConfigFile)?;
     let mut new = Config::load(path)?;
     overrides.apply(&mut new);
     let changed = changed_keys(running, &new);
@@ -490,7 +542,7 @@ fn input_addrs(cfg: &Config) -> Result<Vec<(std::net::SocketAddr, InputKind)>, D
             InputKind::Attitude,
         ),
     ] {
-        if let Some(addr) = parse_addr(key, value).map_err(DaemonError::Source)? {
+        if let Some(addr) = config_addr(key, value)? {
             addrs.push((addr, kind));
         }
     }
@@ -568,17 +620,13 @@ impl FailureLog {
 
     /// Notes one frame's outcome, logging as described.
     pub fn note(&mut self, solution: &HeadingSolution) {
-        let failure = match (&solution.error, solution.heading_deg) {
-            (None, Some(_)) => None,
-            (Some(e), _) => Some((
-                crate::service::metrics::FailReason::of(e).label(),
-                e.to_string(),
-            )),
-            (None, None) => Some((
-                crate::service::metrics::FailReason::SunPosition.label(),
-                "no time or position for the sun".to_string(),
-            )),
-        };
+        let failure = crate::service::metrics::FailReason::of_solution(solution).map(|reason| {
+            let message = solution.error.as_ref().map_or_else(
+                || "no time or position for the sun".to_string(),
+                |e| e.to_string(),
+            );
+            (reason.label(), message)
+        });
         match failure {
             None => {
                 if self.failed() > 0 {
@@ -648,10 +696,10 @@ fn process_loop(cfg: &Config, mut solver: FrameSolver, l: &Loop<'_>) -> RunSumma
                     publisher.publish(HeadingReport {
                         frame_index: count,
                         capture_time: chrono::Utc::now(),
-                        solution: HeadingSolution::failed_with(SolveFailure::NoFrame {
+                        outcome: Outcome::NoFrame {
                             seconds: quiet.as_secs_f64(),
-                            source_state: health.source_state().label().into(),
-                        }),
+                            source_state: health.source_state(),
+                        },
                         latency_s: 0.0,
                     });
                 }
@@ -679,13 +727,13 @@ fn process_loop(cfg: &Config, mut solver: FrameSolver, l: &Loop<'_>) -> RunSumma
         count += 1;
         metrics.record_solution(&solution);
         failures.note(&solution);
-        if solution.heading_deg.is_some() && solution.error.is_none() {
+        if solution.is_valid() {
             solved += 1;
         }
         let report = HeadingReport {
             frame_index: frame.index,
             capture_time: frame.capture_time,
-            solution,
+            outcome: Outcome::Frame(solution),
             latency_s: frame.arrival.elapsed().as_secs_f64(),
         };
         if print {
@@ -753,13 +801,10 @@ pub fn record(
     } else {
         None
     };
-    let mut writer =
-        RecordingWriter::create(out).map_err(|e| DaemonError::Source(e.to_string()))?;
+    let mut writer = RecordingWriter::create(out)?;
     let acquisition = start_source(prepare_source(&cfg)?, &cfg, &metrics)?;
     if !acquisition.metadata.is_empty() {
-        writer
-            .write_metadata("skycompass.camera", &acquisition.metadata)
-            .map_err(|e| DaemonError::Source(e.to_string()))?;
+        writer.write_metadata("skycompass.camera", &acquisition.metadata)?;
     }
     let serial = acquisition
         .metadata
@@ -778,8 +823,6 @@ pub fn record(
         headings: 0,
         dropped: 0,
     };
-    let write_err =
-        |e: crate::formats::recording::RecordingError| DaemonError::Source(e.to_string());
     let result = (|| -> Result<(), DaemonError> {
         loop {
             if control.stop.load(Ordering::SeqCst)
@@ -807,9 +850,7 @@ pub fn record(
                 }
             };
             if let Some(a) = attitude {
-                writer
-                    .write_imu(frame.capture_time, a.heading_deg, a.pitch_deg, a.roll_deg)
-                    .map_err(write_err)?;
+                writer.write_imu(frame.capture_time, a.heading_deg, a.pitch_deg, a.roll_deg)?;
                 summary.attitudes += 1;
             }
             // Lend the pixel buffer to the writer without copying it.
@@ -844,19 +885,17 @@ pub fn record(
                 let raw = image.as_frame().map_err(|e| e.to_string());
                 let solution = solver.solve(&frame, raw, tilt);
                 let value = serde_json::to_value(&solution).unwrap_or_default();
-                writer
-                    .write_heading(frame.capture_time, &value)
-                    .map_err(write_err)?;
+                writer.write_heading(frame.capture_time, &value)?;
                 summary.headings += 1;
             }
             frame.data = image.data;
             acquisition.returns.give_back(frame);
-            written.map_err(write_err)?;
+            written?;
             summary.frames += 1;
         }
     })();
     acquisition.join();
-    let stats = writer.finish().map_err(write_err);
+    let stats = writer.finish();
     summary.dropped = metrics.frames_dropped();
     result?;
     stats?;
@@ -866,6 +905,7 @@ pub fn record(
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::engine::SolveFailure;
 
     #[test]
     fn the_ths_mode_is_a_for_the_camera_and_s_for_test_data_unless_configured() {
@@ -939,6 +979,74 @@ mod tests {
             ["optics.fov_deg", "publish.stale_after_s"]
         );
         assert!(changed_keys(&a, &a).is_empty());
+    }
+
+    /// The causes in `e`'s chain, outermost first.
+    fn causes(e: &DaemonError) -> Vec<&(dyn std::error::Error + 'static)> {
+        std::iter::successors(std::error::Error::source(e), |c| c.source()).collect()
+    }
+
+    #[test]
+    fn source_address_and_recording_errors_keep_their_cause() {
+        let chain = crate::error_text::chain;
+        let dir = tempfile::tempdir().unwrap();
+        let missing = dir.path().join("missing.mcap");
+        let mut cfg = Config::default();
+        cfg.source.kind = SourceKind::Replay;
+        cfg.source.replay.path = Some(missing.clone());
+        let e = prepare_source(&cfg).err().expect("refused");
+        let io = causes(&e)[0].downcast_ref::<std::io::Error>().expect("io");
+        assert_eq!(io.kind(), std::io::ErrorKind::NotFound);
+        assert_eq!(
+            chain(&e),
+            format!(
+                "source.replay.path = {}: cannot be opened: {io}",
+                missing.display()
+            )
+        );
+
+        // A file that is not a recording: the reader's error, typed, under the acquisition.
+        let junk = dir.path().join("junk.mcap");
+        std::fs::write(&junk, b"not an MCAP file at all").unwrap();
+        cfg.source.replay.path = Some(junk.clone());
+        let metrics = Arc::new(Metrics::new());
+        let e = start_source(prepare_source(&cfg).unwrap(), &cfg, &metrics)
+            .err()
+            .expect("refused");
+        assert!(matches!(e, DaemonError::Acquisition(_)), "{e:?}");
+        let recording = causes(&e)
+            .into_iter()
+            .find_map(|c| c.downcast_ref::<crate::formats::recording::RecordingError>())
+            .expect("the recording error in the chain");
+        assert!(
+            recording.to_string().contains("not an MCAP recording"),
+            "{recording}"
+        );
+        let text = chain(&e);
+        assert!(
+            text.starts_with("source: acquisition did not start: replay")
+                && text.ends_with(&recording.to_string()),
+            "{text}"
+        );
+
+        let mut cfg = Config::default();
+        cfg.inputs.position_udp = "127.0.0.1".into();
+        let e = input_addrs(&cfg).unwrap_err();
+        assert!(causes(&e)[0]
+            .downcast_ref::<std::net::AddrParseError>()
+            .is_some());
+        assert_eq!(
+            chain(&e),
+            "inputs.position_udp = \"127.0.0.1\": not an IP address and port: invalid socket address syntax"
+        );
+
+        let out = dir.path().join("no/such/folder/out.mcap");
+        let e =
+            record(Config::default(), &out, Some(1), false, Arc::default()).expect_err("refused");
+        assert!(matches!(e, DaemonError::Recording(_)), "{e:?}");
+        let io = causes(&e)[0].downcast_ref::<std::io::Error>().expect("io");
+        assert_eq!(io.kind(), std::io::ErrorKind::NotFound);
+        assert!(chain(&e).contains("out.mcap"), "{}", chain(&e));
     }
 
     #[test]

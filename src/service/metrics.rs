@@ -34,7 +34,8 @@ pub enum FailReason {
     ResidualStructure,
     /// [`SolveFailure::Decode`]: the frame's pixels could not be decoded.
     Decode,
-    /// [`SolveFailure::NoFrame`]: a status report while no frames arrive.
+    /// A status report while no frames arrive ([`crate::publish::Outcome::NoFrame`]): not a
+    /// frame, so never counted; the series stays at 0.
     NoFrame,
     /// [`SolveFailure::Position`]: the live position was refused.
     Position,
@@ -90,10 +91,22 @@ impl FailReason {
             SolveFailure::Similarity { .. } => FailReason::Similarity,
             SolveFailure::ResidualStructure { .. } => FailReason::ResidualStructure,
             SolveFailure::Decode { .. } => FailReason::Decode,
-            SolveFailure::NoFrame { .. } => FailReason::NoFrame,
             SolveFailure::Position { .. } => FailReason::Position,
             SolveFailure::Attitude { .. } => FailReason::Attitude,
         }
+    }
+
+    /// Why a solution is not valid ([`HeadingSolution::is_valid`]); None when it is. A
+    /// solution with neither a heading nor an error had no time or place for the sun.
+    pub fn of_solution(s: &HeadingSolution) -> Option<Self> {
+        if s.is_valid() {
+            return None;
+        }
+        Some(
+            s.error
+                .as_ref()
+                .map_or(FailReason::SunPosition, FailReason::of),
+        )
     }
 }
 
@@ -455,14 +468,13 @@ impl Metrics {
     /// Counts a solution as solved or failed and sets the solution gauges (NaN for what the
     /// solution does not have). A solution with a heading and an error counts as failed.
     pub fn record_solution(&self, s: &HeadingSolution) {
-        match (&s.error, s.heading_deg) {
-            (None, Some(_)) => self.inc_frames_solved(),
-            (Some(e), _) => self.inc_frames_failed(FailReason::of(e)),
-            // A fit without a sun position: no heading, no engine error.
-            (None, None) => self.inc_frames_failed(FailReason::SunPosition),
+        match FailReason::of_solution(s) {
+            None => self.inc_frames_solved(),
+            Some(reason) => self.inc_frames_failed(reason),
         }
-        let valid = s.error.is_none();
-        let g = |v: Option<f64>| v.filter(|_| valid).unwrap_or(f64::NAN);
+        // The fit's gauges also for a fit without a sun position (no heading, no error).
+        let fitted = s.error.is_none();
+        let g = |v: Option<f64>| v.filter(|_| fitted).unwrap_or(f64::NAN);
         self.heading_deg.set(g(s.heading_deg));
         self.heading_std_deg.set(g(s.heading_std_deg));
         self.residual_rms_deg.set(g(s.residual_rms_deg));

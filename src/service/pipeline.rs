@@ -105,8 +105,8 @@ pub enum PipelineError {
     #[error(transparent)]
     Source(#[from] SourceError),
     /// The thread could not be spawned.
-    #[error("acquisition thread: {0}")]
-    Thread(std::io::Error),
+    #[error("the acquisition thread could not be spawned")]
+    Thread(#[source] std::io::Error),
 }
 
 /// Starts `source` on an acquisition thread feeding a queue of `depth` frames whose buffers can

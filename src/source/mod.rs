@@ -194,6 +194,26 @@ pub enum SourceError {
         /// Why.
         message: String,
     },
+    /// A recording could not be read (a replay, opening or streaming).
+    #[error("{source_name}: {source}")]
+    Recording {
+        /// The source.
+        source_name: String,
+        /// Why.
+        #[source]
+        source: crate::formats::recording::RecordingError,
+    },
+    /// A thread of the source could not be spawned.
+    #[error("{source_name}: {what} thread: {source}")]
+    Thread {
+        /// The source.
+        source_name: String,
+        /// Which thread.
+        what: &'static str,
+        /// The OS error.
+        #[source]
+        source: std::io::Error,
+    },
 }
 
 /// A producer of raw frames: `start`, then `next` until it reports the end, then `stop`.

@@ -60,7 +60,8 @@ enum Item {
     Skipped(ReplayError, u64, String),
     /// The end of one pass through the file.
     EndOfPass,
-    Error(String),
+    /// The recording cannot be read on.
+    Error(RecordingError),
 }
 
 /// Why a recording error was skipped, as a metric label.
@@ -244,7 +245,7 @@ fn read_passes(
                     None => {
                         // Frames read before the error keep the samples known so far.
                         if pass.release(&settings, &tx, true) {
-                            let _ = tx.send(Item::Error(e.to_string()));
+                            let _ = tx.send(Item::Error(e));
                         }
                         return;
                     }
@@ -303,11 +304,11 @@ impl ReplaySource {
                 self.finished = true;
                 return Ok(Some(Next::EndOfStream));
             }
-            Item::Error(message) => {
+            Item::Error(source) => {
                 self.finished = true;
-                return Err(SourceError::Stream {
+                return Err(SourceError::Recording {
                     source_name: self.name(),
-                    message,
+                    source,
                 });
             }
         };
@@ -337,15 +338,13 @@ impl FrameSource for ReplaySource {
     }
 
     fn start(&mut self) -> Result<(), SourceError> {
-        let reader = Recording::open(&self.settings.path).map_err(|e| SourceError::Open {
+        let recording = |source| SourceError::Recording {
             source_name: self.name(),
-            message: e.to_string(),
-        })?;
-        let has_attitude = self.settings.use_attitude
-            && reader.has_attitude().map_err(|e| SourceError::Open {
-                source_name: self.name(),
-                message: e.to_string(),
-            })?;
+            source,
+        };
+        let reader = Recording::open(&self.settings.path).map_err(recording)?;
+        let has_attitude =
+            self.settings.use_attitude && reader.has_attitude().map_err(recording)?;
         let settings = PassSettings {
             looping: self.settings.looping,
             attitude: has_attitude,
@@ -357,9 +356,10 @@ impl FrameSource for ReplaySource {
         let handle = std::thread::Builder::new()
             .name("replay-reader".into())
             .spawn(move || read_passes(reader, settings, tx, stop))
-            .map_err(|e| SourceError::Open {
+            .map_err(|source| SourceError::Thread {
                 source_name: self.name(),
-                message: format!("reader thread: {e}"),
+                what: "reader",
+                source,
             })?;
         self.items = Some(rx);
         self.reader = Some(handle);
