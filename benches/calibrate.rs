@@ -55,9 +55,7 @@ fn solve(c: &mut Criterion) {
         bounds: ErrorBounds::PAPER,
     };
     let engine = EngineConfig {
-        width: cam.width,
-        height: cam.height,
-        lens: cam.lens,
+        sensor: cam.sensor,
         fov_deg: 88.0,
         ..EngineConfig::default()
     };

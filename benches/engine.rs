@@ -5,7 +5,7 @@
 use criterion::{criterion_group, criterion_main, Criterion};
 use skycompass::calibration::ErrorBounds;
 use skycompass::engine::{Engine, EngineConfig, FrameContext};
-use skycompass::measure::{measure, Measurement, UnitGeometry};
+use skycompass::measure::{measure, Measurement};
 use skycompass::sim::{render, true_calibration, Camera, Scene, SensorErrors};
 use skycompass::solver::residuals;
 use std::hint::black_box;
@@ -22,9 +22,7 @@ fn setup(errors: bool) -> (Camera, skycompass::pixel::RawImage, Engine, FrameCon
     let scene = Scene::default();
     let img = render(&scene, &cam, 1).expect("render");
     let cfg = EngineConfig {
-        width: cam.width,
-        height: cam.height,
-        lens: cam.lens,
+        sensor: cam.sensor,
         fov_deg: 88.0,
         ..EngineConfig::default()
     };
@@ -60,7 +58,7 @@ fn frame_benches(c: &mut Criterion) {
 fn stage_benches(c: &mut Criterion) {
     let (cam, img, engine, _ctx) = setup(false);
     let frame = img.as_frame().expect("frame");
-    let geom = UnitGeometry::build(&cam.lens, cam.width, cam.height, 88.0, None).expect("geometry");
+    let geom = cam.sensor.units(88.0, None).expect("geometry");
     let mut m = Measurement::with_capacity(geom.len());
     let cfg = engine.config().clone();
     let mut g = c.benchmark_group("stages_fov88");
@@ -70,14 +68,21 @@ fn stage_benches(c: &mut Criterion) {
             measure(
                 black_box(&frame),
                 &geom,
-                &cfg.layout,
+                &cfg.sensor.layout,
                 &cfg.filter,
                 &cfg.noise,
                 &mut m,
             )
         })
     });
-    measure(&frame, &geom, &cfg.layout, &cfg.filter, &cfg.noise, &mut m);
+    measure(
+        &frame,
+        &geom,
+        &cfg.sensor.layout,
+        &cfg.filter,
+        &cfg.noise,
+        &mut m,
+    );
     let p = skycompass::solver::Params {
         chi: 0.3,
         beta: 0.6,

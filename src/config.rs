@@ -16,6 +16,7 @@ use crate::engine::{EngineConfig, IntegrityConfig};
 use crate::measure::{Readout, SensorNoise, UnitFilter};
 use crate::optics::{Lens, FE185C057HA_FOCAL_LENGTH_M, MAX_SENSOR_SIDE_PX, PHX050S_PIXEL_PITCH_M};
 use crate::pixel::PixelFormat;
+use crate::sensor::SensorGeometry;
 use crate::sky::{AtmosParams, ModelKind};
 use crate::solver::{Bounds, SolverConfig};
 use crate::stokes::{AngleDirection, MosaicLayout};
@@ -165,8 +166,8 @@ impl Default for SensorSection {
     fn default() -> Self {
         let d = EngineConfig::default();
         Self {
-            width: d.width,
-            height: d.height,
+            width: d.sensor.width,
+            height: d.sensor.height,
             pixel_format: None,
             reverse_x: false,
             reverse_y: false,
@@ -402,7 +403,7 @@ pub struct MountSection {
 impl Default for MountSection {
     fn default() -> Self {
         Self {
-            yaw_offset_deg: EngineConfig::default().mount_yaw_offset_deg,
+            yaw_offset_deg: EngineConfig::default().sensor.mount_yaw_offset_deg,
         }
     }
 }
@@ -985,23 +986,8 @@ impl Config {
             ..SolverConfig::default()
         };
         Ok(EngineConfig {
-            width: self.sensor.width,
-            height: self.sensor.height,
-            lens: self.lens.to_lens()?,
+            sensor: self.sensor_geometry()?,
             fov_deg: self.optics.fov_deg,
-            // A mirrored readout is read back in sensor geometry: the units keep their true
-            // view directions and the polarizers their physical angles.
-            layout: MosaicLayout::for_readout(
-                self.polarizer.angle_direction,
-                self.sensor.reverse_x,
-                self.sensor.reverse_y,
-            ),
-            readout: (self.sensor.reverse_x || self.sensor.reverse_y).then(|| Readout {
-                reverse_x: self.sensor.reverse_x,
-                reverse_y: self.sensor.reverse_y,
-                ..Readout::full(self.sensor.width, self.sensor.height)
-            }),
-            mount_yaw_offset_deg: self.mount.yaw_offset_deg,
             filter: UnitFilter {
                 dop_floor: self.quality.dop_floor,
                 dark_floor: self.quality.dark_floor,
@@ -1023,6 +1009,85 @@ impl Config {
             solver,
             ..EngineConfig::default()
         })
+    }
+
+    /// The readout `[sensor]` describes: the full sensor, mirrored as `reverse_x` and
+    /// `reverse_y` say (None: unmirrored).
+    pub fn sensor_readout(&self) -> Option<Readout> {
+        let s = &self.sensor;
+        (s.reverse_x || s.reverse_y).then(|| Readout {
+            reverse_x: s.reverse_x,
+            reverse_y: s.reverse_y,
+            ..Readout::full(s.width, s.height)
+        })
+    }
+
+    /// The sensor geometry of `[sensor]`, `[polarizer]`, `[lens]` and `[mount]`, for frames
+    /// read out as `[sensor]` says.
+    pub fn sensor_geometry(&self) -> Result<SensorGeometry, ConfigError> {
+        self.geometry_of(
+            (self.sensor.width, self.sensor.height),
+            self.sensor_readout(),
+        )
+    }
+
+    /// The same sensor for frames of `width`×`height` raw pixels read out of it through
+    /// `readout` (None: the full sensor, unmirrored), as a source reports them.
+    pub fn geometry_of(
+        &self,
+        size: (u32, u32),
+        readout: Option<Readout>,
+    ) -> Result<SensorGeometry, ConfigError> {
+        Ok(SensorGeometry {
+            mount_yaw_offset_deg: self.mount.yaw_offset_deg,
+            ..SensorGeometry::read_out(
+                self.lens.to_lens()?,
+                self.polarizer.angle_direction,
+                size,
+                readout,
+            )
+        })
+    }
+
+    /// Writes `geometry` into `[sensor]`, `[polarizer]`, `[lens]` and `[mount]`, so that
+    /// [`Config::sensor_geometry`] gives it back. Refused for what the file cannot say: a
+    /// region of interest, or a mosaic layout that is not the sensor's for its mirroring.
+    pub fn set_sensor_geometry(&mut self, geometry: &SensorGeometry) -> Result<(), ConfigError> {
+        let g = geometry;
+        let r = g.readout.unwrap_or(Readout::full(g.width, g.height));
+        if (r.sensor_width, r.sensor_height, r.offset_x, r.offset_y) != (g.width, g.height, 0, 0) {
+            return Err(invalid(
+                "sensor",
+                format!(
+                    "sensor: frames of {}×{} raw pixels at offset {}, {} of a {}×{} sensor: a \
+                     region of interest is not a key of [sensor]",
+                    g.width, g.height, r.offset_x, r.offset_y, r.sensor_width, r.sensor_height
+                ),
+            ));
+        }
+        let direction = if g.layout.e_vector_sign < 0.0 {
+            AngleDirection::CounterClockwise
+        } else {
+            AngleDirection::Clockwise
+        };
+        if g.layout != MosaicLayout::for_readout(direction, r.reverse_x, r.reverse_y) {
+            return Err(invalid(
+                "polarizer.angle_direction",
+                format!(
+                    "polarizer.angle_direction: the mosaic layout {:?} is not the sensor's for \
+                     its readout",
+                    g.layout
+                ),
+            ));
+        }
+        self.sensor.width = g.width;
+        self.sensor.height = g.height;
+        self.sensor.reverse_x = r.reverse_x;
+        self.sensor.reverse_y = r.reverse_y;
+        self.polarizer.angle_direction = direction;
+        self.lens = LensSection::from_lens(&g.lens);
+        self.mount.yaw_offset_deg = g.mount_yaw_offset_deg;
+        Ok(())
     }
 
     /// Loads the calibration named by `calibration.file`, if any.
@@ -1064,12 +1129,8 @@ mod tests {
     }
 
     fn assert_engine_eq(a: &EngineConfig, b: &EngineConfig) {
-        assert_eq!(a.width, b.width);
-        assert_eq!(a.height, b.height);
-        assert_eq!(a.lens, b.lens);
+        assert_eq!(a.sensor, b.sensor);
         assert_eq!(a.fov_deg, b.fov_deg);
-        assert_eq!(a.layout, b.layout);
-        assert_eq!(a.mount_yaw_offset_deg, b.mount_yaw_offset_deg);
         assert_eq!(a.filter, b.filter);
         assert_eq!(a.min_units, b.min_units);
         assert_eq!(a.max_residual_deg, b.max_residual_deg);
@@ -1293,7 +1354,7 @@ mod tests {
         )
         .unwrap();
         assert_eq!(
-            cfg.engine_config().unwrap().lens,
+            cfg.engine_config().unwrap().sensor.lens,
             Lens::Fisheye {
                 fx: 520.0,
                 fy: 521.0,
@@ -1307,7 +1368,7 @@ mod tests {
         )
         .unwrap();
         assert_eq!(
-            cfg.engine_config().unwrap().lens,
+            cfg.engine_config().unwrap().sensor.lens,
             Lens::Pinhole {
                 fx: 800.0,
                 fy: 780.0,
@@ -1348,20 +1409,20 @@ mod tests {
         )
         .unwrap();
         let e = cfg.engine_config().unwrap();
-        assert_eq!((e.width, e.height), (1224, 1024));
+        assert_eq!((e.sensor.width, e.sensor.height), (1224, 1024));
         assert_eq!(
-            e.layout,
+            e.sensor.layout,
             MosaicLayout::for_readout(AngleDirection::Clockwise, true, false)
         );
         assert_eq!(
-            e.readout,
+            e.sensor.readout,
             Some(Readout {
                 reverse_x: true,
                 ..Readout::full(1224, 1024)
             })
         );
         assert_eq!(e.fov_deg, 51.8);
-        assert_eq!(e.mount_yaw_offset_deg, 90.0);
+        assert_eq!(e.sensor.mount_yaw_offset_deg, 90.0);
         assert_eq!(e.solver.model, ModelKind::Berry);
         assert_eq!(e.solver.max_iterations, 12);
         assert_eq!(e.solver.subsample_units, 500);
@@ -1380,6 +1441,44 @@ mod tests {
                 alt: 0.0
             })
         );
+    }
+
+    #[test]
+    fn a_sensor_geometry_written_into_the_file_comes_back() {
+        let mut sim = crate::sim::Camera::phx050s(4).sensor;
+        sim.mount_yaw_offset_deg = 12.5;
+        let mirrored =
+            parse("[sensor]\nreverse_y = true\n[polarizer]\nangle_direction = \"clockwise\"\n")
+                .unwrap()
+                .sensor_geometry()
+                .unwrap();
+        for g in [sim, mirrored, SensorGeometry::default()] {
+            let mut cfg = Config::default();
+            cfg.set_sensor_geometry(&g).unwrap();
+            assert_eq!(parse(&cfg.to_toml_string().unwrap()).unwrap(), cfg);
+            assert_eq!(cfg.sensor_geometry().unwrap(), g);
+        }
+        assert_eq!(mirrored.layout.e_vector_sign, 1.0);
+        let roi = SensorGeometry {
+            width: 1200,
+            readout: Some(Readout {
+                offset_x: 600,
+                ..Readout::full(2448, 2048)
+            }),
+            ..SensorGeometry::default()
+        };
+        let e = Config::default().set_sensor_geometry(&roi).unwrap_err();
+        assert_eq!(e.key(), Some("sensor"), "{e}");
+        assert!(e.to_string().contains("region of interest"), "{e}");
+        // A mirrored image taken as delivered (the angles' sense mirrored too) is no sensor.
+        let delivered = SensorGeometry {
+            layout: MosaicLayout::new(AngleDirection::CounterClockwise, true, false),
+            ..SensorGeometry::default()
+        };
+        let e = Config::default()
+            .set_sensor_geometry(&delivered)
+            .unwrap_err();
+        assert_eq!(e.key(), Some("polarizer.angle_direction"), "{e}");
     }
 
     #[test]

@@ -96,7 +96,7 @@ pub fn make_source(cfg: &Config) -> Result<Box<dyn FrameSource>, DaemonError> {
             let sun = crate::sun::sun_position(&time, &pos, Some(Default::default()))
                 .map_err(|e| DaemonError::Source(e.to_string()))?;
             let mut camera = crate::sim::Camera::phx050s(s.scale);
-            camera.mount_yaw_offset_deg = cfg.mount.yaw_offset_deg;
+            camera.sensor.mount_yaw_offset_deg = cfg.mount.yaw_offset_deg;
             camera.render_limit_deg = (cfg.optics.fov_deg / 2.0 + 2.0).min(92.5);
             let scene = crate::sim::Scene {
                 sun,

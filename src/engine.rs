@@ -9,12 +9,11 @@ use crate::angles::{wrap_360, wrap_pi};
 use crate::calibration::Calibration;
 use crate::frames::{bearing_from_chi, Tilt};
 use crate::measure::{
-    self, GeometryError, Measurement, Readout, Rejections, SensorNoise, UnitFilter, UnitGeometry,
+    self, GeometryError, Measurement, Rejections, SensorNoise, UnitFilter, UnitGeometry,
 };
-use crate::optics::Lens;
 use crate::pixel::RawFrame;
+use crate::sensor::SensorGeometry;
 use crate::solver::{self, Fit, Params, SolverConfig};
-use crate::stokes::MosaicLayout;
 use crate::sun::{sun_position, Position, SunAngles};
 use chrono::{DateTime, Utc};
 use serde::Serialize;
@@ -23,18 +22,10 @@ use std::f64::consts::PI;
 /// Everything the engine needs to know about the sensor, the optics and the solve.
 #[derive(Debug, Clone)]
 pub struct EngineConfig {
-    /// Sensor width in raw pixels.
-    pub width: u32,
-    /// Sensor height in raw pixels.
-    pub height: u32,
-    /// Lens intrinsics in raw pixels.
-    pub lens: Lens,
+    /// The frames' size, lens, mosaic, readout and mount.
+    pub sensor: SensorGeometry,
     /// Full FOV cone angle, degrees.
     pub fov_deg: f64,
-    /// Mosaic layout and polarizer sense.
-    pub layout: MosaicLayout,
-    /// Vehicle forward clockwise from the image's up direction, degrees.
-    pub mount_yaw_offset_deg: f64,
     /// Unit rejection thresholds.
     pub filter: UnitFilter,
     /// The sensor's noise, which weights every unit by what its AOP is worth.
@@ -54,20 +45,13 @@ pub struct EngineConfig {
     pub ambiguity_min_contrast: f64,
     /// The fit.
     pub solver: SolverConfig,
-    /// How frames map onto the full sensor the lens and calibration refer to (a camera's ROI
-    /// and mirroring); None when frames are the full, unmirrored sensor.
-    pub readout: Option<Readout>,
 }
 
 impl Default for EngineConfig {
     fn default() -> Self {
         Self {
-            width: 2448,
-            height: 2048,
-            lens: Lens::default_phx050s_fe185(),
+            sensor: SensorGeometry::default(),
             fov_deg: 88.0,
-            layout: MosaicLayout::default(),
-            mount_yaw_offset_deg: 0.0,
             filter: UnitFilter::default(),
             noise: SensorNoise::default(),
             huber_threshold: 3.0,
@@ -76,7 +60,6 @@ impl Default for EngineConfig {
             max_residual_deg: 15.0,
             ambiguity_min_contrast: 0.02,
             solver: SolverConfig::default(),
-            readout: None,
         }
     }
 }
@@ -486,14 +469,7 @@ pub struct Engine {
 impl Engine {
     /// Builds the unit table and buffers. `calibration` corrects the sensor; None is ideal.
     pub fn new(cfg: EngineConfig, calibration: Option<&Calibration>) -> Result<Self, EngineError> {
-        let geom = UnitGeometry::build_with_readout(
-            &cfg.lens,
-            cfg.width,
-            cfg.height,
-            cfg.fov_deg,
-            calibration,
-            cfg.readout.as_ref(),
-        )?;
+        let geom = cfg.sensor.units(cfg.fov_deg, calibration)?;
         let meas = Measurement::with_capacity(geom.len());
         Ok(Self {
             cfg,
@@ -532,14 +508,14 @@ impl Engine {
 
     /// Solves one frame.
     pub fn process(&mut self, frame: &RawFrame<'_>, ctx: &FrameContext) -> HeadingSolution {
-        if frame.width() != self.cfg.width || frame.height() != self.cfg.height {
+        if frame.width() != self.cfg.sensor.width || frame.height() != self.cfg.sensor.height {
             self.prior = None;
             return HeadingSolution::failed(
                 SolveFailure::FrameSize {
                     width: frame.width(),
                     height: frame.height(),
-                    expected_width: self.cfg.width,
-                    expected_height: self.cfg.height,
+                    expected_width: self.cfg.sensor.width,
+                    expected_height: self.cfg.sensor.height,
                 },
                 0,
                 Rejections::default(),
@@ -548,7 +524,7 @@ impl Engine {
         measure::measure(
             frame,
             &self.geom,
-            &self.cfg.layout,
+            &self.cfg.sensor.layout,
             &self.cfg.filter,
             &self.cfg.noise,
             &mut self.meas,
@@ -570,7 +546,7 @@ impl Engine {
             );
         }
         if let Some(tilt) = ctx.tilt.filter(|t| !t.is_level()) {
-            measure::level(&mut self.meas, self.cfg.mount_yaw_offset_deg, tilt);
+            measure::level(&mut self.meas, self.cfg.sensor.mount_yaw_offset_deg, tilt);
         }
         self.solve_measured(ctx)
     }
@@ -685,7 +661,7 @@ impl Engine {
         self.prior_rms_deg = rms;
 
         let similarity = best.similar as f64 / in_fov as f64;
-        let yaw = self.cfg.mount_yaw_offset_deg;
+        let yaw = self.cfg.sensor.mount_yaw_offset_deg;
         let bearing = |chi: f64| wrap_360(bearing_from_chi(chi).to_degrees() - yaw);
         let sun_bearing = bearing(best.params.chi);
         // The partner basin's own fit when it lies near the half turn, else the half turn.

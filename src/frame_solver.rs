@@ -19,7 +19,6 @@ use crate::engine::{Engine, FrameContext, HeadingSolution, SolveFailure};
 use crate::frames::Tilt;
 use crate::position::LiveInputs;
 use crate::source::{Attitude, Frame, SourceGeometry};
-use crate::stokes::MosaicLayout;
 use crate::sun::Position;
 use std::sync::Arc;
 use std::time::Duration;
@@ -49,12 +48,7 @@ pub fn engine_for(
 ) -> Result<Engine, DaemonError> {
     let mut engine_cfg = cfg.engine_config()?;
     if let Some(g) = geometry {
-        engine_cfg.width = g.width;
-        engine_cfg.height = g.height;
-        let r = g.readout;
-        engine_cfg.readout = Some(r);
-        engine_cfg.layout =
-            MosaicLayout::for_readout(cfg.polarizer.angle_direction, r.reverse_x, r.reverse_y);
+        engine_cfg.sensor = cfg.geometry_of((g.width, g.height), Some(g.readout))?;
     }
     Ok(Engine::new(engine_cfg, calibration)?)
 }

@@ -35,6 +35,7 @@ pub mod pixel;
 pub mod position;
 pub mod publish;
 pub mod recording;
+pub mod sensor;
 pub mod sim;
 pub mod sky;
 pub mod solver;

@@ -94,9 +94,7 @@ fn config(model: ModelKind) -> CalibrateConfig {
 
 fn engine_config(cam: &Camera) -> EngineConfig {
     EngineConfig {
-        width: cam.width,
-        height: cam.height,
-        lens: cam.lens,
+        sensor: cam.sensor,
         fov_deg: 88.0,
         // Uncorrected sensor errors leave large residuals; keep the heading anyway.
         max_residual_deg: 60.0,

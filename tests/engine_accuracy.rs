@@ -103,7 +103,7 @@ fn full_resolution_round_trip_grid() {
 fn tracking_follows_a_turning_vehicle_and_tilt_is_compensated() {
     let mut cam = Camera::phx050s(2);
     cam.render_limit_deg = 45.0;
-    cam.mount_yaw_offset_deg = 12.0;
+    cam.sensor.mount_yaw_offset_deg = 12.0;
     let mut eng = engine_for(&cam, 88.0, None);
     let mut errors = Vec::new();
     for i in 0..20 {
@@ -206,9 +206,7 @@ fn sensor_errors_need_the_calibration() {
     };
     let cal = true_calibration(&cam, 88.0).unwrap();
     let cfg = |cam: &Camera| EngineConfig {
-        width: cam.width,
-        height: cam.height,
-        lens: cam.lens,
+        sensor: cam.sensor,
         fov_deg: 88.0,
         ..EngineConfig::default()
     };
@@ -301,6 +299,7 @@ fn a_jump_in_heading_is_searched_cold_at_once_and_tracking_resumes() {
 #[test]
 fn a_mirrored_cropped_readout_is_read_back_in_sensor_geometry() {
     use skycompass::measure::Readout;
+    use skycompass::sensor::SensorGeometry;
     use skycompass::stokes::MosaicLayout;
     let cam = {
         let mut c = Camera::phx050s(2);
@@ -318,21 +317,22 @@ fn a_mirrored_cropped_readout_is_read_back_in_sensor_geometry() {
     let (w, h) = (900u32, 860u32);
     for (rx, ry) in [(true, false), (false, true), (true, true)] {
         let readout = Readout {
-            offset_x: (cam.width - w) / 2 + 2,
-            offset_y: (cam.height - h) / 2,
+            offset_x: (cam.sensor.width - w) / 2 + 2,
+            offset_y: (cam.sensor.height - h) / 2,
             reverse_x: rx,
             reverse_y: ry,
-            ..Readout::full(cam.width, cam.height)
+            ..Readout::full(cam.sensor.width, cam.sensor.height)
         };
         let img = skycompass::sim::read_out(&sensor, &readout, w, h).expect("readout");
         let frame = img.as_frame().unwrap();
         let mut cfg = EngineConfig {
-            width: w,
-            height: h,
-            lens: cam.lens,
+            sensor: SensorGeometry::read_out(
+                cam.sensor.lens,
+                Default::default(),
+                (w, h),
+                Some(readout),
+            ),
             fov_deg: 88.0,
-            layout: MosaicLayout::for_readout(Default::default(), rx, ry),
-            readout: Some(readout),
             ..EngineConfig::default()
         };
         let sol = Engine::new(cfg.clone(), None)
@@ -343,9 +343,10 @@ fn a_mirrored_cropped_readout_is_read_back_in_sensor_geometry() {
         assert!(err.abs() < 0.1, "{rx} {ry}: {sol:?}");
         // Taken as delivered (the mirrored image's own axes, the ROI's own principal point),
         // the sky is a mirror image and the heading comes out wrong.
-        cfg.readout = None;
-        cfg.layout = MosaicLayout::new(Default::default(), rx, ry);
-        cfg.lens = cam
+        cfg.sensor.readout = None;
+        cfg.sensor.layout = MosaicLayout::new(Default::default(), rx, ry);
+        cfg.sensor.lens = cam
+            .sensor
             .lens
             .for_roi(f64::from(readout.offset_x), f64::from(readout.offset_y));
         let naive = Engine::new(cfg, None).unwrap().process(&frame, &ctx);

@@ -6,6 +6,7 @@ mod common;
 
 use common::{s, skycompass};
 use serde_json::Value;
+use skycompass::measure::Readout;
 use skycompass::recording::{FrameMeta, RecordingWriter};
 use skycompass::sim::{render, Camera, Scene};
 use std::path::Path;
@@ -587,36 +588,34 @@ fn evaluate_names_why_frames_have_no_heading() {
     assert_eq!(ev["series"][0]["failed_reasons"]["residual_too_large"], 20);
 }
 
-/// The recording `simulate` wrote into `sim` as a camera mirrored in both axes with a 200×180
-/// region of interest at +50+40 (of the mirrored image) delivers it, with that readout in
-/// each frame's metadata; the attitude samples copied.
-fn mirrored_roi_copy(sim: &Path, out: &Path) {
-    use skycompass::measure::Readout;
+/// The recording `simulate` wrote into `sim` as a camera reading out through `readout` into
+/// frames of `size` delivers it, with that readout in each frame's metadata when `recorded`
+/// (else the frames say nothing of it, as a camera mirrored by `[sensor]` records them); the
+/// attitude samples copied.
+fn read_out_copy(sim: &Path, out: &Path, readout: Readout, size: (u32, u32), recorded: bool) {
     use skycompass::recording::{RecordedMessage, Recording};
-    let readout = Readout {
-        offset_x: 50,
-        offset_y: 40,
-        reverse_x: true,
-        reverse_y: true,
-        ..Readout::full(306, 256)
-    };
     let reader = Recording::open(sim.join("rec.mcap")).unwrap();
     let mut w = RecordingWriter::create(out).unwrap();
     let (mut frames, mut samples) = (0, 0);
     for msg in reader.messages() {
         match msg.unwrap() {
             RecordedMessage::Frame(f) => {
-                let roi = skycompass::sim::read_out(&f.image, &readout, 200, 180).unwrap();
-                let meta = FrameMeta {
-                    reverse_x: true,
-                    reverse_y: true,
-                    sensor_width: Some(306),
-                    sensor_height: Some(256),
-                    offset_x: Some(50),
-                    offset_y: Some(40),
-                    ..f.meta.clone().unwrap_or_default()
+                let img = skycompass::sim::read_out(&f.image, &readout, size.0, size.1).unwrap();
+                let meta = f.meta.clone().unwrap_or_default();
+                let meta = if recorded {
+                    FrameMeta {
+                        reverse_x: readout.reverse_x,
+                        reverse_y: readout.reverse_y,
+                        sensor_width: Some(readout.sensor_width),
+                        sensor_height: Some(readout.sensor_height),
+                        offset_x: Some(readout.offset_x),
+                        offset_y: Some(readout.offset_y),
+                        ..meta
+                    }
+                } else {
+                    meta
                 };
-                w.write_frame(f.time, &roi, &meta).unwrap();
+                w.write_frame(f.time, &img, &meta).unwrap();
                 frames += 1;
             }
             RecordedMessage::Imu(i) => {
@@ -651,16 +650,51 @@ fn frame_errors(ev: &Value, calibration: &str) -> Vec<f64> {
 }
 
 #[test]
-fn a_mirrored_cropped_recording_is_calibrated_and_evaluated_in_its_recorded_readout() {
+fn mirrored_and_cropped_frames_are_calibrated_and_evaluated_in_sensor_geometry() {
     let dir = tempfile::tempdir().unwrap();
     let sim = dir.path().join("sim");
     simulate(&sim, 8, 36, 10.0, &["--recording", "rec.mcap"]);
+    let full = Readout::full(306, 256);
     let roi = dir.path().join("roi.mcap");
-    mirrored_roi_copy(&sim, &roi);
+    let cropped = Readout {
+        offset_x: 50,
+        offset_y: 40,
+        reverse_x: true,
+        reverse_y: true,
+        ..full
+    };
+    read_out_copy(&sim, &roi, cropped, (200, 180), true);
+    // A camera mirrored by the configuration's [sensor] reverse_x, reverse_y: its frames say
+    // nothing of the readout.
+    let mirrored = dir.path().join("mirrored.mcap");
+    let both = Readout {
+        reverse_x: true,
+        reverse_y: true,
+        ..full
+    };
+    read_out_copy(&sim, &mirrored, both, (306, 256), false);
     let cfg = sim.join("skycompass.toml");
+    let text = std::fs::read_to_string(&cfg).unwrap();
+    let mirrored_cfg = dir.path().join("mirrored.toml");
+    assert!(
+        text.contains("reverse_x = false\nreverse_y = false\n"),
+        "{text}"
+    );
+    std::fs::write(
+        &mirrored_cfg,
+        text.replace(
+            "reverse_x = false\nreverse_y = false\n",
+            "reverse_x = true\nreverse_y = true\n",
+        ),
+    )
+    .unwrap();
     let truth = format!("truth={}", s(&sim.join("calibration_true.npy")));
     let mut results = Vec::new();
-    for (name, rec) in [("full", sim.join("rec.mcap")), ("roi", roi.clone())] {
+    for (name, rec, cfg) in [
+        ("full", sim.join("rec.mcap"), cfg.clone()),
+        ("roi", roi.clone(), cfg.clone()),
+        ("mirrored", mirrored, mirrored_cfg),
+    ] {
         let cal = dir.path().join(format!("{name}.npy"));
         let r = skycompass([
             "calibrate",
@@ -703,7 +737,8 @@ fn a_mirrored_cropped_recording_is_calibrated_and_evaluated_in_its_recorded_read
     // recorded readout, every unit the tools use sees the same pixels, so the results are the
     // full sensor's (to rounding: the dark margin outside the region changes the order of a
     // few sums).
-    let (full, roi) = (&results[0], &results[1]);
+    // The configuration's mirrored readout is read back the same way, into the same pixels.
+    let full = &results[0];
     let same = |a: &[f64], b: &[f64]| {
         a.len() == b.len() && a.iter().zip(b).all(|(x, y)| (x - y).abs() < 1e-9)
     };
@@ -711,17 +746,23 @@ fn a_mirrored_cropped_recording_is_calibrated_and_evaluated_in_its_recorded_read
         full.1.iter().any(|e| e.abs() > 1e-3),
         "a heading error to compare"
     );
-    assert!(
-        same(&full.1, &roi.1),
-        "true calibration: {:?} against {:?}",
-        full.1,
-        roi.1
-    );
-    assert!(
-        same(&full.2, &roi.2),
-        "fitted calibration: {:?} against {:?}",
-        full.2,
-        roi.2
+    for (name, other) in [("roi", &results[1]), ("mirrored", &results[2])] {
+        assert!(
+            same(&full.1, &other.1),
+            "{name}: true calibration: {:?} against {:?}",
+            full.1,
+            other.1
+        );
+        assert!(
+            same(&full.2, &other.2),
+            "{name}: fitted calibration: {:?} against {:?}",
+            full.2,
+            other.2
+        );
+    }
+    assert_eq!(
+        results[0].0, results[2].0,
+        "the same pixels, the same calibration"
     );
     let values = |bytes: &[u8]| -> Vec<f64> {
         let path = std::env::temp_dir().join(format!("cal-{}.npy", std::process::id()));
@@ -730,7 +771,7 @@ fn a_mirrored_cropped_recording_is_calibrated_and_evaluated_in_its_recorded_read
         std::fs::remove_file(&path).unwrap();
         data
     };
-    let (a, b) = (values(&full.0), values(&roi.0));
+    let (a, b) = (values(&full.0), values(&results[1].0));
     let worst = a
         .iter()
         .zip(&b)

@@ -43,9 +43,7 @@ fn a_tracked_frame_allocates_nothing() {
     };
     let cal = true_calibration(&cam, 88.0).unwrap();
     let cfg = EngineConfig {
-        width: cam.width,
-        height: cam.height,
-        lens: cam.lens,
+        sensor: cam.sensor,
         fov_deg: 88.0,
         ..EngineConfig::default()
     };

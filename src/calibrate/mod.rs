@@ -21,11 +21,10 @@ use crate::angles::wrap_360;
 use crate::calibration::Calibration;
 use crate::frames::{levelling_rotation, stereo, sun_direction, transfer_axial, Tilt, C64};
 use crate::measure::{GeometryError, Measurement, UnitGeometry};
-use crate::optics::Lens;
 use crate::pixel::RawFrame;
+use crate::sensor::SensorGeometry;
 use crate::sky::{berry_field, rayleigh_field, AtmosParams, ModelKind, SunPos};
 use crate::solver::{Bounds, FitData};
-use crate::stokes::MosaicLayout;
 use crate::sun::SunAngles;
 use atmosphere::{fit_atmosphere, fit_atmosphere_joint, AtmosFit};
 use rayon::prelude::*;
@@ -41,18 +40,11 @@ pub const MIN_SKY_STATES: usize = 20;
 /// Settings of a field calibration.
 #[derive(Debug, Clone, PartialEq)]
 pub struct CalibrateConfig {
-    /// Sensor width, raw pixels.
-    pub width: u32,
-    /// Sensor height, raw pixels.
-    pub height: u32,
-    /// Lens.
-    pub lens: Lens,
+    /// The frames' size, lens, mosaic and mount (the frames are the full sensor: see
+    /// [`Calibrator::new`]).
+    pub sensor: SensorGeometry,
     /// Full FOV cone angle of the calibrated units, degrees.
     pub fov_deg: f64,
-    /// Mosaic layout and polarizer sense.
-    pub layout: MosaicLayout,
-    /// Vehicle forward clockwise from the image's up direction, degrees.
-    pub mount_yaw_offset_deg: f64,
     /// Model of the theoretical AOP.
     pub model: ModelKind,
     /// Bounds of the per-frame atmosphere fit.
@@ -98,12 +90,8 @@ impl CalibrateConfig {
     /// theoretical AOP.
     pub fn from_engine(e: &crate::engine::EngineConfig, model: ModelKind) -> Self {
         Self {
-            width: e.width,
-            height: e.height,
-            lens: e.lens,
+            sensor: e.sensor,
             fov_deg: e.fov_deg,
-            layout: e.layout,
-            mount_yaw_offset_deg: e.mount_yaw_offset_deg,
             model,
             atmos_bounds: e.solver.bounds,
             start_atmos: e.solver.start_atmos,
@@ -210,6 +198,12 @@ pub enum CalibrateError {
         /// What is wrong.
         reason: String,
     },
+    /// The frames are not the full, unmirrored sensor.
+    #[error(
+        "the calibration reads frames of the full, unmirrored sensor; frames of a region of \
+         interest or a mirrored readout are laid out so first"
+    )]
+    Readout,
     /// The run was interrupted.
     #[error("interrupted")]
     Interrupted,
@@ -320,15 +314,16 @@ fn measure_units(
     out.meas.bright_s0.clear();
     let max = frame.format().max_value();
     let scale = 1.0 / f64::from(max);
-    let sign = cfg.layout.e_vector_sign;
+    let sign = cfg.sensor.layout.e_vector_sign;
     let floor2 = cfg.dop_floor * cfg.dop_floor;
     let atmos_floor2 = cfg.atmosphere_dop_floor.max(cfg.dop_floor).powi(2);
     let mut valid_units = 0;
     // Each channel at the unit's centre, as the engine reads it.
     crate::measure::intensity_gradients(frame, geom, max, &mut out.scratch, &mut out.gradient);
-    let offsets = crate::measure::channel_offsets(&cfg.layout);
+    let offsets = crate::measure::channel_offsets(&cfg.sensor.layout);
     for i in 0..n {
         let raw = cfg
+            .sensor
             .layout
             .to_channels(frame.unit(geom.rows[i], geom.cols[i]));
         // A channel at the sensor's maximum, or at zero (a negative offset clipped), no longer
@@ -386,7 +381,7 @@ fn model_frame(
     out: &mut FrameAnalysis,
 ) {
     let data = atmosphere_data(cfg, reference, &mut out.meas);
-    let sun = reference.sun_levelled(cfg.mount_yaw_offset_deg);
+    let sun = reference.sun_levelled(cfg.sensor.mount_yaw_offset_deg);
     let fit = fit_atmosphere(
         &data,
         sun,
@@ -407,7 +402,7 @@ fn atmosphere_data(
     meas: &mut Measurement,
 ) -> FitData {
     if !reference.tilt.is_level() {
-        crate::measure::level(meas, cfg.mount_yaw_offset_deg, reference.tilt);
+        crate::measure::level(meas, cfg.sensor.mount_yaw_offset_deg, reference.tilt);
     }
     if meas.fit.len() > cfg.atmosphere_units {
         meas.fit.subsample(cfg.atmosphere_units)
@@ -434,14 +429,14 @@ impl FrameModel {
         model: ModelKind,
         atmos: AtmosParams,
     ) -> Self {
-        let sun = reference.sun_levelled(cfg.mount_yaw_offset_deg);
+        let sun = reference.sun_levelled(cfg.sensor.mount_yaw_offset_deg);
         Self {
             model,
             sun,
             s_l: sun.direction(),
             atmos: model.effective(atmos),
             tilted: !reference.tilt.is_level(),
-            r: levelling_rotation(cfg.mount_yaw_offset_deg, reference.tilt),
+            r: levelling_rotation(cfg.sensor.mount_yaw_offset_deg, reference.tilt),
         }
     }
 
@@ -636,9 +631,14 @@ pub struct Calibrator {
 
 impl Calibrator {
     /// A calibrator for up to `max_frames` frames (the storage is allocated here:
-    /// 12 bytes per unit and frame).
+    /// 12 bytes per unit and frame). The frames are the full sensor, unmirrored (a
+    /// calibration refers to the sensor's own units; [`crate::measure::Readout::relayout`]
+    /// lays out frames of another readout so): a readout in `cfg.sensor` is refused.
     pub fn new(cfg: CalibrateConfig, max_frames: usize) -> Result<Self, CalibrateError> {
-        let geom = UnitGeometry::build(&cfg.lens, cfg.width, cfg.height, cfg.fov_deg, None)?;
+        if cfg.sensor.readout.is_some() {
+            return Err(CalibrateError::Readout);
+        }
+        let geom = cfg.sensor.units(cfg.fov_deg, None)?;
         if geom.is_empty() {
             return Err(CalibrateError::NoUnits {
                 fov_deg: cfg.fov_deg,
@@ -679,13 +679,13 @@ impl Calibrator {
         reference: &FrameReference,
     ) -> Result<FrameReport, CalibrateError> {
         let index = self.frames;
-        if frame.width() != self.cfg.width || frame.height() != self.cfg.height {
+        if frame.width() != self.cfg.sensor.width || frame.height() != self.cfg.sensor.height {
             return Err(CalibrateError::FrameSize {
                 index,
                 width: frame.width(),
                 height: frame.height(),
-                expected_width: self.cfg.width,
-                expected_height: self.cfg.height,
+                expected_width: self.cfg.sensor.width,
+                expected_height: self.cfg.sensor.height,
             });
         }
         if index >= self.capacity {
@@ -736,7 +736,7 @@ impl Calibrator {
     pub fn solve(&self, control: &Control<'_>) -> Result<CalibrationOutcome, CalibrateError> {
         check_references(
             &self.refs,
-            self.cfg.mount_yaw_offset_deg,
+            self.cfg.sensor.mount_yaw_offset_deg,
             self.cfg.min_sky_states,
         )?;
         let (targets, reports) = self.model_targets(None);
@@ -764,7 +764,7 @@ impl Calibrator {
                 None => crate::calibration::UnitErrors::NOMINAL.fold(),
             })
             .collect();
-        let sign = self.cfg.layout.e_vector_sign;
+        let sign = self.cfg.sensor.layout.e_vector_sign;
         let atmos_floor2 = self
             .cfg
             .atmosphere_dop_floor
@@ -802,7 +802,7 @@ impl Calibrator {
         let suns: Vec<SunPos> = self
             .refs
             .iter()
-            .map(|r| r.sun_levelled(self.cfg.mount_yaw_offset_deg))
+            .map(|r| r.sun_levelled(self.cfg.sensor.mount_yaw_offset_deg))
             .collect();
         let c = &self.cfg;
         let fits: Vec<AtmosFit> = match c.atmosphere {
@@ -870,7 +870,7 @@ impl Calibrator {
     ) -> Result<CalibrationOutcome, CalibrateError> {
         let states = check_references(
             &self.refs,
-            self.cfg.mount_yaw_offset_deg,
+            self.cfg.sensor.mount_yaw_offset_deg,
             self.cfg.min_sky_states,
         )?;
         let cap = self.capacity;

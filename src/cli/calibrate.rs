@@ -77,10 +77,7 @@ pub fn run(args: CalibrateArgs) -> anyhow::Result<()> {
     let stop = stop_flag()?;
     let t0 = Instant::now();
     let data = Dataset::open(&args.data)?;
-    let engine_cfg = data
-        .config
-        .engine_config()
-        .map_err(|e| usage(e.to_string()))?;
+    let engine_cfg = data.engine_config()?;
     let mut cfg = CalibrateConfig::from_engine(&engine_cfg, args.model);
     cfg.passes = args.passes as usize;
     cfg.atmosphere = match args.atmosphere {
@@ -90,7 +87,7 @@ pub fn run(args: CalibrateArgs) -> anyhow::Result<()> {
     // Every check before the long part: enough frames and headings for 20 parameters.
     let states = check_references(
         &data.references,
-        cfg.mount_yaw_offset_deg,
+        cfg.sensor.mount_yaw_offset_deg,
         cfg.min_sky_states,
     )
     .map_err(|e| usage(format!("{e}")))?;

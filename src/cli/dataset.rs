@@ -9,6 +9,7 @@ use clap::Args;
 use skycompass::attitude::AttitudeHistory;
 use skycompass::calibrate::FrameReference;
 use skycompass::config::Config;
+use skycompass::engine::EngineConfig;
 use skycompass::frame_file::{load_frame_with, FrameFileError, LoadOptions};
 use skycompass::frames::Tilt;
 use skycompass::measure::Readout;
@@ -575,13 +576,31 @@ impl Dataset {
         })
     }
 
-    /// The readout the configuration describes: the full `[sensor]`, mirrored as its
-    /// `reverse_x`/`reverse_y` say (as for stored frames without a recorded readout).
-    fn config_readout(&self) -> Readout {
-        Readout {
-            reverse_x: self.config.sensor.reverse_x,
-            reverse_y: self.config.sensor.reverse_y,
-            ..Readout::full(self.config.sensor.width, self.config.sensor.height)
+    /// The engine configuration of the frames as [`Dataset::for_each`] gives them: the full
+    /// sensor, unmirrored, which a calibration refers to.
+    pub fn engine_config(&self) -> anyhow::Result<EngineConfig> {
+        let mut cfg = self
+            .config
+            .engine_config()
+            .map_err(|e| usage(e.to_string()))?;
+        cfg.sensor = self
+            .config
+            .geometry_of((self.config.sensor.width, self.config.sensor.height), None)
+            .map_err(|e| usage(e.to_string()))?;
+        Ok(cfg)
+    }
+
+    /// A frame read through `readout` (None: the full sensor, unmirrored) laid out as the
+    /// full, unmirrored sensor.
+    fn unmirrored(&self, img: RawImage, readout: Option<Readout>) -> Result<RawImage, String> {
+        match readout {
+            None => Ok(img),
+            Some(r) => r
+                .relayout(
+                    &img,
+                    &Readout::full(self.config.sensor.width, self.config.sensor.height),
+                )
+                .map_err(|e| e.to_string()),
         }
     }
 
@@ -614,22 +633,13 @@ impl Dataset {
                             break;
                         };
                         // Mirrored or cropped in the camera (the readout recorded with the
-                        // frame, which the replay uses too): laid out as the configured sensor.
-                        match recorded_readout(&fr) {
-                            Some(readout) => {
-                                let img = readout
-                                    .relayout(&fr.image, &self.config_readout())
-                                    .map_err(|e| {
-                                        usage(format!(
-                                            "{}: frame {}: {e}",
-                                            path.display(),
-                                            in_file - 1
-                                        ))
-                                    })?;
-                                f(index, &img, r)?;
-                            }
-                            None => f(index, &fr.image, r)?,
-                        }
+                        // frame, which the replay uses too, else the one [sensor] describes):
+                        // laid out as the full, unmirrored sensor.
+                        let readout = recorded_readout(&fr).or(self.config.sensor_readout());
+                        let img = self.unmirrored(fr.image, readout).map_err(|e| {
+                            usage(format!("{}: frame {}: {e}", path.display(), in_file - 1))
+                        })?;
+                        f(index, &img, r)?;
                         index += 1;
                     }
                 }
@@ -638,6 +648,9 @@ impl Dataset {
                 for (index, (path, r)) in files.iter().zip(&self.references).enumerate() {
                     let img = load_frame_with(path, &load_options(&self.config, self.bits))
                         .map_err(|e| usage(e.to_string()))?;
+                    let img = self
+                        .unmirrored(img, self.config.sensor_readout())
+                        .map_err(|e| usage(format!("{}: {e}", path.display())))?;
                     f(index, &img, r)?;
                 }
             }

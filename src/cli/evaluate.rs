@@ -39,10 +39,7 @@ pub struct EvaluateArgs {
 pub fn run(args: EvaluateArgs) -> anyhow::Result<()> {
     let stop = stop_flag()?;
     let data = Dataset::open(&args.data)?;
-    let engine = data
-        .config
-        .engine_config()
-        .map_err(|e| usage(e.to_string()))?;
+    let engine = data.engine_config()?;
     let mut calibrations = Vec::new();
     for spec in &args.calibration {
         let (label, path) = match spec.split_once('=') {

@@ -9,7 +9,7 @@ use chrono::{DateTime, SecondsFormat, Utc};
 use clap::{Args, ValueEnum};
 use serde::Serialize;
 use skycompass::calibration::ErrorBounds;
-use skycompass::config::{Config, LensSection, LocationSection};
+use skycompass::config::{Config, LocationSection};
 use skycompass::frame_file::save_frame;
 use skycompass::frames::Tilt;
 use skycompass::pixel::PixelFormat;
@@ -194,7 +194,7 @@ fn camera_of(args: &SimulateArgs) -> anyhow::Result<Camera> {
         "16" => PixelFormat::Mono16,
         _ => PixelFormat::Mono8,
     };
-    cam.mount_yaw_offset_deg = args.yaw_offset;
+    cam.sensor.mount_yaw_offset_deg = args.yaw_offset;
     if let Some(e) = args.exposure {
         check(e > 0.0, format!("--exposure {e}: must be positive"))?;
         cam.exposure = e;
@@ -236,12 +236,10 @@ fn config_of(
     position: Option<Position>,
 ) -> anyhow::Result<Config> {
     let mut cfg = Config::default();
-    cfg.sensor.width = cam.width;
-    cfg.sensor.height = cam.height;
+    cfg.set_sensor_geometry(&cam.sensor)
+        .map_err(|e| usage(e.to_string()))?;
     cfg.sensor.pixel_format = Some(cam.format.name().to_string());
-    cfg.lens = LensSection::from_lens(&cam.lens);
     cfg.optics.fov_deg = args.fov;
-    cfg.mount.yaw_offset_deg = cam.mount_yaw_offset_deg;
     cfg.location = position.map(|p| LocationSection {
         lat: p.lat,
         lon: p.lon,
@@ -388,8 +386,8 @@ pub fn run(args: SimulateArgs) -> anyhow::Result<()> {
         "# Configuration of the simulated camera in this directory: the PHX050S-P binned by {} \
          ({}×{} raw pixels), {}.\n",
         args.scale,
-        cam.width,
-        cam.height,
+        cam.sensor.width,
+        cam.sensor.height,
         cam.format.name()
     );
     if args.sensor_errors.is_some() {

@@ -274,7 +274,7 @@ pub fn run(args: SolveArgs) -> anyhow::Result<()> {
     };
     let engine_cfg = cfg.engine_config().map_err(|e| usage(e.to_string()))?;
     let calibration = cfg.load_calibration().map_err(|e| usage(e.to_string()))?;
-    let (width, height) = (engine_cfg.width, engine_cfg.height);
+    let (width, height) = (engine_cfg.sensor.width, engine_cfg.sensor.height);
     let mut engine = Engine::new(engine_cfg, calibration.as_ref()).map_err(|e| {
         usage(format!(
             "the configured sensor, lens and field of view: {e}"

@@ -330,14 +330,10 @@ impl Evaluator {
                 });
             }
         }
-        let geom = UnitGeometry::build(&base.lens, base.width, base.height, base.fov_deg, None)?;
-        let figure_geom = UnitGeometry::build(
-            &base.lens,
-            base.width,
-            base.height,
-            base.fov_deg,
-            cfg.calibrations.first().map(|(_, c)| c),
-        )?;
+        let geom = base.sensor.units(base.fov_deg, None)?;
+        let figure_geom = base
+            .sensor
+            .units(base.fov_deg, cfg.calibrations.first().map(|(_, c)| c))?;
         let analysis_cfg = CalibrateConfig::from_engine(base, ModelKind::ImprovedBerry);
         let similarity = cfg
             .models
@@ -395,8 +391,8 @@ impl Evaluator {
         }
         self.sun_bearing_deg
             .push((reference.sun.azimuth_deg - reference.heading_deg).rem_euclid(360.0));
-        let size_ok =
-            frame.width() == self.cfg.engine.width && frame.height() == self.cfg.engine.height;
+        let size_ok = frame.width() == self.cfg.engine.sensor.width
+            && frame.height() == self.cfg.engine.sensor.height;
         for k in 0..self.similarity.len() {
             let model = self.similarity[k].model;
             let s = if size_ok {
@@ -456,14 +452,14 @@ impl Evaluator {
                 modelled[cell] = (0.5 * m.arg()).to_degrees() as f32;
             }
         }
-        let mount = self.analysis_cfg.mount_yaw_offset_deg;
+        let mount = self.analysis_cfg.sensor.mount_yaw_offset_deg;
         let sun = reference.sun_levelled(mount);
         let neutral_zetas = match (model, self.work.atmos) {
             (ModelKind::Rayleigh, _) | (_, None) => None,
             (_, Some(a)) => Some(neutral_points(&sun, &model.effective(a.atmos)).zetas(sun.chi)),
         };
         let overlays = Overlays::compute(&OverlayGeometry {
-            lens: &self.cfg.engine.lens,
+            lens: &self.cfg.engine.sensor.lens,
             fov_deg: self.cfg.engine.fov_deg,
             origin: (r0, c0),
             sun,

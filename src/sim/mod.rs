@@ -10,8 +10,8 @@ use crate::calibration::{Calibration, ErrorBounds, UnitErrors, NOMINAL_ALPHA};
 use crate::frames::{levelling_rotation, stereo, sun_direction, transfer_axial, Tilt, C64};
 use crate::optics::Lens;
 use crate::pixel::{PixelFormat, RawImage};
+use crate::sensor::SensorGeometry;
 use crate::sky::{berry_field, rayleigh_field, AtmosParams, ModelKind, SunPos};
-use crate::stokes::MosaicLayout;
 use crate::sun::SunAngles;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
@@ -107,18 +107,11 @@ impl Occluder {
 /// The simulated camera.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Camera {
-    /// Sensor width, raw pixels.
-    pub width: u32,
-    /// Sensor height, raw pixels.
-    pub height: u32,
-    /// Lens.
-    pub lens: Lens,
+    /// Sensor size, lens, mosaic and mount. [`render`] renders the full sensor (no readout:
+    /// [`read_out`] reads a region of interest or a mirrored image out of it).
+    pub sensor: SensorGeometry,
     /// Output pixel format (bit depth).
     pub format: PixelFormat,
-    /// Mosaic layout and polarizer sense.
-    pub layout: MosaicLayout,
-    /// Vehicle forward clockwise from the image's up direction, degrees.
-    pub mount_yaw_offset_deg: f64,
     /// Unpolarized-equivalent intensity of the zenith sky, full scale.
     pub exposure: f64,
     /// Full-well capacity in electrons (sets the shot noise); 0 disables shot noise.
@@ -145,12 +138,13 @@ impl Camera {
         let width = 2448 / factor / 2 * 2;
         let height = 2048 / factor / 2 * 2;
         Self {
-            width,
-            height,
-            lens: scale_lens(&full, factor),
+            sensor: SensorGeometry {
+                width,
+                height,
+                lens: scale_lens(&full, factor),
+                ..SensorGeometry::default()
+            },
             format: PixelFormat::Mono8,
-            layout: MosaicLayout::default(),
-            mount_yaw_offset_deg: 0.0,
             exposure: 0.4,
             full_well_e: 10_500.0,
             read_noise_e: 2.5,
@@ -218,6 +212,12 @@ pub enum SimError {
     /// Scene values unusable.
     #[error("simulated scene: {0}")]
     Scene(String),
+    /// A camera with a readout: the simulator renders the full sensor.
+    #[error(
+        "the simulator renders the full sensor; read a region of interest or a mirrored image \
+         out of it with sim::read_out"
+    )]
+    Readout,
     /// Pixel packing failed.
     #[error(transparent)]
     Pixel(#[from] crate::pixel::PixelError),
@@ -290,14 +290,17 @@ impl Truth {
 
 /// Renders one raw frame. `noise_seed` seeds the shot and read noise of this frame.
 pub fn render(scene: &Scene, cam: &Camera, noise_seed: u64) -> Result<RawImage, SimError> {
-    if cam.width == 0
-        || cam.height == 0
-        || !cam.width.is_multiple_of(2)
-        || !cam.height.is_multiple_of(2)
+    if cam.sensor.readout.is_some() {
+        return Err(SimError::Readout);
+    }
+    if cam.sensor.width == 0
+        || cam.sensor.height == 0
+        || !cam.sensor.width.is_multiple_of(2)
+        || !cam.sensor.height.is_multiple_of(2)
     {
         return Err(SimError::Size {
-            width: cam.width,
-            height: cam.height,
+            width: cam.sensor.width,
+            height: cam.sensor.height,
         });
     }
     if !(0.0..=1.0).contains(&scene.dop_max)
@@ -312,16 +315,16 @@ pub fn render(scene: &Scene, cam: &Camera, noise_seed: u64) -> Result<RawImage, 
     let max = f64::from(cam.format.max_value());
     let mut rng = ChaCha8Rng::seed_from_u64(noise_seed);
     // Camera → levelled frame; the levelled frame's image-up axis has heading H − yaw offset.
-    let r = levelling_rotation(cam.mount_yaw_offset_deg, scene.tilt);
+    let r = levelling_rotation(cam.sensor.mount_yaw_offset_deg, scene.tilt);
     let rt = r.transpose();
-    let up_heading = scene.heading_deg - cam.mount_yaw_offset_deg;
+    let up_heading = scene.heading_deg - cam.sensor.mount_yaw_offset_deg;
     let s_l = sun_direction(
         (scene.sun.azimuth_deg - up_heading).to_radians(),
         scene.sun.elevation_deg.to_radians(),
     );
     let sun = SunPos::from_direction(&s_l);
     let atmos = scene.model.effective(scene.atmos);
-    let (cx, cy) = cam.lens.principal_point();
+    let (cx, cy) = cam.sensor.lens.principal_point();
     let sun_cos = SUN_GLARE_RADIUS_DEG.to_radians().cos();
     let lens_cos = cam.lens_limit_deg.to_radians().cos();
     let render_cos = cam
@@ -335,10 +338,10 @@ pub fn render(scene: &Scene, cam: &Camera, noise_seed: u64) -> Result<RawImage, 
     } else {
         0.0
     };
-    let inv_sign = 1.0 / cam.layout.e_vector_sign;
-    let symmetric = cam.lens.is_rotationally_symmetric();
+    let inv_sign = 1.0 / cam.sensor.layout.e_vector_sign;
+    let symmetric = cam.sensor.lens.is_rotationally_symmetric();
 
-    let (w, h) = (cam.width as usize, cam.height as usize);
+    let (w, h) = (cam.sensor.width as usize, cam.sensor.height as usize);
     let mut px = vec![0u16; w * h];
     let noise = |v: f64, rng: &mut ChaCha8Rng| -> u16 {
         let mut x = v.max(0.0);
@@ -352,7 +355,7 @@ pub fn render(scene: &Scene, cam: &Camera, noise_seed: u64) -> Result<RawImage, 
     // The sky one raw pixel sees: its intensity, DOP and polarizer-frame E-vector angle, or
     // None where the lens sees nothing. `occluded` where an opaque occluder blocks it.
     let sky_at = |u: f64, v: f64| -> Option<(f64, f64, f64, bool)> {
-        let d = cam.lens.unproject(u, v).ok()?;
+        let d = cam.sensor.lens.unproject(u, v).ok()?;
         if d.z < render_cos || d.z < lens_cos {
             return None;
         }
@@ -396,8 +399,8 @@ pub fn render(scene: &Scene, cam: &Camera, noise_seed: u64) -> Result<RawImage, 
         };
         Some((intensity, dop, psi_pol, false))
     };
-    for row in 0..cam.height / 2 {
-        for col in 0..cam.width / 2 {
+    for row in 0..cam.sensor.height / 2 {
+        for col in 0..cam.sensor.width / 2 {
             // Every pixel at its own view direction: the unit's four polarizers see four
             // slightly different directions, as on the real sensor.
             let (x0, y0) = (2 * col as usize, 2 * row as usize);
@@ -419,12 +422,17 @@ pub fn render(scene: &Scene, cam: &Camera, noise_seed: u64) -> Result<RawImage, 
                 } else {
                     errors.response(intensity, dop, psi_pol)
                 };
-                let value = cam.layout.to_positions(channels)[p];
+                let value = cam.sensor.layout.to_positions(channels)[p];
                 px[(y0 + dy) * w + x0 + dx] = noise(value, &mut rng);
             }
         }
     }
-    Ok(RawImage::from_u16(cam.width, cam.height, cam.format, &px)?)
+    Ok(RawImage::from_u16(
+        cam.sensor.width,
+        cam.sensor.height,
+        cam.format,
+        &px,
+    )?)
 }
 
 /// The true calibration of a simulated camera for the units within `fov_deg` (for loading into
@@ -433,7 +441,12 @@ pub fn true_calibration(
     cam: &Camera,
     fov_deg: f64,
 ) -> Result<Calibration, crate::optics::OpticsError> {
-    let table = crate::optics::UnitTable::build(&cam.lens, cam.width, cam.height, fov_deg)?;
+    let table = crate::optics::UnitTable::build(
+        &cam.sensor.lens,
+        cam.sensor.width,
+        cam.sensor.height,
+        fov_deg,
+    )?;
     let mut cal = Calibration::default();
     for ray in &table.rays {
         cal.units

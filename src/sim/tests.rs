@@ -18,13 +18,13 @@ fn zenith_unit_carries_the_expected_polarization() {
     cam.format = PixelFormat::Mono16;
     let img = render(&scene, &cam, 1).unwrap();
     let frame = img.as_frame().unwrap();
-    let (cx, cy) = cam.lens.principal_point();
+    let (cx, cy) = cam.sensor.lens.principal_point();
     let (row, col) = (
         ((cy - 0.5) / 2.0).round() as u32,
         ((cx - 0.5) / 2.0).round() as u32,
     );
     let quad = frame.unit(row, col);
-    let ch = cam.layout.to_channels(quad.map(f64::from));
+    let ch = cam.sensor.layout.to_channels(quad.map(f64::from));
     let s = Stokes::from_intensities(ch);
     let psi_pol = s.aop().to_degrees().rem_euclid(180.0);
     assert!((psi_pol - 60.0).abs() < 0.5, "zenith ψ_pol {psi_pol}");

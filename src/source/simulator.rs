@@ -52,8 +52,8 @@ impl FrameSource for SimulatorSource {
     fn describe(&self) -> String {
         format!(
             "simulator ({}×{}, {} frames at {} Hz)",
-            self.settings.camera.width,
-            self.settings.camera.height,
+            self.settings.camera.sensor.width,
+            self.settings.camera.sensor.height,
             self.settings.frames,
             self.settings.rate_hz
         )

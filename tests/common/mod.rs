@@ -9,12 +9,8 @@ use skycompass::sun::SunAngles;
 /// An engine for a simulated camera at `fov_deg`.
 pub fn engine_for(cam: &Camera, fov_deg: f64, cfg: Option<EngineConfig>) -> Engine {
     let mut cfg = cfg.unwrap_or_default();
-    cfg.width = cam.width;
-    cfg.height = cam.height;
-    cfg.lens = cam.lens;
+    cfg.sensor = cam.sensor;
     cfg.fov_deg = fov_deg;
-    cfg.layout = cam.layout;
-    cfg.mount_yaw_offset_deg = cam.mount_yaw_offset_deg;
     Engine::new(cfg, None).expect("engine")
 }
 
