@@ -5,16 +5,16 @@
 //! search when there is none or the tracked fit is lost. Its buffers are allocated at
 //! construction; a tracked frame allocates nothing.
 
-use crate::angles::{wrap_360, wrap_pi};
 use crate::calibration::Calibration;
-use crate::frames::{bearing_from_chi, Tilt};
+use crate::geometry::angles::{wrap_360, wrap_pi};
+use crate::geometry::coordinates::{bearing_from_chi, Tilt};
+use crate::geometry::sun::{sun_position, Position, SunAngles};
 use crate::measure::{
     self, GeometryError, Measurement, Rejections, SensorNoise, UnitFilter, UnitGeometry,
 };
 use crate::pixel::RawFrame;
 use crate::sensor::SensorGeometry;
 use crate::solver::{self, Fit, Params, SolverConfig};
-use crate::sun::{sun_position, Position, SunAngles};
 use chrono::{DateTime, Utc};
 use serde::Serialize;
 use std::f64::consts::PI;
