@@ -74,7 +74,7 @@ fn main() {
 
     // 1. As fast as possible.
     cfg.source.replay.speed = ReplaySpeed::Fast;
-    cfg.publish.json_tcp.clear();
+    cfg.publish.json_tcp = None;
     let (mut rates, mut cpus) = (Vec::new(), Vec::new());
     for _ in 0..3 {
         let (s, wall, cpu, _) = timed(cfg.clone(), 4.0);
@@ -92,7 +92,7 @@ fn main() {
     // 2. At the recorded 22 fps, with a JSON client reading the latency of every frame.
     cfg.source.replay.speed = ReplaySpeed::Recorded;
     let port = free_port();
-    cfg.publish.json_tcp = format!("127.0.0.1:{port}");
+    cfg.publish.json_tcp = Some(([127, 0, 0, 1], port).into());
     let client = std::thread::spawn(move || {
         let deadline = Instant::now() + Duration::from_secs(10);
         let stream = loop {

@@ -58,8 +58,8 @@ fn main() {
     cfg.source.replay.looping = true;
     cfg.source.replay.speed = ReplaySpeed::Fast;
     let (json_port, http_port) = (free_port(), free_port());
-    cfg.publish.json_tcp = format!("127.0.0.1:{json_port}");
-    cfg.publish.http = format!("127.0.0.1:{http_port}");
+    cfg.publish.json_tcp = Some(([127, 0, 0, 1], json_port).into());
+    cfg.publish.http = Some(([127, 0, 0, 1], http_port).into());
 
     let control = Arc::new(Control::default());
     let w0 = Instant::now();

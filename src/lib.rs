@@ -18,14 +18,13 @@
 //!    solver, live inputs, metrics and wiring ([`service`]), and the publishers ([`publish`]).
 //!
 //! Beside them: [`sim`] the simulator, [`evaluate`] the paper's evaluation, [`figures`] its
-//! pictures, [`config`] and [`daemon_config`] the TOML configuration. The numerical core
+//! pictures, [`config`] the TOML configuration (its daemon sections also as [`daemon_config`]). The numerical core
 //! imports no tokio, no socket and nothing of the service side; `tests/layers.rs` enforces it.
 //!
 //! [`fit`]: calibration::fit
 
 pub mod calibration;
 pub mod config;
-pub mod daemon_config;
 pub mod engine;
 pub mod evaluate;
 pub mod figures;
@@ -46,6 +45,7 @@ pub mod stokes;
 // The modules of the layer folders are also reachable from the crate root, so that paths such
 // as `skycompass::npy` or `skycompass::sun` stay short.
 pub use calibration::fit as calibrate;
+pub use config::daemon as daemon_config;
 pub use formats::{frame_file, input_file, nmea, npy, recording};
 pub use geometry::coordinates as frames;
 pub use geometry::{angles, attitude, sun};

@@ -296,6 +296,56 @@ impl PixelFormat {
     }
 }
 
+/// A pixel format by the name a configuration gives it: GenICam's (`Mono12p`) or LUCID's
+/// polarization alias (`PolarizeMono12p`) for the same raw mosaic. A camera that offers both
+/// names is set by the one given.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct FormatName {
+    /// The format.
+    pub format: PixelFormat,
+    /// Named by LUCID's alias.
+    pub lucid: bool,
+}
+
+impl FormatName {
+    /// The name given.
+    pub fn name(&self) -> &'static str {
+        if self.lucid {
+            self.format.lucid_name()
+        } else {
+            self.format.name()
+        }
+    }
+}
+
+impl From<PixelFormat> for FormatName {
+    fn from(format: PixelFormat) -> Self {
+        Self {
+            format,
+            lucid: false,
+        }
+    }
+}
+
+impl std::str::FromStr for FormatName {
+    type Err = PixelError;
+
+    /// [`PixelFormat::from_name`], remembering which of the two names was given.
+    fn from_str(name: &str) -> Result<Self, PixelError> {
+        let format = PixelFormat::from_name(name)?;
+        Ok(Self {
+            format,
+            lucid: name == format.lucid_name(),
+        })
+    }
+}
+
+impl std::fmt::Display for FormatName {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
 impl fmt::Display for PixelFormat {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         f.write_str(self.name())

@@ -84,7 +84,7 @@ fn an_roi_in_12_bit_packed_offsets_the_lens_and_solves() {
     fake.set_user_id("roof-cam");
     let dir = tempfile::tempdir().unwrap();
     let mut cfg = camera_config("roof-cam", pos);
-    cfg.source.camera.pixel_format = "Mono12p".into();
+    cfg.source.camera.pixel_format = PixelFormat::Mono12p.into();
     // A centred 1600×1600 window: 88° of sky still fits inside it.
     cfg.source.camera.roi = vec![424, 224, 1600, 1600];
     let path = write_config(dir.path(), &cfg);
@@ -158,7 +158,7 @@ fn the_daemon_recovers_by_itself_when_the_camera_disappears_and_returns() {
     let dir = tempfile::tempdir().unwrap();
     let (udp, udp_addr) = udp_receiver();
     let mut cfg = camera_config("SKY0004", pos);
-    cfg.publish.nmea_udp = vec![udp_addr.to_string()];
+    cfg.publish.nmea_udp = vec![udp_addr];
     let path = write_config(dir.path(), &cfg);
     let mut d = Daemon::start(&path, &[]);
     let (_, json_tcp, http) = d.addrs();
@@ -291,7 +291,7 @@ fn the_stock_aravis_fake_camera_is_configured_as_far_as_it_goes_and_streams() {
 
     // A pixel format it does not offer is refused with what it does offer.
     let mut bad = camera_config("STOCK01", pos);
-    bad.source.camera.pixel_format = "Mono12p".into();
+    bad.source.camera.pixel_format = PixelFormat::Mono12p.into();
     let path = write_config(dir.path(), &bad);
     let mut d = Daemon::start(&path, &[]);
     let code = d.wait_exit(Duration::from_secs(20));
@@ -560,7 +560,7 @@ fn record_stamps_the_live_attitude_at_each_frames_capture_time() {
         .port();
     let dir = tempfile::tempdir().unwrap();
     let mut cfg = camera_config("SKY0007", pos);
-    cfg.inputs.attitude_udp = format!("127.0.0.1:{port}");
+    cfg.inputs.attitude_udp = Some(([127, 0, 0, 1], port).into());
     let path = write_config(dir.path(), &cfg);
     // The INS: heading 100° + 40°/s from t0, pitch 2°, at every 10 ms of its UTC clock.
     let t0 = chrono::Utc::now();

@@ -48,7 +48,7 @@ fn a_camera_that_offers_only_lucid_names_and_sends_vendor_codes_is_acquired_and_
         FakePhx050s::start_with("127.0.0.1", "LUC0001", vec![frame], &options).expect("fake");
     let dir = tempfile::tempdir().unwrap();
     let mut cfg = camera_config("LUC0001", pos);
-    cfg.source.camera.pixel_format = "Mono12p".into();
+    cfg.source.camera.pixel_format = PixelFormat::Mono12p.into();
     let path = write_config(dir.path(), &cfg);
     let mut d = Daemon::start(&path, &[]);
     let (_, json_tcp, http) = d.addrs();
@@ -71,9 +71,16 @@ fn a_camera_that_offers_only_lucid_names_and_sends_vendor_codes_is_acquired_and_
 fn a_processed_polarization_format_is_refused_before_the_camera_is_opened() {
     let dir = tempfile::tempdir().unwrap();
     let (pos, _) = sunny_place();
-    let mut cfg = camera_config("LUC0002", pos);
-    cfg.source.camera.pixel_format = "PolarizedDolpAolp_Mono8".into();
+    let cfg = camera_config("LUC0002", pos);
     let path = write_config(dir.path(), &cfg);
+    // Not a format the configuration types can hold: written into the file's text.
+    let text = std::fs::read_to_string(&path).unwrap();
+    let at = text.find("[source.camera]").expect("the camera section");
+    let (head, camera) = text.split_at(at);
+    let line = "pixel_format = \"Mono8\"";
+    assert!(camera.contains(line), "{camera}");
+    let camera = camera.replacen(line, "pixel_format = \"PolarizedDolpAolp_Mono8\"", 1);
+    std::fs::write(&path, format!("{head}{camera}")).unwrap();
     let r = common::skycompass(["run", "--config", &common::s(&path)]);
     assert!(matches!(r.code, Some(c) if c != 0), "{}", r.stderr);
     assert!(

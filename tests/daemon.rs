@@ -154,7 +154,7 @@ fn a_position_fix_far_away_moves_the_heading_by_the_sun_azimuth_change() {
     let input = UdpSocket::bind("127.0.0.1:0").unwrap();
     let input_addr = input.local_addr().unwrap();
     drop(input);
-    cfg.inputs.position_udp = input_addr.to_string();
+    cfg.inputs.position_udp = Some(input_addr);
     let path = write_config(dir.path(), &cfg);
     let mut d = Daemon::start(&path, &[]);
     let (_, json_tcp, http) = d.addrs();
@@ -256,7 +256,7 @@ fn flooding_drops_the_oldest_frames_keeps_memory_bounded_and_still_publishes() {
     );
     cfg.pipeline.queue_depth = 2;
     let (udp, udp_addr) = udp_receiver();
-    cfg.publish.nmea_udp = vec![udp_addr.to_string()];
+    cfg.publish.nmea_udp = vec![udp_addr];
     let path = write_config(dir.path(), &cfg);
     let mut d = Daemon::start(&path, &[]);
     let (_, _, http) = d.addrs();
@@ -387,7 +387,7 @@ fn bad_configurations_and_recordings_get_clear_errors() {
     cfg.source.replay.looping = false;
     cfg.source.replay.speed = skycompass::daemon_config::ReplaySpeed::Fast;
     let (udp, udp_addr) = udp_receiver();
-    cfg.publish.nmea_udp = vec![udp_addr.to_string()];
+    cfg.publish.nmea_udp = vec![udp_addr];
     let p = write_config(dir.path(), &cfg);
     let mut d = Daemon::start(&p, &[]);
     let sentences = recv_nmea(&udp, 5, Duration::from_secs(10));
@@ -554,7 +554,7 @@ fn the_shipped_configuration_is_the_camera_and_bad_ones_fail_before_binding() {
     let mut cfg = fixture_config(None, 20.0);
     cfg.source.replay.path = None;
     // An address that is in use would fail the bind; the config error must come first.
-    cfg.publish.http = taken.local_addr().unwrap().to_string();
+    cfg.publish.http = Some(taken.local_addr().unwrap());
     let p = write_config(dir.path(), &cfg);
     let mut d = Daemon::start(&p, &[]);
     assert_ne!(d.wait_exit(Duration::from_secs(20)), 0);
@@ -575,7 +575,7 @@ fn frames_without_the_configured_live_attitude_are_published_degraded() {
     cfg.source.replay.looping = false;
     cfg.source.replay.speed = skycompass::daemon_config::ReplaySpeed::Fast;
     cfg.source.replay.use_recorded_attitude = false;
-    cfg.inputs.attitude_udp = "127.0.0.1:0".into();
+    cfg.inputs.attitude_udp = Some(([127, 0, 0, 1], 0).into());
     cfg.inputs.use_attitude_for_tilt = true;
     let p = write_config(dir.path(), &cfg);
     let r = skycompass(["run", "--config", &s(&p), "--stdout"]);
@@ -610,7 +610,7 @@ fn record_solves_its_headings_as_run_does_on_the_same_frames() {
     let input = UdpSocket::bind("127.0.0.1:0").unwrap();
     let input_addr = input.local_addr().unwrap();
     drop(input);
-    cfg.inputs.position_udp = input_addr.to_string();
+    cfg.inputs.position_udp = Some(input_addr);
     let p = write_config(dir.path(), &cfg);
     let lon = 11.575 + 100.0 / (111.32 * 48.137f64.to_radians().cos());
     let body = format!(

@@ -411,8 +411,8 @@ fn a_live_position_jump_or_an_upside_down_attitude_gives_status_v() {
     let free = |s: std::net::UdpSocket| s.local_addr().unwrap();
     let position_addr = free(std::net::UdpSocket::bind("127.0.0.1:0").unwrap());
     let attitude_addr = free(std::net::UdpSocket::bind("127.0.0.1:0").unwrap());
-    cfg.inputs.position_udp = position_addr.to_string();
-    cfg.inputs.attitude_udp = attitude_addr.to_string();
+    cfg.inputs.position_udp = Some(position_addr);
+    cfg.inputs.attitude_udp = Some(attitude_addr);
     // The live attitude levels the frames.
     cfg.source.replay.use_recorded_attitude = false;
     let path = write_config(dir.path(), &cfg);

@@ -66,7 +66,7 @@ pub fn replay_config(recording: &Path, pos: Position) -> skycompass::config::Con
     cfg.source.kind = skycompass::daemon_config::SourceKind::Replay;
     cfg.source.replay.path = Some(recording.to_owned());
     cfg.publish.nmea_udp.clear();
-    cfg.publish.nmea_tcp.clear();
-    cfg.publish.http.clear();
+    cfg.publish.nmea_tcp = None;
+    cfg.publish.http = None;
     cfg
 }

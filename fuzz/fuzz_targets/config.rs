@@ -17,6 +17,6 @@ fuzz_target!(|data: &[u8]| {
         let _ = std::time::Duration::from_secs_f64(cfg.inputs.max_age_s);
         let _ = std::time::Duration::from_secs_f64(cfg.publish.stale_after_s);
         let _ = std::time::Duration::from_secs_f64(1.0 / cfg.source.replay.rate_hz);
-        let _ = skycompass::daemon::publish_config(&cfg);
+        let _ = cfg.publish_config();
     }
 });

@@ -349,11 +349,7 @@ impl Dataset {
                  lat and lon in the configuration",
             ));
         };
-        let bits = config
-            .sensor
-            .pixel_format()
-            .map_err(|e| usage(e.to_string()))?
-            .map(|f| f.bits());
+        let bits = config.sensor.pixel_format.map(|f| f.format.bits());
         let sun_of = |t: DateTime<Utc>| {
             sun_position(&t, &position, Some(Atmosphere::default()))
                 .map_err(|e| usage(format!("sun position at {t}: {e}")))

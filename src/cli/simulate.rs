@@ -238,7 +238,7 @@ fn config_of(
     let mut cfg = Config::default();
     cfg.set_sensor_geometry(&cam.sensor)
         .map_err(|e| usage(e.to_string()))?;
-    cfg.sensor.pixel_format = Some(cam.format.name().to_string());
+    cfg.sensor.pixel_format = Some(cam.format.into());
     cfg.optics.fov_deg = args.fov;
     cfg.location = position.map(|p| LocationSection {
         lat: p.lat,

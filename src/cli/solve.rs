@@ -259,17 +259,11 @@ pub fn run(args: SolveArgs) -> anyhow::Result<()> {
             "--bit-depth".to_owned(),
         ),
         None => {
-            let format = cfg
-                .sensor
-                .pixel_format()
-                .map_err(|e| usage(e.to_string()))?;
-            let from = cfg
-                .sensor
-                .pixel_format
-                .as_deref()
+            let format = cfg.sensor.pixel_format;
+            let from = format
                 .map(|n| format!("[sensor] pixel_format = \"{n}\""))
                 .unwrap_or_default();
-            (format.map(|f| f.bits()), from)
+            (format.map(|f| f.format.bits()), from)
         }
     };
     let engine_cfg = cfg.engine_config().map_err(|e| usage(e.to_string()))?;

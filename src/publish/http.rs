@@ -278,8 +278,7 @@ impl MemoryServer {
         let (stop, shutdown) = watch::channel(false);
         let shared = Shared::new(&cfg, metrics, health, shutdown);
         let (connect, accepted) = mpsc::channel(1);
-        let stale = Duration::from_secs_f64(cfg.stale_after_s);
-        let task = tokio::spawn(serve_with(accepted, shared, stale, limits));
+        let task = tokio::spawn(serve_with(accepted, shared, cfg.stale_after, limits));
         Self {
             connect,
             stop,

@@ -20,10 +20,12 @@ pub mod http;
 pub mod json_out;
 pub mod nmea_out;
 
+use crate::config::{PublishSection, MAX_AGE_S};
 use crate::engine::HeadingSolution;
+use crate::formats::nmea::ThsMode;
 use crate::service::metrics::{Metrics, Sink, SourceState};
 use chrono::{DateTime, Utc};
-use std::net::{Ipv4Addr, SocketAddr};
+use std::net::SocketAddr;
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 use tokio::io::{AsyncReadExt, AsyncWriteExt};
@@ -56,7 +58,8 @@ impl HeadingReport {
     }
 }
 
-/// Where to publish. Every address binds to localhost by default.
+/// Where to publish. Every address binds to localhost by default (the defaults of
+/// `[publish]`, [`PublishSection`]).
 #[derive(Debug, Clone, PartialEq)]
 pub struct PublishConfig {
     /// Targets of the THS/HDT datagrams.
@@ -67,8 +70,8 @@ pub struct PublishConfig {
     pub json_tcp: Option<SocketAddr>,
     /// HTTP listener for `/metrics` and `/health`.
     pub http: Option<SocketAddr>,
-    /// A valid heading older than this no longer counts for `/health`, seconds.
-    pub stale_after_s: f64,
+    /// A valid heading older than this no longer counts for `/health`.
+    pub stale_after: Duration,
     /// Reports a TCP client may fall behind before it skips to the newest.
     pub client_queue: usize,
     /// A TCP client whose socket takes no bytes for this long is dropped, seconds.
@@ -82,21 +85,40 @@ pub struct PublishConfig {
     pub nmea: nmea_out::NmeaStyle,
 }
 
-impl Default for PublishConfig {
-    fn default() -> Self {
-        let local = |port| Some(SocketAddr::from((Ipv4Addr::LOCALHOST, port)));
+impl PublishConfig {
+    /// The publishers of `section` (checked by [`crate::config::Config::validate`]), with THS
+    /// mode `mode`; the settings the file has no key for at their defaults. A staleness the
+    /// check would refuse (not a positive number of seconds) is taken as the longest allowed.
+    pub fn new(section: &PublishSection, mode: ThsMode) -> Self {
+        let stale_after = Duration::try_from_secs_f64(section.stale_after_s)
+            .ok()
+            .filter(|d| !d.is_zero())
+            .unwrap_or(Duration::from_secs_f64(MAX_AGE_S));
         Self {
-            nmea_udp: vec![SocketAddr::from((Ipv4Addr::LOCALHOST, 10110))],
-            nmea_tcp: local(10110),
-            json_tcp: local(2948),
-            http: local(9735),
-            stale_after_s: 2.0,
+            nmea_udp: section.nmea_udp.clone(),
+            nmea_tcp: section.nmea_tcp,
+            json_tcp: section.json_tcp,
+            http: section.http,
+            stale_after,
             client_queue: 64,
             client_write_timeout_s: 5.0,
             max_clients: 32,
             tcp_send_buffer: Some(16 * 1024),
-            nmea: nmea_out::NmeaStyle::default(),
+            nmea: nmea_out::NmeaStyle {
+                talker: section.nmea_talker,
+                mode,
+            },
         }
+    }
+}
+
+impl Default for PublishConfig {
+    /// The defaults of `[publish]`, with the THS mode of live data.
+    fn default() -> Self {
+        Self::new(
+            &PublishSection::default(),
+            nmea_out::NmeaStyle::default().mode,
+        )
     }
 }
 
@@ -342,12 +364,6 @@ pub async fn start(
     metrics: Arc<Metrics>,
     health: Arc<Health>,
 ) -> Result<Publisher, PublishError> {
-    if !(cfg.stale_after_s.is_finite() && cfg.stale_after_s > 0.0) {
-        return Err(PublishError::Config(format!(
-            "stale_after_s = {} is not a positive number of seconds",
-            cfg.stale_after_s
-        )));
-    }
     if !(cfg.client_write_timeout_s.is_finite() && cfg.client_write_timeout_s > 0.0) {
         return Err(PublishError::Config(format!(
             "client_write_timeout_s = {} is not a positive number of seconds",
@@ -402,8 +418,11 @@ pub async fn start(
     }
     if let Some((l, a)) = http {
         addrs.http = Some(a);
-        let stale = Duration::from_secs_f64(cfg.stale_after_s);
-        tasks.push(tokio::spawn(http::serve(l, shared.clone(), stale)));
+        tasks.push(tokio::spawn(http::serve(
+            l,
+            shared.clone(),
+            cfg.stale_after,
+        )));
     }
     tracing::info!(
         nmea_udp = %list(&cfg.nmea_udp),

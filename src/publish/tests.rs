@@ -98,13 +98,6 @@ async fn bind_errors_name_address_and_reason() {
             e.to_string(),
             format!("NMEA TCP listener {addr}: address in use")
         );
-        let mut cfg = local_config();
-        cfg.stale_after_s = f64::NAN;
-        assert!(
-            start(cfg, Arc::new(Metrics::new()), Arc::new(Health::new()))
-                .await
-                .is_err()
-        );
     })
     .await;
 }

@@ -10,11 +10,9 @@
 //! ```
 
 use crate::config::Config;
-use crate::daemon_config::{parse_addr, NmeaMode, SourceKind};
+use crate::daemon_config::SourceKind;
 use crate::engine::{HeadingSolution, SolveFailure};
-use crate::formats::nmea::ThsMode;
-use crate::publish::nmea_out::NmeaStyle;
-use crate::publish::{self, HeadingReport, Health, PublishConfig};
+use crate::publish::{self, HeadingReport, Health};
 use crate::service::frame_solver::{Engines, FrameSolver, TiltFrom};
 use crate::service::inputs::{listen_nmea_udp_addr, InputKind, LiveInputs};
 use crate::service::metrics::{Metrics, SourceState, Stage};
@@ -84,10 +82,7 @@ pub fn make_source(cfg: &Config) -> Result<Box<dyn FrameSource>, DaemonError> {
         }
         SourceKind::Simulator => {
             let s = &cfg.source.simulator;
-            let time: chrono::DateTime<chrono::Utc> = s
-                .time
-                .parse()
-                .map_err(|e| DaemonError::Source(format!("source.simulator.time: {e}")))?;
+            let time = s.time;
             let pos = cfg.position().ok_or_else(|| {
                 DaemonError::Source(
                     "source.kind = \"simulator\" needs [location] for the sun's position".into(),
@@ -162,46 +157,6 @@ fn start_source(
     .map_err(|e| DaemonError::Source(e.to_string()))?;
     tracing::info!(source = %description, queue_depth = cfg.pipeline.queue_depth, "acquisition started");
     Ok(acquisition)
-}
-
-/// The publishers' settings from the configuration.
-pub fn publish_config(cfg: &Config) -> Result<PublishConfig, DaemonError> {
-    let p = &cfg.publish;
-    let addr = |key: &str, v: &str| {
-        parse_addr(key, v).map_err(|detail| {
-            DaemonError::Config(crate::config::ConfigError::Invalid {
-                origin: None,
-                key: key.into(),
-                detail,
-            })
-        })
-    };
-    let mut udp = Vec::new();
-    for (i, a) in p.nmea_udp.iter().enumerate() {
-        if let Some(s) = addr(&format!("publish.nmea_udp[{i}]"), a)? {
-            udp.push(s);
-        }
-    }
-    let talker = p.nmea_talker.parse().map_err(|detail: String| {
-        DaemonError::Config(crate::config::ConfigError::Invalid {
-            origin: None,
-            key: "publish.nmea_talker".into(),
-            detail: format!("publish.nmea_talker: {detail}"),
-        })
-    })?;
-    let mode = match (p.nmea_mode, cfg.source.kind) {
-        (NmeaMode::Autonomous, _) | (NmeaMode::Auto, SourceKind::Camera) => ThsMode::Autonomous,
-        (NmeaMode::Simulator, _) | (NmeaMode::Auto, _) => ThsMode::Simulator,
-    };
-    Ok(PublishConfig {
-        nmea_udp: udp,
-        nmea_tcp: addr("publish.nmea_tcp", &p.nmea_tcp)?,
-        json_tcp: addr("publish.json_tcp", &p.json_tcp)?,
-        http: addr("publish.http", &p.http)?,
-        stale_after_s: p.stale_after_s,
-        nmea: NmeaStyle { talker, mode },
-        ..PublishConfig::default()
-    })
 }
 
 /// Shared flags the signal handlers set.
@@ -298,8 +253,8 @@ pub fn run(
 
     // Everything that can be checked, before any socket is bound: a bad configuration fails
     // once, with its reason, instead of after the listeners came up.
-    let publish_cfg = publish_config(&cfg)?;
-    let input_addrs = input_addrs(&cfg)?;
+    let publish_cfg = cfg.publish_config();
+    let input_addrs = input_addrs(&cfg);
     let engines = Engines::build(&cfg)?;
     let source = prepare_source(&cfg)?;
     tracing::info!(
@@ -315,7 +270,7 @@ pub fn run(
     listen_inputs(&runtime, input_addrs, &inputs, &metrics)?;
     let bound = publisher.local_addrs();
     tracing::info!(
-        nmea_udp = %cfg.publish.nmea_udp.join(","),
+        nmea_udp = %publish::list(&cfg.publish.nmea_udp),
         nmea_tcp = %publish::show(bound.nmea_tcp),
         json_tcp = %publish::show(bound.json_tcp),
         http = %publish::show(bound.http),
@@ -476,25 +431,14 @@ fn reload_engine(
 }
 
 /// The configured live inputs' addresses (`inputs.position_udp`, `inputs.attitude_udp`).
-fn input_addrs(cfg: &Config) -> Result<Vec<(std::net::SocketAddr, InputKind)>, DaemonError> {
-    let mut addrs = Vec::new();
-    for (key, value, kind) in [
-        (
-            "inputs.position_udp",
-            &cfg.inputs.position_udp,
-            InputKind::Position,
-        ),
-        (
-            "inputs.attitude_udp",
-            &cfg.inputs.attitude_udp,
-            InputKind::Attitude,
-        ),
-    ] {
-        if let Some(addr) = parse_addr(key, value).map_err(DaemonError::Source)? {
-            addrs.push((addr, kind));
-        }
-    }
-    Ok(addrs)
+fn input_addrs(cfg: &Config) -> Vec<(std::net::SocketAddr, InputKind)> {
+    [
+        (cfg.inputs.position_udp, InputKind::Position),
+        (cfg.inputs.attitude_udp, InputKind::Attitude),
+    ]
+    .into_iter()
+    .filter_map(|(addr, kind)| Some((addr?, kind)))
+    .collect()
 }
 
 /// Listens for the live NMEA inputs at `addrs`, into `inputs`.
@@ -746,7 +690,7 @@ pub fn record(
         .build()
         .map_err(DaemonError::Runtime)?;
     // The live attitude for /ins/imu; the live position, like the attitude, for the headings.
-    listen_inputs(&runtime, input_addrs(&cfg)?, &inputs, &metrics)?;
+    listen_inputs(&runtime, input_addrs(&cfg), &inputs, &metrics)?;
     // The headings are solved as `run` solves them, with its tilt policy and input checks.
     let mut solver = if solve {
         Some(FrameSolver::new(Engines::build(&cfg)?, inputs.clone()))
@@ -866,32 +810,6 @@ pub fn record(
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    #[test]
-    fn the_ths_mode_is_a_for_the_camera_and_s_for_test_data_unless_configured() {
-        for (kind, mode, want) in [
-            (SourceKind::Camera, NmeaMode::Auto, ThsMode::Autonomous),
-            (SourceKind::Replay, NmeaMode::Auto, ThsMode::Simulator),
-            (SourceKind::Simulator, NmeaMode::Auto, ThsMode::Simulator),
-            (
-                SourceKind::Replay,
-                NmeaMode::Autonomous,
-                ThsMode::Autonomous,
-            ),
-            (
-                SourceKind::Simulator,
-                NmeaMode::Autonomous,
-                ThsMode::Autonomous,
-            ),
-            (SourceKind::Camera, NmeaMode::Simulator, ThsMode::Simulator),
-        ] {
-            let mut cfg = Config::default();
-            cfg.source.kind = kind;
-            cfg.publish.nmea_mode = mode;
-            let p = publish_config(&cfg).expect("publish config");
-            assert_eq!(p.nmea.mode, want, "{kind:?}, publish.nmea_mode = {mode:?}");
-        }
-    }
 
     fn failed(e: SolveFailure) -> HeadingSolution {
         HeadingSolution::failed_with(e)

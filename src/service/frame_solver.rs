@@ -180,7 +180,7 @@ impl TiltFrom {
     pub fn for_solving(cfg: &Config) -> Self {
         Self {
             recorded: cfg.source.replay.use_recorded_attitude,
-            live: cfg.inputs.use_attitude_for_tilt && !cfg.inputs.attitude_udp.is_empty(),
+            live: cfg.inputs.use_attitude_for_tilt && cfg.inputs.attitude_udp.is_some(),
             max_gap_s: Some(cfg.inputs.attitude_max_gap_s),
         }
     }
@@ -190,7 +190,7 @@ impl TiltFrom {
     pub fn for_recording(cfg: &Config) -> Self {
         Self {
             recorded: true,
-            live: !cfg.inputs.attitude_udp.is_empty(),
+            live: cfg.inputs.attitude_udp.is_some(),
             max_gap_s: Some(cfg.inputs.attitude_max_gap_s),
         }
     }

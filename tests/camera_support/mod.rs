@@ -69,9 +69,8 @@ pub fn camera_config(serial: &str, pos: Position) -> Config {
         alt: 0.0,
     });
     cfg.publish.nmea_udp = Vec::new();
-    cfg.publish.nmea_tcp = "127.0.0.1:0".into();
-    cfg.publish.json_tcp = "127.0.0.1:0".into();
-    cfg.publish.http = "127.0.0.1:0".into();
+    let any = Some(([127, 0, 0, 1], 0).into());
+    (cfg.publish.nmea_tcp, cfg.publish.json_tcp, cfg.publish.http) = (any, any, any);
     cfg.logging.format = LogFormat::Json;
     cfg
 }

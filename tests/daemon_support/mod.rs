@@ -35,10 +35,9 @@ pub fn fixture_truth() -> Vec<TruthRow> {
 /// `udp_target`, JSON logs, and the replay at `rate_hz`, looping.
 pub fn fixture_config(udp_target: Option<SocketAddr>, rate_hz: f64) -> Config {
     let mut cfg = Config::load(&fixture_dir().join("skycompass.toml")).expect("fixture config");
-    cfg.publish.nmea_udp = udp_target.map(|a| vec![a.to_string()]).unwrap_or_default();
-    cfg.publish.nmea_tcp = "127.0.0.1:0".into();
-    cfg.publish.json_tcp = "127.0.0.1:0".into();
-    cfg.publish.http = "127.0.0.1:0".into();
+    cfg.publish.nmea_udp = udp_target.into_iter().collect();
+    let any = Some(([127, 0, 0, 1], 0).into());
+    (cfg.publish.nmea_tcp, cfg.publish.json_tcp, cfg.publish.http) = (any, any, any);
     cfg.logging.format = LogFormat::Json;
     cfg.source.replay.speed = ReplaySpeed::Rate;
     cfg.source.replay.rate_hz = rate_hz;

@@ -254,12 +254,12 @@ impl CameraSource {
 
         // Pixel format, by whichever name the camera gives the raw mosaic (LUCID's
         // polarization models: PolarizeMono8, …).
-        let format = PixelFormat::from_name(&self.cfg.pixel_format).map_err(|e| e.to_string())?;
+        let format = self.cfg.pixel_format.format;
         let available: Vec<String> = camera
             .dup_available_pixel_formats_as_strings()
             .map(|v| v.iter().map(|s| s.to_string()).collect())
             .unwrap_or_default();
-        let format_name = pixel_format_name(&self.cfg.pixel_format, format, &available)
+        let format_name = pixel_format_name(self.cfg.pixel_format.name(), format, &available)
             .map_err(|e| format!("camera {model} {serial} {e}"))?
             .to_string();
         camera

@@ -1,9 +1,16 @@
 //! The daemon's sections of the configuration file: the frame source, the pipeline, the
 //! publishers, the live position and attitude inputs, and logging. Every listener binds to
-//! localhost unless the file says otherwise.
+//! localhost unless the file says otherwise. Addresses, the simulated time, the camera's pixel
+//! format and the NMEA talker are parsed into their types as the file is read ([`typed`]).
 
+use super::{invalid, typed, Config, ConfigError};
+use crate::formats::nmea::Talker;
+use crate::formats::nmea::ThsMode;
+use crate::pixel::{FormatName, PixelFormat};
+use crate::publish::PublishConfig;
+use chrono::{DateTime, Utc};
 use serde::{Deserialize, Serialize};
-use std::net::SocketAddr;
+use std::net::{Ipv4Addr, SocketAddr};
 use std::path::PathBuf;
 
 /// Which source feeds the daemon.
@@ -66,7 +73,8 @@ pub struct CameraSection {
     pub device: String,
     /// `Mono8`, `Mono12Packed`, `Mono12p` or `Mono16`, or LUCID's `Polarize…` name for one
     /// of them; the camera is set by whichever name it offers.
-    pub pixel_format: String,
+    #[serde(deserialize_with = "typed::camera_pixel_format")]
+    pub pixel_format: FormatName,
     /// Region of interest `[offset_x, offset_y, width, height]` in full-sensor raw pixels;
     /// empty for the full sensor.
     pub roi: Vec<u32>,
@@ -108,7 +116,7 @@ impl Default for CameraSection {
     fn default() -> Self {
         Self {
             device: String::new(),
-            pixel_format: "Mono8".into(),
+            pixel_format: PixelFormat::Mono8.into(),
             roi: Vec::new(),
             exposure_mode: ExposureMode::Auto,
             exposure_us: 2000.0,
@@ -185,7 +193,8 @@ pub struct SimulatorSection {
     /// Heading change between rendered frames, degrees.
     pub heading_step_deg: f64,
     /// Simulated UTC time (RFC 3339); the sun comes from SPA at `[location]`.
-    pub time: String,
+    #[serde(deserialize_with = "typed::simulator_time")]
+    pub time: DateTime<Utc>,
     /// Noise seed.
     pub seed: u64,
 }
@@ -198,7 +207,8 @@ impl Default for SimulatorSection {
             scale: 1,
             heading_deg: 0.0,
             heading_step_deg: 1.0,
-            time: "2026-06-21T09:00:00Z".into(),
+            // 2026-06-21T09:00:00Z.
+            time: DateTime::from_timestamp(1_782_032_400, 0).unwrap_or_default(),
             seed: 1,
         }
     }
@@ -223,17 +233,31 @@ impl Default for PipelineSection {
 #[serde(default, deny_unknown_fields)]
 pub struct PublishSection {
     /// Where the THS/HDT datagrams go.
-    pub nmea_udp: Vec<String>,
+    #[serde(deserialize_with = "typed::nmea_udp")]
+    pub nmea_udp: Vec<SocketAddr>,
     /// Talker of the NMEA sentences (two upper-case letters or digits).
-    pub nmea_talker: String,
+    #[serde(deserialize_with = "typed::nmea_talker")]
+    pub nmea_talker: Talker,
     /// THS mode indicator of valid headings.
     pub nmea_mode: NmeaMode,
     /// NMEA TCP listener ("" disables).
-    pub nmea_tcp: String,
+    #[serde(
+        deserialize_with = "typed::nmea_tcp",
+        serialize_with = "typed::write_optional_addr"
+    )]
+    pub nmea_tcp: Option<SocketAddr>,
     /// gpsd JSON protocol TCP listener ("" disables).
-    pub json_tcp: String,
+    #[serde(
+        deserialize_with = "typed::json_tcp",
+        serialize_with = "typed::write_optional_addr"
+    )]
+    pub json_tcp: Option<SocketAddr>,
     /// Prometheus metrics and health HTTP listener ("" disables).
-    pub http: String,
+    #[serde(
+        deserialize_with = "typed::http",
+        serialize_with = "typed::write_optional_addr"
+    )]
+    pub http: Option<SocketAddr>,
     /// A heading older than this makes `/health` report it stale, seconds.
     pub stale_after_s: f64,
     /// Also print every frame's JSON line (class ATT) on standard output.
@@ -242,13 +266,14 @@ pub struct PublishSection {
 
 impl Default for PublishSection {
     fn default() -> Self {
+        let local = |port| SocketAddr::from((Ipv4Addr::LOCALHOST, port));
         Self {
-            nmea_udp: vec!["127.0.0.1:10110".into()],
-            nmea_talker: crate::nmea::Talker::DEFAULT.as_str().into(),
+            nmea_udp: vec![local(10110)],
+            nmea_talker: Talker::DEFAULT,
             nmea_mode: NmeaMode::Auto,
-            nmea_tcp: "127.0.0.1:10110".into(),
-            json_tcp: "127.0.0.1:2948".into(),
-            http: "127.0.0.1:9735".into(),
+            nmea_tcp: Some(local(10110)),
+            json_tcp: Some(local(2948)),
+            http: Some(local(9735)),
             stale_after_s: 2.0,
             stdout: false,
         }
@@ -261,9 +286,17 @@ impl Default for PublishSection {
 pub struct InputsSection {
     /// UDP address receiving NMEA GGA/RMC from a GNSS receiver or the navigation system ("":
     /// static `[location]` only).
-    pub position_udp: String,
+    #[serde(
+        deserialize_with = "typed::position_udp",
+        serialize_with = "typed::write_optional_addr"
+    )]
+    pub position_udp: Option<SocketAddr>,
     /// UDP address receiving `$PASHR` attitude from an INS ("" disables).
-    pub attitude_udp: String,
+    #[serde(
+        deserialize_with = "typed::attitude_udp",
+        serialize_with = "typed::write_optional_addr"
+    )]
+    pub attitude_udp: Option<SocketAddr>,
     /// Live inputs older than this are ignored, seconds.
     pub max_age_s: f64,
     /// Use the live attitude's roll and pitch for tilt compensation.
@@ -277,8 +310,8 @@ pub struct InputsSection {
 impl Default for InputsSection {
     fn default() -> Self {
         Self {
-            position_udp: String::new(),
-            attitude_udp: String::new(),
+            position_udp: None,
+            attitude_udp: None,
             max_age_s: 5.0,
             use_attitude_for_tilt: true,
             attitude_max_gap_s: 0.0,
@@ -316,25 +349,14 @@ pub const MAX_PACKET_DELAY_NS: u32 = 1_000_000;
 /// Largest stream socket buffer, bytes (`source.camera.socket_buffer_bytes`).
 pub const MAX_SOCKET_BUFFER_BYTES: u32 = 1 << 30;
 
-/// Parses an optional socket address key ("" is None).
-pub fn parse_addr(key: &str, value: &str) -> Result<Option<SocketAddr>, String> {
-    if value.is_empty() {
-        return Ok(None);
-    }
-    value
-        .parse::<SocketAddr>()
-        .map(Some)
-        .map_err(|e| format!("{key} = \"{value}\": not an IP address and port ({e})"))
-}
-
 /// Checks the daemon sections, naming the first bad key.
-pub fn validate(
+pub(super) fn validate(
     source: &SourceSection,
     pipeline: &PipelineSection,
     publish: &PublishSection,
     inputs: &InputsSection,
-) -> Result<(), (String, String)> {
-    let bad = |key: &str, detail: String| Err((key.to_string(), detail));
+) -> Result<(), ConfigError> {
+    let bad = |key: &str, detail: String| Err(invalid(key, detail));
     if !(1..=64).contains(&pipeline.queue_depth) {
         return bad(
             "pipeline.queue_depth",
@@ -396,45 +418,13 @@ pub fn validate(
             format!("source.simulator.scale = {}: must be in [1, 16]", s.scale),
         );
     }
-    if s.time.parse::<chrono::DateTime<chrono::Utc>>().is_err() {
-        return bad(
-            "source.simulator.time",
-            format!(
-                "source.simulator.time = \"{}\": not an RFC 3339 UTC time",
-                s.time
-            ),
-        );
-    }
     for (i, a) in publish.nmea_udp.iter().enumerate() {
-        let key = format!("publish.nmea_udp[{i}]");
-        if a.is_empty() {
-            return bad(&key, format!("{key}: empty address"));
-        }
-        match parse_addr(&key, a) {
-            Err(e) => return bad(&key, e),
-            Ok(Some(addr)) if addr.port() == 0 => {
-                return bad(
-                    &key,
-                    format!(
-                        "{key} = \"{a}\": port 0 is not a destination; give the port to send to"
-                    ),
-                )
-            }
-            Ok(_) => {}
-        }
-    }
-    if let Err(e) = publish.nmea_talker.parse::<crate::nmea::Talker>() {
-        return bad("publish.nmea_talker", format!("publish.nmea_talker: {e}"));
-    }
-    for (key, v) in [
-        ("publish.nmea_tcp", &publish.nmea_tcp),
-        ("publish.json_tcp", &publish.json_tcp),
-        ("publish.http", &publish.http),
-        ("inputs.position_udp", &inputs.position_udp),
-        ("inputs.attitude_udp", &inputs.attitude_udp),
-    ] {
-        if let Err(e) = parse_addr(key, v) {
-            return bad(key, e);
+        if a.port() == 0 {
+            let key = format!("publish.nmea_udp[{i}]");
+            return bad(
+                &key,
+                format!("{key} = \"{a}\": port 0 is not a destination; give the port to send to"),
+            );
         }
     }
     for (key, v) in [
@@ -461,11 +451,8 @@ pub fn validate(
     Ok(())
 }
 
-fn validate_camera(c: &CameraSection) -> Result<(), (String, String)> {
-    let bad = |key: &str, detail: String| Err((format!("source.camera.{key}"), detail));
-    if let Err(e) = crate::pixel::PixelFormat::from_name(&c.pixel_format) {
-        return bad("pixel_format", format!("source.camera.pixel_format: {e}"));
-    }
+fn validate_camera(c: &CameraSection) -> Result<(), ConfigError> {
+    let bad = |key: &str, detail: String| Err(invalid(&format!("source.camera.{key}"), detail));
     if !c.roi.is_empty() {
         if c.roi.len() != 4 {
             return bad(
@@ -581,4 +568,16 @@ fn validate_camera(c: &CameraSection) -> Result<(), (String, String)> {
         );
     }
     Ok(())
+}
+
+impl Config {
+    /// The publishers `[publish]` describes: the THS mode of `publish.nmea_mode` for the
+    /// configured source, the settings the file has no key for at their defaults.
+    pub fn publish_config(&self) -> PublishConfig {
+        let mode = match (self.publish.nmea_mode, self.source.kind) {
+            (NmeaMode::Autonomous, _) | (NmeaMode::Auto, SourceKind::Camera) => ThsMode::Autonomous,
+            (NmeaMode::Simulator, _) | (NmeaMode::Auto, _) => ThsMode::Simulator,
+        };
+        PublishConfig::new(&self.publish, mode)
+    }
 }
