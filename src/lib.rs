@@ -9,7 +9,8 @@
 //!    (polarization units, Stokes) → [`calibration`] (per-unit sensor errors; its [`fit`]
 //!    the offline field calibration) → [`optics`] (lens, per-unit view directions) →
 //!    [`measure`] (a frame's usable units) → [`sky`] (polarization models) → [`solver`] (the
-//!    fit) → [`engine`] (heading). [`geometry`] holds the conventions under all of them:
+//!    fit) → [`engine`] (heading); [`sensor`] the sensor geometry that the engine, the
+//!    calibration and the simulator share. [`geometry`] holds the conventions under all of them:
 //!    angles, coordinate frames, the solar position and the attitude reference.
 //! 2. [`formats`]: the files and sentences — `.npy`, frame image files, NMEA 0183, MCAP
 //!    recordings.
@@ -17,14 +18,13 @@
 //!    solver, live inputs, metrics and wiring ([`service`]), and the publishers ([`publish`]).
 //!
 //! Beside them: [`sim`] the simulator, [`evaluate`] the paper's evaluation, [`figures`] its
-//! pictures, [`config`] and [`daemon_config`] the TOML configuration. The numerical core
+//! pictures, [`config`] the TOML configuration (its daemon sections also as [`daemon_config`]). The numerical core
 //! imports no tokio, no socket and nothing of the service side; `tests/layers.rs` enforces it.
 //!
 //! [`fit`]: calibration::fit
 
 pub mod calibration;
 pub mod config;
-pub mod daemon_config;
 pub mod engine;
 pub mod error_text;
 pub mod evaluate;
@@ -35,6 +35,7 @@ pub mod measure;
 pub mod optics;
 pub mod pixel;
 pub mod publish;
+pub mod sensor;
 pub mod service;
 pub mod sim;
 pub mod sky;
@@ -45,6 +46,7 @@ pub mod stokes;
 // The modules of the layer folders are also reachable from the crate root, so that paths such
 // as `skycompass::npy` or `skycompass::sun` stay short.
 pub use calibration::fit as calibrate;
+pub use config::daemon as daemon_config;
 pub use formats::{frame_file, input_file, nmea, npy, recording};
 pub use geometry::coordinates as frames;
 pub use geometry::{angles, attitude, sun};

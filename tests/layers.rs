@@ -2,7 +2,7 @@
 //! network stack and nothing of the service side.
 //!
 //! The core is what turns pixels into a heading — `pixel`, `stokes`, `calibration` (the model
-//! and its offline fit), `optics`, `measure`, `sky`, `solver`, `engine`, the conventions of
+//! and its offline fit), `optics`, `measure`, `sensor`, `sky`, `solver`, `engine`, the conventions of
 //! `geometry` and the simulator `sim`. It may use `formats` (the calibration is a `.npy` file)
 //! and its own modules, but not `service`, `publish`, `source`, `cli`, the daemon's
 //! configuration, tokio, axum, hyper or `std::net`. A violation would let a change of the
@@ -20,6 +20,7 @@ const CORE: &[&str] = &[
     "calibration",
     "optics",
     "measure.rs",
+    "sensor.rs",
     "sky",
     "solver",
     "engine.rs",

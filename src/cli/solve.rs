@@ -259,22 +259,16 @@ pub fn run(args: SolveArgs) -> anyhow::Result<()> {
             "--bit-depth".to_owned(),
         ),
         None => {
-            let format = cfg
-                .sensor
-                .pixel_format()
-                .map_err(|e| usage(e.to_string()))?;
-            let from = cfg
-                .sensor
-                .pixel_format
-                .as_deref()
+            let format = cfg.sensor.pixel_format;
+            let from = format
                 .map(|n| format!("[sensor] pixel_format = \"{n}\""))
                 .unwrap_or_default();
-            (format.map(|f| f.bits()), from)
+            (format.map(|f| f.format.bits()), from)
         }
     };
     let engine_cfg = cfg.engine_config().map_err(|e| usage(e.to_string()))?;
     let calibration = cfg.load_calibration().map_err(|e| usage(e.to_string()))?;
-    let (width, height) = (engine_cfg.width, engine_cfg.height);
+    let (width, height) = (engine_cfg.sensor.width, engine_cfg.sensor.height);
     let mut engine = Engine::new(engine_cfg, calibration.as_ref()).map_err(|e| {
         usage(format!(
             "the configured sensor, lens and field of view: {e}"

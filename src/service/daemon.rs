@@ -10,11 +10,9 @@
 //! ```
 
 use crate::config::Config;
-use crate::daemon_config::{NmeaMode, SourceKind};
-use crate::engine::HeadingSolution;
-use crate::formats::nmea::ThsMode;
-use crate::publish::nmea_out::NmeaStyle;
-use crate::publish::{self, HeadingReport, Health, Outcome, PublishConfig};
+use crate::daemon_config::SourceKind;
+use crate::engine::{HeadingSolution, SolveFailure};
+use crate::publish::{self, HeadingReport, Health};
 use crate::service::frame_solver::{Engines, FrameSolver, TiltFrom};
 use crate::service::inputs::{listen_nmea_udp_addr, InputKind, LiveInputs};
 use crate::service::metrics::{Metrics, SourceState, Stage};
@@ -42,15 +40,6 @@ pub enum DaemonError {
     /// camera feature).
     #[error("source: {0}")]
     SourceNeeds(&'static str),
-    /// `source.simulator.time` is not an RFC 3339 time.
-    #[error("source.simulator.time = {value:?}: not an RFC 3339 time")]
-    SimulatorTime {
-        /// The configured value.
-        value: String,
-        /// Why it does not parse.
-        #[source]
-        source: chrono::ParseError,
-    },
     /// The simulated sun's position could not be computed.
     #[error("source: the simulator's sun position")]
     SimulatorSun(#[source] crate::geometry::sun::SunError),
@@ -66,17 +55,6 @@ pub enum DaemonError {
     /// Acquisition did not start (the source failed to open, or its thread).
     #[error("source: acquisition did not start")]
     Acquisition(#[from] crate::service::pipeline::PipelineError),
-    /// An address key is not an IP address and port.
-    #[error("{key} = \"{value}\": not an IP address and port")]
-    Address {
-        /// The key (`inputs.position_udp`, `publish.nmea_tcp`, …).
-        key: String,
-        /// Its value.
-        value: String,
-        /// Why it does not parse.
-        #[source]
-        source: std::net::AddrParseError,
-    },
     /// The recording being written (`record`).
     #[error(transparent)]
     Recording(#[from] crate::formats::recording::RecordingError),
@@ -133,20 +111,14 @@ pub fn make_source(cfg: &Config) -> Result<Box<dyn FrameSource>, DaemonError> {
         }
         SourceKind::Simulator => {
             let s = &cfg.source.simulator;
-            let time: chrono::DateTime<chrono::Utc> =
-                s.time
-                    .parse()
-                    .map_err(|source| DaemonError::SimulatorTime {
-                        value: s.time.clone(),
-                        source,
-                    })?;
+            let time = s.time;
             let pos = cfg.position().ok_or(DaemonError::SourceNeeds(
                 "source.kind = \"simulator\" needs [location] for the sun's position",
             ))?;
             let sun = crate::geometry::sun::sun_position(&time, &pos, Some(Default::default()))
                 .map_err(DaemonError::SimulatorSun)?;
             let mut camera = crate::sim::Camera::phx050s(s.scale);
-            camera.mount_yaw_offset_deg = cfg.mount.yaw_offset_deg;
+            camera.sensor.mount_yaw_offset_deg = cfg.mount.yaw_offset_deg;
             camera.render_limit_deg = (cfg.optics.fov_deg / 2.0 + 2.0).min(92.5);
             let scene = crate::sim::Scene {
                 sun,
@@ -208,52 +180,6 @@ fn start_source(
     )?;
     tracing::info!(source = %description, queue_depth = cfg.pipeline.queue_depth, "acquisition started");
     Ok(acquisition)
-}
-
-/// The publishers' settings from the configuration.
-pub fn publish_config(cfg: &Config) -> Result<PublishConfig, DaemonError> {
-    let p = &cfg.publish;
-    let mut udp = Vec::new();
-    for (i, a) in p.nmea_udp.iter().enumerate() {
-        if let Some(s) = config_addr(&format!("publish.nmea_udp[{i}]"), a)? {
-            udp.push(s);
-        }
-    }
-    let talker = p.nmea_talker.parse().map_err(|detail: String| {
-        DaemonError::Config(crate::config::ConfigError::Invalid {
-            origin: None,
-            key: "publish.nmea_talker".into(),
-            detail: format!("publish.nmea_talker: {detail}"),
-        })
-    })?;
-    let mode = match (p.nmea_mode, cfg.source.kind) {
-        (NmeaMode::Autonomous, _) | (NmeaMode::Auto, SourceKind::Camera) => ThsMode::Autonomous,
-        (NmeaMode::Simulator, _) | (NmeaMode::Auto, _) => ThsMode::Simulator,
-    };
-    Ok(PublishConfig {
-        nmea_udp: udp,
-        nmea_tcp: config_addr("publish.nmea_tcp", &p.nmea_tcp)?,
-        json_tcp: config_addr("publish.json_tcp", &p.json_tcp)?,
-        http: config_addr("publish.http", &p.http)?,
-        stale_after_s: p.stale_after_s,
-        nmea: NmeaStyle { talker, mode },
-        ..PublishConfig::default()
-    })
-}
-
-/// The address configured at `key` (None: empty, not configured).
-fn config_addr(key: &str, value: &str) -> Result<Option<std::net::SocketAddr>, DaemonError> {
-    if value.is_empty() {
-        return Ok(None);
-    }
-    value
-        .parse()
-        .map(Some)
-        .map_err(|source| DaemonError::Address {
-            key: key.into(),
-            value: value.into(),
-            source,
-        })
 }
 
 /// Shared flags the signal handlers set.
@@ -350,8 +276,8 @@ pub fn run(
 
     // Everything that can be checked, before any socket is bound: a bad configuration fails
     // once, with its reason, instead of after the listeners came up.
-    let publish_cfg = publish_config(&cfg)?;
-    let input_addrs = input_addrs(&cfg)?;
+    let publish_cfg = cfg.publish_config();
+    let input_addrs = input_addrs(&cfg);
     let engines = Engines::build(&cfg)?;
     let source = prepare_source(&cfg)?;
     tracing::info!(
@@ -367,7 +293,7 @@ pub fn run(
     listen_inputs(&runtime, input_addrs, &inputs, &metrics)?;
     let bound = publisher.local_addrs();
     tracing::info!(
-        nmea_udp = %cfg.publish.nmea_udp.join(","),
+        nmea_udp = %publish::list(&cfg.publish.nmea_udp),
         nmea_tcp = %publish::show(bound.nmea_tcp),
         json_tcp = %publish::show(bound.json_tcp),
         http = %publish::show(bound.http),
@@ -528,25 +454,14 @@ fn reload_engine(
 }
 
 /// The configured live inputs' addresses (`inputs.position_udp`, `inputs.attitude_udp`).
-fn input_addrs(cfg: &Config) -> Result<Vec<(std::net::SocketAddr, InputKind)>, DaemonError> {
-    let mut addrs = Vec::new();
-    for (key, value, kind) in [
-        (
-            "inputs.position_udp",
-            &cfg.inputs.position_udp,
-            InputKind::Position,
-        ),
-        (
-            "inputs.attitude_udp",
-            &cfg.inputs.attitude_udp,
-            InputKind::Attitude,
-        ),
-    ] {
-        if let Some(addr) = config_addr(key, value)? {
-            addrs.push((addr, kind));
-        }
-    }
-    Ok(addrs)
+fn input_addrs(cfg: &Config) -> Vec<(std::net::SocketAddr, InputKind)> {
+    [
+        (cfg.inputs.position_udp, InputKind::Position),
+        (cfg.inputs.attitude_udp, InputKind::Attitude),
+    ]
+    .into_iter()
+    .filter_map(|(addr, kind)| Some((addr?, kind)))
+    .collect()
 }
 
 /// Listens for the live NMEA inputs at `addrs`, into `inputs`.
@@ -794,7 +709,7 @@ pub fn record(
         .build()
         .map_err(DaemonError::Runtime)?;
     // The live attitude for /ins/imu; the live position, like the attitude, for the headings.
-    listen_inputs(&runtime, input_addrs(&cfg)?, &inputs, &metrics)?;
+    listen_inputs(&runtime, input_addrs(&cfg), &inputs, &metrics)?;
     // The headings are solved as `run` solves them, with its tilt policy and input checks.
     let mut solver = if solve {
         Some(FrameSolver::new(Engines::build(&cfg)?, inputs.clone()))
@@ -907,32 +822,6 @@ mod tests {
     use super::*;
     use crate::engine::SolveFailure;
 
-    #[test]
-    fn the_ths_mode_is_a_for_the_camera_and_s_for_test_data_unless_configured() {
-        for (kind, mode, want) in [
-            (SourceKind::Camera, NmeaMode::Auto, ThsMode::Autonomous),
-            (SourceKind::Replay, NmeaMode::Auto, ThsMode::Simulator),
-            (SourceKind::Simulator, NmeaMode::Auto, ThsMode::Simulator),
-            (
-                SourceKind::Replay,
-                NmeaMode::Autonomous,
-                ThsMode::Autonomous,
-            ),
-            (
-                SourceKind::Simulator,
-                NmeaMode::Autonomous,
-                ThsMode::Autonomous,
-            ),
-            (SourceKind::Camera, NmeaMode::Simulator, ThsMode::Simulator),
-        ] {
-            let mut cfg = Config::default();
-            cfg.source.kind = kind;
-            cfg.publish.nmea_mode = mode;
-            let p = publish_config(&cfg).expect("publish config");
-            assert_eq!(p.nmea.mode, want, "{kind:?}, publish.nmea_mode = {mode:?}");
-        }
-    }
-
     fn failed(e: SolveFailure) -> HeadingSolution {
         HeadingSolution::failed_with(e)
     }
@@ -1027,17 +916,6 @@ mod tests {
             text.starts_with("source: acquisition did not start: replay")
                 && text.ends_with(&recording.to_string()),
             "{text}"
-        );
-
-        let mut cfg = Config::default();
-        cfg.inputs.position_udp = "127.0.0.1".into();
-        let e = input_addrs(&cfg).unwrap_err();
-        assert!(causes(&e)[0]
-            .downcast_ref::<std::net::AddrParseError>()
-            .is_some());
-        assert_eq!(
-            chain(&e),
-            "inputs.position_udp = \"127.0.0.1\": not an IP address and port: invalid socket address syntax"
         );
 
         let out = dir.path().join("no/such/folder/out.mcap");

@@ -20,7 +20,6 @@ use crate::geometry::sun::Position;
 use crate::service::daemon::DaemonError;
 use crate::service::inputs::LiveInputs;
 use crate::source::{Attitude, Frame, SourceGeometry};
-use crate::stokes::MosaicLayout;
 use std::sync::Arc;
 use std::time::Duration;
 
@@ -49,12 +48,7 @@ pub fn engine_for(
 ) -> Result<Engine, DaemonError> {
     let mut engine_cfg = cfg.engine_config()?;
     if let Some(g) = geometry {
-        engine_cfg.width = g.width;
-        engine_cfg.height = g.height;
-        let r = g.readout;
-        engine_cfg.readout = Some(r);
-        engine_cfg.layout =
-            MosaicLayout::for_readout(cfg.polarizer.angle_direction, r.reverse_x, r.reverse_y);
+        engine_cfg.sensor = cfg.geometry_of((g.width, g.height), Some(g.readout))?;
     }
     Ok(Engine::new(engine_cfg, calibration)?)
 }
@@ -186,7 +180,7 @@ impl TiltFrom {
     pub fn for_solving(cfg: &Config) -> Self {
         Self {
             recorded: cfg.source.replay.use_recorded_attitude,
-            live: cfg.inputs.use_attitude_for_tilt && !cfg.inputs.attitude_udp.is_empty(),
+            live: cfg.inputs.use_attitude_for_tilt && cfg.inputs.attitude_udp.is_some(),
             max_gap_s: Some(cfg.inputs.attitude_max_gap_s),
         }
     }
@@ -196,7 +190,7 @@ impl TiltFrom {
     pub fn for_recording(cfg: &Config) -> Self {
         Self {
             recorded: true,
-            live: !cfg.inputs.attitude_udp.is_empty(),
+            live: cfg.inputs.attitude_udp.is_some(),
             max_gap_s: Some(cfg.inputs.attitude_max_gap_s),
         }
     }
