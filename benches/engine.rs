@@ -63,8 +63,7 @@ fn stage_benches(c: &mut Criterion) {
         let (cam, img, engine, _ctx) = setup(true);
         let frame = img.as_frame().expect("frame");
         let cal = true_calibration(&cam, 88.0).expect("calibration");
-        let geom = UnitGeometry::build(&cam.lens, cam.width, cam.height, 88.0, Some(&cal))
-            .expect("geometry");
+        let geom = cam.sensor.units(88.0, Some(&cal)).expect("geometry");
         let mut m = Measurement::with_capacity(geom.len());
         let cfg = engine.config().clone();
         g.bench_function("measure_decode_stokes_calibrated", |b| {
@@ -72,7 +71,7 @@ fn stage_benches(c: &mut Criterion) {
                 measure(
                     black_box(&frame),
                     &geom,
-                    &cfg.layout,
+                    &cfg.sensor.layout,
                     &cfg.filter,
                     &cfg.noise,
                     &mut m,

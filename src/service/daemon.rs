@@ -11,8 +11,8 @@
 
 use crate::config::Config;
 use crate::daemon_config::SourceKind;
-use crate::engine::{HeadingSolution, SolveFailure};
-use crate::publish::{self, HeadingReport, Health};
+use crate::engine::HeadingSolution;
+use crate::publish::{self, HeadingReport, Health, Outcome};
 use crate::service::frame_solver::{Engines, FrameSolver, TiltFrom};
 use crate::service::inputs::{listen_nmea_udp_addr, InputKind, LiveInputs};
 use crate::service::metrics::{Metrics, SourceState, Stage};
