@@ -6,6 +6,7 @@ use criterion::{criterion_group, criterion_main, Criterion};
 use skycompass::calibration::ErrorBounds;
 use skycompass::engine::{Engine, EngineConfig, FrameContext};
 use skycompass::measure::{measure, Measurement};
+use skycompass::parallel::Helper;
 use skycompass::sim::{render, true_calibration, Camera, Scene, SensorErrors};
 use skycompass::solver::residuals;
 use std::hint::black_box;
@@ -58,44 +59,45 @@ fn frame_benches(c: &mut Criterion) {
 fn stage_benches(c: &mut Criterion) {
     let mut g = c.benchmark_group("stages_fov88");
     g.sample_size(30);
-    // The measurement with the calibrated sensor's per-unit corrections folded in.
-    {
-        let (cam, img, engine, _ctx) = setup(true);
+    // The measurement, with the calibrated sensor's per-unit corrections folded in and
+    // without, on one thread and in two halves on two (the engine's choice on this machine).
+    for calibrated in [true, false] {
+        let (cam, img, engine, _ctx) = setup(calibrated);
         let frame = img.as_frame().expect("frame");
-        let cal = true_calibration(&cam, 88.0).expect("calibration");
-        let geom = cam.sensor.units(88.0, Some(&cal)).expect("geometry");
-        let mut m = Measurement::with_capacity(geom.len());
+        let cal = calibrated.then(|| true_calibration(&cam, 88.0).expect("calibration"));
+        let geom = cam.sensor.units(88.0, cal.as_ref()).expect("geometry");
         let cfg = engine.config().clone();
-        g.bench_function("measure_decode_stokes_calibrated", |b| {
-            b.iter(|| {
-                measure(
-                    black_box(&frame),
-                    &geom,
-                    &cfg.sensor.layout,
-                    &cfg.filter,
-                    &cfg.noise,
-                    &mut m,
-                )
-            })
-        });
+        let name = if calibrated {
+            "measure_decode_stokes_calibrated"
+        } else {
+            "measure_decode_stokes"
+        };
+        for (threads, mut m) in [
+            ("one_thread", Measurement::with_capacity(geom.len())),
+            (
+                "two_threads",
+                Measurement::with_helper(geom.len(), Helper::new()),
+            ),
+        ] {
+            g.bench_function(format!("{name}_{threads}"), |b| {
+                b.iter(|| {
+                    measure(
+                        black_box(&frame),
+                        &geom,
+                        &cfg.sensor.layout,
+                        &cfg.filter,
+                        &cfg.noise,
+                        &mut m,
+                    )
+                })
+            });
+        }
     }
     let (cam, img, engine, _ctx) = setup(false);
     let frame = img.as_frame().expect("frame");
     let geom = cam.sensor.units(88.0, None).expect("geometry");
     let mut m = Measurement::with_capacity(geom.len());
     let cfg = engine.config().clone();
-    g.bench_function("measure_decode_stokes", |b| {
-        b.iter(|| {
-            measure(
-                black_box(&frame),
-                &geom,
-                &cfg.sensor.layout,
-                &cfg.filter,
-                &cfg.noise,
-                &mut m,
-            )
-        })
-    });
     measure(
         &frame,
         &geom,

@@ -467,7 +467,10 @@ impl Engine {
     /// Builds the unit table and buffers. `calibration` corrects the sensor; None is ideal.
     pub fn new(cfg: EngineConfig, calibration: Option<&Calibration>) -> Result<Self, EngineError> {
         let geom = cfg.sensor.units(cfg.fov_deg, calibration)?;
-        let meas = Measurement::with_capacity(geom.len());
+        // The measurement in two halves where there is a second core: most of a tracked frame's
+        // time (see the README's speed section).
+        let meas =
+            Measurement::with_helper(geom.len(), crate::parallel::Helper::for_this_machine());
         Ok(Self {
             cfg,
             geom,

@@ -33,6 +33,7 @@ pub mod formats;
 pub mod geometry;
 pub mod measure;
 pub mod optics;
+pub mod parallel;
 pub mod pixel;
 pub mod publish;
 pub mod sensor;

@@ -422,7 +422,7 @@ fn pack_12packed(p0: u16, p1: u16) -> [u8; 3] {
 /// Implementations are small `Copy` structs whose type encodes the format,
 /// so a loop written generically over `R: UnitReader` is monomorphized per
 /// format with no per-unit `match`. Obtain one through [`RawFrame::dispatch`].
-pub trait UnitReader: Copy {
+pub trait UnitReader: Copy + Sync {
     /// The four raw codes of unit (`row`, `col`) in mosaic order
     /// `[(2r, 2c), (2r, 2c+1), (2r+1, 2c), (2r+1, 2c+1)]` = `[I90, I45, I135, I0]`.
     ///

@@ -101,11 +101,31 @@ impl FitData {
     /// Starts a new cluster at the next unit pushed (ignored past [`MAX_CLUSTERS`] and for an
     /// empty cluster).
     pub fn mark_cluster(&mut self) {
-        let n = self.len();
+        self.mark_cluster_at(self.len());
+    }
+
+    /// Starts a cluster at unit `n` (as [`FitData::mark_cluster`] with `n` units pushed).
+    fn mark_cluster_at(&mut self, n: usize) {
         let last = self.cluster_starts.last().copied().unwrap_or(0);
         if n > last && self.cluster_starts.len() + 1 < MAX_CLUSTERS {
             self.cluster_starts.push(n);
         }
+    }
+
+    /// Appends `other`'s units, with a cluster starting at its first unit and its own
+    /// clusters after it: the same data, clusters included, as pushing its units here one by
+    /// one, marking the same clusters (the measurement's two halves join this way).
+    pub fn append(&mut self, other: &FitData) {
+        let offset = self.len();
+        self.mark_cluster_at(offset);
+        for &s in &other.cluster_starts {
+            self.mark_cluster_at(offset + s);
+        }
+        self.x.extend_from_slice(&other.x);
+        self.y.extend_from_slice(&other.y);
+        self.mre.extend_from_slice(&other.mre);
+        self.mim.extend_from_slice(&other.mim);
+        self.w.extend_from_slice(&other.w);
     }
 
     /// Index ranges of the clusters.

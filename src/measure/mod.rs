@@ -1,0 +1,484 @@
+//! From a raw mosaic to measured polarization: per polarization unit inside the FOV, the four
+//! channels are read, corrected with the unit's calibration, turned into Stokes parameters and
+//! tested (saturated, dark, weakly polarized). The survivors become the fit's input: their
+//! stereographic coordinate and measured doubled E-vector angle in the camera's ζ-plane.
+
+mod grid;
+mod units;
+
+pub use grid::{intensity_gradients, GradientScratch, UnitGrid, NEIGHBOUR_OFFSETS};
+pub use units::{GeometryError, Readout, ReadoutError, Split, UnitGeometry};
+
+use crate::geometry::coordinates::{levelling_rotation, stereo, transfer_axial, Tilt, C64};
+use crate::parallel::Helper;
+use crate::pixel::{RawFrame, UnitReader, UnitVisitor};
+use crate::solver::FitData;
+use crate::stokes::MosaicLayout;
+use grid::gradient_at;
+
+/// Why a unit inside the FOV was not used.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize)]
+pub struct Rejections {
+    /// A channel at the sensor's maximum code.
+    pub saturated: usize,
+    /// Intensity below the dark floor (night, lens cap, an opaque occluder).
+    pub dark: usize,
+    /// Degree of polarization below the floor (cloud, haze, an occluder, a neutral point).
+    pub low_dop: usize,
+}
+
+impl Rejections {
+    /// Total rejected units.
+    pub fn total(&self) -> usize {
+        self.saturated + self.dark + self.low_dop
+    }
+}
+
+/// Thresholds of the unit tests.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct UnitFilter {
+    /// Smallest usable degree of polarization.
+    pub dop_floor: f64,
+    /// Smallest usable intensity s0, full scale.
+    pub dark_floor: f64,
+}
+
+impl Default for UnitFilter {
+    fn default() -> Self {
+        Self {
+            dop_floor: 0.02,
+            dark_floor: 0.01,
+        }
+    }
+}
+
+/// The sensor's temporal noise, which sets how much each unit's measured AOP is worth in the
+/// fit: shot noise, read noise and the quantisation of the frame's bit depth.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SensorNoise {
+    /// Electrons at full scale (the full-well capacity at unity gain; divided by the linear
+    /// analog gain when one is applied). Sets the shot noise.
+    pub full_well_e: f64,
+    /// Read noise, electrons RMS.
+    pub read_noise_e: f64,
+}
+
+impl Default for SensorNoise {
+    /// The Sony IMX250MZR of the PHX050S-P at 0 dB gain: about 10,500 e⁻ full well and
+    /// 2.5 e⁻ read noise.
+    fn default() -> Self {
+        Self {
+            full_well_e: 10_500.0,
+            read_noise_e: 2.5,
+        }
+    }
+}
+
+impl SensorNoise {
+    /// Variance of a pixel reading `c` (full scale) = a·c + b, as (a, b), for a frame whose
+    /// largest code is `max_code`.
+    pub fn variance_terms(&self, max_code: u16) -> (f64, f64) {
+        let fw = self.full_well_e.max(1.0);
+        let q = 1.0 / f64::from(max_code.max(1));
+        (1.0 / fw, (self.read_noise_e / fw).powi(2) + q * q / 12.0)
+    }
+}
+
+/// Where each channel's pixel sits relative to its unit's centre, (Δu, Δv) in raw pixels, for
+/// the channels [0°, 45°, 90°, 135°] under `layout`.
+pub fn channel_offsets(layout: &MosaicLayout) -> [[f64; 2]; 4] {
+    let mut out = [[0.0; 2]; 4];
+    for (p, &c) in layout.channel_of_position.iter().enumerate() {
+        out[c] = [(p % 2) as f64 - 0.5, (p / 2) as f64 - 0.5];
+    }
+    out
+}
+
+/// Per-frame measurement buffers, allocated once and reused.
+#[derive(Debug, Clone, Default)]
+pub struct Measurement {
+    /// Fit input: used units.
+    pub fit: FitData,
+    /// Brightness samples (every unit that is not dark): x, y of ζ in the fit frame and s0.
+    pub bright_x: Vec<f64>,
+    /// See `bright_x`.
+    pub bright_y: Vec<f64>,
+    /// See `bright_x`.
+    pub bright_s0: Vec<f64>,
+    /// Why units were rejected.
+    pub rejected: Rejections,
+    /// Scratch of the brightness gradients.
+    scratch: GradientScratch,
+    /// The second half's units, measured on the helper thread, before they join the first's.
+    second: Half,
+    /// The thread that measures the second half (serial: none).
+    helper: Helper,
+}
+
+/// One half's results.
+#[derive(Debug, Clone, Default)]
+struct Half {
+    fit: FitData,
+    bright_x: Vec<f64>,
+    bright_y: Vec<f64>,
+    bright_s0: Vec<f64>,
+    rejected: Rejections,
+}
+
+/// Where one half's loop writes: the measurement's own buffers, or a [`Half`]'s.
+struct Sink<'a> {
+    fit: &'a mut FitData,
+    bright_x: &'a mut Vec<f64>,
+    bright_y: &'a mut Vec<f64>,
+    bright_s0: &'a mut Vec<f64>,
+    rejected: &'a mut Rejections,
+}
+
+impl Half {
+    fn with_capacity(n: usize) -> Self {
+        Self {
+            fit: FitData::with_capacity(n),
+            bright_x: Vec::with_capacity(n),
+            bright_y: Vec::with_capacity(n),
+            bright_s0: Vec::with_capacity(n),
+            rejected: Rejections::default(),
+        }
+    }
+
+    fn sink(&mut self) -> Sink<'_> {
+        Sink {
+            fit: &mut self.fit,
+            bright_x: &mut self.bright_x,
+            bright_y: &mut self.bright_y,
+            bright_s0: &mut self.bright_s0,
+            rejected: &mut self.rejected,
+        }
+    }
+
+    fn clear(&mut self) {
+        self.fit.clear();
+        self.bright_x.clear();
+        self.bright_y.clear();
+        self.bright_s0.clear();
+        self.rejected = Rejections::default();
+    }
+}
+
+impl Measurement {
+    /// Buffers for `n` units, measured on one thread.
+    pub fn with_capacity(n: usize) -> Self {
+        Self {
+            fit: FitData::with_capacity(n),
+            bright_x: Vec::with_capacity(n),
+            bright_y: Vec::with_capacity(n),
+            bright_s0: Vec::with_capacity(n),
+            rejected: Rejections::default(),
+            scratch: GradientScratch::default(),
+            second: Half::default(),
+            helper: Helper::serial(),
+        }
+    }
+
+    /// Buffers for `n` units, measured in two halves, the second on `helper`'s thread (when it
+    /// has one). The results are the same as on one thread, bit for bit.
+    pub fn with_helper(n: usize, helper: Helper) -> Self {
+        let second = if helper.is_parallel() {
+            Half::with_capacity(n)
+        } else {
+            Half::default()
+        };
+        Self {
+            second,
+            helper,
+            ..Self::with_capacity(n)
+        }
+    }
+
+    fn clear(&mut self) {
+        self.fit.clear();
+        self.bright_x.clear();
+        self.bright_y.clear();
+        self.bright_s0.clear();
+        self.rejected = Rejections::default();
+    }
+
+    fn sink(&mut self) -> Sink<'_> {
+        Sink {
+            fit: &mut self.fit,
+            bright_x: &mut self.bright_x,
+            bright_y: &mut self.bright_y,
+            bright_s0: &mut self.bright_s0,
+            rejected: &mut self.rejected,
+        }
+    }
+
+    /// The second half's results after the first's.
+    fn join_second(&mut self) {
+        let h = &self.second;
+        self.fit.append(&h.fit);
+        self.bright_x.extend_from_slice(&h.bright_x);
+        self.bright_y.extend_from_slice(&h.bright_y);
+        self.bright_s0.extend_from_slice(&h.bright_s0);
+        self.rejected.saturated += h.rejected.saturated;
+        self.rejected.dark += h.rejected.dark;
+        self.rejected.low_dop += h.rejected.low_dop;
+    }
+}
+
+/// Measures every unit of `geom` in `frame` into `out` (camera frame). The frame must have the
+/// geometry's size; the caller checks.
+/// Each used unit's weight is 1/σ² of its measured AOP under `noise`.
+pub fn measure(
+    frame: &RawFrame<'_>,
+    geom: &UnitGeometry,
+    layout: &MosaicLayout,
+    filter: &UnitFilter,
+    noise: &SensorNoise,
+    out: &mut Measurement,
+) {
+    out.clear();
+    let max = frame.format().max_value();
+    // Position of each channel [0°, 45°, 90°, 135°] within the block.
+    let mut position_of = [0usize; 4];
+    for (p, &c) in layout.channel_of_position.iter().enumerate() {
+        position_of[c] = p;
+    }
+    frame.dispatch(MeasureUnits {
+        params: Params {
+            geom,
+            position_of,
+            offsets: channel_offsets(layout),
+            sign: layout.e_vector_sign,
+            filter,
+            variance: noise.variance_terms(max),
+            max,
+        },
+        out,
+    });
+}
+
+/// The per-frame loop, monomorphized per pixel format.
+struct MeasureUnits<'a> {
+    params: Params<'a>,
+    out: &'a mut Measurement,
+}
+
+/// What every unit's measurement shares.
+#[derive(Clone, Copy)]
+struct Params<'a> {
+    geom: &'a UnitGeometry,
+    position_of: [usize; 4],
+    offsets: [[f64; 2]; 4],
+    sign: f64,
+    filter: &'a UnitFilter,
+    /// Pixel variance a·c + b (full scale).
+    variance: (f64, f64),
+    max: u16,
+}
+
+impl UnitVisitor for MeasureUnits<'_> {
+    type Output = ();
+
+    fn visit<R: UnitReader>(self, reader: R) {
+        let Self { params, out } = self;
+        let (geom, max) = (params.geom, params.max);
+        let n = geom.len();
+        let mut scratch = std::mem::take(&mut out.scratch);
+        let split = geom.split.filter(|_| out.helper.is_parallel());
+        // The intensity grid, then every unit from it: each in two halves where the units split.
+        let s0 = scratch.grid(geom);
+        match split {
+            Some(sp) => {
+                let (low, high) = s0.split_at_mut(sp.cell);
+                let ((a, a_base), (b, b_base)) = if sp.first_half_first {
+                    ((low, 0), (high, sp.cell))
+                } else {
+                    ((high, sp.cell), (low, 0))
+                };
+                out.helper.join(
+                    || grid::fill(&reader, geom, 0..sp.unit, max, a, a_base),
+                    || grid::fill(&reader, geom, sp.unit..n, max, b, b_base),
+                );
+            }
+            None => grid::fill(&reader, geom, 0..n, max, s0, 0),
+        }
+        let pass = Pass {
+            reader,
+            s0_grid: s0,
+            grid_offsets: geom.grid.offsets(),
+            params,
+        };
+        match split {
+            Some(sp) => {
+                let tiles = geom.tile_starts.partition_point(|&t| t < sp.unit);
+                let (first_tiles, second_tiles) = geom.tile_starts.split_at(tiles);
+                let Measurement { helper, second, .. } = out;
+                second.clear();
+                let second_sink = second.sink();
+                let first_sink = Sink {
+                    fit: &mut out.fit,
+                    bright_x: &mut out.bright_x,
+                    bright_y: &mut out.bright_y,
+                    bright_s0: &mut out.bright_s0,
+                    rejected: &mut out.rejected,
+                };
+                helper.join(
+                    || pass.run(0..sp.unit, first_tiles, first_sink),
+                    || pass.run(sp.unit..n, second_tiles, second_sink),
+                );
+                out.join_second();
+            }
+            None => pass.run(0..n, &geom.tile_starts, out.sink()),
+        }
+        scratch.reset(geom);
+        out.scratch = scratch;
+    }
+}
+
+/// One pass over units, with what every unit shares.
+struct Pass<'a, R> {
+    reader: R,
+    s0_grid: &'a [f64],
+    grid_offsets: [usize; 16],
+    params: Params<'a>,
+}
+
+impl<R: UnitReader> Pass<'_, R> {
+    /// Measures `units` into `out`, starting a cluster at each of `tiles` (tile starts, unit
+    /// indices in `units`).
+    fn run(&self, units: std::ops::Range<usize>, tiles: &[usize], out: Sink<'_>) {
+        let Params {
+            geom,
+            position_of: [p0, p45, p90, p135],
+            offsets,
+            sign,
+            filter,
+            variance: (va, vb),
+            max,
+        } = self.params;
+        let (reader, s0_grid, grid_offsets) = (&self.reader, self.s0_grid, &self.grid_offsets);
+        let scale = 1.0 / f64::from(max);
+        let mut next_tile = tiles.iter().peekable();
+        let dark = filter.dark_floor;
+        let floor2 = filter.dop_floor * filter.dop_floor;
+        let first_used = out.fit.len();
+        let cells = &geom.grid.cell;
+        let (rows, cols, zeta) = (&geom.rows, &geom.cols, &geom.zeta);
+        for i in units {
+            if next_tile.peek().is_some_and(|&&t| t == i) {
+                next_tile.next();
+                out.fit.mark_cluster();
+            }
+            let q = reader.unit(rows[i], cols[i]);
+            let saturated = q[0].max(q[1]).max(q[2].max(q[3])) >= max;
+            // Each channel at the unit's centre (see `intensity_gradients`).
+            let [gu, gv] = gradient_at(s0_grid, cells[i], grid_offsets);
+            let at_centre = |k: usize, code: u16| {
+                f64::from(code) * scale - 0.5 * (gu * offsets[k][0] + gv * offsets[k][1])
+            };
+            let (c0, c45, c90, c135) = (
+                at_centre(0, q[p0]),
+                at_centre(1, q[p45]),
+                at_centre(2, q[p90]),
+                at_centre(3, q[p135]),
+            );
+            // Stokes, with the unit's correction folded into F (3×4, row-major) and g.
+            let correction = geom.correction.as_ref().map(|c| &c[i]);
+            let (s0, s1, s2) = match correction {
+                None => (0.5 * (c0 + c45 + c90 + c135), c0 - c90, c45 - c135),
+                Some(f) => {
+                    let row = |r: usize| {
+                        f64::from(f[4 * r]) * c0
+                            + f64::from(f[4 * r + 1]) * c45
+                            + f64::from(f[4 * r + 2]) * c90
+                            + f64::from(f[4 * r + 3]) * c135
+                            + f64::from(f[12 + r])
+                    };
+                    (row(0), row(1), row(2))
+                }
+            };
+            if s0 < dark {
+                out.rejected.dark += 1;
+                continue;
+            }
+            let z = zeta[i];
+            out.bright_x.push(z.re);
+            out.bright_y.push(z.im);
+            out.bright_s0.push(s0);
+            if saturated {
+                out.rejected.saturated += 1;
+                continue;
+            }
+            let pol2 = s1 * s1 + s2 * s2;
+            if pol2 < floor2 * s0 * s0 || pol2 <= 0.0 {
+                out.rejected.low_dop += 1;
+                continue;
+            }
+            // The doubled E-vector, normalised with the weights below, out of this loop.
+            let mut m = C64::new(s1, sign * s2);
+            if let Some(t) = &geom.image_to_zeta {
+                m *= t[i];
+            }
+            // The variances of s1, s2 and their covariance.
+            let v = [c0, c45, c90, c135].map(|c| va * c.max(0.0) + vb);
+            let (v11, v22, v12) = match correction {
+                None => (v[0] + v[2], v[1] + v[3], 0.0),
+                Some(f) => {
+                    let cov = |a: usize, b: usize| {
+                        let t = |k: usize| f64::from(f[4 * a + k]) * f64::from(f[4 * b + k]) * v[k];
+                        t(0) + t(1) + t(2) + t(3)
+                    };
+                    (cov(1, 1), cov(2, 2), cov(1, 2))
+                }
+            };
+            // ψ = ½·atan2(s2, s1): var ψ = (s2²·v11 + s1²·v22 − 2·s1·s2·v12) / (4·P⁴); the
+            // numerator here, the weight 1/var ψ below.
+            let spread = s2 * s2 * v11 + s1 * s1 * v22 - 2.0 * s1 * s2 * v12;
+            out.fit.push_weighted(z.re, z.im, m.re, m.im, spread);
+        }
+        normalise(out.fit, first_used);
+    }
+}
+
+/// Turns the units from `first` on, as the loop leaves them (the doubled E-vector at the
+/// length P of the linear polarization, the numerator of var ψ as the weight), into the fit's
+/// input: a unit vector and 1/var ψ. A loop of its own, without branches or data-dependent
+/// stalls, vectorizes its square roots and divisions.
+fn normalise(fit: &mut FitData, first: usize) {
+    let FitData { mre, mim, w, .. } = fit;
+    let (mre, mim, w) = (&mut mre[first..], &mut mim[first..], &mut w[first..]);
+    for ((re, im), w) in mre.iter_mut().zip(mim.iter_mut()).zip(w.iter_mut()) {
+        let p2 = *re * *re + *im * *im;
+        let inv = 1.0 / p2.sqrt();
+        *re *= inv;
+        *im *= inv;
+        // var ψ = spread / (4·P⁴) (the turn into the ζ-plane keeps P).
+        *w = if *w > 0.0 { 4.0 * p2 * p2 / *w } else { 0.0 };
+    }
+}
+
+/// Rotates a measurement from the camera frame into the levelled frame (DESIGN.md §7): every
+/// unit's view direction and measured E-vector (as a 3-D tangent vector), and the brightness
+/// samples' positions. Units that would land at the nadir are dropped.
+pub fn level(out: &mut Measurement, mount_yaw_offset_deg: f64, tilt: Tilt) {
+    let r = levelling_rotation(mount_yaw_offset_deg, tilt);
+    out.fit.retain_map(|x, y, mre, mim| {
+        let d = crate::geometry::coordinates::inverse_stereo(C64::new(x, y));
+        let (d2, m2) = transfer_axial(&r, &d, C64::new(mre, mim))?;
+        let z2 = stereo(&d2)?;
+        Some([z2.re, z2.im, m2.re, m2.im])
+    });
+    for i in 0..out.bright_x.len() {
+        let d = crate::geometry::coordinates::inverse_stereo(C64::new(
+            out.bright_x[i],
+            out.bright_y[i],
+        ));
+        if let Some(z2) = stereo(&(r * d)) {
+            out.bright_x[i] = z2.re;
+            out.bright_y[i] = z2.im;
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests;
