@@ -773,10 +773,6 @@ fn mirrored_and_cropped_frames_are_calibrated_and_evaluated_in_sensor_geometry()
             other.2
         );
     }
-    assert_eq!(
-        results[0].0, results[2].0,
-        "the same pixels, the same calibration"
-    );
     let values = |bytes: &[u8]| -> Vec<f64> {
         let path = std::env::temp_dir().join(format!("cal-{}.npy", std::process::id()));
         std::fs::write(&path, bytes).unwrap();
@@ -784,14 +780,18 @@ fn mirrored_and_cropped_frames_are_calibrated_and_evaluated_in_sensor_geometry()
         std::fs::remove_file(&path).unwrap();
         data
     };
-    let (a, b) = (values(&full.0), values(&results[1].0));
-    let worst = a
-        .iter()
-        .zip(&b)
-        .map(|(x, y)| (x - y).abs())
-        .fold(0.0, f64::max);
-    println!("fitted calibrations: largest parameter difference {worst:e}");
-    assert!(a.len() == b.len() && worst < 1e-6, "{worst}");
+    // The same pixels, the same calibration, to the per-unit fits' tolerance.
+    let a = values(&full.0);
+    for (name, other) in [("roi", &results[1]), ("mirrored", &results[2])] {
+        let b = values(&other.0);
+        let worst = a
+            .iter()
+            .zip(&b)
+            .map(|(x, y)| (x - y).abs())
+            .fold(0.0, f64::max);
+        println!("{name}: fitted calibrations: largest parameter difference {worst:e}");
+        assert!(a.len() == b.len() && worst < 1e-6, "{name}: {worst}");
+    }
 }
 
 /// A folder of 24 good frames and three that cannot be used: a truncated PNG, a directory and
@@ -930,4 +930,48 @@ fn unreadable_files_of_a_frame_folder_are_skipped_and_counted() {
         "{}",
         r.stderr
     );
+}
+
+/// A configuration for another sensor size is refused naming both sizes, also when its
+/// [sensor] mirrors the readout: the mirroring is of the whole configured sensor, and frames
+/// of another size are not padded into it.
+#[test]
+fn frames_of_another_size_are_refused_also_under_a_mirroring_configuration() {
+    let dir = tempfile::tempdir().unwrap();
+    let sim = dir.path().join("sim");
+    simulate(&sim, 8, 2, 20.0, &["--recording", "rec.mcap"]);
+    let text = std::fs::read_to_string(sim.join("skycompass.toml")).unwrap();
+    assert!(text.contains("width = 306\nheight = 256\n"), "{text}");
+    for reverse in ["false", "true"] {
+        let cfg = dir.path().join(format!("reverse_{reverse}.toml"));
+        std::fs::write(
+            &cfg,
+            text.replace("width = 306\nheight = 256\n", "width = 612\nheight = 512\n")
+                .replace("reverse_x = false", &format!("reverse_x = {reverse}")),
+        )
+        .unwrap();
+        for command in ["evaluate", "calibrate"] {
+            let out = dir.path().join(format!("{command}_{reverse}"));
+            let r = skycompass([
+                command,
+                "--recording",
+                &s(&sim.join("rec.mcap")),
+                "--config",
+                &s(&cfg),
+                "--out",
+                &s(&out),
+            ]);
+            assert_eq!(
+                r.code,
+                Some(2),
+                "{command}, reverse_x = {reverse}: {}",
+                r.stderr
+            );
+            assert!(
+                r.stderr.contains("306×256") && r.stderr.contains("612×512"),
+                "{command}, reverse_x = {reverse}: {}",
+                r.stderr
+            );
+        }
+    }
 }

@@ -4,8 +4,8 @@
 //! The core is what turns pixels into a heading — `pixel`, `stokes`, `calibration` (the model
 //! and its offline fit), `optics`, `measure`, `sensor`, `sky`, `solver`, `engine`, the conventions of
 //! `geometry` and the simulator `sim`. It may use `formats` (the calibration is a `.npy` file)
-//! and its own modules, but not `service`, `publish`, `source`, `cli`, the daemon's
-//! configuration, tokio, axum, hyper or `std::net`. A violation would let a change of the
+//! and its own modules, but not `service`, `publish`, `source`, `cli`, the configuration file's
+//! types (`config`, which builds the publishers' settings), tokio, axum, hyper or `std::net`. A violation would let a change of the
 //! daemon reach the fit, and would make the core impossible to use without a runtime.
 //!
 //! The check reads the source files (comments excluded) rather than the compiled crate, so it
@@ -38,6 +38,7 @@ const FORBIDDEN_MODULES: &[&str] = &[
     "publish",
     "source",
     "cli",
+    "config",
     "daemon",
     "daemon_config",
     "frame_solver",
@@ -217,6 +218,10 @@ fn the_check_finds_each_kind_of_violation_and_ignores_comments() {
         (
             "use crate::daemon_config::Config;",
             vec!["crate::daemon_config"],
+        ),
+        (
+            "let c: crate::config::daemon::PublishSection;",
+            vec!["crate::config"],
         ),
         ("use crate::geometry::sun::sun_position;", vec![]),
         ("use crate::formats::npy;", vec![]),

@@ -588,18 +588,21 @@ impl Dataset {
         Ok(cfg)
     }
 
-    /// A frame read through `readout` (None: the full sensor, unmirrored) laid out as the
-    /// full, unmirrored sensor.
-    fn unmirrored(&self, img: RawImage, readout: Option<Readout>) -> Result<RawImage, String> {
-        match readout {
-            None => Ok(img),
-            Some(r) => r
-                .relayout(
-                    &img,
-                    &Readout::full(self.config.sensor.width, self.config.sensor.height),
-                )
-                .map_err(|e| e.to_string()),
-        }
+    /// A frame laid out as the full, unmirrored sensor: read through the readout `recorded`
+    /// with it, else through the one [sensor] describes. [sensor]'s mirroring is of the whole
+    /// sensor: a frame of another size is left as it is, for the engine to refuse by its size.
+    fn unmirrored(&self, img: RawImage, recorded: Option<Readout>) -> Result<RawImage, String> {
+        let full = Readout::full(self.config.sensor.width, self.config.sensor.height);
+        let readout = match (recorded, self.config.sensor_readout()) {
+            (Some(r), _) => r,
+            (None, Some(r))
+                if (img.width, img.height) == (full.sensor_width, full.sensor_height) =>
+            {
+                r
+            }
+            (None, _) => return Ok(img),
+        };
+        readout.relayout(&img, &full).map_err(|e| e.to_string())
     }
 
     /// Number of frames.
@@ -633,7 +636,7 @@ impl Dataset {
                         // Mirrored or cropped in the camera (the readout recorded with the
                         // frame, which the replay uses too, else the one [sensor] describes):
                         // laid out as the full, unmirrored sensor.
-                        let readout = recorded_readout(&fr).or(self.config.sensor_readout());
+                        let readout = recorded_readout(&fr);
                         let img = self.unmirrored(fr.image, readout).map_err(|e| {
                             usage(format!("{}: frame {}: {e}", path.display(), in_file - 1))
                         })?;
@@ -647,7 +650,7 @@ impl Dataset {
                     let img = load_frame_with(path, &load_options(&self.config, self.bits))
                         .map_err(|e| usage(e.to_string()))?;
                     let img = self
-                        .unmirrored(img, self.config.sensor_readout())
+                        .unmirrored(img, None)
                         .map_err(|e| usage(format!("{}: {e}", path.display())))?;
                     f(index, &img, r)?;
                 }
