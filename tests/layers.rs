@@ -19,7 +19,7 @@ const CORE: &[&str] = &[
     "stokes.rs",
     "calibration",
     "optics",
-    "measure.rs",
+    "measure",
     "sensor.rs",
     "sky",
     "solver",
