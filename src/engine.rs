@@ -595,7 +595,8 @@ impl Engine {
                 chi: p.chi + turn,
                 ..p
             };
-            solver::refine_tracking(&self.meas.fit, start, scfg, scfg.max_iterations, give_up).ok()
+            let (fit, helper) = self.meas.fit_and_helper();
+            solver::refine_tracking(fit, start, scfg, scfg.max_iterations, give_up, helper).ok()
         });
         if let Some(f) = &tracked {
             if f.residual_rms_deg() > limit {

@@ -7,11 +7,30 @@
 //!
 //! A helper that could not be started, or [`Helper::serial`], runs both closures on the
 //! caller's thread, one after the other.
+//!
+//! Waking a sleeping thread can take longer than the work (on a virtual machine whose idle
+//! core is halted, hundreds of microseconds): so the helper spins for a short while after each
+//! task before it sleeps (the frame loop posts twice in a row), the caller spins briefly
+//! before it sleeps, and a caller that finishes its half before the helper has woken takes the
+//! posted half back and runs it itself. A join therefore never takes much longer than the two
+//! halves run one after the other.
 
 use std::cell::UnsafeCell;
 use std::panic::{catch_unwind, AssertUnwindSafe};
+use std::sync::atomic::{AtomicU8, Ordering};
 use std::sync::{Arc, Condvar, Mutex, MutexGuard};
 use std::thread::JoinHandle;
+use std::time::{Duration, Instant};
+
+/// How long either side spins before it sleeps.
+const SPIN: Duration = Duration::from_micros(50);
+
+/// [`Shared::phase`]: a task is posted.
+const POSTED: u8 = 1;
+/// [`Shared::phase`]: the posted task finished.
+const FINISHED: u8 = 2;
+/// [`Shared::phase`]: anything else.
+const OTHER: u8 = 0;
 
 /// A closure on the caller's stack, type-erased for the helper thread.
 struct Task {
@@ -41,6 +60,8 @@ enum State {
 struct Shared {
     state: Mutex<State>,
     changed: Condvar,
+    /// What the state is, for spinning without the lock (the lock's state decides).
+    phase: AtomicU8,
 }
 
 impl Shared {
@@ -53,12 +74,30 @@ impl Shared {
     fn wait<'a>(&self, guard: MutexGuard<'a, State>) -> MutexGuard<'a, State> {
         self.changed.wait(guard).unwrap_or_else(|e| e.into_inner())
     }
+
+    /// Spins for up to [`SPIN`] until the phase is `phase`.
+    fn spin_until(&self, phase: u8) {
+        let start = Instant::now();
+        while self.phase.load(Ordering::Acquire) != phase && start.elapsed() < SPIN {
+            for _ in 0..64 {
+                std::hint::spin_loop();
+            }
+        }
+    }
+
+    fn new() -> Arc<Self> {
+        Arc::new(Self {
+            state: Mutex::new(State::Idle),
+            changed: Condvar::new(),
+            phase: AtomicU8::new(OTHER),
+        })
+    }
 }
 
 /// One helper thread for [`Helper::join`] (or none: [`Helper::serial`]).
 pub struct Helper {
-    shared: Arc<Shared>,
-    thread: Option<JoinHandle<()>>,
+    /// The hand-off slot and the thread (None: serial, which allocates nothing).
+    thread: Option<(Arc<Shared>, JoinHandle<()>)>,
 }
 
 impl std::fmt::Debug for Helper {
@@ -90,25 +129,18 @@ impl Clone for Helper {
 impl Helper {
     /// A helper thread; serial if the thread cannot be started.
     pub fn new() -> Self {
-        let shared = Arc::new(Shared {
-            state: Mutex::new(State::Idle),
-            changed: Condvar::new(),
-        });
+        let shared = Shared::new();
         let theirs = Arc::clone(&shared);
         let thread = std::thread::Builder::new()
             .name("skycompass-helper".into())
             .spawn(move || serve(&theirs));
         match thread {
             Ok(t) => Self {
-                shared,
-                thread: Some(t),
+                thread: Some((shared, t)),
             },
             Err(e) => {
                 tracing::warn!(error = %e, "no helper thread: the frame loops run on one thread");
-                Self {
-                    shared,
-                    thread: None,
-                }
+                Self::serial()
             }
         }
     }
@@ -123,13 +155,7 @@ impl Helper {
 
     /// No helper thread: [`Helper::join`] runs both closures in turn.
     pub fn serial() -> Self {
-        Self {
-            shared: Arc::new(Shared {
-                state: Mutex::new(State::Idle),
-                changed: Condvar::new(),
-            }),
-            thread: None,
-        }
+        Self { thread: None }
     }
 
     /// True when [`Helper::join`] runs its second closure on another thread.
@@ -146,10 +172,10 @@ impl Helper {
         B: FnOnce() -> RB + Send,
         RB: Send,
     {
-        if self.thread.is_none() {
+        let Some((shared, _)) = &self.thread else {
             let ra = a();
             return (ra, b());
-        }
+        };
         let job = Job {
             f: UnsafeCell::new(Some(b)),
             result: UnsafeCell::new(None),
@@ -159,21 +185,22 @@ impl Helper {
             run: run_job::<B, RB>,
         };
         {
-            let mut state = self.shared.lock();
+            let mut state = shared.lock();
             *state = State::Posted(task);
-            self.shared.changed.notify_all();
+            shared.phase.store(POSTED, Ordering::Release);
+            shared.changed.notify_all();
         }
         // Waits for the helper even if `a` panics: the job lives on this stack.
         let wait = WaitForHelper {
-            shared: &self.shared,
+            shared,
             panicked: false,
         };
         let ra = a();
         let panicked = wait.finish();
         if panicked {
-            panic!("the helper thread's half of a frame loop panicked");
+            panic!("the second half of a split loop panicked");
         }
-        // SAFETY: the helper has finished with the job (`finish` saw `Finished`).
+        // SAFETY: the job has run to its end, here or on the helper, which is done with it.
         let rb = unsafe { (*job.result.get()).take() };
         match rb {
             Some(rb) => (ra, rb),
@@ -184,9 +211,9 @@ impl Helper {
 
 impl Drop for Helper {
     fn drop(&mut self) {
-        if let Some(thread) = self.thread.take() {
-            *self.shared.lock() = State::Quit;
-            self.shared.changed.notify_all();
+        if let Some((shared, thread)) = self.thread.take() {
+            *shared.lock() = State::Quit;
+            shared.changed.notify_all();
             let _ = thread.join();
         }
     }
@@ -221,14 +248,28 @@ struct WaitForHelper<'a> {
 }
 
 impl WaitForHelper<'_> {
+    /// Waits until the posted task has run: on the helper, or here, taken back from a helper
+    /// that has not started it.
     fn wait(&mut self) {
+        self.shared.spin_until(FINISHED);
         let mut state = self.shared.lock();
         loop {
             match std::mem::replace(&mut *state, State::Idle) {
                 State::Finished(panicked) => {
+                    self.shared.phase.store(OTHER, Ordering::Release);
                     self.panicked = panicked;
                     return;
                 }
+                State::Posted(task) => {
+                    self.shared.phase.store(OTHER, Ordering::Release);
+                    drop(state);
+                    // SAFETY: the task is this caller's own, posted by `join`, never started.
+                    let ok = catch_unwind(AssertUnwindSafe(|| unsafe { (task.run)(task.data) }));
+                    self.panicked = ok.is_err();
+                    return;
+                }
+                // Taken back and run already.
+                State::Idle => return,
                 other => {
                     *state = other;
                     state = self.shared.wait(state);
@@ -256,10 +297,14 @@ impl Drop for WaitForHelper<'_> {
 fn serve(shared: &Shared) {
     loop {
         let task = {
+            shared.spin_until(POSTED);
             let mut state = shared.lock();
             loop {
                 match std::mem::replace(&mut *state, State::Running) {
-                    State::Posted(task) => break task,
+                    State::Posted(task) => {
+                        shared.phase.store(OTHER, Ordering::Release);
+                        break task;
+                    }
                     State::Quit => return,
                     other => {
                         *state = other;
@@ -270,7 +315,11 @@ fn serve(shared: &Shared) {
         };
         // SAFETY: `join` posted the task and waits for `Finished` before its job goes.
         let ok = catch_unwind(AssertUnwindSafe(|| unsafe { (task.run)(task.data) })).is_ok();
-        *shared.lock() = State::Finished(!ok);
+        {
+            let mut state = shared.lock();
+            *state = State::Finished(!ok);
+            shared.phase.store(FINISHED, Ordering::Release);
+        }
         shared.changed.notify_all();
     }
 }
@@ -284,7 +333,10 @@ mod tests {
         let mut helper = Helper::new();
         assert!(helper.is_parallel());
         let here = std::thread::current().id();
-        for k in 0..1000u64 {
+        // Back to back, as the frame loop joins: whichever thread runs the second half, both
+        // results come back.
+        let mut on_helper = 0;
+        for k in 0..2000u64 {
             let data: Vec<u64> = (0..100).map(|i| i * k).collect();
             let (lo, hi) = data.split_at(50);
             let (a, (b, on)) = helper.join(
@@ -292,8 +344,15 @@ mod tests {
                 || (hi.iter().sum::<u64>(), std::thread::current().id()),
             );
             assert_eq!(a + b, 4950 * k);
-            assert_ne!(on, here, "the second half ran on the helper");
+            on_helper += usize::from(on != here);
         }
+        println!("{on_helper} of 2000 second halves ran on the helper");
+        // A first half that takes a while leaves the second to the helper.
+        let (_, on) = helper.join(
+            || std::thread::sleep(Duration::from_millis(20)),
+            || std::thread::current().id(),
+        );
+        assert_ne!(on, here, "the second half ran on the helper");
         let mut serial = Helper::serial();
         let (a, on) = serial.join(|| 1, || std::thread::current().id());
         assert_eq!((a, on), (1, here));
@@ -324,7 +383,13 @@ mod tests {
     fn a_cloned_helper_has_a_thread_of_its_own_and_dropping_ends_it() {
         let mut a = Helper::new();
         let mut b = a.clone();
-        let ids = |h: &mut Helper| h.join(|| (), || std::thread::current().id()).1;
+        let ids = |h: &mut Helper| {
+            h.join(
+                || std::thread::sleep(Duration::from_millis(20)),
+                || std::thread::current().id(),
+            )
+            .1
+        };
         assert_ne!(ids(&mut a), ids(&mut b));
         drop(a);
         assert_eq!(b.join(|| 5, || 6), (5, 6));

@@ -109,14 +109,17 @@ pub struct Measurement {
     pub rejected: Rejections,
     /// Scratch of the brightness gradients.
     scratch: GradientScratch,
-    /// The second half's units, measured on the helper thread, before they join the first's.
-    second: Half,
+    /// The second half's units, measured on the helper thread, before they join the first's:
+    /// apart from this struct's own buffers, on cache lines of its own, so that the two
+    /// threads' pushes do not contend for the vectors' lengths.
+    second: Box<Half>,
     /// The thread that measures the second half (serial: none).
     helper: Helper,
 }
 
 /// One half's results.
 #[derive(Debug, Clone, Default)]
+#[repr(align(128))]
 struct Half {
     fit: FitData,
     bright_x: Vec<f64>,
@@ -174,7 +177,7 @@ impl Measurement {
             bright_s0: Vec::with_capacity(n),
             rejected: Rejections::default(),
             scratch: GradientScratch::default(),
-            second: Half::default(),
+            second: Box::default(),
             helper: Helper::serial(),
         }
     }
@@ -182,11 +185,11 @@ impl Measurement {
     /// Buffers for `n` units, measured in two halves, the second on `helper`'s thread (when it
     /// has one). The results are the same as on one thread, bit for bit.
     pub fn with_helper(n: usize, helper: Helper) -> Self {
-        let second = if helper.is_parallel() {
+        let second = Box::new(if helper.is_parallel() {
             Half::with_capacity(n)
         } else {
             Half::default()
-        };
+        });
         Self {
             second,
             helper,
@@ -210,6 +213,11 @@ impl Measurement {
             bright_s0: &mut self.bright_s0,
             rejected: &mut self.rejected,
         }
+    }
+
+    /// The fit's input and the helper thread, for the fit's passes over the units.
+    pub fn fit_and_helper(&mut self) -> (&FitData, &mut Helper) {
+        (&self.fit, &mut self.helper)
     }
 
     /// The second half's results after the first's.

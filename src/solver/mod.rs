@@ -11,6 +11,7 @@
 mod lanes;
 pub mod residuals;
 
+use crate::parallel::Helper;
 pub use residuals::{FitData, Normal, Params, MAX_CLUSTERS, NP};
 
 use crate::sky::{AtmosParam, AtmosParams, FitKernel, ModelKind};
@@ -175,9 +176,14 @@ impl Fit {
 }
 
 /// Normal equations of the data plus the prior on k1, k2.
-fn normal_with_prior(data: &FitData, p: &Params, cfg: &SolverConfig) -> Normal {
+fn normal_with_prior(
+    data: &FitData,
+    p: &Params,
+    cfg: &SolverConfig,
+    helper: &mut Helper,
+) -> Normal {
     let mut ne = match cfg.model.fit_kernel() {
-        FitKernel::BerryFamily => residuals::normal_equations(data, p),
+        FitKernel::BerryFamily => residuals::normal_equations_split(data, p, helper),
     };
     add_prior(&mut ne, p, cfg);
     ne
@@ -308,21 +314,31 @@ fn variances(ne: &Normal, free: &[bool; NP]) -> (f64, f64) {
 
 /// Levenberg–Marquardt refinement from `start` over every unit of `data`.
 pub fn refine(data: &FitData, start: Params, cfg: &SolverConfig, max_iter: usize) -> Fit {
-    refine_from(data, start, cfg, max_iter, f64::INFINITY).unwrap_or_else(|f| f)
+    refine_from(
+        data,
+        start,
+        cfg,
+        max_iter,
+        f64::INFINITY,
+        &mut Helper::serial(),
+    )
+    .unwrap_or_else(|f| f)
 }
 
 /// [`refine`] for a start carried over from the previous frame, which gives up at once —
 /// returning the unrefined start as `Err` — when the start explains the sky no better than an
 /// RMS residual of `give_up_rms_deg`: the track is lost (a jump in heading or attitude), and
-/// iterating from there would cost more than a cold search.
+/// iterating from there would cost more than a cold search. Its passes over the units run in
+/// two halves where `helper` has a thread.
 pub fn refine_tracking(
     data: &FitData,
     start: Params,
     cfg: &SolverConfig,
     max_iter: usize,
     give_up_rms_deg: f64,
+    helper: &mut Helper,
 ) -> Result<Fit, Fit> {
-    refine_from(data, start, cfg, max_iter, give_up_rms_deg)
+    refine_from(data, start, cfg, max_iter, give_up_rms_deg, helper)
 }
 
 fn refine_from(
@@ -331,10 +347,11 @@ fn refine_from(
     cfg: &SolverConfig,
     max_iter: usize,
     give_up_rms_deg: f64,
+    helper: &mut Helper,
 ) -> Result<Fit, Fit> {
     let free = cfg.free();
     let mut x = cfg.clamp(start);
-    let mut ne = normal_with_prior(data, &x, cfg);
+    let mut ne = normal_with_prior(data, &x, cfg, helper);
     if give_up_rms_deg < 90.0 && ne.n > 0 {
         let limit = give_up_rms_deg.to_radians().sin().powi(2) * ne.n as f64;
         if ne.sumsq > limit {
@@ -386,7 +403,7 @@ fn refine_from(
             converged = true;
             break;
         }
-        let ne_c = normal_with_prior(data, &cand, cfg);
+        let ne_c = normal_with_prior(data, &cand, cfg, helper);
         if ne_c.cost <= ne.cost {
             let rel = (ne.cost - ne_c.cost) / ne.cost.max(1e-300);
             x = cand;
@@ -596,7 +613,15 @@ mod tests {
             chi: truth.chi + 0.5f64.to_radians(),
             ..truth
         };
-        let fit = refine_tracking(&data, near, &cfg, cfg.max_iterations, 3.0).expect("tracked");
+        let fit = refine_tracking(
+            &data,
+            near,
+            &cfg,
+            cfg.max_iterations,
+            3.0,
+            &mut Helper::serial(),
+        )
+        .expect("tracked");
         assert!(crate::geometry::angles::wrap_pi(fit.params.chi - truth.chi).abs() < 1e-4);
         assert_eq!(fit, refine(&data, near, &cfg, cfg.max_iterations));
         // A 21.5° jump: the start explains the sky far worse than 3° RMS; no iteration spent.
@@ -604,7 +629,15 @@ mod tests {
             chi: truth.chi - 21.5f64.to_radians(),
             ..truth
         };
-        let lost = refine_tracking(&data, far, &cfg, cfg.max_iterations, 3.0).unwrap_err();
+        let lost = refine_tracking(
+            &data,
+            far,
+            &cfg,
+            cfg.max_iterations,
+            3.0,
+            &mut Helper::serial(),
+        )
+        .unwrap_err();
         assert_eq!(lost.iterations, 0);
         assert!(lost.residual_rms_deg() > 3.0, "{}", lost.residual_rms_deg());
     }

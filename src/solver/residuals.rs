@@ -8,9 +8,10 @@
 //! is smooth in the doubled angle, has a single minimum at Δ = 0 and is bounded, which keeps a
 //! few wild units from dragging the fit.
 
-#[cfg(target_arch = "x86_64")]
 use super::lanes::F64x4;
 use super::lanes::Lane;
+#[cfg(target_arch = "x86_64")]
+use crate::parallel::Helper;
 use crate::sky::{neutral_points, AtmosParams, SunPos};
 
 /// Number of unknowns.
@@ -416,24 +417,76 @@ impl Default for Normal {
     }
 }
 
+impl Normal {
+    /// The equations of two disjoint sets of clusters together (`self`'s first).
+    fn plus(&self, other: &Normal) -> Normal {
+        let mut out = *self;
+        for (row, o) in out.jtj.iter_mut().zip(&other.jtj) {
+            for (v, x) in row.iter_mut().zip(o) {
+                *v += x;
+            }
+        }
+        for (v, x) in out.jtr.iter_mut().zip(&other.jtr) {
+            *v += x;
+        }
+        out.cost += other.cost;
+        out.wsumsq += other.wsumsq;
+        out.sumsq += other.sumsq;
+        out.similar += other.similar;
+        out.n += other.n;
+        for g in self.clusters..other.clusters {
+            out.scores[g] = other.scores[g];
+        }
+        out.clusters = self.clusters.max(other.clusters);
+        out
+    }
+}
+
 /// cos 20°: |Δ| < 10° ⇔ cos 2Δ > cos 20°.
 const COS_20: f64 = 0.939_692_620_785_908_4;
 
 /// Residuals and Jacobian of every unit folded into the normal equations.
 pub fn normal_equations(data: &FitData, p: &Params) -> Normal {
+    normal_clusters(&Consts::new(p), data, 0..MAX_CLUSTERS)
+}
+
+/// [`normal_equations`] in two halves of the clusters, the second on `helper`'s thread: the
+/// same equations, summed in another order.
+pub fn normal_equations_split(data: &FitData, p: &Params, helper: &mut Helper) -> Normal {
     let k = Consts::new(p);
+    // The cluster at which half the units have gone by.
+    let half = data.len() / 2;
+    let split = data
+        .clusters()
+        .take(MAX_CLUSTERS)
+        .position(|r| r.end > half)
+        .map_or(0, |g| g + 1);
+    let clusters = data.clusters().take(MAX_CLUSTERS).count();
+    if !helper.is_parallel() || split == 0 || split >= clusters {
+        return normal_clusters(&k, data, 0..MAX_CLUSTERS);
+    }
+    let (a, b) = helper.join(
+        || normal_clusters(&k, data, 0..split),
+        || normal_clusters(&k, data, split..MAX_CLUSTERS),
+    );
+    a.plus(&b)
+}
+
+/// The normal equations of the clusters `groups` (indices, as [`FitData::clusters`] counts
+/// them).
+fn normal_clusters(k: &Consts, data: &FitData, groups: std::ops::Range<usize>) -> Normal {
     #[cfg(target_arch = "x86_64")]
     if std::arch::is_x86_feature_detected!("avx2") {
         // SAFETY: the CPU supports AVX2, checked just above.
-        return unsafe { normal_avx2(&k, data) };
+        return unsafe { normal_avx2(k, data, groups) };
     }
-    normal_run::<f64>(&k, data)
+    normal_run::<f64>(k, data, groups)
 }
 
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2")]
-unsafe fn normal_avx2(k: &Consts, data: &FitData) -> Normal {
-    normal_run::<F64x4>(k, data)
+unsafe fn normal_avx2(k: &Consts, data: &FitData, groups: std::ops::Range<usize>) -> Normal {
+    normal_run::<F64x4>(k, data, groups)
 }
 
 /// One group's contribution.
@@ -593,18 +646,16 @@ impl<V: Lane> Sums<V> {
 }
 
 #[inline(always)]
-fn normal_run<V: Lane>(k: &Consts, data: &FitData) -> Normal {
-    let n = data.len();
+fn normal_run<V: Lane>(k: &Consts, data: &FitData, groups: std::ops::Range<usize>) -> Normal {
     let (x, y, mre, mim, wt) = data.columns();
     let c = data.huber;
     let w = V::WIDTH;
     let mut sums = Sums::<V>::new();
     let mut tail = Sums::<f64>::new();
-    let mut out = Normal {
-        n,
-        ..Normal::default()
-    };
-    for (g, range) in data.clusters().enumerate().take(MAX_CLUSTERS) {
+    let mut out = Normal::default();
+    let clusters = data.clusters().enumerate().take(MAX_CLUSTERS);
+    for (g, range) in clusters.skip(groups.start).take(groups.len()) {
+        out.n += range.len();
         let full = range.start + range.len() / w * w;
         for b in (range.start..full).step_by(w) {
             sums.add(normal_unit(
@@ -697,7 +748,10 @@ mod tests {
         d.push(0.0, 0.0, 0.0, 1.0);
         let at = Params { chi: 1.0, ..truth };
         let k = Consts::new(&at);
-        let (v, s) = (normal_equations(&d, &at), normal_run::<f64>(&k, &d));
+        let (v, s) = (
+            normal_equations(&d, &at),
+            normal_run::<f64>(&k, &d, 0..MAX_CLUSTERS),
+        );
         assert_eq!(v.n, s.n);
         assert_eq!(v.similar, s.similar);
         assert!((v.cost - s.cost).abs() < 1e-9 * s.cost);
@@ -749,5 +803,52 @@ mod tests {
                 ne.jtr[a]
             );
         }
+    }
+
+    #[test]
+    fn the_normal_equations_in_two_halves_on_two_threads_are_those_of_one_pass() {
+        let truth = Params {
+            chi: 0.7,
+            beta: 0.5,
+            atmos: AtmosParams::default(),
+        };
+        let mut d = FitData::default();
+        // Seven clusters of different sizes, weights and a Huber loss that bites.
+        let base = sample_data(&truth, 0.07);
+        for i in 0..base.len() {
+            if i % 230 == 0 {
+                d.mark_cluster();
+            }
+            let w = 1.0 + (i % 7) as f64;
+            d.push_weighted(base.x[i], base.y[i], base.mre[i], base.mim[i], w);
+        }
+        d.huber = 2.0;
+        let at = Params { chi: 0.9, ..truth };
+        let one = normal_equations(&d, &at);
+        let mut helper = Helper::new();
+        for _ in 0..3 {
+            let two = normal_equations_split(&d, &at, &mut helper);
+            assert_eq!(
+                (two.n, two.similar, two.clusters),
+                (one.n, one.similar, one.clusters)
+            );
+            assert_eq!(one.clusters, 7);
+            let close = |a: f64, b: f64| (a - b).abs() <= 1e-12 * (1.0 + b.abs());
+            assert!(close(two.cost, one.cost) && close(two.sumsq, one.sumsq));
+            assert!(close(two.wsumsq, one.wsumsq));
+            for a in 0..NP {
+                assert!(close(two.jtr[a], one.jtr[a]), "{a}");
+                for b in 0..NP {
+                    assert!(close(two.jtj[a][b], one.jtj[a][b]), "{a} {b}");
+                }
+            }
+            // Each cluster's score sums are its own, bit for bit (each half sums its own).
+            assert_eq!(two.scores, one.scores);
+        }
+        // One cluster: no split, the same pass.
+        let mut single = d.clone();
+        single.cluster_starts.clear();
+        let s = normal_equations_split(&single, &at, &mut helper);
+        assert_eq!(s.jtj, normal_equations(&single, &at).jtj);
     }
 }
