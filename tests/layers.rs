@@ -2,11 +2,12 @@
 //! network stack and nothing of the service side.
 //!
 //! The core is what turns pixels into a heading — `pixel`, `stokes`, `calibration` (the model
-//! and its offline fit), `optics`, `measure`, `sensor`, `sky`, `solver`, `engine`, the conventions of
-//! `geometry` and the simulator `sim`. It may use `formats` (the calibration is a `.npy` file)
-//! and its own modules, but not `service`, `publish`, `source`, `cli`, the configuration file's
-//! types (`config`, which builds the publishers' settings), tokio, axum, hyper or `std::net`. A violation would let a change of the
-//! daemon reach the fit, and would make the core impossible to use without a runtime.
+//! and its offline fit), `optics`, `measure`, `parallel` (its helper thread), `sensor`, `sky`,
+//! `solver`, `engine`, the conventions of `geometry` and the simulator `sim`. It may use
+//! `formats` (the calibration is a `.npy` file) and its own modules, but not `service`,
+//! `publish`, `source`, `cli`, the configuration file's types (`config`, which builds the
+//! publishers' settings), tokio, axum, hyper or `std::net`. A violation would let a change of
+//! the daemon reach the fit, and would make the core impossible to use without a runtime.
 //!
 //! The check reads the source files (comments excluded) rather than the compiled crate, so it
 //! also catches a path written out in full inside a function body.
@@ -20,6 +21,7 @@ const CORE: &[&str] = &[
     "calibration",
     "optics",
     "measure",
+    "parallel.rs",
     "sensor.rs",
     "sky",
     "solver",
