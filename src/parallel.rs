@@ -43,6 +43,9 @@ struct Task {
 // the job alive on its stack and does not touch it.
 unsafe impl Send for Task {}
 
+/// A caught panic's payload.
+type Panic = Box<dyn std::any::Any + Send>;
+
 /// The hand-off slot.
 enum State {
     /// Nothing to do.
@@ -51,8 +54,8 @@ enum State {
     Posted(Task),
     /// The helper is running the task.
     Running,
-    /// The helper finished the task (`true`: it panicked).
-    Finished(bool),
+    /// The helper finished the task (with its panic's payload if it panicked).
+    Finished(Option<Panic>),
     /// The helper thread is to end.
     Quit,
 }
@@ -193,12 +196,11 @@ impl Helper {
         // Waits for the helper even if `a` panics: the job lives on this stack.
         let wait = WaitForHelper {
             shared,
-            panicked: false,
+            panicked: None,
         };
         let ra = a();
-        let panicked = wait.finish();
-        if panicked {
-            panic!("the second half of a split loop panicked");
+        if let Some(payload) = wait.finish() {
+            std::panic::resume_unwind(payload);
         }
         // SAFETY: the job has run to its end, here or on the helper, which is done with it.
         let rb = unsafe { (*job.result.get()).take() };
@@ -244,7 +246,7 @@ unsafe fn run_job<B: FnOnce() -> R, R>(data: *const ()) {
 /// Waits for the posted task to finish, also while unwinding.
 struct WaitForHelper<'a> {
     shared: &'a Shared,
-    panicked: bool,
+    panicked: Option<Panic>,
 }
 
 impl WaitForHelper<'_> {
@@ -264,8 +266,8 @@ impl WaitForHelper<'_> {
                     self.shared.phase.store(OTHER, Ordering::Release);
                     drop(state);
                     // SAFETY: the task is this caller's own, posted by `join`, never started.
-                    let ok = catch_unwind(AssertUnwindSafe(|| unsafe { (task.run)(task.data) }));
-                    self.panicked = ok.is_err();
+                    let ran = catch_unwind(AssertUnwindSafe(|| unsafe { (task.run)(task.data) }));
+                    self.panicked = ran.err();
                     return;
                 }
                 // Taken back and run already.
@@ -278,10 +280,10 @@ impl WaitForHelper<'_> {
         }
     }
 
-    /// Waits, and says whether the helper's closure panicked.
-    fn finish(mut self) -> bool {
+    /// Waits, and gives the second closure's panic, if it panicked.
+    fn finish(mut self) -> Option<Panic> {
         self.wait();
-        let panicked = self.panicked;
+        let panicked = self.panicked.take();
         std::mem::forget(self);
         panicked
     }
@@ -314,10 +316,10 @@ fn serve(shared: &Shared) {
             }
         };
         // SAFETY: `join` posted the task and waits for `Finished` before its job goes.
-        let ok = catch_unwind(AssertUnwindSafe(|| unsafe { (task.run)(task.data) })).is_ok();
+        let ran = catch_unwind(AssertUnwindSafe(|| unsafe { (task.run)(task.data) }));
         {
             let mut state = shared.lock();
-            *state = State::Finished(!ok);
+            *state = State::Finished(ran.err());
             shared.phase.store(FINISHED, Ordering::Release);
         }
         shared.changed.notify_all();
@@ -366,7 +368,8 @@ mod tests {
         let r = catch_unwind(AssertUnwindSafe(|| {
             helper.join(|| x[0] = 1, || panic!("second half"))
         }));
-        assert!(r.is_err());
+        let payload = r.expect_err("the second half's panic");
+        assert_eq!(payload.downcast_ref::<&str>(), Some(&"second half"));
         assert_eq!(x[0], 1, "the first half ran to its end");
         let r = catch_unwind(AssertUnwindSafe(|| {
             helper.join(|| panic!("first half"), || y[0] = 2)

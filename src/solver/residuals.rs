@@ -8,9 +8,9 @@
 //! is smooth in the doubled angle, has a single minimum at Δ = 0 and is bounded, which keeps a
 //! few wild units from dragging the fit.
 
+#[cfg(target_arch = "x86_64")]
 use super::lanes::F64x4;
 use super::lanes::Lane;
-#[cfg(target_arch = "x86_64")]
 use crate::parallel::Helper;
 use crate::sky::{neutral_points, AtmosParams, SunPos};
 
