@@ -347,8 +347,11 @@ fn a_killed_record_reads_with_the_python_mcap_reader() {
         return;
     };
     let dir = tempfile::tempdir().unwrap();
+    // The simulator, which streams until stopped (`record` refuses a looping replay).
     let mut cfg = fixture_config(None, 50.0);
-    cfg.source.replay.speed = ReplaySpeed::Rate;
+    cfg.source.kind = skycompass::daemon_config::SourceKind::Simulator;
+    cfg.source.simulator.rate_hz = 50.0;
+    cfg.source.simulator.scale = 4;
     let path = write_config(dir.path(), &cfg);
     let out = dir.path().join("killed.mcap");
     let mut child = Command::new(env!("CARGO_BIN_EXE_skycompass"))

@@ -61,6 +61,12 @@ pub enum DaemonError {
     /// A publisher or input could not bind.
     #[error(transparent)]
     Publish(#[from] publish::PublishError),
+    /// `record` was asked to record a looping replay (`source.replay.loop`).
+    #[error(
+        "source.replay.loop = true: a looping replay cannot be recorded (its log time would \
+         jump back by the recording's length at every pass); set it to false to record one pass"
+    )]
+    LoopingReplay,
     /// A reload was asked for, but the service was started without a configuration file.
     #[error("no configuration file to reload (started without one)")]
     NoConfigFile,
@@ -701,6 +707,10 @@ pub fn record(
     control: Arc<Control>,
 ) -> Result<RecordSummary, DaemonError> {
     use crate::formats::recording::{FrameMeta, RecordingWriter};
+    // Refused before anything is opened or created: a file already at `out` is kept.
+    if cfg.source.kind == SourceKind::Replay && cfg.source.replay.looping {
+        return Err(DaemonError::LoopingReplay);
+    }
     let metrics = Arc::new(Metrics::new());
     let inputs = Arc::new(LiveInputs::new());
     let runtime = tokio::runtime::Builder::new_multi_thread()

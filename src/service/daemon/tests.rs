@@ -125,3 +125,25 @@ fn status_text_says_waiting_for_camera_until_it_streamed() {
         "replay streaming"
     );
 }
+
+#[test]
+fn a_looping_replay_is_not_recorded_and_an_existing_file_is_kept() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("out.mcap");
+    std::fs::write(&out, b"an earlier recording").unwrap();
+    let mut cfg = Config::default();
+    cfg.source.kind = SourceKind::Replay;
+    cfg.source.replay.path = Some(dir.path().join("in.mcap"));
+    cfg.source.replay.looping = true;
+    let e = record(cfg.clone(), &out, Some(1), false, Arc::default()).expect_err("refused");
+    assert!(matches!(e, DaemonError::LoopingReplay), "{e:?}");
+    assert!(
+        e.to_string().starts_with("source.replay.loop = true:"),
+        "{e}"
+    );
+    assert_eq!(std::fs::read(&out).unwrap(), b"an earlier recording");
+    // One pass is recorded (here: refused for its missing input, not for looping).
+    cfg.source.replay.looping = false;
+    let e = record(cfg, &out, Some(1), false, Arc::default()).expect_err("no input");
+    assert!(!matches!(e, DaemonError::LoopingReplay), "{e:?}");
+}
