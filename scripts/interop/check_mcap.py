@@ -3,7 +3,10 @@
 
 Usage: check_mcap.py RECORDING.mcap
 
-Reads the file with the `mcap` package (make_reader, summary and log-time order), decodes
+Validates the file the way `mcap doctor` does, with the `mcap` package: every chunk's CRC and
+the data section's CRC (its stream reader, validate_crcs), the summary section's CRC from the
+footer, and the summary's statistics and chunk indexes against the records actually there.
+Then reads it with make_reader (summary and log-time order, chunk CRCs checked again), decodes
 every /camera/image_raw and /ins/imu message with rosbags' ROS 2 Humble type store, and, when
 the `mcap-ros2-support` package is installed, decodes them again from the schema text embedded
 in the file (which checks that the ros2msg definitions parse). Checks the layout the skycompass
@@ -21,9 +24,12 @@ Needs: pip install mcap rosbags numpy (optionally mcap-ros2-support).
 import json
 import math
 import sys
+import zlib
 
 import numpy as np
 from mcap.reader import make_reader
+from mcap.records import Chunk, DataEnd, Message
+from mcap.stream_reader import StreamReader, breakup_chunk
 from rosbags.typesys import Stores, get_typestore
 
 IMAGE_TOPIC = "/camera/image_raw"
@@ -60,7 +66,59 @@ def schema_text_decoder():
     return DecoderFactory()
 
 
+def doctor(path):
+    """Every record in file order with the CRCs checked; the summary against what is there."""
+    chunks = 0
+    messages = 0
+    times = []
+    data_end = None
+    with open(path, "rb") as f:
+        for record in StreamReader(f, emit_chunks=True, validate_crcs=True).records:
+            inner = [record]
+            if isinstance(record, Chunk):
+                chunks += 1
+                check(record.uncompressed_crc != 0, f"chunk {chunks}: no uncompressed CRC")
+                inner = breakup_chunk(record, validate_crc=True)
+            for r in inner:
+                if isinstance(r, Message):
+                    messages += 1
+                    times.append(r.log_time)
+            if isinstance(record, DataEnd):
+                data_end = record
+    check(data_end is not None, "no DataEnd record")
+    check(data_end.data_section_crc != 0, "the data section has no CRC")
+    with open(path, "rb") as f:
+        raw = f.read()
+    # Footer: opcode 0x02, length 20, summary_start, summary_offset_start, summary_crc; magic.
+    footer = raw[-(8 + 1 + 8 + 20) : -8]
+    check(footer[0] == 0x02, "the file does not end with a footer")
+    summary_start = int.from_bytes(footer[9:17], "little")
+    summary_crc = int.from_bytes(footer[25:29], "little")
+    check(summary_start != 0, "the footer points at no summary section")
+    check(summary_crc != 0, "the footer carries no summary CRC")
+    calculated = zlib.crc32(raw[summary_start : len(raw) - 8 - 4])
+    check(calculated == summary_crc, f"summary CRC {summary_crc:#x}, calculated {calculated:#x}")
+    with open(path, "rb") as f:
+        summary = make_reader(f).get_summary()
+    stats = summary.statistics
+    check(stats is not None, "the summary has no statistics")
+    check(stats.message_count == messages, f"statistics say {stats.message_count} messages, the file holds {messages}")
+    check(stats.chunk_count == chunks, f"statistics say {stats.chunk_count} chunks, the file holds {chunks}")
+    check(len(summary.chunk_indexes) == chunks, f"{len(summary.chunk_indexes)} chunk indexes for {chunks} chunks")
+    if times:
+        check(
+            (stats.message_start_time, stats.message_end_time) == (min(times), max(times)),
+            f"statistics span {stats.message_start_time}..{stats.message_end_time}, messages {min(times)}..{max(times)}",
+        )
+    check(
+        sum(stats.channel_message_counts.values()) == messages,
+        "the per-channel counts do not add up to the message count",
+    )
+    return {"chunks": chunks, "messages": messages}
+
+
 def run(path):
+    doctor_result = doctor(path)
     store = get_typestore(Stores.ROS2_HUMBLE)
     factory = schema_text_decoder()
     decoders = {}
@@ -71,7 +129,7 @@ def run(path):
     images = []  # (log_time, msg)
     last_time = None
     with open(path, "rb") as f:
-        reader = make_reader(f)
+        reader = make_reader(f, validate_crcs=True)
         header = reader.get_header()
         check(header.profile == "ros2", f"profile is {header.profile!r}, not 'ros2'")
         summary = reader.get_summary()
@@ -193,6 +251,7 @@ def run(path):
         "first_image": first_image,
         "first_imu": first_imu,
         "schema_text_decoder": "mcap_ros2" if factory is not None else "unavailable",
+        "doctor": doctor_result,
     }
 
 
