@@ -137,6 +137,17 @@ struct Sink<'a> {
     rejected: &'a mut Rejections,
 }
 
+impl Sink<'_> {
+    /// Empties the buffers, keeping their allocations.
+    fn clear(&mut self) {
+        self.fit.clear();
+        self.bright_x.clear();
+        self.bright_y.clear();
+        self.bright_s0.clear();
+        *self.rejected = Rejections::default();
+    }
+}
+
 impl Half {
     fn with_capacity(n: usize) -> Self {
         Self {
@@ -159,11 +170,7 @@ impl Half {
     }
 
     fn clear(&mut self) {
-        self.fit.clear();
-        self.bright_x.clear();
-        self.bright_y.clear();
-        self.bright_s0.clear();
-        self.rejected = Rejections::default();
+        self.sink().clear();
     }
 }
 
@@ -198,11 +205,7 @@ impl Measurement {
     }
 
     fn clear(&mut self) {
-        self.fit.clear();
-        self.bright_x.clear();
-        self.bright_y.clear();
-        self.bright_s0.clear();
-        self.rejected = Rejections::default();
+        self.sink().clear();
     }
 
     fn sink(&mut self) -> Sink<'_> {
