@@ -355,3 +355,5 @@ impl RecordingReader {
 
 #[cfg(test)]
 mod tests;
+#[cfg(test)]
+mod tests_v1;
