@@ -299,7 +299,9 @@ pub fn run(args: SimulateArgs) -> anyhow::Result<()> {
                 ),
             )?;
             let path = args.out.join(name);
-            Some(RecordingWriter::create(&path)?)
+            let mut writer = RecordingWriter::create(&path)?;
+            writer.set_lens(cam.sensor.lens);
+            Some(writer)
         }
         None => None,
     };

@@ -726,7 +726,10 @@ pub fn record(
     } else {
         None
     };
+    // Checked before the file is created.
+    let lens = cfg.lens.to_lens()?;
     let mut writer = RecordingWriter::create(out)?;
+    writer.set_lens(lens);
     let acquisition = start_source(prepare_source(&cfg)?, &cfg, &metrics)?;
     if !acquisition.metadata.is_empty() {
         writer.write_metadata("skycompass.camera", &acquisition.metadata)?;
@@ -809,8 +812,7 @@ pub fn record(
                 };
                 let raw = image.as_frame().map_err(|e| e.to_string());
                 let solution = solver.solve(&frame, raw, tilt);
-                let value = serde_json::to_value(&solution).unwrap_or_default();
-                writer.write_heading(frame.capture_time, &value)?;
+                writer.write_heading(frame.capture_time, &solution)?;
                 summary.headings += 1;
             }
             frame.data = image.data;

@@ -1,15 +1,36 @@
-//! Recordings: raw frames, attitude and headings in an MCAP file that ROS 2 tools can open.
+//! Recordings: raw frames, attitude and headings in an MCAP file that ROS 2 tools open.
 //!
 //! A recording is an [MCAP](https://mcap.dev) file with profile `ros2` and zstd-compressed
-//! chunks of about 4 MiB, so a crash loses at most the chunk being written. It has four
-//! channels, each registered when first written:
+//! chunks of about 1 MiB, so a crash loses at most the chunk being written. Every channel is
+//! CDR with a `ros2msg` schema, its definition embedded as rosbag2 embeds it (the `.msg` text,
+//! then each dependency after a line of 80 `=` and a `MSG: pkg/Type` line), so that ROS 2
+//! tools (rosbags, `ros2 bag`, Foxglove) decode every message from the file alone. Each channel
+//! is registered when first written:
 //!
-//! | topic | type | encoding | content |
-//! | --- | --- | --- | --- |
-//! | [`IMAGE_TOPIC`] | `sensor_msgs/msg/Image` | CDR | the raw mosaic: `mono8`, or `mono16` little-endian for 12/16-bit data (packed 12-bit is unpacked to 0..4095) |
-//! | [`METADATA_TOPIC`] | JSON | JSON | one per frame, same log time: pixel format, bits and [`FrameMeta`] |
-//! | [`IMU_TOPIC`] | `sensor_msgs/msg/Imu` | CDR | the attitude reference as an ENU quaternion (REP 103) |
-//! | [`HEADING_TOPIC`] | JSON | JSON | the daemon's own output, any JSON value |
+//! | topic | type | content |
+//! | --- | --- | --- |
+//! | [`IMAGE_TOPIC`] | `sensor_msgs/msg/Image` | the raw mosaic: `mono8`, or `mono16` little-endian for 12/16-bit data (packed 12-bit is unpacked to 0..4095) |
+//! | [`METADATA_TOPIC`] | `skycompass_msgs/msg/FrameMetadata` | one per frame, same log time and header: pixel format, bits and [`FrameMeta`] |
+//! | [`CAMERA_INFO_TOPIC`] | `sensor_msgs/msg/CameraInfo` | the lens, before the first frame and before every frame where it changes |
+//! | [`IMU_TOPIC`] | `sensor_msgs/msg/Imu` | the attitude reference as an ENU quaternion (REP 103) |
+//! | [`HEADING_TOPIC`] | `skycompass_msgs/msg/HeadingSolution` | the engine's solution of a frame: heading, σ, validity and reason, sun, atmosphere, quality figures |
+//!
+//! The `skycompass_msgs` definitions are the files `msg/skycompass_msgs/msg/*.msg` of the
+//! repository. Floats without a value are NaN there; [`cdr::HeadingMsg::to_json`] reads a
+//! heading back with the field names of the JSON output.
+//!
+//! **Camera information** ([`cdr::CameraInfoMsg::from_lens`]): `width`/`height` are the full
+//! sensor's; `k = [fx 0 cx; 0 fy cy; 0 0 1]` in raw pixels (pixel centres at integer
+//! coordinates), `r` the identity, `p = [k | 0]`, `binning_x = binning_y = 0` (the 2×2
+//! polarizer mosaic is the image itself, not binning). The equidistant lens r = f·θ is
+//! `distortion_model = "equidistant"` with `d = [0, 0, 0, 0]`: ROS's `equidistant` is the
+//! Kannala–Brandt model of OpenCV's `cv::fisheye`, θ_d = θ(1 + k1θ² + k2θ⁴ + k3θ⁶ + k4θ⁸),
+//! which reduces to r = f·θ with every k zero; the OpenCV fisheye lens is `equidistant` with
+//! `d = [k1, k2, k3, k4]`; the OpenCV pinhole lens is `plumb_bob` with
+//! `d = [k1, k2, p1, p2, k3]`. A mirrored readout (ReverseX/ReverseY) mirrors the principal
+//! point (cx' = W − 1 − cx) and the sign of p2 (ReverseX) or p1 (ReverseY); a region of
+//! interest is `roi` (offset in the mirrored sensor image, the frame's size), all zero for the
+//! full sensor.
 //!
 //! Log time and publish time are the capture time in nanoseconds since the Unix epoch, and so
 //! is every `header.stamp`. Reading, a frame's or attitude sample's time is its `header.stamp`
@@ -19,8 +40,12 @@
 //! forward-right-down body, which is converted ([`ned_frd_to_enu_flu`]). Samples without
 //! orientation (`orientation_covariance[0] = -1`) are passed over.
 //!
+//! Recordings of the first format, whose [`METADATA_TOPIC`] and [`HEADING_TOPIC`] were JSON
+//! channels (`jsonschema`), read as they always have: the reader takes either encoding on
+//! those topics.
+//!
 //! [`RecordingWriter`] writes, [`Recording::open`] reads ([`RecordingReader`]); [`cdr`] holds
-//! the message encoder/decoder. Attitude is converted with [`attitude_to_quaternion`] and
+//! the message encoders and decoders. Attitude is converted with [`attitude_to_quaternion`] and
 //! [`quaternion_to_attitude`].
 
 pub mod cdr;
@@ -36,18 +61,22 @@ use thiserror::Error;
 
 pub use crate::geometry::attitude::{attitude_to_quaternion, quaternion_to_attitude};
 pub use reader::{
-    Messages, RecordedFrame, RecordedImu, RecordedMessage, Recording, RecordingReader,
-    RecordingSummary, TimeSource,
+    Messages, RecordedCameraInfo, RecordedFrame, RecordedImu, RecordedMessage, Recording,
+    RecordingReader, RecordingSummary, TimeSource,
 };
 pub use writer::{RecordingOptions, RecordingStats, RecordingWriter};
 
 /// Topic of the raw images (`sensor_msgs/msg/Image`, CDR).
 pub const IMAGE_TOPIC: &str = "/camera/image_raw";
-/// Topic of the per-frame camera metadata (JSON).
+/// Topic of the per-frame camera metadata (`skycompass_msgs/msg/FrameMetadata`, CDR; JSON in
+/// recordings of the first format).
 pub const METADATA_TOPIC: &str = "/camera/metadata";
+/// Topic of the lens (`sensor_msgs/msg/CameraInfo`, CDR).
+pub const CAMERA_INFO_TOPIC: &str = "/camera/camera_info";
 /// Topic of the attitude reference (`sensor_msgs/msg/Imu`, CDR).
 pub const IMU_TOPIC: &str = "/ins/imu";
-/// Topic of the daemon's heading output (JSON).
+/// Topic of the engine's solutions (`skycompass_msgs/msg/HeadingSolution`, CDR; JSON in
+/// recordings of the first format).
 pub const HEADING_TOPIC: &str = "/skycompass/heading";
 
 /// `header.frame_id` of recorded images.
@@ -58,8 +87,8 @@ pub const BODY_FRAME_ID: &str = "base_link";
 /// What is known about one frame besides its pixels and pixel format.
 ///
 /// Recorded on [`METADATA_TOPIC`] together with `pixel_format` (the camera's format name, e.g.
-/// `"Mono12p"`) and `bits` (8, 12 or 16), which the writer takes from the image. Missing fields
-/// read as `None` / `false`, so metadata written by other tools is accepted.
+/// `"Mono12p"`) and `bits` (8, 12 or 16), which the writer takes from the image. In JSON
+/// metadata (the first format, or other tools) missing fields read as `None` / `false`.
 #[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
 #[serde(default)]
 pub struct FrameMeta {
@@ -116,7 +145,8 @@ impl FrameMeta {
     }
 }
 
-/// The JSON object on [`METADATA_TOPIC`]: the image's format and bits, then [`FrameMeta`].
+/// What [`METADATA_TOPIC`] carries: the image's format and bits, then [`FrameMeta`] (as a JSON
+/// object in the first format).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub(crate) struct MetadataRecord {
     /// The camera's pixel format name (`"Mono12p"`, …).

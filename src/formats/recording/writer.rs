@@ -10,11 +10,13 @@ use mcap::{Compression, WriteOptions};
 
 use super::tail::TailWriter;
 
-use super::cdr::{self, Header, ImageMsg, ImuMsg};
+use super::cdr::{self, CameraInfoMsg, FrameMetadataMsg, Header, HeadingMsg, ImageMsg, ImuMsg};
 use super::{
     attitude_to_quaternion, time_to_ns, FrameMeta, MetadataRecord, RecordingError, BODY_FRAME_ID,
-    CAMERA_FRAME_ID, HEADING_TOPIC, IMAGE_TOPIC, IMU_TOPIC, METADATA_TOPIC,
+    CAMERA_FRAME_ID, CAMERA_INFO_TOPIC, HEADING_TOPIC, IMAGE_TOPIC, IMU_TOPIC, METADATA_TOPIC,
 };
+use crate::engine::HeadingSolution;
+use crate::optics::Lens;
 
 // The ROS 2 Humble `.msg` files, verbatim (typos included), as macros so that `concat!` can
 // join them into constants.
@@ -131,6 +133,55 @@ float64 z
 "#
     };
 }
+// `sensor_msgs/msg/CameraInfo` and `RegionOfInterest`: the ROS 2 fields, in their order,
+// with short comments of their own.
+macro_rules! camera_info_msg {
+    () => {
+        r#"# Meta information of a camera: the calibration its images were taken with.
+
+# Acquisition time of the image it applies to; frame_id is the camera's optical frame.
+std_msgs/Header header
+
+# Size of the image the camera was calibrated with (normally the full sensor).
+uint32 height
+uint32 width
+
+# The distortion model ("plumb_bob", "rational_polynomial", "equidistant") and its
+# parameters: plumb_bob (k1, k2, t1, t2, k3); equidistant (k1, k2, k3, k4).
+string distortion_model
+float64[] d
+
+# Intrinsic matrix of the raw (distorted) image, 3x3 row-major: [fx 0 cx; 0 fy cy; 0 0 1].
+float64[9] k
+
+# Rectification matrix, 3x3 row-major (the identity for a monocular camera).
+float64[9] r
+
+# Projection matrix of the rectified image, 3x4 row-major: [fx' 0 cx' Tx; 0 fy' cy' Ty; 0 0 1 0].
+float64[12] p
+
+# Binning (0 is the same as 1: none) and the region of interest actually read out, in
+# full-resolution coordinates (all zero: the full resolution).
+uint32 binning_x
+uint32 binning_y
+sensor_msgs/RegionOfInterest roi
+"#
+    };
+}
+macro_rules! roi_msg {
+    () => {
+        r#"# A rectangular subwindow of an image.
+
+uint32 x_offset  # leftmost pixel of the region (0 if it includes the left edge)
+uint32 y_offset  # topmost pixel of the region (0 if it includes the top edge)
+uint32 height    # height of the region
+uint32 width     # width of the region
+
+# True if a distinct rectified region should be computed from this raw one.
+bool do_rectify
+"#
+    };
+}
 /// rosbag2's separator before each dependency: a newline, 80 `=` and a newline.
 macro_rules! sep {
     () => {
@@ -167,36 +218,43 @@ pub const IMU_SCHEMA: &str = concat!(
     time_msg!(),
 );
 
-/// JSON schema of the [`super::METADATA_TOPIC`] messages.
-pub const METADATA_SCHEMA: &str = r#"{
-  "$schema": "https://json-schema.org/draft/2020-12/schema",
-  "title": "skycompass camera frame metadata",
-  "type": "object",
-  "properties": {
-    "pixel_format": {"type": "string", "description": "camera pixel format (GenICam name)"},
-    "bits": {"type": "integer", "enum": [8, 12, 16]},
-    "exposure_us": {"type": ["number", "null"]},
-    "gain_db": {"type": ["number", "null"]},
-    "device_timestamp_ns": {"type": ["integer", "null"], "minimum": 0},
-    "camera_serial": {"type": ["string", "null"]},
-    "frame_id": {"type": ["integer", "null"], "minimum": 0},
-    "reverse_x": {"type": "boolean"},
-    "reverse_y": {"type": "boolean"},
-    "sensor_width": {"type": "integer", "minimum": 1},
-    "sensor_height": {"type": "integer", "minimum": 1},
-    "offset_x": {"type": "integer", "minimum": 0},
-    "offset_y": {"type": "integer", "minimum": 0},
-    "device_temperature_c": {"type": "number", "description": "camera DeviceTemperature, degrees Celsius"}
-  },
-  "required": ["pixel_format", "bits", "reverse_x", "reverse_y"]
-}"#;
+/// `sensor_msgs/msg/CameraInfo` with its dependencies (see [`IMAGE_SCHEMA`]).
+pub const CAMERA_INFO_SCHEMA: &str = concat!(
+    camera_info_msg!(),
+    sep!(),
+    "MSG: sensor_msgs/RegionOfInterest\n",
+    roi_msg!(),
+    sep!(),
+    "MSG: std_msgs/Header\n",
+    header_msg!(),
+    sep!(),
+    "MSG: builtin_interfaces/Time\n",
+    time_msg!(),
+);
 
-/// JSON schema of the [`super::HEADING_TOPIC`] messages: any JSON value.
-pub const HEADING_SCHEMA: &str = r#"{
-  "$schema": "https://json-schema.org/draft/2020-12/schema",
-  "title": "skycompass heading output",
-  "description": "the daemon's per-frame output, as it reports it"
-}"#;
+/// `skycompass_msgs/msg/FrameMetadata` (`msg/skycompass_msgs/msg/FrameMetadata.msg`) with its
+/// dependencies.
+pub const FRAME_METADATA_SCHEMA: &str = concat!(
+    include_str!("../../../msg/skycompass_msgs/msg/FrameMetadata.msg"),
+    sep!(),
+    "MSG: std_msgs/Header\n",
+    header_msg!(),
+    sep!(),
+    "MSG: builtin_interfaces/Time\n",
+    time_msg!(),
+);
+
+/// `skycompass_msgs/msg/HeadingSolution` (`msg/skycompass_msgs/msg/HeadingSolution.msg`) with
+/// its dependencies.
+pub const HEADING_SCHEMA: &str = concat!(
+    include_str!("../../../msg/skycompass_msgs/msg/HeadingSolution.msg"),
+    sep!(),
+    "MSG: std_msgs/Header\n",
+    header_msg!(),
+    sep!(),
+    "MSG: builtin_interfaces/Time\n",
+    time_msg!(),
+);
 
 /// The QoS rosbag2 (Humble) records for a reliable, volatile publisher; the `ros2` profile
 /// requires the key on every CDR channel.
@@ -258,14 +316,18 @@ impl RecordingStats {
     }
 }
 
-/// The four channels, in registration-slot order.
+/// The channels, in registration-slot order.
 #[derive(Debug, Clone, Copy)]
 enum Topic {
     Image = 0,
     Metadata = 1,
     Imu = 2,
     Heading = 3,
+    CameraInfo = 4,
 }
+
+/// Number of [`Topic`]s.
+const TOPICS: usize = 5;
 
 impl Topic {
     fn name(self) -> &'static str {
@@ -274,21 +336,18 @@ impl Topic {
             Topic::Metadata => METADATA_TOPIC,
             Topic::Imu => IMU_TOPIC,
             Topic::Heading => HEADING_TOPIC,
+            Topic::CameraInfo => CAMERA_INFO_TOPIC,
         }
     }
 
-    /// (schema name, schema encoding, schema text, message encoding)
-    fn schema(self) -> (&'static str, &'static str, &'static str, &'static str) {
+    /// (schema name, schema text): every channel is CDR with a `ros2msg` schema.
+    fn schema(self) -> (&'static str, &'static str) {
         match self {
-            Topic::Image => ("sensor_msgs/msg/Image", "ros2msg", IMAGE_SCHEMA, "cdr"),
-            Topic::Metadata => (
-                "skycompass/CameraMetadata",
-                "jsonschema",
-                METADATA_SCHEMA,
-                "json",
-            ),
-            Topic::Imu => ("sensor_msgs/msg/Imu", "ros2msg", IMU_SCHEMA, "cdr"),
-            Topic::Heading => ("skycompass/Heading", "jsonschema", HEADING_SCHEMA, "json"),
+            Topic::Image => ("sensor_msgs/msg/Image", IMAGE_SCHEMA),
+            Topic::Metadata => ("skycompass_msgs/msg/FrameMetadata", FRAME_METADATA_SCHEMA),
+            Topic::Imu => ("sensor_msgs/msg/Imu", IMU_SCHEMA),
+            Topic::Heading => ("skycompass_msgs/msg/HeadingSolution", HEADING_SCHEMA),
+            Topic::CameraInfo => ("sensor_msgs/msg/CameraInfo", CAMERA_INFO_SCHEMA),
         }
     }
 }
@@ -303,11 +362,15 @@ pub struct RecordingWriter {
     path: PathBuf,
     mcap: mcap::Writer<TailWriter>,
     options: RecordingOptions,
-    channels: [Option<u16>; 4],
-    sequences: [u32; 4],
+    channels: [Option<u16>; TOPICS],
+    sequences: [u32; TOPICS],
     messages: BTreeMap<String, u64>,
     bounds: Option<(u64, u64)>,
     since_flush: u64,
+    /// The lens of the frames, for `/camera/camera_info`.
+    lens: Option<Lens>,
+    /// The camera information last written.
+    camera_info: Option<CameraInfoMsg>,
 }
 
 impl std::fmt::Debug for RecordingWriter {
@@ -359,17 +422,27 @@ impl RecordingWriter {
             path: path.to_owned(),
             mcap,
             options,
-            channels: [None; 4],
-            sequences: [0; 4],
+            channels: [None; TOPICS],
+            sequences: [0; TOPICS],
             messages: BTreeMap::new(),
             bounds: None,
             since_flush: 0,
+            lens: None,
+            camera_info: None,
         })
     }
 
     /// The file being written.
     pub fn path(&self) -> &Path {
         &self.path
+    }
+
+    /// Sets the lens of the frames to come (intrinsics of the full, unmirrored sensor): from
+    /// the next frame on, [`CAMERA_INFO_TOPIC`] gets a `sensor_msgs/msg/CameraInfo` before
+    /// the first frame and before every frame whose camera information differs from the last
+    /// written (another lens, readout or frame size), with that frame's stamp.
+    pub fn set_lens(&mut self, lens: Lens) {
+        self.lens = Some(lens);
     }
 
     /// Records a named set of key/value pairs as an MCAP metadata record (the camera's model,
@@ -392,8 +465,10 @@ impl RecordingWriter {
             })
     }
 
-    /// Records one raw frame at `capture_time`: first its metadata on
-    /// [`METADATA_TOPIC`], then the image on [`IMAGE_TOPIC`], both with the same log time.
+    /// Records one raw frame at `capture_time`: the camera information on
+    /// [`CAMERA_INFO_TOPIC`] when a lens is set and it changed (see [`Self::set_lens`]), the
+    /// metadata on [`METADATA_TOPIC`], then the image on [`IMAGE_TOPIC`], all with the same
+    /// log time and header.
     ///
     /// `Mono8` is recorded as `mono8`; `Mono12`, `Mono16` and the packed 12-bit formats as
     /// `mono16` little-endian (packed data unpacked to values 0..4095). The metadata carries
@@ -436,11 +511,12 @@ impl RecordingWriter {
                 data.len()
             )));
         }
+        let header = Header {
+            stamp,
+            frame_id: CAMERA_FRAME_ID.into(),
+        };
         let msg = ImageMsg {
-            header: Header {
-                stamp,
-                frame_id: CAMERA_FRAME_ID.into(),
-            },
+            header: header.clone(),
             height: image.height,
             width: image.width,
             encoding: encoding.into(),
@@ -454,10 +530,29 @@ impl RecordingWriter {
             bits: Some(image.format.bits()),
             meta: meta.clone(),
         };
-        let meta_bytes = serde_json::to_vec(&metadata)
-            .map_err(|e| invalid(format!("metadata is not serializable as JSON: {e}")))?;
+        let meta_bytes =
+            cdr::encode_frame_metadata(&FrameMetadataMsg::from_record(header.clone(), &metadata));
+        let camera_info = self
+            .lens
+            .map(|lens| {
+                CameraInfoMsg::from_lens(
+                    header,
+                    &lens,
+                    meta.geometry(image.width, image.height).map(|g| g.readout),
+                    image.width,
+                    image.height,
+                )
+            })
+            .filter(|c| !self.camera_info.as_ref().is_some_and(|l| l.same_camera(c)));
+        if camera_info.is_some() {
+            self.channel(Topic::CameraInfo)?;
+        }
         self.channel(Topic::Metadata)?;
         self.channel(Topic::Image)?;
+        if let Some(c) = camera_info {
+            self.write_message(Topic::CameraInfo, ns, &cdr::encode_camera_info(&c))?;
+            self.camera_info = Some(c);
+        }
         self.write_message(Topic::Metadata, ns, &meta_bytes)?;
         self.write_message(Topic::Image, ns, &image_bytes)
     }
@@ -499,18 +594,19 @@ impl RecordingWriter {
         self.write_message(Topic::Imu, ns, &bytes)
     }
 
-    /// Records the daemon's output for the frame captured at `time` on [`HEADING_TOPIC`].
+    /// Records the engine's solution of the frame captured at `time` on [`HEADING_TOPIC`]
+    /// (`skycompass_msgs/msg/HeadingSolution`, stamped with `time`, frame [`BODY_FRAME_ID`]).
     pub fn write_heading(
         &mut self,
         time: DateTime<Utc>,
-        value: &serde_json::Value,
+        solution: &HeadingSolution,
     ) -> Result<(), RecordingError> {
-        let ns = self.log_time(time, "heading")?;
-        let bytes = serde_json::to_vec(value).map_err(|e| RecordingError::InvalidInput {
-            path: self.path.clone(),
-            what: "heading",
-            reason: format!("value is not serializable as JSON: {e}"),
-        })?;
+        let (ns, stamp) = self.stamp(time, "heading")?;
+        let header = Header {
+            stamp,
+            frame_id: BODY_FRAME_ID.into(),
+        };
+        let bytes = cdr::encode_heading(&HeadingMsg::from_solution(header, solution));
         self.channel(Topic::Heading)?;
         self.write_message(Topic::Heading, ns, &bytes)
     }
@@ -594,7 +690,7 @@ impl RecordingWriter {
         if let Some(id) = self.channels[topic as usize] {
             return Ok(id);
         }
-        let (schema_name, schema_encoding, schema, message_encoding) = topic.schema();
+        let (schema_name, schema) = topic.schema();
         let err = |source| RecordingError::Write {
             path: self.path.clone(),
             action: format!("registering channel {}", topic.name()),
@@ -602,15 +698,13 @@ impl RecordingWriter {
         };
         let schema_id = self
             .mcap
-            .add_schema(schema_name, schema_encoding, schema.as_bytes())
+            .add_schema(schema_name, "ros2msg", schema.as_bytes())
             .map_err(err)?;
-        let mut metadata = BTreeMap::new();
-        if message_encoding == "cdr" {
-            metadata.insert("offered_qos_profiles".to_owned(), OFFERED_QOS.to_owned());
-        }
+        let metadata =
+            BTreeMap::from([("offered_qos_profiles".to_owned(), OFFERED_QOS.to_owned())]);
         let id = self
             .mcap
-            .add_channel(schema_id, topic.name(), message_encoding, &metadata)
+            .add_channel(schema_id, topic.name(), "cdr", &metadata)
             .map_err(|source| RecordingError::Write {
                 path: self.path.clone(),
                 action: format!("registering channel {}", topic.name()),
@@ -683,7 +777,86 @@ mod tests {
         );
         // Every part but the last ends in the .msg file's newline, then the separator's.
         assert!(IMU_SCHEMA.contains("x, y z\n\n===="));
-        serde_json::from_str::<serde_json::Value>(METADATA_SCHEMA).unwrap();
-        serde_json::from_str::<serde_json::Value>(HEADING_SCHEMA).unwrap();
+    }
+
+    /// The names of the definitions after the first, in order.
+    fn dependencies(schema: &str) -> Vec<&str> {
+        schema
+            .split(SEPARATOR)
+            .skip(1)
+            .map(|p| p.split('\n').next().unwrap_or(""))
+            .collect()
+    }
+
+    const SEPARATOR: &str =
+        "\n================================================================================\nMSG: ";
+
+    #[test]
+    fn own_definitions_are_the_msg_files_of_the_repository() {
+        let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("msg/skycompass_msgs/msg");
+        let mut files: Vec<String> = std::fs::read_dir(&dir)
+            .unwrap()
+            .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+            .collect();
+        files.sort();
+        assert_eq!(files, ["FrameMetadata.msg", "HeadingSolution.msg"]);
+        for (file, schema) in [
+            ("FrameMetadata.msg", FRAME_METADATA_SCHEMA),
+            ("HeadingSolution.msg", HEADING_SCHEMA),
+        ] {
+            let text = std::fs::read_to_string(dir.join(file)).unwrap();
+            let parts: Vec<&str> = schema.split(SEPARATOR).collect();
+            // The file's text, then each dependency once, as rosbag2 writes them.
+            assert_eq!(
+                parts[0],
+                text.trim_end_matches('\n').to_owned() + "\n",
+                "{file}"
+            );
+            assert_eq!(
+                dependencies(schema),
+                ["std_msgs/Header", "builtin_interfaces/Time"],
+                "{file}"
+            );
+            assert_eq!(
+                parts[1].strip_prefix("std_msgs/Header\n"),
+                IMAGE_SCHEMA
+                    .split(SEPARATOR)
+                    .nth(1)
+                    .and_then(|p| p.strip_prefix("std_msgs/Header\n"))
+            );
+            // Every field line is `type name`, of a type ROS 2 knows or one defined below.
+            for line in text
+                .lines()
+                .map(|l| l.split('#').next().unwrap_or("").trim())
+            {
+                if line.is_empty() {
+                    continue;
+                }
+                let words: Vec<&str> = line.split_whitespace().collect();
+                assert_eq!(words.len(), 2, "{file}: {line:?}");
+                assert!(
+                    [
+                        "bool",
+                        "uint8",
+                        "uint32",
+                        "uint64",
+                        "int64",
+                        "float64",
+                        "string",
+                        "std_msgs/Header"
+                    ]
+                    .contains(&words[0]),
+                    "{file}: {line:?}"
+                );
+            }
+        }
+        assert_eq!(
+            dependencies(CAMERA_INFO_SCHEMA),
+            [
+                "sensor_msgs/RegionOfInterest",
+                "std_msgs/Header",
+                "builtin_interfaces/Time"
+            ]
+        );
     }
 }

@@ -3,9 +3,9 @@
 //! [`Messages`] takes the ordered raw messages of one log time together, so that the k-th
 //! image of a time is paired with the k-th metadata message of the same time whichever came
 //! first in the file. Every message is checked against the encoding and schema its topic
-//! needs (CDR `sensor_msgs/msg/Image` and `Imu`, JSON metadata and headings); one that does
-//! not decode is an `Err` item naming the topic, the log time and the reason, and reading goes
-//! on after it. Times come from `header.stamp`, or the log time when the stamp is zero.
+//! needs (CDR `sensor_msgs/msg/Image`, `Imu` and `CameraInfo`; metadata and headings as CDR
+//! `skycompass_msgs` messages or, in the first format, JSON); one that does not decode is an
+//! `Err` item naming the topic, the log time and the reason, and reading goes on after it. Times come from `header.stamp`, or the log time when the stamp is zero.
 
 use std::collections::VecDeque;
 use std::path::Path;
@@ -16,11 +16,13 @@ use chrono::{DateTime, Utc};
 use crate::formats::recording::cdr;
 use crate::formats::recording::{
     is_ned_frame, ned_frd_to_enu_flu, ns_to_time, quaternion_to_attitude, MetadataRecord,
-    RecordingError, HEADING_TOPIC, IMAGE_TOPIC, IMU_TOPIC, METADATA_TOPIC,
+    RecordingError, CAMERA_INFO_TOPIC, HEADING_TOPIC, IMAGE_TOPIC, IMU_TOPIC, METADATA_TOPIC,
 };
 
 use super::order::{RawMessage, RawMessages};
-use super::{RecordedFrame, RecordedImu, RecordedMessage, RecordingReader, TimeSource};
+use super::{
+    RecordedCameraInfo, RecordedFrame, RecordedImu, RecordedMessage, RecordingReader, TimeSource,
+};
 
 /// Iterator over a recording's messages; see [`RecordingReader::messages`].
 pub struct Messages<'r> {
@@ -122,6 +124,7 @@ impl<'r> Messages<'r> {
                 METADATA_TOPIC if !unpaired_meta.contains(&i) => continue,
                 IMU_TOPIC => self.decode_imu(m),
                 HEADING_TOPIC => self.decode_heading(m),
+                CAMERA_INFO_TOPIC => self.decode_camera_info(m),
                 _ => self.time(m).map(|time| RecordedMessage::Other {
                     topic: m.channel.topic.clone(),
                     time,
@@ -131,17 +134,22 @@ impl<'r> Messages<'r> {
         }
     }
 
-    fn check_json(&self, m: &RawMessage) -> Result<(), RecordingError> {
-        if m.channel.message_encoding != "json" {
+    /// Whether the channel is JSON (the first format), else CDR of `type_name` (or an error).
+    fn is_json(&self, m: &RawMessage, type_name: &str) -> Result<bool, RecordingError> {
+        if m.channel.message_encoding == "json" {
+            return Ok(true);
+        }
+        if m.channel.message_encoding != "cdr" {
             return Err(self.message_error(
                 m,
                 format!(
-                    "message encoding {:?} is not supported (expected \"json\")",
+                    "message encoding {:?} is not supported (expected \"cdr\" with \
+                     {type_name:?}, or \"json\")",
                     m.channel.message_encoding
                 ),
             ));
         }
-        Ok(())
+        self.check_cdr(m, type_name).map(|()| false)
     }
 
     /// Checks the channel is CDR of `type_name` (or has no schema).
@@ -171,19 +179,40 @@ impl<'r> Messages<'r> {
     }
 
     fn decode_metadata(&self, m: &RawMessage) -> Result<MetadataRecord, RecordingError> {
-        self.check_json(m)?;
-        serde_json::from_slice(&m.data)
+        if self.is_json(m, "skycompass_msgs/msg/FrameMetadata")? {
+            return serde_json::from_slice(&m.data)
+                .map_err(|e| self.message_error(m, format!("metadata is not valid: {e}")));
+        }
+        cdr::decode_frame_metadata(&m.data)
+            .map_err(|e| e.to_string())
+            .and_then(|msg| msg.to_record())
             .map_err(|e| self.message_error(m, format!("metadata is not valid: {e}")))
     }
 
     fn decode_heading(&self, m: &RawMessage) -> Result<RecordedMessage, RecordingError> {
-        self.check_json(m)?;
-        let value = serde_json::from_slice(&m.data)
-            .map_err(|e| self.message_error(m, format!("heading is not valid JSON: {e}")))?;
+        let value = if self.is_json(m, "skycompass_msgs/msg/HeadingSolution")? {
+            serde_json::from_slice(&m.data)
+                .map_err(|e| self.message_error(m, format!("heading is not valid JSON: {e}")))?
+        } else {
+            cdr::decode_heading(&m.data)
+                .map_err(|e| self.message_error(m, e.to_string()))?
+                .to_json()
+        };
         Ok(RecordedMessage::Heading {
             time: self.time(m)?,
             value,
         })
+    }
+
+    fn decode_camera_info(&self, m: &RawMessage) -> Result<RecordedMessage, RecordingError> {
+        self.check_cdr(m, "sensor_msgs/msg/CameraInfo")?;
+        let info =
+            cdr::decode_camera_info(&m.data).map_err(|e| self.message_error(m, e.to_string()))?;
+        let (time, _) = self.stamp_time(m, info.header.stamp)?;
+        Ok(RecordedMessage::CameraInfo(RecordedCameraInfo {
+            time,
+            info,
+        }))
     }
 
     /// The message's time: its `header.stamp`, or the log time when the stamp is zero.

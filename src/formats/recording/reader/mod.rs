@@ -106,6 +106,15 @@ pub struct RecordedImu {
     pub orientation: [f64; 4],
 }
 
+/// The camera information of the frames from `time` on.
+#[derive(Debug, Clone, PartialEq)]
+pub struct RecordedCameraInfo {
+    /// Its `header.stamp`, or its log time when the stamp is zero.
+    pub time: DateTime<Utc>,
+    /// The message as recorded.
+    pub info: crate::formats::recording::cdr::CameraInfoMsg,
+}
+
 /// A message read back, in log-time order.
 #[derive(Debug, Clone, PartialEq)]
 pub enum RecordedMessage {
@@ -119,13 +128,18 @@ pub enum RecordedMessage {
         /// Sample time (stamp, or log time when the stamp is zero).
         time: DateTime<Utc>,
     },
-    /// The daemon's output for a frame.
+    /// The engine's solution of a frame.
     Heading {
         /// Log time.
         time: DateTime<Utc>,
-        /// The JSON value as written.
+        /// As JSON: the value as written in the first format; from a
+        /// `skycompass_msgs/msg/HeadingSolution`, [`cdr::HeadingMsg::to_json`].
+        ///
+        /// [`cdr::HeadingMsg::to_json`]: crate::formats::recording::cdr::HeadingMsg::to_json
         value: serde_json::Value,
     },
+    /// The lens of the frames that follow.
+    CameraInfo(RecordedCameraInfo),
     /// A message on another topic (or metadata without an image at its log time).
     Other {
         /// The topic.
@@ -142,6 +156,7 @@ impl RecordedMessage {
         match self {
             RecordedMessage::Frame(f) => f.time,
             RecordedMessage::Imu(i) => i.time,
+            RecordedMessage::CameraInfo(c) => c.time,
             RecordedMessage::ImuWithoutOrientation { time }
             | RecordedMessage::Heading { time, .. }
             | RecordedMessage::Other { time, .. } => *time,
@@ -355,5 +370,7 @@ impl RecordingReader {
 
 #[cfg(test)]
 mod tests;
+#[cfg(test)]
+mod tests_cdr;
 #[cfg(test)]
 mod tests_v1;

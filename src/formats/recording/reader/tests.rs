@@ -9,10 +9,13 @@ use chrono::{DateTime, TimeZone, Utc};
 use mcap::records::MessageHeader;
 
 use crate::formats::recording::cdr::{self, Header, ImageMsg, ImuMsg, Time};
-use crate::formats::recording::writer::IMAGE_SCHEMA;
+use crate::formats::recording::writer::{
+    CAMERA_INFO_SCHEMA, FRAME_METADATA_SCHEMA, HEADING_SCHEMA, IMAGE_SCHEMA,
+};
 use crate::formats::recording::{
     attitude_to_quaternion, FrameMeta, RecordedMessage, Recording, RecordingError,
-    RecordingOptions, RecordingWriter, HEADING_TOPIC, IMAGE_TOPIC, IMU_TOPIC, METADATA_TOPIC,
+    RecordingOptions, RecordingWriter, CAMERA_INFO_TOPIC, HEADING_TOPIC, IMAGE_TOPIC, IMU_TOPIC,
+    METADATA_TOPIC,
 };
 
 /// Deterministic pseudo-random values.
@@ -32,11 +35,11 @@ fn t0() -> DateTime<Utc> {
     Utc.with_ymd_and_hms(2025, 6, 21, 12, 0, 0).unwrap()
 }
 
-fn at_ms(ms: i64) -> DateTime<Utc> {
+pub(super) fn at_ms(ms: i64) -> DateTime<Utc> {
     t0() + chrono::Duration::milliseconds(ms) + chrono::Duration::nanoseconds(ms * 7 + 3)
 }
 
-fn image(format: PixelFormat, seed: u64) -> (RawImage, Vec<u16>) {
+pub(super) fn image(format: PixelFormat, seed: u64) -> (RawImage, Vec<u16>) {
     let mut rng = Lcg(seed);
     let max = u64::from(format.max_value());
     let values: Vec<u16> = (0..64 * 48)
@@ -66,7 +69,21 @@ fn meta(n: u64) -> FrameMeta {
     }
 }
 
-fn collect(path: &Path) -> (Vec<RecordedMessage>, Vec<RecordingError>) {
+/// A valid solution with `heading` and a few figures.
+pub(super) fn solution(heading: f64) -> crate::engine::HeadingSolution {
+    let mut s = crate::engine::HeadingSolution::failed_with(crate::engine::SolveFailure::Decode {
+        message: String::new(),
+    });
+    s.error = None;
+    s.heading_deg = Some(heading);
+    s.heading_alt_deg = Some((heading + 180.0) % 360.0);
+    s.heading_std_deg = Some(0.04);
+    s.units_used = 4000;
+    s.mode = Some(crate::engine::SolveMode::Tracking);
+    s
+}
+
+pub(super) fn collect(path: &Path) -> (Vec<RecordedMessage>, Vec<RecordingError>) {
     let reader = Recording::open(path).unwrap();
     let mut ok = Vec::new();
     let mut errors = Vec::new();
@@ -108,11 +125,8 @@ fn round_trip() {
             w.write_imu(at_ms(100 * i as i64 - 30), h, p, r).unwrap();
         }
         if i == 1 || i == 3 {
-            w.write_heading(
-                at_ms(100 * i as i64),
-                &serde_json::json!({"frame": i, "heading_deg": 12.5, "ok": true}),
-            )
-            .unwrap();
+            w.write_heading(at_ms(100 * i as i64), &solution(12.5 + i as f64))
+                .unwrap();
         }
         images.push((img, values));
     }
@@ -176,11 +190,16 @@ fn round_trip() {
             RecordedMessage::Heading { time, value } => {
                 let i = [1, 3][headings];
                 assert_eq!(*time, at_ms(100 * i));
-                assert_eq!(value["frame"], i);
+                assert_eq!(value["heading_deg"], 12.5 + i as f64);
+                assert_eq!(value["heading_std_deg"], 0.04);
+                assert_eq!(value["mode"], "tracking");
+                assert!(value["error"].is_null() && value["sun_bearing_deg"].is_null());
                 headings += 1;
             }
             RecordedMessage::Other { topic, .. } => panic!("unexpected topic {topic}"),
-            RecordedMessage::ImuWithoutOrientation { .. } => panic!("{m:?}"),
+            RecordedMessage::ImuWithoutOrientation { .. } | RecordedMessage::CameraInfo(_) => {
+                panic!("{m:?}")
+            }
         }
     }
     assert_eq!((frames, imus, headings), (5, 3, 2));
@@ -191,11 +210,16 @@ fn channels_follow_the_format() {
     let dir = tempfile::tempdir().unwrap();
     let path = dir.path().join("channels.mcap");
     let mut w = RecordingWriter::create(&path).unwrap();
+    w.set_lens(crate::optics::Lens::Equidistant {
+        f: 13.0,
+        cx: 31.5,
+        cy: 23.5,
+    });
     let (img, _) = image(PixelFormat::Mono12p, 9);
     let time = at_ms(5);
     w.write_frame(time, &img, &FrameMeta::default()).unwrap();
     w.write_imu(time, 90.0, 0.0, 0.0).unwrap();
-    w.write_heading(time, &serde_json::json!(1.5)).unwrap();
+    w.write_heading(time, &solution(1.5)).unwrap();
     w.finish().unwrap();
     let bytes = std::fs::read(&path).unwrap();
     let mut seen = BTreeMap::new();
@@ -231,11 +255,31 @@ fn channels_follow_the_format() {
                 assert_eq!(values, img.as_frame().unwrap().to_u16());
             }
             METADATA_TOPIC => {
-                let v: serde_json::Value = serde_json::from_slice(&m.data).unwrap();
-                assert_eq!(v["pixel_format"], "Mono12p");
-                assert_eq!(v["bits"], 12);
-                assert!(v["exposure_us"].is_null());
-                assert_eq!(v["reverse_x"], false);
+                assert_eq!(&schema.data[..], FRAME_METADATA_SCHEMA.as_bytes());
+                let v = cdr::decode_frame_metadata(&m.data).unwrap();
+                assert_eq!(v.pixel_format, "Mono12p");
+                assert_eq!(v.bits, 12);
+                assert!(v.exposure_us.is_nan());
+                assert!(!v.reverse_x && !v.has_frame_counter);
+                assert_eq!((v.offset_x, v.sensor_width), (-1, 0));
+                assert_eq!(v.header.frame_id, "camera");
+                assert_eq!(v.header.stamp.nanosec, 5_000_038);
+            }
+            HEADING_TOPIC => {
+                assert_eq!(&schema.data[..], HEADING_SCHEMA.as_bytes());
+                let h = cdr::decode_heading(&m.data).unwrap();
+                assert!(h.valid);
+                assert_eq!((h.heading_deg, h.heading_alt_deg), (1.5, 181.5));
+                assert_eq!(h.header.frame_id, "base_link");
+                assert_eq!(h.header.stamp.nanosec, 5_000_038);
+            }
+            CAMERA_INFO_TOPIC => {
+                assert_eq!(&schema.data[..], CAMERA_INFO_SCHEMA.as_bytes());
+                let c = cdr::decode_camera_info(&m.data).unwrap();
+                assert_eq!(c.distortion_model, "equidistant");
+                assert_eq!(c.d, [0.0; 4]);
+                assert_eq!(c.k, [13.0, 0.0, 31.5, 0.0, 13.0, 23.5, 0.0, 0.0, 1.0]);
+                assert_eq!((c.width, c.height), (64, 48));
             }
             IMU_TOPIC => {
                 let imu = cdr::decode_imu(&m.data).unwrap();
@@ -258,7 +302,11 @@ fn channels_follow_the_format() {
             ),
             (
                 METADATA_TOPIC.to_owned(),
-                expect("skycompass/CameraMetadata", "jsonschema", "json")
+                expect("skycompass_msgs/msg/FrameMetadata", "ros2msg", "cdr")
+            ),
+            (
+                CAMERA_INFO_TOPIC.to_owned(),
+                expect("sensor_msgs/msg/CameraInfo", "ros2msg", "cdr")
             ),
             (
                 IMU_TOPIC.to_owned(),
@@ -266,13 +314,13 @@ fn channels_follow_the_format() {
             ),
             (
                 HEADING_TOPIC.to_owned(),
-                expect("skycompass/Heading", "jsonschema", "json")
+                expect("skycompass_msgs/msg/HeadingSolution", "ros2msg", "cdr")
             ),
         ])
     );
     // The summary the MCAP library reads agrees.
     let summary = mcap::Summary::read(&bytes).unwrap().unwrap();
-    assert_eq!(summary.stats.unwrap().message_count, 4);
+    assert_eq!(summary.stats.unwrap().message_count, 5);
 }
 
 /// Writes `frames` noisy frames (and an IMU sample each) in small chunks.
@@ -1039,8 +1087,8 @@ fn writer_refuses_bad_input_and_keeps_going() {
     let after_2038 = Utc.with_ymd_and_hms(2038, 1, 19, 3, 14, 8).unwrap();
     let e = w.write_imu(after_2038, 0.0, 0.0, 0.0).unwrap_err();
     assert!(e.to_string().contains("int32 seconds"), "{e}");
-    // JSON headings have no ROS stamp, so 2038 is fine there.
-    w.write_heading(after_2038, &serde_json::json!({})).unwrap();
+    let e = w.write_heading(after_2038, &solution(1.0)).unwrap_err();
+    assert!(e.to_string().contains("int32 seconds"), "{e}");
     let (img, _) = image(PixelFormat::Mono16, 2);
     w.write_frame(at_ms(1), &img, &FrameMeta::default())
         .unwrap();
@@ -1049,5 +1097,6 @@ fn writer_refuses_bad_input_and_keeps_going() {
     assert_eq!(stats.count(IMU_TOPIC), 0);
     let (msgs, errors) = collect(&path);
     assert!(errors.is_empty());
-    assert_eq!(msgs.len(), 2);
+    // The one frame: nothing refused was written.
+    assert_eq!(msgs.len(), 1);
 }

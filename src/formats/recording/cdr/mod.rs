@@ -1,5 +1,6 @@
-//! A minimal CDR (XCDR1) encoder and decoder for the two ROS 2 messages a recording holds:
-//! `sensor_msgs/msg/Image` and `sensor_msgs/msg/Imu`.
+//! A minimal CDR (XCDR1) encoder and decoder for the ROS 2 messages a recording holds:
+//! `sensor_msgs/msg/Image` and `sensor_msgs/msg/Imu` here, `sensor_msgs/msg/CameraInfo` in
+//! [`camera_info`], and the `skycompass_msgs` types in [`skycompass`].
 //!
 //! Encoding is little-endian with the encapsulation header `[0x00, 0x01, 0x00, 0x00]`.
 //! Primitives are aligned to their size (doubles to 8) counted from the first byte after the
@@ -9,6 +10,15 @@
 //! against the buffer.
 
 use thiserror::Error;
+
+pub mod camera_info;
+pub mod skycompass;
+
+pub use camera_info::{decode_camera_info, encode_camera_info, CameraInfoMsg, RegionOfInterest};
+pub use skycompass::{
+    decode_frame_metadata, decode_heading, encode_frame_metadata, encode_heading, FrameMetadataMsg,
+    HeadingMsg,
+};
 
 /// Errors from decoding a CDR message.
 #[derive(Debug, Clone, PartialEq, Eq, Error)]
@@ -55,6 +65,14 @@ pub enum CdrError {
     InvalidUtf8 {
         /// The field.
         field: &'static str,
+    },
+    /// A `bool` byte is neither 0 nor 1.
+    #[error("CDR bool `{field}` is {value}, neither 0 nor 1")]
+    InvalidBool {
+        /// The field.
+        field: &'static str,
+        /// The byte found.
+        value: u8,
     },
 }
 
@@ -153,6 +171,33 @@ impl Encoder {
     fn f64(&mut self, v: f64) {
         self.align(8);
         self.buf.extend_from_slice(&v.to_le_bytes());
+    }
+
+    fn bool(&mut self, v: bool) {
+        self.buf.push(u8::from(v));
+    }
+
+    fn u64(&mut self, v: u64) {
+        self.align(8);
+        self.buf.extend_from_slice(&v.to_le_bytes());
+    }
+
+    fn i64(&mut self, v: i64) {
+        self.align(8);
+        self.buf.extend_from_slice(&v.to_le_bytes());
+    }
+
+    /// A fixed-size `float64[N]`: the doubles, no count.
+    fn f64_array(&mut self, v: &[f64]) {
+        for x in v {
+            self.f64(*x);
+        }
+    }
+
+    /// A `float64[]`: the count, then the doubles.
+    fn f64_seq(&mut self, v: &[f64]) {
+        self.len(v.len());
+        self.f64_array(v);
     }
 
     /// Writes a length as `u32`, saturating: callers keep lengths below 4 GiB.
@@ -278,6 +323,44 @@ impl<'a> Decoder<'a> {
 
     fn f64(&mut self, field: &'static str) -> Result<f64, CdrError> {
         self.array::<8>(field).map(f64::from_le_bytes)
+    }
+
+    fn bool(&mut self, field: &'static str) -> Result<bool, CdrError> {
+        match self.u8(field)? {
+            0 => Ok(false),
+            1 => Ok(true),
+            value => Err(CdrError::InvalidBool { field, value }),
+        }
+    }
+
+    fn u64(&mut self, field: &'static str) -> Result<u64, CdrError> {
+        self.array::<8>(field).map(u64::from_le_bytes)
+    }
+
+    fn i64(&mut self, field: &'static str) -> Result<i64, CdrError> {
+        self.array::<8>(field).map(i64::from_le_bytes)
+    }
+
+    /// A `float64[]`: the count is checked against the bytes left before anything is
+    /// allocated.
+    fn f64_seq(&mut self, field: &'static str) -> Result<Vec<f64>, CdrError> {
+        let n = self.u32(field)?;
+        if n == 0 {
+            // No element, so no alignment padding either.
+            return Ok(Vec::new());
+        }
+        let bytes = self.take(field, u64::from(n) * 8, 8)?;
+        Ok(bytes
+            .chunks_exact(8)
+            .map(|b| {
+                let mut a = [0u8; 8];
+                a.copy_from_slice(b);
+                if self.big_endian {
+                    a.reverse();
+                }
+                f64::from_le_bytes(a)
+            })
+            .collect())
     }
 
     fn string(&mut self, field: &'static str) -> Result<String, CdrError> {
