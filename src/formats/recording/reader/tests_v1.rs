@@ -3,7 +3,8 @@
 //! which `record` wrote from the bundled replay before the channels became CDR, reads back
 //! message for message as `record-3frames.expected.txt` lists it, and so does
 //! `rich-metadata.mcap`, written by the first format's writer with every pixel format and full
-//! camera metadata.
+//! camera metadata. The bundled recording, rewritten in the current format, holds the same
+//! frames byte for byte.
 
 use std::fmt::Write as _;
 use std::path::Path;
@@ -101,4 +102,27 @@ fn first_format_metadata_of_every_pixel_format_reads_as_before() {
     assert!(got.contains("offset_x: Some(200)"), "{got}");
     assert!(got.contains(r#""reason":"too_few_units""#), "{got}");
     assert!(!got.contains("error "), "{got}");
+}
+
+#[test]
+fn the_bundled_recording_holds_the_first_format_frames_unchanged() {
+    let frames = |text: &str| -> Vec<String> {
+        text.lines()
+            .filter(|l| l.starts_with("frame "))
+            .map(|l| {
+                l.split(" meta ").next().unwrap_or("").to_owned()
+                    + " "
+                    + l.rsplit(" pixels ").next().unwrap_or("")
+            })
+            .collect()
+    };
+    let old = reads_as_listed("record-3frames");
+    let bundled = describe(
+        &Path::new(env!("CARGO_MANIFEST_DIR")).join("fixtures/recordings/turning/turning.mcap"),
+    );
+    // Time, size, format and the pixels' hash of every frame.
+    assert_eq!(frames(&bundled)[..3], frames(&old)[..], "{bundled}");
+    assert_eq!(frames(&bundled).len(), 20);
+    assert_eq!(count(&bundled, "CameraInfo("), 1);
+    assert_eq!(count(&bundled, "heading "), 20);
 }
