@@ -1,5 +1,7 @@
-//! Interoperability with standard tools: the bundled recording opens in the Python `mcap`
-//! reader with rosbags' ROS 2 message decoding, and the published NMEA sentences parse in
+//! Interoperability with standard tools: recordings `record` writes and the bundled one open
+//! in the Python `mcap` reader with `mcap_ros2` decoding and in rosbags' `AnyReader`, every
+//! message of every channel decoded with the values recorded, and the published NMEA
+//! sentences parse in
 //! pynmea2 with their checksums checked. `scripts/test.sh` provides the Python environment
 //! (SKYCOMPASS_PYTHON); without it, outside CI, the checks are skipped with a note.
 
@@ -19,14 +21,11 @@ fn script(name: &str) -> String {
         .to_string()
 }
 
-#[test]
-fn the_recording_opens_in_the_python_mcap_and_rosbags_tools() {
-    let Some(py) = python() else { return };
-    let rec =
-        Path::new(env!("CARGO_MANIFEST_DIR")).join("fixtures/recordings/turning/turning.mcap");
-    let out = Command::new(&py)
+/// Runs `check_mcap.py` on `rec`: its JSON summary.
+fn check_mcap(py: &str, rec: &Path) -> serde_json::Value {
+    let out = Command::new(py)
         .arg(script("check_mcap.py"))
-        .arg(&rec)
+        .arg(rec)
         .output()
         .expect("run python");
     assert!(
@@ -34,28 +33,221 @@ fn the_recording_opens_in_the_python_mcap_and_rosbags_tools() {
         "{}",
         String::from_utf8_lossy(&out.stderr)
     );
-    let v: serde_json::Value = serde_json::from_slice(&out.stdout).expect("JSON summary");
-    assert_eq!(v["profile"], "ros2");
-    for topic in ["/camera/image_raw", "/camera/metadata", "/ins/imu"] {
-        assert_eq!(v["counts"][topic], 20, "{topic}: {v}");
-    }
-    assert_eq!(v["first_image"]["width"], 612);
-    assert_eq!(v["first_image"]["height"], 512);
-    assert_eq!(v["first_image"]["encoding"], "mono8");
-    assert_eq!(v["schema_text_decoder"], "mcap_ros2");
-    // REP 103: the first frame's true heading is 300°, i.e. an ENU yaw of 90° − 300° = 150°.
-    let q: Vec<f64> = v["first_imu"]["orientation"]
-        .as_array()
+    serde_json::from_slice(&out.stdout).expect("JSON summary")
+}
+
+/// `record` of the bundled replay, as fast as it reads, into `dir`.
+fn record_the_bundled_replay(dir: &Path) -> std::path::PathBuf {
+    let fixture = Path::new(env!("CARGO_MANIFEST_DIR")).join("fixtures/recordings/turning");
+    let cfg = std::fs::read_to_string(fixture.join("skycompass.toml"))
         .unwrap()
+        .replace(
+            "path = \"turning.mcap\"",
+            &format!(
+                "path = {:?}",
+                fixture.join("turning.mcap").display().to_string()
+            ),
+        )
+        .replace("speed = \"recorded\"", "speed = \"fast\"");
+    let cfg_path = dir.join("skycompass.toml");
+    std::fs::write(&cfg_path, cfg).unwrap();
+    let out_path = dir.join("recorded.mcap");
+    let out = Command::new(env!("CARGO_BIN_EXE_skycompass"))
+        .arg("record")
+        .arg("--config")
+        .arg(&cfg_path)
+        .arg("--out")
+        .arg(&out_path)
+        .output()
+        .expect("run skycompass record");
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    out_path
+}
+
+/// Equal to the last bit or two: serde_json's default float parsing can be one ulp off the
+/// shortest representation Python prints.
+fn assert_close(a: &[f64], b: &[f64], what: &str) {
+    assert_eq!(a.len(), b.len(), "{what}: {a:?} vs {b:?}");
+    for (x, y) in a.iter().zip(b) {
+        assert!(
+            (x - y).abs() <= 4.0 * f64::EPSILON * x.abs().max(y.abs()),
+            "{what}: {a:?} vs {b:?}"
+        );
+    }
+}
+
+fn f64s(v: &serde_json::Value) -> Vec<f64> {
+    v.as_array()
+        .unwrap_or_else(|| panic!("not an array: {v}"))
         .iter()
         .map(|x| x.as_f64().unwrap())
-        .collect();
-    let yaw = 2.0 * q[2].atan2(q[3]).to_degrees();
-    let heading = skycompass::angles::wrap_360(90.0 - yaw);
+        .collect()
+}
+
+#[test]
+fn rosbags_and_the_mcap_reader_decode_every_message_record_writes() {
+    use skycompass::recording::{RecordedMessage, Recording};
+    let Some(py) = python() else { return };
+    let dir = tempfile::tempdir().unwrap();
+    let rec = record_the_bundled_replay(dir.path());
+    let v = check_mcap(&py, &rec);
+    assert_eq!(v["profile"], "ros2");
+    assert_eq!(v["schema_text_decoder"], "mcap_ros2");
+    // rosbags' AnyReader, opened on the file with an empty type store, read every message
+    // of every channel, each equal to what mcap_ros2 decoded from the embedded schema text.
+    let counts = serde_json::json!({
+        "/camera/image_raw": 20, "/camera/metadata": 20, "/ins/imu": 20,
+        "/skycompass/heading": 20, "/camera/camera_info": 1
+    });
+    assert_eq!(v["counts"], counts, "{v}");
+    assert_eq!(v["anyreader_counts"], counts, "{v}");
+    assert_eq!(
+        v["anyreader_types"],
+        serde_json::json!({
+            "/camera/image_raw": "sensor_msgs/msg/Image",
+            "/camera/metadata": "skycompass_msgs/msg/FrameMetadata",
+            "/ins/imu": "sensor_msgs/msg/Imu",
+            "/skycompass/heading": "skycompass_msgs/msg/HeadingSolution",
+            "/camera/camera_info": "sensor_msgs/msg/CameraInfo"
+        })
+    );
+    // The embedded definitions of our own types are the repository's .msg files.
+    for name in ["HeadingSolution", "FrameMetadata"] {
+        let file = Path::new(env!("CARGO_MANIFEST_DIR"))
+            .join("msg/skycompass_msgs/msg")
+            .join(format!("{name}.msg"));
+        let text = std::fs::read_to_string(file).unwrap();
+        let schema = v["schemas"][format!("skycompass_msgs/msg/{name}")]
+            .as_str()
+            .unwrap();
+        assert!(
+            schema.starts_with(&format!(
+                "{text}\n{}\nMSG: std_msgs/Header\n",
+                "=".repeat(80)
+            )),
+            "{name}: {schema}"
+        );
+    }
+
+    // What skycompass's own reader reads from the same file.
+    let (mut frames, mut imus, mut headings) = (Vec::new(), Vec::new(), Vec::new());
+    for m in Recording::open(&rec).unwrap().messages() {
+        match m.unwrap() {
+            RecordedMessage::Frame(f) => frames.push(f),
+            RecordedMessage::Imu(i) => imus.push(i),
+            RecordedMessage::Heading { value, .. } => headings.push(value),
+            _ => {}
+        }
+    }
+    let stamp = |t: chrono::DateTime<chrono::Utc>| t.timestamp_nanos_opt().unwrap();
+    // Images: size, encoding and every pixel (CRC-32 of the data).
+    let images = v["images"].as_array().unwrap();
+    assert_eq!(images.len(), frames.len());
+    for (py_img, f) in images.iter().zip(&frames) {
+        assert_eq!(py_img["stamp_ns"], stamp(f.time));
+        assert_eq!(
+            (py_img["width"].as_u64(), py_img["height"].as_u64()),
+            (Some(612), Some(512))
+        );
+        assert_eq!(py_img["encoding"], "mono8");
+        assert_eq!(py_img["crc32"], crc32fast::hash(&f.image.data));
+    }
+    // Metadata: the camera's format and bits of every frame.
+    for m in v["metadata"].as_array().unwrap() {
+        assert_eq!(
+            (m["pixel_format"].as_str(), m["bits"].as_u64()),
+            (Some("Mono8"), Some(8))
+        );
+        assert!(m["exposure_us"].is_null() && m["offset_x"] == -1, "{m}");
+    }
+    // Attitude: the quaternions as recorded; the first is heading 300°, ENU yaw 150°.
+    let imu = v["imu"].as_array().unwrap();
+    assert_eq!(imu.len(), imus.len());
+    for (py_q, i) in imu.iter().zip(&imus) {
+        assert_close(&f64s(&py_q["orientation"]), &i.orientation, "orientation");
+    }
+    let q = f64s(&imu[0]["orientation"]);
+    let heading = skycompass::angles::wrap_360(90.0 - 2.0 * q[2].atan2(q[3]).to_degrees());
     assert!(
         (heading - 300.0).abs() < 1e-9,
         "heading {heading} from {q:?}"
     );
+    // The lens: the fixture's equidistant f = 130.43 raw pixels, centre (305.5, 255.5).
+    let info = &v["camera_info"][0];
+    assert_eq!(info["stamp_ns"], stamp(frames[0].time));
+    assert_eq!(info["distortion_model"], "equidistant");
+    assert_eq!(f64s(&info["d"]), [0.0; 4]);
+    let f = 130.43478260869566;
+    assert_close(
+        &f64s(&info["k"]),
+        &[f, 0.0, 305.5, 0.0, f, 255.5, 0.0, 0.0, 1.0],
+        "K",
+    );
+    assert_eq!(
+        (info["width"].as_u64(), info["height"].as_u64()),
+        (Some(612), Some(512))
+    );
+    // Headings: the numbers record solved, as skycompass reads them, near the truth.
+    let py_headings = v["headings"].as_array().unwrap();
+    assert_eq!(py_headings.len(), headings.len());
+    for (h, ours) in py_headings.iter().zip(&headings) {
+        for key in [
+            "heading_deg",
+            "heading_std_deg",
+            "similarity",
+            "residual_rms_deg",
+        ] {
+            let (a, b) = (h[key].as_f64(), ours[key].as_f64());
+            assert!(a.is_some() && b.is_some(), "{key}: {h} vs {ours}");
+            assert_close(&[a.unwrap_or(0.0)], &[b.unwrap_or(f64::NAN)], key);
+        }
+        assert_eq!(h["valid"], true, "{h}");
+        assert_eq!(h["error_reason"], "");
+        assert!(h["heading_std_deg"].as_f64().unwrap() < 0.2, "{h}");
+    }
+    let truth = [300.0, 304.0, 308.0, 312.0];
+    for (h, t) in py_headings.iter().zip(truth) {
+        let got = h["heading_deg"].as_f64().unwrap();
+        assert!(
+            skycompass::angles::heading_diff_deg(got, t).abs() < 0.2,
+            "{got} vs {t}"
+        );
+    }
+}
+
+#[test]
+fn the_bundled_recording_opens_in_the_python_mcap_and_rosbags_tools() {
+    let Some(py) = python() else { return };
+    let rec =
+        Path::new(env!("CARGO_MANIFEST_DIR")).join("fixtures/recordings/turning/turning.mcap");
+    let v = check_mcap(&py, &rec);
+    assert_eq!(v["profile"], "ros2");
+    for topic in [
+        "/camera/image_raw",
+        "/camera/metadata",
+        "/ins/imu",
+        "/skycompass/heading",
+    ] {
+        assert_eq!(v["counts"][topic], 20, "{topic}: {v}");
+        assert_eq!(v["anyreader_counts"][topic], 20, "{topic}: {v}");
+    }
+    assert_eq!(v["counts"]["/camera/camera_info"], 1);
+    assert_eq!(v["first_image"]["width"], 612);
+    assert_eq!(v["first_image"]["height"], 512);
+    assert_eq!(v["first_image"]["encoding"], "mono8");
+    // The quick start's figures: the first headings against the truth of 300°, 304°, ….
+    let headings: Vec<String> = v["headings"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .take(4)
+        .map(|h| format!("{:.2}", h["heading_deg"].as_f64().unwrap()))
+        .collect();
+    assert_eq!(headings, ["299.86", "303.92", "307.92", "311.96"]);
 }
 
 #[test]
