@@ -1,8 +1,11 @@
 //! The whole daemon on a full-resolution recording (2448×2048 Mono8, 88° FOV, a vehicle turning
 //! right and back left, so that the looping replay is one continuous drive): replayed as fast
 //! as possible (frames/s and CPU per frame) and at its recorded 22 fps (CPU use of the process,
-//! and frame-to-publish latency p50/p99 from the published JSON). Not a timed test: run with
-//! `cargo bench --bench daemon`; the numbers are printed.
+//! and frame-to-publish latency p50/p99 from the published JSON). With the `ros2` feature, then
+//! the CPU at 22 fps without and with ROS 2 publishing, alternating in one session, in a network
+//! namespace of the benchmark's own (DDS discovery stays on its `lo`) with a Cyclone DDS
+//! subscriber (`SKYCOMPASS_PYTHON`, as in the tests) taking every Imu in a process of its own.
+//! Not a timed test: run with `cargo bench --bench daemon`; the numbers are printed.
 
 use skycompass::config::Config;
 use skycompass::daemon::{run, Control};
@@ -13,6 +16,8 @@ use std::sync::Arc;
 use std::time::{Duration, Instant};
 
 mod common;
+#[cfg(feature = "ros2")]
+use common::full_resolution_position;
 use common::{free_port, full_resolution_recording, replay_config, FPS, FRAMES};
 
 /// User + system CPU seconds of this process (USER_HZ is 100 in /proc on Linux).
@@ -29,7 +34,101 @@ fn percentile(v: &mut [f64], p: f64) -> f64 {
     v[((v.len() - 1) as f64 * p).round() as usize]
 }
 
+/// Set, with the recording's path, in the copy of the benchmark that runs in the namespace.
+#[cfg(feature = "ros2")]
+const ROS2_CHILD: &str = "SKYCOMPASS_BENCH_ROS2_RECORDING";
+
+/// Returns the summary, the wall and CPU seconds of the whole run, and the CPU share of one
+/// core in steady state (from 2 s after the start, once the unit table is built and the first
+/// cold solve done, to the stop request).
+fn timed(cfg: Config, secs: f64) -> (skycompass::daemon::RunSummary, f64, f64, f64) {
+    let control = Arc::new(Control::default());
+    let stopper = {
+        let c = control.clone();
+        std::thread::spawn(move || {
+            std::thread::sleep(Duration::from_secs(2));
+            let (c1, w1) = (cpu_seconds(), Instant::now());
+            std::thread::sleep(Duration::from_secs_f64(secs - 2.0));
+            let steady = (cpu_seconds() - c1) / w1.elapsed().as_secs_f64();
+            c.stop.store(true, std::sync::atomic::Ordering::SeqCst);
+            steady
+        })
+    };
+    let (c0, w0) = (cpu_seconds(), Instant::now());
+    let hooks = skycompass::daemon::Hooks {
+        ready: &|| {},
+        alive: &|| {},
+        status: &|_| {},
+    };
+    let s = run(cfg, None, &Default::default(), control, &hooks).expect("run");
+    let (wall, cpu) = (w0.elapsed().as_secs_f64(), cpu_seconds() - c0);
+    let steady = stopper.join().expect("stopper");
+    (s, wall, cpu, steady)
+}
+
+/// CPU at 22 fps without and with ROS 2 publishing, three runs each, alternating; run inside
+/// the namespace.
+#[cfg(feature = "ros2")]
+fn ros2_cpu(rec: &std::path::Path) {
+    for args in [
+        &["link", "set", "lo", "up"][..],
+        &["link", "set", "lo", "multicast", "on"],
+        &["route", "add", "224.0.0.0/4", "dev", "lo"],
+    ] {
+        let ok = std::process::Command::new("ip").args(args).status();
+        assert!(ok.is_ok_and(|s| s.success()), "ip {args:?}");
+    }
+    let pos = full_resolution_position();
+    let mut cfg = replay_config(rec, pos);
+    cfg.source.replay.looping = true;
+    cfg.source.replay.speed = ReplaySpeed::Recorded;
+    cfg.publish.json_tcp = None;
+    let script =
+        std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("scripts/interop/ros2_listen.py");
+    let listener = std::env::var("SKYCOMPASS_PYTHON").ok().map(|py| {
+        std::process::Command::new("timeout")
+            .args(["200", &py])
+            .arg(script)
+            .args(["0", "/skycompass/imu", "/diagnostics", "150", "1000000"])
+            .stdout(std::process::Stdio::piped())
+            .stderr(std::process::Stdio::null())
+            .spawn()
+            .expect("Cyclone DDS listener")
+    });
+    let (mut without, mut with) = (Vec::new(), Vec::new());
+    for _ in 0..3 {
+        cfg.publish.ros2.enabled = false;
+        without.push(100.0 * timed(cfg.clone(), 12.0).3);
+        cfg.publish.ros2.enabled = true;
+        with.push(100.0 * timed(cfg.clone(), 12.0).3);
+    }
+    let received = listener.map(|l| {
+        // `timeout` passes the TERM on to the listener, whose lines are already written.
+        let _ = std::process::Command::new("kill")
+            .arg(l.id().to_string())
+            .status();
+        let out = l.wait_with_output().expect("listener");
+        String::from_utf8_lossy(&out.stdout)
+            .lines()
+            .filter(|l| l.contains("\"imu\""))
+            .count()
+    });
+    println!(
+        "replay at {FPS} fps, CPU in steady state: without ROS 2 median {:.1} % (runs {:?}), with ROS 2 publishing median {:.1} % (runs {:?}); the Cyclone DDS subscriber took {} Imu",
+        percentile(&mut without.clone(), 0.5),
+        without.iter().map(|v| (v * 10.0).round() / 10.0).collect::<Vec<_>>(),
+        percentile(&mut with.clone(), 0.5),
+        with.iter().map(|v| (v * 10.0).round() / 10.0).collect::<Vec<_>>(),
+        received.map_or("no (SKYCOMPASS_PYTHON not set)".to_string(), |n| n.to_string()),
+    );
+}
+
 fn main() {
+    #[cfg(feature = "ros2")]
+    if let Some(rec) = std::env::var_os(ROS2_CHILD) {
+        ros2_cpu(std::path::Path::new(&rec));
+        return;
+    }
     let dir = tempfile::tempdir().expect("temp dir");
     let rec = dir.path().join("full.mcap");
     let pos = full_resolution_recording(&rec);
@@ -44,33 +143,6 @@ fn main() {
     // Steady state: the recording loops and the run is stopped after a fixed time, so that
     // start-up (unit table, first cold solve) is spread over hundreds of frames.
     cfg.source.replay.looping = true;
-    // Returns the summary, the wall and CPU seconds of the whole run, and the CPU share of one
-    // core in steady state (from 2 s after the start, once the unit table is built and the
-    // first cold solve done, to the stop request).
-    let timed = |cfg: Config, secs: f64| {
-        let control = Arc::new(Control::default());
-        let stopper = {
-            let c = control.clone();
-            std::thread::spawn(move || {
-                std::thread::sleep(Duration::from_secs(2));
-                let (c1, w1) = (cpu_seconds(), Instant::now());
-                std::thread::sleep(Duration::from_secs_f64(secs - 2.0));
-                let steady = (cpu_seconds() - c1) / w1.elapsed().as_secs_f64();
-                c.stop.store(true, std::sync::atomic::Ordering::SeqCst);
-                steady
-            })
-        };
-        let (c0, w0) = (cpu_seconds(), Instant::now());
-        let hooks = skycompass::daemon::Hooks {
-            ready: &|| {},
-            alive: &|| {},
-            status: &|_| {},
-        };
-        let s = run(cfg, None, &Default::default(), control, &hooks).expect("run");
-        let (wall, cpu) = (w0.elapsed().as_secs_f64(), cpu_seconds() - c0);
-        let steady = stopper.join().expect("stopper");
-        (s, wall, cpu, steady)
-    };
 
     // 1. As fast as possible.
     cfg.source.replay.speed = ReplaySpeed::Fast;
@@ -129,4 +201,18 @@ fn main() {
         percentile(&mut lat, 0.99),
         lat.len()
     );
+
+    // 3. The same without and with ROS 2, in a network namespace of its own (bounded in time).
+    #[cfg(feature = "ros2")]
+    {
+        let exe = std::env::current_exe().expect("benchmark executable");
+        let status = std::process::Command::new("timeout")
+            .args(["300", "unshare", "-rn", "--"])
+            .arg(exe)
+            .arg("--bench")
+            .env(ROS2_CHILD, &rec)
+            .status()
+            .expect("timeout/unshare");
+        assert!(status.success(), "the ROS 2 comparison failed: {status}");
+    }
 }

@@ -5,10 +5,10 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 scripts/install-deps.sh
 venv=target/interop-venv
-if [ ! -x "$venv/bin/python" ] || ! "$venv/bin/python" -c "import mcap, mcap_ros2, rosbags, numpy, pynmea2, scipy, astropy, pyskylumos" 2>/dev/null; then
+if [ ! -x "$venv/bin/python" ] || ! "$venv/bin/python" -c "import mcap, mcap_ros2, rosbags, numpy, pynmea2, scipy, astropy, pyskylumos, cyclonedds" 2>/dev/null; then
     python3 -m venv "$venv"
     "$venv/bin/pip" install --quiet --disable-pip-version-check mcap mcap-ros2-support rosbags numpy pynmea2 \
-        scipy 'astropy>=8,<9'
+        scipy 'astropy>=8,<9' cyclonedds
     # pyskylumos (the independent sky renderer of tests/trust.rs) declares Python ≥ 3.12 for
     # its PEP 695 type aliases alone; bookworm has 3.11, so the aliases become assignments.
     "$venv/bin/pip" install --quiet --disable-pip-version-check --no-deps --ignore-requires-python pyskylumos==0.1.3

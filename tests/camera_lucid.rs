@@ -208,8 +208,6 @@ fn a_camera_whose_own_auto_exposure_stays_on_is_reported_and_not_fought() {
     assert_eq!(d.wait_exit(Duration::from_secs(10)), 0, "{}", d.log_text());
 }
 
-/// Set in the copy of the test binary that runs inside the namespace.
-const NETNS_CHILD: &str = "SKYCOMPASS_TEST_IN_NETNS";
 const NETNS_TEST: &str =
     "in_a_namespace_whose_mtu_is_below_the_cameras_packet_the_stream_fits_and_nothing_fragments";
 /// Loopback MTU in the namespace: below the camera's 9000, and not 576 + 4k.
@@ -244,24 +242,8 @@ fn fragments_while(
 
 #[test]
 fn in_a_namespace_whose_mtu_is_below_the_cameras_packet_the_stream_fits_and_nothing_fragments() {
-    if std::env::var_os(NETNS_CHILD).is_none() {
-        // This test again, alone, in a new user and network namespace (bounded in time).
-        let exe = std::env::current_exe().unwrap();
-        let out = Command::new("timeout")
-            .args(["180", "unshare", "-rn", "--"])
-            .arg(exe)
-            .args([NETNS_TEST, "--exact", "--nocapture", "--test-threads=1"])
-            .env(NETNS_CHILD, "1")
-            .output()
-            .expect("timeout/unshare");
-        let text = format!(
-            "{}\n{}",
-            String::from_utf8_lossy(&out.stdout),
-            String::from_utf8_lossy(&out.stderr)
-        );
-        println!("{text}");
-        assert!(out.status.success(), "in the namespace: {text}");
-        assert!(text.contains("1 passed"), "{text}");
+    // This test again, alone, in a new user and network namespace (bounded in time).
+    if !common::in_own_network_namespace(NETNS_TEST, 180) {
         return;
     }
     let ip = Command::new("ip")

@@ -11,6 +11,15 @@ pub const FRAMES: usize = 44;
 /// Its frame rate.
 pub const FPS: f64 = 22.0;
 
+/// Where the recording is taken.
+pub fn full_resolution_position() -> Position {
+    Position {
+        lat: 48.137,
+        lon: 11.575,
+        alt: 520.0,
+    }
+}
+
 /// Writes `FRAMES` frames of 2448×2048 Mono8 at `FPS` to `path` (88° of sky rendered, a
 /// vehicle turning right by 0.5° a frame and back, with the attitude on `/ins/imu`) and
 /// returns where they were taken.
@@ -18,11 +27,7 @@ pub fn full_resolution_recording(path: &Path) -> Position {
     let mut cam = Camera::phx050s(1);
     cam.render_limit_deg = 46.0;
     let t0: chrono::DateTime<chrono::Utc> = "2026-06-21T07:30:00Z".parse().unwrap();
-    let pos = Position {
-        lat: 48.137,
-        lon: 11.575,
-        alt: 520.0,
-    };
+    let pos = full_resolution_position();
     let sun = skycompass::sun::sun_position(&t0, &pos, Some(Default::default())).unwrap();
     let mut w = RecordingWriter::create(path).expect("recording");
     for i in 0..FRAMES {

@@ -97,7 +97,21 @@ fn init_logging(verbose: u8, default: &str, format: LogFormat) {
         1 => "info",
         _ => "debug",
     };
-    let filter = EnvFilter::try_from_default_env().unwrap_or_else(|_| EnvFilter::new(level));
+    // The DDS stack (RustDDS, ros2-client) logs every socket and discovery step at info:
+    // warnings only, unless `RUST_LOG` names it.
+    let spec = std::env::var("RUST_LOG")
+        .ok()
+        .filter(|s| !s.trim().is_empty())
+        .unwrap_or_else(|| level.to_string());
+    let quiet = |spec: &str| -> String {
+        ["rustdds", "ros2_client"]
+            .iter()
+            .filter(|c| !spec.contains(*c))
+            .map(|c| format!(",{c}=warn"))
+            .collect()
+    };
+    let filter = EnvFilter::try_new(format!("{spec}{}", quiet(&spec)))
+        .unwrap_or_else(|_| EnvFilter::new(format!("{level}{}", quiet(level))));
     // A second initialisation (impossible here) would only keep the first subscriber.
     let builder = tracing_subscriber::fmt()
         .with_env_filter(filter)

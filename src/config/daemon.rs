@@ -262,6 +262,8 @@ pub struct PublishSection {
     pub stale_after_s: f64,
     /// Also print every frame's JSON line (class ATT) on standard output.
     pub stdout: bool,
+    /// `[publish.ros2]`: the heading on ROS 2 topics.
+    pub ros2: super::Ros2Section,
 }
 
 impl Default for PublishSection {
@@ -276,6 +278,7 @@ impl Default for PublishSection {
             http: Some(local(9735)),
             stale_after_s: 2.0,
             stdout: false,
+            ros2: super::Ros2Section::default(),
         }
     }
 }
@@ -438,6 +441,7 @@ pub(super) fn validate(
             );
         }
     }
+    super::ros2::validate(&publish.ros2)?;
     let gap = inputs.attitude_max_gap_s;
     if !(gap.is_finite() && (0.0..=10.0).contains(&gap)) {
         return bad(

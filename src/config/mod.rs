@@ -1,6 +1,7 @@
 //! The TOML configuration file: the engine's sections (sensor, polarizer, lens, optics, mount,
 //! solver, quality thresholds, calibration file, an optional static location: [`engine`],
-//! [`lens`]) and the daemon's (source, pipeline, publishers, live inputs, logging: [`daemon`]).
+//! [`lens`]) and the daemon's (source, pipeline, publishers, live inputs, logging: [`daemon`];
+//! `[publish.ros2]`: [`ros2`]).
 //!
 //! The file is parsed once, into types: addresses, times, pixel formats and the NMEA talker are
 //! read into theirs as the file is read (`typed`), and a value that does not parse is refused
@@ -16,6 +17,7 @@
 pub mod daemon;
 pub mod engine;
 pub mod lens;
+pub mod ros2;
 #[cfg(test)]
 mod tests;
 mod typed;
@@ -23,6 +25,7 @@ mod typed;
 pub use daemon::*;
 pub use engine::*;
 pub use lens::*;
+pub use ros2::{Ros2Reliability, Ros2Section};
 
 use crate::calibration::CalibrationError;
 use serde::{Deserialize, Serialize};

@@ -524,6 +524,10 @@ fn all_key_bounds() -> Vec<KeyBounds> {
         ),
         int("pipeline.queue_depth", 1.0, 64.0),
         float("publish.stale_after_s", 0.0, 3600.0, OPEN_LO),
+        int("publish.ros2.domain_id", 0.0, 232.0),
+        int("publish.ros2.history_depth", 1.0, 1000.0),
+        float("publish.ros2.attitude_std_deg", 0.0, 90.0, OPEN_LO),
+        float("publish.ros2.diagnostics_period_s", 0.0, 60.0, CLOSED),
         float("inputs.max_age_s", 0.0, 3600.0, OPEN_LO),
         float("inputs.attitude_max_gap_s", 0.0, 10.0, CLOSED),
         with(

@@ -1,6 +1,7 @@
 //! Publishers of headings on tokio: NMEA 0183 over UDP and TCP ([`nmea_out`]), gpsd's JSON
 //! protocol over TCP ([`json_out`]) and `/metrics` and `/health` over HTTP on hyper
-//! ([`http`]).
+//! ([`http`]); with the `ros2` feature, `sensor_msgs/msg/Imu` and diagnostics on ROS 2 topics
+//! over DDS (`ros2`).
 //!
 //! [`start`] binds every configured listener and spawns the tasks; the returned [`Publisher`]
 //! takes reports from any thread ([`Publisher::publish`] is a non-blocking broadcast send) and
@@ -19,10 +20,13 @@
 pub mod http;
 pub mod json_out;
 pub mod nmea_out;
+#[cfg(feature = "ros2")]
+pub mod ros2;
 
 use crate::config::{PublishSection, MAX_AGE_S};
 use crate::engine::HeadingSolution;
 use crate::formats::nmea::ThsMode;
+use crate::geometry::coordinates::Tilt;
 use crate::service::metrics::{Metrics, Sink, SourceState};
 use chrono::{DateTime, Utc};
 use std::net::SocketAddr;
@@ -45,6 +49,8 @@ pub struct HeadingReport {
     pub outcome: Outcome,
     /// Capture to solution, seconds.
     pub latency_s: f64,
+    /// The roll and pitch the frame was levelled with (None: solved level).
+    pub tilt: Option<Tilt>,
 }
 
 /// What a report says.
@@ -127,6 +133,8 @@ pub struct PublishConfig {
     pub tcp_send_buffer: Option<u32>,
     /// Talker and THS mode of the NMEA sentences.
     pub nmea: nmea_out::NmeaStyle,
+    /// `[publish.ros2]` (published only when `enabled`, in a build with the `ros2` feature).
+    pub ros2: crate::config::Ros2Section,
 }
 
 impl PublishConfig {
@@ -152,6 +160,7 @@ impl PublishConfig {
                 talker: section.nmea_talker,
                 mode,
             },
+            ros2: section.ros2.clone(),
         }
     }
 }
@@ -438,6 +447,11 @@ pub async fn start(
         Some(a) => Some(bind_tcp("HTTP listener", a, None)?),
         None => None,
     };
+    #[cfg(feature = "ros2")]
+    let ros2 = match cfg.ros2.enabled {
+        true => Some(ros2::Ros2Publisher::create(&cfg.ros2)?),
+        false => None,
+    };
 
     let mut tasks = Vec::new();
     if udp.has_targets() {
@@ -471,6 +485,13 @@ pub async fn start(
             shared.clone(),
             cfg.stale_after,
         )));
+    }
+    #[cfg(feature = "ros2")]
+    if let Some(node) = ros2 {
+        tracing::info!(node = %node.node_name(), domain_id = cfg.ros2.domain_id,
+            imu = %cfg.ros2.resolve(&cfg.ros2.imu_topic),
+            diagnostics = %cfg.ros2.resolve(&cfg.ros2.diagnostics_topic), "ROS 2 node started");
+        tasks.push(tokio::spawn(node.run(tx.subscribe(), shared.clone())));
     }
     tracing::info!(
         nmea_udp = %list(&cfg.nmea_udp),
@@ -901,6 +922,7 @@ pub(crate) mod testutil {
             .unwrap_or_default(),
             outcome: Outcome::Frame(solution),
             latency_s: 0.05,
+            tilt: None,
         }
     }
 

@@ -936,6 +936,7 @@ fn a_report_without_a_frame_is_invalid_names_the_source_state_and_is_no_frame_fo
             source_state: SourceState::Stalled,
         },
         latency_s: 0.0,
+        tilt: None,
     };
     assert!(!r.is_valid());
     assert_eq!(r.valid_heading(), None);

@@ -12,6 +12,7 @@
 use crate::config::Config;
 use crate::daemon_config::SourceKind;
 use crate::engine::HeadingSolution;
+use crate::geometry::coordinates::Tilt;
 use crate::publish::{self, HeadingReport, Health, Outcome};
 use crate::service::frame_solver::{Engines, FrameSolver, TiltFrom};
 use crate::service::inputs::{listen_nmea_udp_addr, InputKind, LiveInputs};
@@ -622,6 +623,7 @@ fn process_loop(cfg: &Config, mut solver: FrameSolver, l: &Loop<'_>) -> RunSumma
                             source_state: health.source_state(),
                         },
                         latency_s: 0.0,
+                        tilt: None,
                     });
                 }
                 continue;
@@ -643,6 +645,10 @@ fn process_loop(cfg: &Config, mut solver: FrameSolver, l: &Loop<'_>) -> RunSumma
         }
         let t0 = Instant::now();
         let raw = frame.raw().map_err(|e| e.to_string());
+        let tilt = attitude.as_ref().ok().copied().flatten().map(|a| Tilt {
+            roll_deg: a.roll_deg,
+            pitch_deg: a.pitch_deg,
+        });
         let solution = solver.solve(&frame, raw, attitude);
         metrics.observe_stage(Stage::MeasureFit, t0.elapsed().as_secs_f64());
         count += 1;
@@ -656,6 +662,7 @@ fn process_loop(cfg: &Config, mut solver: FrameSolver, l: &Loop<'_>) -> RunSumma
             capture_time: frame.capture_time,
             outcome: Outcome::Frame(solution),
             latency_s: frame.arrival.elapsed().as_secs_f64(),
+            tilt,
         };
         if print {
             use std::io::Write;

@@ -168,3 +168,32 @@ pub fn assert_numpy_read(view: &serde_json::Value, shape: &[usize], values: &[f6
         );
     }
 }
+
+/// Set in the copy of a test binary that runs inside a network namespace of its own.
+pub const NETNS_CHILD: &str = "SKYCOMPASS_TEST_IN_NETNS";
+
+/// Runs the test `test` of this binary again, alone, in a new user and network namespace
+/// (`unshare -rn`, bounded by `timeout_s`), and checks that it passed there: returns false.
+/// In that copy, returns true at once, for the test to set up the namespace and run.
+pub fn in_own_network_namespace(test: &str, timeout_s: u32) -> bool {
+    if std::env::var_os(NETNS_CHILD).is_some() {
+        return true;
+    }
+    let exe = std::env::current_exe().unwrap();
+    let out = std::process::Command::new("timeout")
+        .args([&timeout_s.to_string(), "unshare", "-rn", "--"])
+        .arg(exe)
+        .args([test, "--exact", "--nocapture", "--test-threads=1"])
+        .env(NETNS_CHILD, "1")
+        .output()
+        .expect("timeout/unshare");
+    let text = format!(
+        "{}\n{}",
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr)
+    );
+    println!("{text}");
+    assert!(out.status.success(), "in the namespace: {text}");
+    assert!(text.contains("1 passed"), "{text}");
+    false
+}
