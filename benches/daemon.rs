@@ -95,12 +95,14 @@ fn ros2_cpu(rec: &std::path::Path) {
             .spawn()
             .expect("Cyclone DDS listener")
     });
-    let (mut without, mut with) = (Vec::new(), Vec::new());
+    let (mut without, mut with, mut published) = (Vec::new(), Vec::new(), 0);
     for _ in 0..3 {
         cfg.publish.ros2.enabled = false;
         without.push(100.0 * timed(cfg.clone(), 12.0).3);
         cfg.publish.ros2.enabled = true;
-        with.push(100.0 * timed(cfg.clone(), 12.0).3);
+        let (s, _, _, steady) = timed(cfg.clone(), 12.0);
+        with.push(100.0 * steady);
+        published += s.solved;
     }
     let received = listener.map(|l| {
         // `timeout` passes the TERM on to the listener, whose lines are already written.
@@ -114,7 +116,7 @@ fn ros2_cpu(rec: &std::path::Path) {
             .count()
     });
     println!(
-        "replay at {FPS} fps, CPU in steady state: without ROS 2 median {:.1} % (runs {:?}), with ROS 2 publishing median {:.1} % (runs {:?}); the Cyclone DDS subscriber took {} Imu",
+        "replay at {FPS} fps, CPU in steady state: without ROS 2 median {:.1} % (runs {:?}), with ROS 2 publishing median {:.1} % (runs {:?}); the Cyclone DDS subscriber took {} of the {published} Imu",
         percentile(&mut without.clone(), 0.5),
         without.iter().map(|v| (v * 10.0).round() / 10.0).collect::<Vec<_>>(),
         percentile(&mut with.clone(), 0.5),

@@ -69,16 +69,35 @@ fn listen(py: &str, seconds: f64, stamps: usize) -> Child {
     child
 }
 
-/// The listener's samples (its JSON lines), once it has finished.
-fn samples(child: Child) -> (Vec<serde_json::Value>, Vec<serde_json::Value>) {
+/// What the listener received, once it has finished.
+struct Samples {
+    imu: Vec<serde_json::Value>,
+    diagnostics: Vec<serde_json::Value>,
+    /// The nodes announced on `ros_discovery_info`.
+    nodes: Vec<serde_json::Value>,
+}
+
+fn samples(child: Child) -> Samples {
     let out = child.wait_with_output().expect("listener");
     assert!(out.status.success(), "listener failed: {:?}", out.status);
     let all: Vec<serde_json::Value> = String::from_utf8_lossy(&out.stdout)
         .lines()
         .map(|l| serde_json::from_str(l).expect("listener JSON"))
         .collect();
-    let (imu, diag) = all.into_iter().partition(|v| v["topic"] == "imu");
-    (imu, diag)
+    let of = |topic: &str| -> Vec<serde_json::Value> {
+        all.iter()
+            .filter(|v| v["topic"] == topic)
+            .cloned()
+            .collect()
+    };
+    Samples {
+        imu: of("imu"),
+        diagnostics: of("diagnostics"),
+        nodes: of("ros_discovery_info")
+            .iter()
+            .flat_map(|v| v["nodes"].as_array().cloned().unwrap_or_default())
+            .collect(),
+    }
 }
 
 fn config(max_residual_deg: Option<f64>) -> Config {
@@ -129,7 +148,11 @@ fn cyclone_dds_receives_the_headings_of_the_recording_as_ros_2_imu_and_diagnosti
         2 * truth.len(),
         Duration::from_secs(30),
     );
-    let (imu, diag) = samples(listener);
+    let Samples {
+        imu,
+        diagnostics: diag,
+        nodes,
+    } = samples(listener);
     println!(
         "{} Imu and {} diagnostics in {:.1} s",
         imu.len(),
@@ -139,6 +162,13 @@ fn cyclone_dds_receives_the_headings_of_the_recording_as_ros_2_imu_and_diagnosti
     d.signal("TERM");
     assert_eq!(d.wait_exit(Duration::from_secs(10)), 0, "{}", d.log_text());
 
+    // The node announces itself as ROS 2 nodes do, with its writers.
+    assert!(
+        nodes.iter().any(|n| n["namespace"] == "/skycompass"
+            && n["name"] == "skycompass"
+            && n["writers"].as_u64() >= Some(2)),
+        "ros_discovery_info: {nodes:?}"
+    );
     let std_at = |stamp: i64| {
         att.iter()
             .find(|a| stamp_of(a["time"].as_str().unwrap()) == stamp)
@@ -206,7 +236,11 @@ fn cyclone_dds_receives_the_headings_of_the_recording_as_ros_2_imu_and_diagnosti
     let listener = listen(&py, 8.0, 1);
     let mut d = Daemon::start(&write_config(dir.path(), &config(Some(0.01))), &[]);
     d.wait_log("ROS 2 node started", Duration::from_secs(20));
-    let (imu, diag) = samples(listener);
+    let Samples {
+        imu,
+        diagnostics: diag,
+        ..
+    } = samples(listener);
     d.signal("TERM");
     assert_eq!(d.wait_exit(Duration::from_secs(10)), 0, "{}", d.log_text());
     assert!(imu.is_empty(), "{} Imu published with status V", imu.len());

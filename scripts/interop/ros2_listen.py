@@ -1,12 +1,13 @@
-"""Subscribes to the daemon's ROS 2 topics with Eclipse Cyclone DDS (the `cyclonedds` PyPI
+"""Subscribes to the daemon's ROS 2 topics (and `ros_discovery_info`, where ROS 2 nodes
+announce themselves) with Eclipse Cyclone DDS (the `cyclonedds` PyPI
 package, an independent DDS implementation), the ROS 2 IDL types declared here as rmw
 declares them on the wire (`sensor_msgs::msg::dds_::Imu_` on `rt/<topic>`), and prints one
 JSON line per sample received.
 
     ros2_listen.py DOMAIN IMU_TOPIC DIAGNOSTICS_TOPIC SECONDS STAMPS
 
-Stops when STAMPS distinct Imu stamps and at least one diagnostics array have arrived, or
-after SECONDS. Prints {"ready": true} on standard error once the readers exist.
+Stops when STAMPS distinct Imu stamps, a diagnostics array and a node announcement have
+arrived, or after SECONDS. Prints {"ready": true} on standard error once the readers exist.
 """
 
 import json
@@ -81,6 +82,27 @@ class DiagnosticArray(IdlStruct, typename="diagnostic_msgs::msg::dds_::Diagnosti
     status: sequence[DiagnosticStatus]
 
 
+@dataclass
+class Gid(IdlStruct, typename="rmw_dds_common::msg::dds_::Gid_"):
+    data: array[uint8, 16]
+
+
+@dataclass
+class NodeEntitiesInfo(IdlStruct, typename="rmw_dds_common::msg::dds_::NodeEntitiesInfo_"):
+    node_namespace: str
+    node_name: str
+    reader_gid_seq: sequence[Gid]
+    writer_gid_seq: sequence[Gid]
+
+
+@dataclass
+class ParticipantEntitiesInfo(
+    IdlStruct, typename="rmw_dds_common::msg::dds_::ParticipantEntitiesInfo_"
+):
+    gid: Gid
+    node_entities_info_seq: sequence[NodeEntitiesInfo]
+
+
 def stamp_ns(h):
     return h.stamp.sec * 1_000_000_000 + h.stamp.nanosec
 
@@ -104,10 +126,21 @@ def main():
             Policy.History.KeepLast(100),
         ),
     )
+    nodes_reader = DataReader(
+        dp,
+        Topic(dp, "ros_discovery_info", ParticipantEntitiesInfo),
+        qos=Qos(
+            Policy.Reliability.Reliable(max_blocking_time=0),
+            Policy.Durability.TransientLocal,
+            Policy.History.KeepLast(10),
+        ),
+    )
     print(json.dumps({"ready": True}), file=sys.stderr, flush=True)
-    seen, diagnostics = set(), 0
+    seen, diagnostics, announcements = set(), 0, 0
     deadline = time.monotonic() + seconds
-    while time.monotonic() < deadline and (len(seen) < stamps or diagnostics == 0):
+    while time.monotonic() < deadline and (
+        len(seen) < stamps or diagnostics == 0 or announcements == 0
+    ):
         for m in imu_reader.take(N=100):
             seen.add(stamp_ns(m.header))
             q = m.orientation
@@ -133,6 +166,19 @@ def main():
                     "hardware_id": s.hardware_id,
                     "values": {kv.key: kv.value for kv in s.values},
                 }), flush=True)
+        for m in nodes_reader.take(N=10):
+            announcements += 1
+            print(json.dumps({
+                "topic": "ros_discovery_info",
+                "nodes": [
+                    {
+                        "namespace": n.node_namespace,
+                        "name": n.node_name,
+                        "writers": len(n.writer_gid_seq),
+                    }
+                    for n in m.node_entities_info_seq
+                ],
+            }), flush=True)
         time.sleep(0.01)
 
 
