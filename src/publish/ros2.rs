@@ -530,6 +530,36 @@ mod tests {
         assert_eq!(value("units_used").as_deref(), Some("5000"));
         assert_eq!(value("frame_rate_hz").as_deref(), Some("22.00"));
         assert_eq!(value("source_state").as_deref(), Some("streaming"));
+
+        // A valid heading whose half-turn choice is unsafe: published, diagnostics at WARN.
+        let mut unsafe_choice = report(5, Some(10.0));
+        if let Outcome::Frame(s) = &mut unsafe_choice.outcome {
+            s.ambiguity_resolved = false;
+        }
+        assert!(imu_message(&unsafe_choice, &cfg).is_some());
+        let d = diagnostics_message(&unsafe_choice, &cfg, ctx);
+        assert_eq!(d.status[0].level, LEVEL_WARN);
+        assert!(
+            d.status[0].message.contains("half-turn"),
+            "{}",
+            d.status[0].message
+        );
+        // No frame at all: ERROR naming the source state.
+        let none = HeadingReport {
+            outcome: Outcome::NoFrame {
+                seconds: 3.0,
+                source_state: crate::service::metrics::SourceState::Lost,
+            },
+            ..report(6, None)
+        };
+        assert!(imu_message(&none, &cfg).is_none());
+        let d = diagnostics_message(&none, &cfg, ctx);
+        assert_eq!(d.status[0].level, LEVEL_ERROR);
+        assert!(
+            d.status[0].message.contains("source lost"),
+            "{}",
+            d.status[0].message
+        );
     }
 
     #[test]
