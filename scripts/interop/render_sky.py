@@ -17,6 +17,12 @@ the frame's quantisation. Sky models:
 
 Radiance is the CIE standard clear sky (type 12) with the sun disc saturating.
 
+Lenses: the PHX050S-P fisheye binned by ``binning`` (equidistant), or, with ``"lens":
+{"model": "pinhole", "width", "height", "fx", "fy", "cx", "cy"}``, an ideal pinhole camera of
+any size. A polarizer error common to the sensor (``"polarizer": {"gain": [g0, g45, g90, g135],
+"angle_offset_deg": [...]}``) is applied from the physics: each micro-polarizer passes, by
+Malus's law, g·(I/2)·(1 + p·cos 2(ψ − α − Δα)) for its own gain g and true angle α + Δα.
+
 For the Berry family the script also computes the Cramér–Rao bound of the sun bearing from the
 per-pixel Fisher information of its own noise model, with each unit's intensity and DOP as
 nuisance parameters (an estimator that fits the AOP only), over the units in the FOV.
@@ -253,11 +259,26 @@ def render(spec):
     return codes, max_code, dict(out)
 
 
+def pinhole_directions(w, h, fx, fy, cx, cy):
+    """Unit view directions of every raw pixel of an ideal pinhole camera (z the optical axis)."""
+    v, u = np.mgrid[0:h, 0:w].astype(np.float64)
+    d = np.stack([(u - cx) / fx, (v - cy) / fy, np.ones_like(u)], axis=-1)
+    d /= np.linalg.norm(d, axis=-1, keepdims=True)
+    return d, np.arccos(np.clip(d[..., 2], -1, 1))
+
+
 def render_mean(spec):
     """The noise-free mean of every pixel (full scale), the largest code and the truth."""
-    binning = int(spec.get("binning", 4))
-    w, h, f, cx, cy = lens(binning)
-    dirs, theta = pixel_directions(w, h, f, cx, cy, spec.get("sampling") == "unit")
+    pinhole = spec.get("lens", {}).get("model") == "pinhole"
+    if pinhole:
+        ln = spec["lens"]
+        w, h = int(ln["width"]), int(ln["height"])
+        dirs, theta = pinhole_directions(w, h, *(float(ln[k]) for k in ("fx", "fy", "cx", "cy")))
+        f = cx = cy = None
+    else:
+        binning = int(spec.get("binning", 4))
+        w, h, f, cx, cy = lens(binning)
+        dirs, theta = pixel_directions(w, h, f, cx, cy, spec.get("sampling") == "unit")
     heading = float(spec["heading_deg"])
     if "time" in spec:
         sun_az, sun_el = astropy_sun(spec["time"], float(spec["lat"]), float(spec["lon"]))
@@ -298,7 +319,17 @@ def render_mean(spec):
     psi_pol = -sense * psi
     v, u = np.mgrid[0:h, 0:w]
     alpha = np.where(v % 2 == 0, np.where(u % 2 == 0, 90.0, 45.0), np.where(u % 2 == 0, 135.0, 0.0))
-    mean = 0.5 * intensity * (1 + dop * np.cos(2 * psi_pol - 2 * np.radians(alpha)))
+    gain = np.ones_like(alpha)
+    pol = spec.get("polarizer")
+    if pol:
+        # Each micro-polarizer's own gain and true angle (channel order 0°, 45°, 90°, 135°).
+        g = [float(x) for x in pol.get("gain", [1, 1, 1, 1])]
+        da = [float(x) for x in pol.get("angle_offset_deg", [0, 0, 0, 0])]
+        nominal = alpha.copy()
+        for k, a in enumerate((0.0, 45.0, 90.0, 135.0)):
+            gain = np.where(nominal == a, g[k], gain)
+            alpha = np.where(nominal == a, a + da[k], alpha)
+    mean = 0.5 * gain * intensity * (1 + dop * np.cos(2 * psi_pol - 2 * np.radians(alpha)))
     bits = int(spec.get("bits", 8))
     max_code = (1 << bits) - 1
     fw = float(spec.get("full_well_e", 10500.0))
@@ -307,7 +338,7 @@ def render_mean(spec):
     out = {"heading_deg": heading, "sun_azimuth_deg": sun_az, "sun_elevation_deg": sun_el}
     out["sun_bearing_deg"] = (sun_az - heading) % 360.0
     out["spec"] = {"A": a, "k1": k1, "k2": k2, "model": model}
-    if model == "improved-berry" and not tilted and spec.get("crb", True):
+    if model == "improved-berry" and not tilted and not pinhole and spec.get("crb", True):
         spec = dict(spec, sun_azimuth_deg=sun_az, sun_elevation_deg=sun_el)
         out["crb_bearing_deg"] = crb(spec, w, h, f, cx, cy, s, (a, k1, k2), exposure, fw, read, max_code)
     return mean, max_code, out

@@ -4,11 +4,12 @@
 use super::dataset::{
     check_stop, progress_bar, stop_flag, write_atomically, Dataset, DatasetArgs, Interrupted,
 };
+use super::relative::{choose_scope, sequence_error, series_lines, CrossValidation};
 use super::{parse_model, usage};
 use anyhow::Context;
 use clap::Args;
 use skycompass::calibration::fit::{
-    check_references, AtmosphereFit, CalibrateConfig, CalibrateError, Calibrator, Control,
+    check_sequence, AtmosphereFit, CalibrateConfig, CalibrateError, Calibrator, Control, Scope,
 };
 use skycompass::figures::calibration_maps::CalibrationMaps;
 use skycompass::sky::ModelKind;
@@ -40,13 +41,29 @@ pub struct CalibrateArgs {
     /// Worker threads (default: one per core).
     #[arg(long, value_name = "N", value_parser = clap::value_parser!(u32).range(1..=256))]
     threads: Option<u32>,
-    /// Calibration passes (the atmosphere is refitted to the corrected AOP between passes).
+    /// Calibration passes (the atmosphere is refitted to the corrected AOP between passes). With
+    /// --relative the least: passes go on until the fitted sun moves by less than 0.002° (at
+    /// most 20).
     #[arg(long, default_value_t = 2, value_parser = clap::value_parser!(u32).range(1..=5))]
     passes: u32,
     /// The atmosphere of the theoretical AOP: one for the whole sequence, or one per frame (the
     /// paper's Step 2; the uncorrected sensor errors then bias it).
     #[arg(long, value_enum, default_value_t = Atmosphere::Sequence)]
     atmosphere: Atmosphere,
+    /// What one fit covers: sensor (one set of the AOP-visible combinations for every unit;
+    /// from 8 frames over 90° of rotation), smooth (low-order maps over the sensor; 12 frames
+    /// over 90°) or unit (each unit on its own; 20 sky states). Default: unit for absolute
+    /// headings; with --relative, chosen from the frames and their rotations (printed).
+    #[arg(long, value_parser = parse_scope)]
+    scope: Option<Scope>,
+    /// With --relative: also calibrate on every other frame and solve the rest with and
+    /// without that calibration, printing both relative-rotation errors.
+    #[arg(long, requires = "relative")]
+    cross_validate: bool,
+}
+
+fn parse_scope(s: &str) -> Result<Scope, String> {
+    s.parse()
 }
 
 /// `--atmosphere`.
@@ -84,13 +101,19 @@ pub fn run(args: CalibrateArgs) -> anyhow::Result<()> {
         Atmosphere::Sequence => AtmosphereFit::Sequence,
         Atmosphere::PerFrame => AtmosphereFit::PerFrame,
     };
-    // Every check before the long part: enough frames and headings for 20 parameters.
-    let states = check_references(
-        &data.references,
-        cfg.sensor.mount_yaw_offset_deg,
-        cfg.min_sky_states,
-    )
-    .map_err(|e| usage(format!("{e}")))?;
+    let yaw = cfg.sensor.mount_yaw_offset_deg;
+    let (scope, scope_why) =
+        choose_scope(args.scope, &data.references, yaw, data.relative.is_some());
+    cfg.scope = scope;
+    cfg.relative = data.relative;
+    // Every check before the long part: enough frames, headings and rotation for the scope.
+    let (states, _) =
+        check_sequence(&data.references, yaw, scope).map_err(|e| sequence_error(&data, &e))?;
+    let mut cv = if args.cross_validate {
+        Some(CrossValidation::new(&data, &cfg)?)
+    } else {
+        None
+    };
     let bounds = cfg.unit.bounds;
     let mut cal = Calibrator::new(cfg, data.len()).map_err(|e| usage(e.to_string()))?;
     tracing::info!(
@@ -106,10 +129,15 @@ pub fn run(args: CalibrateArgs) -> anyhow::Result<()> {
         .context("starting the worker threads")?;
 
     let pb = progress_bar(data.len() as u64, "frames");
-    data.for_each(|_, img, r| {
+    data.for_each(|index, img, r| {
         check_stop(&stop)?;
         let frame = img.as_frame().map_err(|e| usage(e.to_string()))?;
         cal.add_frame(&frame, r).map_err(|e| usage(e.to_string()))?;
+        if let Some(cv) = cv.as_mut().filter(|_| index % 2 == 0) {
+            cv.calibrator
+                .add_frame(&frame, r)
+                .map_err(|e| usage(e.to_string()))?;
+        }
         pb.inc(1);
         Ok(())
     })?;
@@ -147,6 +175,10 @@ pub fn run(args: CalibrateArgs) -> anyhow::Result<()> {
         Err(e) => return Err(usage(e.to_string())),
     };
     check_stop(&stop)?;
+    let cross = match &cv {
+        Some(cv) => Some(pool.install(|| cv.finish(&data, &engine_cfg, &stop))?),
+        None => None,
+    };
     let elapsed = t0.elapsed();
 
     write_atomically(&args.out, |tmp| {
@@ -160,6 +192,17 @@ pub fn run(args: CalibrateArgs) -> anyhow::Result<()> {
             m.insert("seconds_frames".into(), t_frames.as_secs_f64().into());
             m.insert("threads".into(), pool.current_num_threads().into());
             m.insert("input".into(), data.summary_json());
+            if let (Some((o, series)), Some(cv)) = (&cross, &cv) {
+                m.insert(
+                    "cross_validation".into(),
+                    serde_json::json!({
+                        "scope": cv.scope.0,
+                        "calibrated_frames": o.report.frames,
+                        "relative_sun": o.report.relative_sun,
+                        "series": series,
+                    }),
+                );
+            }
         }
         let text = serde_json::to_string_pretty(&json).context("serializing the report")?;
         write_atomically(path, |tmp| {
@@ -182,10 +225,35 @@ pub fn run(args: CalibrateArgs) -> anyhow::Result<()> {
         r.sky_states,
         r.model.name()
     );
+    println!("scope: {scope_why}; {} passes", r.passes);
+    if let Some(sun) = &r.relative_sun {
+        match sun.elevation_deg {
+            Some(e) => println!(
+                "sun fitted in the frame of rotation 0: bearing {:.2}° clockwise from forward, elevation {e:.2}° (rotation spread {:.1}°)",
+                sun.bearing_offset_deg, r.rotation_spread_deg
+            ),
+            None => println!(
+                "sun from the frame times: the heading at rotation 0 is {:.2}° (rotation spread {:.1}°)",
+                skycompass::angles::wrap_360(-sun.bearing_offset_deg),
+                r.rotation_spread_deg
+            ),
+        }
+    }
     println!(
         "per-unit AOP residual (median): {:.2}° before, {:.2}° after; {:.1} fit iterations per unit; {} units left nominal",
         r.aop_rms_before_deg, r.aop_rms_after_deg, r.mean_iterations, r.units_skipped
     );
+    if let (Some((o, series)), Some(cv)) = (&cross, &cv) {
+        println!(
+            "cross-validation: calibrated on the {} even frames (scope {}), solved the {} odd frames:",
+            o.report.frames,
+            cv.scope.1,
+            data.len() - o.report.frames
+        );
+        for line in series_lines(series) {
+            println!("  {line}");
+        }
+    }
     println!(
         "time: {:.1} s ({:.1} s reading and modelling frames, {:.1} s fitting units on {} threads)",
         elapsed.as_secs_f64(),
@@ -274,6 +342,10 @@ mod tests {
     fn report(atmospheres: &[(f64, f64, f64)], at_bound: f64) -> CalibrationReport {
         CalibrationReport {
             model: ModelKind::ImprovedBerry,
+            scope: skycompass::calibration::fit::Scope::Unit,
+            passes: 2,
+            rotation_spread_deg: 10.0,
+            relative_sun: None,
             fov_deg: 88.0,
             frames: atmospheres.len(),
             sky_states: atmospheres.len(),

@@ -24,6 +24,8 @@ use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 
+mod relative;
+
 /// Options shared by `calibrate` and `evaluate`.
 #[derive(Debug, Args)]
 pub struct DatasetArgs {
@@ -56,6 +58,11 @@ pub struct DatasetArgs {
     /// and reporting what was skipped.
     #[arg(long)]
     pub strict: bool,
+    /// The CSV of --frames gives rotations relative to the first frame:
+    /// file,rotation[,pitch,roll][,time]. The sun's bearing in the first frame (and, without
+    /// times and a place, its elevation) is fitted once for the sequence.
+    #[arg(long, requires = "frames")]
+    pub relative: bool,
     /// Configuration (sensor, lens, FOV, location); without it the bundled defaults.
     #[arg(long, value_name = "PATH")]
     pub config: Option<PathBuf>,
@@ -136,6 +143,10 @@ pub struct Dataset {
     /// What of the recording could not be read and was skipped.
     pub unreadable: Unreadable,
     bits: Option<u32>,
+    /// For rotations relative to the first frame (`--relative`): how the sun is known.
+    pub relative: Option<skycompass::calibration::fit::RelativeSun>,
+    /// The CSV the references came from, for messages.
+    pub csv: Option<PathBuf>,
 }
 
 /// Frames left out, with the reason of the first.
@@ -343,6 +354,14 @@ impl Dataset {
                 p
             }),
         };
+        if args.relative {
+            let (Some(dir), Some(csv)) = (&args.frames, &args.attitude) else {
+                return Err(usage(
+                    "--relative reads a folder of frames: give --frames DIR --attitude refs.csv",
+                ));
+            };
+            return relative::open(dir, csv, config, position);
+        }
         let Some(position) = position else {
             return Err(usage(
                 "the sun's position needs the location: give --lat and --lon, or set [location] \
@@ -571,6 +590,8 @@ impl Dataset {
             max_attitude_gap_s,
             unreadable,
             bits,
+            relative: None,
+            csv: args.attitude.clone(),
         })
     }
 

@@ -62,6 +62,9 @@ pub fn run(args: EvaluateArgs) -> anyhow::Result<()> {
         .map_err(|e| usage(e.to_string()))?;
         calibrations.push((label, cal));
     }
+    if data.relative.is_some() {
+        return run_relative(&args, &data, &engine, &calibrations, &stop);
+    }
     if let Some(f) = args.fovs.0.iter().find(|f| !(**f > 0.0 && **f < 180.0)) {
         return Err(usage(format!("--fovs: {f} is not in (0, 180) degrees")));
     }
@@ -174,6 +177,48 @@ pub fn run(args: EvaluateArgs) -> anyhow::Result<()> {
     eprintln!(
         "wrote evaluation.json, tables.txt, heading_error.png/.svg and {} AOP figures (aop_frame_N.png/.svg) to {}",
         evaluation.figures.len(),
+        args.out.display()
+    );
+    Ok(())
+}
+
+/// `evaluate --relative`: the relative-rotation error of every frame, uncalibrated and with
+/// each calibration, as text (`tables.txt`) and JSON (`evaluation.json`).
+fn run_relative(
+    args: &EvaluateArgs,
+    data: &Dataset,
+    engine: &skycompass::engine::EngineConfig,
+    calibrations: &[(String, Calibration)],
+    stop: &std::sync::atomic::AtomicBool,
+) -> anyhow::Result<()> {
+    std::fs::create_dir_all(&args.out)
+        .with_context(|| format!("creating the output directory {}", args.out.display()))?;
+    let series = super::relative::evaluate_frames(data, engine, calibrations, |_| true, stop)?;
+    let mut text = format!(
+        "{}\n\nrelative rotation error (solved without time or place, FOV {}°, each frame cold):\n",
+        data.describe(),
+        engine.fov_deg
+    );
+    for line in super::relative::series_lines(&series) {
+        text.push_str(&format!("  {line}\n"));
+    }
+    print!("{text}");
+    let json = serde_json::json!({
+        "relative": true,
+        "fov_deg": engine.fov_deg,
+        "rotations_deg": data.references.iter().map(|r| r.heading_deg).collect::<Vec<_>>(),
+        "series": series,
+        "input": data.summary_json(),
+    });
+    let json = serde_json::to_string_pretty(&json).context("serializing the evaluation")?;
+    for (name, body) in [("evaluation.json", json + "\n"), ("tables.txt", text)] {
+        let path = args.out.join(name);
+        write_atomically(&path, |tmp| {
+            std::fs::write(tmp, body).with_context(|| format!("writing {}", tmp.display()))
+        })?;
+    }
+    eprintln!(
+        "wrote evaluation.json and tables.txt to {}",
         args.out.display()
     );
     Ok(())

@@ -10,6 +10,7 @@ mod early_signal;
 mod evaluate;
 mod figures;
 mod record;
+mod relative;
 mod run;
 mod simulate;
 mod solve;

@@ -6,8 +6,10 @@
 //! [`Evaluator`] takes frames with their reference one at a time and runs one engine per model,
 //! FOV and calibration; [`Evaluation`] holds the tables. No I/O happens here.
 
+pub mod relative;
 pub mod tables;
 
+pub use relative::{relative_error, RelativeError, RelativeEvaluator, RelativeSeries};
 pub use tables::{AopFigure, Evaluation, Evaluator, EvaluatorConfig, HeadingSeries};
 
 fn wrapped(errors: &[Option<f64>]) -> Vec<f64> {

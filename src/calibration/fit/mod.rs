@@ -16,12 +16,16 @@
 
 pub mod atmosphere;
 mod frame;
+pub mod relative;
+pub mod scope;
 pub mod unit_fit;
 
 pub use frame::{analyse_frame, FrameAnalysis};
 use frame::{atmosphere_data, measure_units, FrameModel};
+pub use relative::RelativeSun;
+pub use scope::Scope;
 
-use crate::calibration::Calibration;
+use crate::calibration::{Calibration, UnitErrors};
 use crate::geometry::angles::wrap_360;
 use crate::geometry::coordinates::{sun_direction, Tilt, C64};
 use crate::geometry::sun::SunAngles;
@@ -32,6 +36,8 @@ use crate::sky::{AtmosParams, ModelKind, SunPos};
 use crate::solver::{Bounds, FitData};
 use atmosphere::{fit_atmosphere, fit_atmosphere_joint, AtmosFit};
 use rayon::prelude::*;
+use relative::{fit_sun_and_atmosphere, SunSkyFit};
+use scope::{aop_rms_deg, fit_pooled, fit_smooth, rotation_spread_deg, PooledUnit};
 use serde::Serialize;
 use std::collections::BTreeSet;
 use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
@@ -40,6 +46,13 @@ use unit_fit::{fit_unit, UnitFit, UnitFitConfig, UnitObservation, NPARAM};
 /// Fewest frames, and fewest distinct sky states (sun bearing, elevation, tilt), for the 20
 /// parameters of a unit: the paper asks for more than 20 AOP images of different positions.
 pub const MIN_SKY_STATES: usize = 20;
+
+/// Most passes of a relative calibration (see [`Calibrator::solve`]).
+pub const MAX_RELATIVE_PASSES: usize = 20;
+
+/// A relative calibration's passes stop once the fitted sun moves by less than this between
+/// two passes, degrees.
+pub const RELATIVE_SUN_TOLERANCE_DEG: f64 = 0.002;
 
 /// Settings of a field calibration.
 #[derive(Debug, Clone, PartialEq)]
@@ -80,6 +93,11 @@ pub struct CalibrateConfig {
     /// (the sensor errors bias the first atmosphere fit slightly, and every unit would inherit
     /// the bias).
     pub passes: usize,
+    /// What one fit covers: each unit, the whole sensor, or smooth maps over it.
+    pub scope: Scope,
+    /// Rotations relative to the first frame instead of absolute headings: the sun's bearing
+    /// (and without a time its elevation) fitted once for the sequence (see [`relative`]).
+    pub relative: Option<RelativeSun>,
 }
 
 impl Default for CalibrateConfig {
@@ -110,6 +128,8 @@ impl CalibrateConfig {
             unit: UnitFitConfig::default(),
             passes: 2,
             atmosphere: AtmosphereFit::Sequence,
+            scope: Scope::Unit,
+            relative: None,
         }
     }
 }
@@ -194,6 +214,22 @@ pub enum CalibrateError {
         /// Required.
         required: usize,
     },
+    /// Too few frames, or too little rotation, for a sensor-wide or smooth calibration.
+    #[error("too few frames or too little rotation for the {scope} calibration: {frames} frames ({states} distinct sky states) over {spread_deg:.1}° of rotation; it needs at least {need_frames} frames over at least {need_spread_deg}°")]
+    TooLittleData {
+        /// The scope's name.
+        scope: &'static str,
+        /// Frames.
+        frames: usize,
+        /// Distinct states.
+        states: usize,
+        /// Spread of the headings, degrees.
+        spread_deg: f64,
+        /// Frames needed.
+        need_frames: usize,
+        /// Spread needed, degrees.
+        need_spread_deg: f64,
+    },
     /// A reference value is not finite or the sun is below the horizon.
     #[error("reference of frame {index}: {reason}")]
     BadReference {
@@ -260,6 +296,36 @@ pub fn check_references(
         });
     }
     Ok(n)
+}
+
+/// Checks a sequence as [`check_references`] does, against what `scope` needs (frames,
+/// distinct sky states, the spread of the headings). Returns the number of distinct states and
+/// the spread, degrees.
+pub fn check_sequence(
+    refs: &[FrameReference],
+    mount_yaw_offset_deg: f64,
+    scope: Scope,
+) -> Result<(usize, f64), CalibrateError> {
+    let needs = scope.needs();
+    let spread = rotation_spread_deg(&refs.iter().map(|r| r.heading_deg).collect::<Vec<_>>());
+    if scope == Scope::Unit {
+        return Ok((
+            check_references(refs, mount_yaw_offset_deg, needs.states)?,
+            spread,
+        ));
+    }
+    let states = check_references(refs, mount_yaw_offset_deg, 0)?;
+    if refs.len() < needs.frames || states < needs.states || spread < needs.spread_deg {
+        return Err(CalibrateError::TooLittleData {
+            scope: scope.name(),
+            frames: refs.len(),
+            states,
+            spread_deg: spread,
+            need_frames: needs.frames,
+            need_spread_deg: needs.spread_deg,
+        });
+    }
+    Ok((states, spread))
 }
 
 /// One observation as stored: the four channels (0..65535 of full scale) and the theoretical
@@ -336,6 +402,14 @@ pub struct ParamStats {
 pub struct CalibrationReport {
     /// Model of the theoretical AOP.
     pub model: ModelKind,
+    /// What one fit covered.
+    pub scope: Scope,
+    /// Passes made.
+    pub passes: usize,
+    /// Spread of the reference headings (rotations), degrees.
+    pub rotation_spread_deg: f64,
+    /// For rotations relative to the first frame: the fitted sun.
+    pub relative_sun: Option<RelativeSunReport>,
     /// FOV, degrees.
     pub fov_deg: f64,
     /// Frames used.
@@ -360,6 +434,30 @@ pub struct CalibrationReport {
     pub parameters: Vec<ParamStats>,
     /// Per frame.
     pub frames_detail: Vec<FrameReport>,
+}
+
+/// The sun fitted to a relative sequence.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct RelativeSunReport {
+    /// The sun's azimuth in the reference (first) frame's heading frame, degrees clockwise
+    /// from forward (without a time), or the offset added to every SPA azimuth (with one).
+    pub bearing_offset_deg: f64,
+    /// The fitted elevation, degrees (None: SPA's per frame).
+    pub elevation_deg: Option<f64>,
+}
+
+impl RelativeSunReport {
+    /// How far this sun stands from `other`: the larger of the bearing and elevation
+    /// differences, degrees.
+    pub fn moved_from(&self, other: &RelativeSunReport) -> f64 {
+        let b =
+            crate::geometry::angles::wrap_180(self.bearing_offset_deg - other.bearing_offset_deg);
+        let e = match (self.elevation_deg, other.elevation_deg) {
+            (Some(a), Some(b)) => a - b,
+            _ => 0.0,
+        };
+        b.abs().max(e.abs())
+    }
 }
 
 /// The result of a calibration.
@@ -489,24 +587,50 @@ impl Calibrator {
         Ok(report)
     }
 
+    /// The checks of the sequence for the configured scope: distinct sky states and the
+    /// spread of the headings.
+    fn check(&self) -> Result<(usize, f64), CalibrateError> {
+        let yaw = self.cfg.sensor.mount_yaw_offset_deg;
+        match self.cfg.scope {
+            Scope::Unit => {
+                let states = check_references(&self.refs, yaw, self.cfg.min_sky_states)?;
+                let headings: Vec<f64> = self.refs.iter().map(|r| r.heading_deg).collect();
+                Ok((states, rotation_spread_deg(&headings)))
+            }
+            scope => check_sequence(&self.refs, yaw, scope),
+        }
+    }
+
     /// Step 3: fits every unit in parallel, in `passes` passes (see [`CalibrateConfig::passes`]).
     /// Deterministic: the result does not depend on the number of threads. `control.progress`
     /// counts units over all passes (units × passes in all).
     pub fn solve(&self, control: &Control<'_>) -> Result<CalibrationOutcome, CalibrateError> {
-        check_references(
-            &self.refs,
-            self.cfg.sensor.mount_yaw_offset_deg,
-            self.cfg.min_sky_states,
-        )?;
-        let (targets, reports) = self.model_targets(None);
-        let mut out = self.solve_pass(control, &targets, &reports)?;
-        for _ in 1..self.cfg.passes.max(1) {
+        self.check()?;
+        let modelled = self.model_targets(None);
+        let mut sun = modelled.sun;
+        let mut out = self.solve_pass(control, &modelled)?;
+        let mut pass = 1;
+        loop {
+            // A relative sequence's sun and the sensor errors are fitted in turn, and the two
+            // are correlated: passes go on until the sun stands still.
+            let more = pass < self.cfg.passes.max(1)
+                || (self.cfg.relative.is_some() && pass < MAX_RELATIVE_PASSES && pass >= 2 && {
+                    let (a, b) = (out.report.relative_sun, sun);
+                    !a.zip(b)
+                        .is_some_and(|(a, b)| a.moved_from(&b) < RELATIVE_SUN_TOLERANCE_DEG)
+                });
+            if !more {
+                break;
+            }
             if control.cancelled() {
                 return Err(CalibrateError::Interrupted);
             }
-            let (targets, reports) = self.model_targets(Some(&out.calibration));
-            out = self.solve_pass(control, &targets, &reports)?;
+            sun = out.report.relative_sun;
+            let modelled = self.model_targets(Some(&out.calibration));
+            out = self.solve_pass(control, &modelled)?;
+            pass += 1;
         }
+        out.report.passes = pass;
         Ok(out)
     }
 
@@ -514,7 +638,7 @@ impl Calibrator {
     /// `calibration` (nominal when None) with the sun held at each frame's reference, and the
     /// theoretical doubled polarizer-frame AOP of every stored observation (unit-major like the
     /// observations; NaN: unusable), with the frame reports.
-    fn model_targets(&self, calibration: Option<&Calibration>) -> (Vec<f32>, Vec<FrameReport>) {
+    fn model_targets(&self, calibration: Option<&Calibration>) -> Modelled {
         let n = self.geom.len();
         let cap = self.capacity;
         let folded: Vec<Option<crate::calibration::FoldedCorrection>> = (0..n)
@@ -564,8 +688,38 @@ impl Calibrator {
             .map(|r| r.sun_levelled(self.cfg.sensor.mount_yaw_offset_deg))
             .collect();
         let c = &self.cfg;
-        let fits: Vec<AtmosFit> = match c.atmosphere {
-            AtmosphereFit::Sequence => {
+        let mut refs = self.refs.clone();
+        let mut sun_fit = None;
+        let fits: Vec<AtmosFit> = match (c.relative, c.atmosphere) {
+            (Some(rel), _) => {
+                let frames: Vec<(&FitData, SunPos)> =
+                    datas.iter().zip(suns.iter().copied()).collect();
+                let fit: SunSkyFit = fit_sun_and_atmosphere(
+                    &frames,
+                    rel,
+                    c.model,
+                    &c.atmos_bounds,
+                    c.start_atmos,
+                    c.k_prior_weight,
+                );
+                for r in &mut refs {
+                    r.sun.azimuth_deg = wrap_360(r.sun.azimuth_deg + fit.bearing_offset_deg);
+                    if let Some(e) = fit.elevation_deg {
+                        r.sun.elevation_deg = e;
+                    }
+                }
+                tracing::debug!(
+                    offset = fit.bearing_offset_deg,
+                    elevation = fit.elevation_deg,
+                    "relative sun fitted"
+                );
+                sun_fit = Some(RelativeSunReport {
+                    bearing_offset_deg: fit.bearing_offset_deg,
+                    elevation_deg: fit.elevation_deg,
+                });
+                fit.frames
+            }
+            (None, AtmosphereFit::Sequence) => {
                 let frames: Vec<(&FitData, SunPos)> =
                     datas.iter().zip(suns.iter().copied()).collect();
                 fit_atmosphere_joint(
@@ -578,7 +732,7 @@ impl Calibrator {
                 )
                 .1
             }
-            AtmosphereFit::PerFrame => datas
+            (None, AtmosphereFit::PerFrame) => datas
                 .par_iter()
                 .zip(&suns)
                 .map(|(d, sun)| {
@@ -595,7 +749,7 @@ impl Calibrator {
                 .collect(),
         };
         let models: Vec<FrameModel> = (0..self.frames)
-            .map(|f| FrameModel::new(c, &self.refs[f], c.model, fits[f].atmos))
+            .map(|f| FrameModel::new(c, &refs[f], c.model, fits[f].atmos))
             .collect();
         let mut targets = vec![f32::NAN; self.obs.len()];
         let frames = self.frames;
@@ -611,33 +765,119 @@ impl Calibrator {
                 }
             });
         let mut reports = self.reports.clone();
-        for (r, fit) in reports.iter_mut().zip(&fits) {
+        for ((r, fit), fr) in reports.iter_mut().zip(&fits).zip(&refs) {
             r.a = fit.atmos.a;
             r.k1 = fit.atmos.k1;
             r.k2 = fit.atmos.k2;
             r.residual_rms_deg = fit.residual_rms_deg;
             r.similarity = fit.similarity;
+            r.sun_azimuth_deg = fr.sun.azimuth_deg;
+            r.sun_elevation_deg = fr.sun.elevation_deg;
         }
-        (targets, reports)
+        Modelled {
+            targets,
+            reports,
+            sun: sun_fit,
+        }
     }
 
     fn solve_pass(
         &self,
         control: &Control<'_>,
-        targets: &[f32],
-        reports: &[FrameReport],
+        modelled: &Modelled,
     ) -> Result<CalibrationOutcome, CalibrateError> {
-        let states = check_references(
-            &self.refs,
-            self.cfg.sensor.mount_yaw_offset_deg,
-            self.cfg.min_sky_states,
-        )?;
+        let (states, spread) = self.check()?;
+        let targets = &modelled.targets;
         let cap = self.capacity;
         let frames = self.frames;
         let n = self.geom.len();
         let min_obs = self.cfg.min_observations.max(1);
         let ucfg = self.cfg.unit;
-        let fits: Vec<Option<Option<UnitFit>>> = (0..n)
+        let fits: Vec<Option<UnitFit>> = match self.cfg.scope {
+            Scope::Unit => self.fit_each_unit(control, targets, min_obs)?,
+            scope => {
+                // Every unit's observations, then one pooled fit (or one per tile).
+                let obs: Vec<Vec<UnitObservation>> = (0..n)
+                    .into_par_iter()
+                    .with_min_len(64)
+                    .map(|i| {
+                        let mut buf = Vec::with_capacity(frames);
+                        unpack(
+                            &self.obs[i * cap..i * cap + frames],
+                            &targets[i * cap..i * cap + frames],
+                            &mut buf,
+                        );
+                        buf
+                    })
+                    .collect();
+                if control.cancelled() {
+                    return Err(CalibrateError::Interrupted);
+                }
+                let units: Vec<PooledUnit<'_>> = (0..n)
+                    .map(|i| PooledUnit {
+                        row: self.geom.rows[i],
+                        col: self.geom.cols[i],
+                        obs: &obs[i],
+                    })
+                    .collect();
+                let errors: Option<Vec<UnitErrors>> = if scope == Scope::Sensor {
+                    fit_pooled(&units, &ucfg).map(|f| vec![f.errors; n])
+                } else {
+                    fit_smooth(&units, &ucfg)
+                };
+                if let Some(p) = control.progress {
+                    p.fetch_add(n, Ordering::Relaxed);
+                }
+                match errors {
+                    None => vec![None; n],
+                    Some(errors) => obs
+                        .par_iter()
+                        .zip(errors.par_iter())
+                        .map(|(o, e)| {
+                            (o.len() >= 1).then(|| UnitFit {
+                                errors: *e,
+                                rms_before_deg: aop_rms_deg(o, &UnitErrors::NOMINAL),
+                                rms_after_deg: aop_rms_deg(o, e),
+                                n: o.len(),
+                                iterations: 0,
+                                at_bound: 0,
+                            })
+                        })
+                        .collect(),
+                }
+            }
+        };
+        let units: Vec<(u32, u32)> = (0..n)
+            .map(|i| (self.geom.rows[i], self.geom.cols[i]))
+            .collect();
+        let mut calibration = Calibration::default();
+        for (u, f) in units.iter().zip(&fits) {
+            if let Some(f) = f {
+                calibration.units.insert(*u, f.errors);
+            }
+        }
+        let mut report = self.report(&fits, states, &modelled.reports);
+        report.rotation_spread_deg = spread;
+        report.relative_sun = modelled.sun;
+        Ok(CalibrationOutcome {
+            calibration,
+            fits,
+            units,
+            report,
+        })
+    }
+
+    /// The per-unit fit of every unit (eq. 25).
+    fn fit_each_unit(
+        &self,
+        control: &Control<'_>,
+        targets: &[f32],
+        min_obs: usize,
+    ) -> Result<Vec<Option<UnitFit>>, CalibrateError> {
+        let cap = self.capacity;
+        let frames = self.frames;
+        let ucfg = self.cfg.unit;
+        let fits: Vec<Option<Option<UnitFit>>> = (0..self.geom.len())
             .into_par_iter()
             .with_min_len(16)
             .map_init(
@@ -659,23 +899,7 @@ impl Calibrator {
         if control.cancelled() || fits.iter().any(|f| f.is_none()) {
             return Err(CalibrateError::Interrupted);
         }
-        let fits: Vec<Option<UnitFit>> = fits.into_iter().flatten().collect();
-        let units: Vec<(u32, u32)> = (0..n)
-            .map(|i| (self.geom.rows[i], self.geom.cols[i]))
-            .collect();
-        let mut calibration = Calibration::default();
-        for (u, f) in units.iter().zip(&fits) {
-            if let Some(f) = f {
-                calibration.units.insert(*u, f.errors);
-            }
-        }
-        let report = self.report(&fits, states, reports);
-        Ok(CalibrationOutcome {
-            calibration,
-            fits,
-            units,
-            report,
-        })
+        Ok(fits.into_iter().flatten().collect())
     }
 
     fn report(
@@ -711,6 +935,10 @@ impl Calibrator {
         }
         CalibrationReport {
             model: self.cfg.model,
+            scope: self.cfg.scope,
+            passes: 1,
+            rotation_spread_deg: f64::NAN,
+            relative_sun: None,
             fov_deg: self.cfg.fov_deg,
             frames: self.frames,
             sky_states: states,
@@ -745,6 +973,22 @@ fn solve_unit(
     min_obs: usize,
     cfg: &UnitFitConfig,
 ) -> Option<UnitFit> {
+    unpack(row, targets, buf);
+    if buf.len() < min_obs {
+        return None;
+    }
+    let mean = buf.iter().map(|o| o.w).sum::<f64>() / buf.len() as f64;
+    if mean.is_nan() || mean <= 0.0 {
+        return None;
+    }
+    for o in buf.iter_mut() {
+        o.w /= mean;
+    }
+    fit_unit(buf, cfg)
+}
+
+/// One unit's stored observations as the fit takes them (weights not normalised).
+fn unpack(row: &[Stored], targets: &[f32], buf: &mut Vec<UnitObservation>) {
     buf.clear();
     const SCALE: f64 = 1.0 / 65535.0;
     for (f, s) in row.iter().enumerate() {
@@ -759,15 +1003,12 @@ fn solve_unit(
         let (sn, cs) = f64::from(target).sin_cos();
         buf.push(UnitObservation { i, c: cs, s: sn, w });
     }
-    if buf.len() < min_obs {
-        return None;
-    }
-    let mean = buf.iter().map(|o| o.w).sum::<f64>() / buf.len() as f64;
-    if mean.is_nan() || mean <= 0.0 {
-        return None;
-    }
-    for o in buf.iter_mut() {
-        o.w /= mean;
-    }
-    fit_unit(buf, cfg)
+}
+
+/// The theoretical AOP of every stored observation, the frame reports and the fitted sun of a
+/// relative sequence.
+struct Modelled {
+    targets: Vec<f32>,
+    reports: Vec<FrameReport>,
+    sun: Option<RelativeSunReport>,
 }

@@ -1,0 +1,585 @@
+//! Calibration on a turntable: rotations known relative to the first frame, no time, no place.
+//! Frames come from the independent renderer (`scripts/interop/render_sky.py`), which applies a
+//! polarizer error common to the sensor from the physics (Malus's law per micro-polarizer with
+//! its own gain and angle: a 2 % gain imbalance in the 0°/90° pair, the 45° polarizer 0.5° off),
+//! with shot and read noise and 8-bit quantisation. The real binary calibrates
+//! (`calibrate --relative`) and checks (`evaluate --relative`), cross-validated: calibrated on
+//! every other frame, solved on the rest, against a solve with the true calibration (written by
+//! numpy). Two lenses: a narrow pinhole (1280×720 with fx = fy = 1280 scaled down by 4) and the
+//! PHX050S-P fisheye binned by 6.
+
+mod common;
+
+use common::{python, s, skycompass};
+use serde_json::{json, Value};
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+fn script(name: &str) -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("scripts/interop")
+        .join(name)
+}
+
+/// The sensor-wide polarizer error, channels 0°, 45°, 90°, 135°.
+const GAIN: [f64; 4] = [1.02, 1.0, 1.0, 1.0];
+const ANGLE_OFFSET_DEG: [f64; 4] = [0.0, 0.5, 0.0, 0.0];
+
+/// A lens of the test: the renderer's spec, the configuration, and the raw frame size.
+struct Lens {
+    name: &'static str,
+    spec: Value,
+    config: String,
+    width: u32,
+    height: u32,
+}
+
+fn pinhole() -> Lens {
+    // 1280×720 with fx = fy = 1280, scaled down by 4.
+    let (w, h) = (320u32, 180u32);
+    let (f, cx, cy) = (320.0, 159.5, 89.5);
+    Lens {
+        name: "pinhole",
+        spec: json!({"lens": {"model": "pinhole", "width": w, "height": h, "fx": f, "fy": f, "cx": cx, "cy": cy}}),
+        config: format!(
+            "[sensor]\nwidth = {w}\nheight = {h}\n[lens]\nmodel = \"pinhole\"\nfx = {f}\nfy = {f}\ncx = {cx}\ncy = {cy}\n"
+        ),
+        width: w,
+        height: h,
+    }
+}
+
+fn fisheye() -> Lens {
+    // The renderer's PHX050S-P binned by 6.
+    let b = 6.0;
+    let (w, h) = (2448 / 6 / 2 * 2, 2048 / 6 / 2 * 2);
+    let f = 1.8e-3 / 3.45e-6 / b;
+    let c = |x: f64| (x + 0.5) / b - 0.5;
+    Lens {
+        name: "fisheye",
+        spec: json!({"binning": 6}),
+        config: format!(
+            "[sensor]\nwidth = {w}\nheight = {h}\n[lens]\nmodel = \"equidistant\"\nf = {f}\ncx = {}\ncy = {}\n",
+            c(1223.5),
+            c(1023.5)
+        ),
+        width: w,
+        height: h,
+    }
+}
+
+/// Renders frames `name` at `rotations` (the sun at azimuth 135°, elevation 35° in the frame of
+/// rotation 0; improved Berry A 0.2, k1 1.2, k2 0.9), with the sensor-wide polarizer error.
+fn render(py: &str, dir: &Path, lens: &Lens, prefix: &str, rotations: &[f64], seed: u64) {
+    let frames: Vec<Value> = rotations
+        .iter()
+        .enumerate()
+        .map(|(k, r)| {
+            let mut f = json!({
+                "name": format!("{prefix}{k:02}"),
+                "heading_deg": r,
+                "sun_azimuth_deg": 135.0,
+                "sun_elevation_deg": 35.0,
+                "model": "improved-berry",
+                "A": 0.2, "k1": 1.2, "k2": 0.9,
+                "seed": seed + k as u64,
+                "crb": false,
+                "polarizer": {"gain": GAIN, "angle_offset_deg": ANGLE_OFFSET_DEG},
+            });
+            if let (Some(m), Some(l)) = (f.as_object_mut(), lens.spec.as_object()) {
+                m.extend(l.clone());
+            }
+            f
+        })
+        .collect();
+    std::fs::create_dir_all(dir).unwrap();
+    let spec = dir.join(format!("spec_{prefix}.json"));
+    std::fs::write(&spec, json!({ "frames": frames }).to_string()).unwrap();
+    let out = Command::new(py)
+        .arg(script("render_sky.py"))
+        .arg(&spec)
+        .arg(dir)
+        .output()
+        .expect("run the renderer");
+    assert!(
+        out.status.success(),
+        "render_sky.py: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+}
+
+/// The true calibration of every unit, written by numpy (`np.save`, N × 22).
+fn true_calibration(py: &str, path: &Path, lens: &Lens) {
+    let code = format!(
+        "import numpy as np, math\n\
+         rows, cols = {h} // 2, {w} // 2\n\
+         r, c = np.mgrid[0:rows, 0:cols]\n\
+         a = np.zeros((rows * cols, 22))\n\
+         a[:, 0], a[:, 1] = r.ravel(), c.ravel()\n\
+         g = {gain:?}\n\
+         off = {off:?}\n\
+         for k in range(4):\n\
+         \x20   a[:, 2 + k] = g[k]\n\
+         \x20   a[:, 10 + k] = 0.5\n\
+         \x20   a[:, 14 + k] = 1.0\n\
+         \x20   a[:, 18 + k] = math.radians(45.0 * k + off[k])\n\
+         np.save({p:?}, a)\n",
+        h = lens.height,
+        w = lens.width,
+        gain = GAIN,
+        off = ANGLE_OFFSET_DEG,
+        p = path.display().to_string(),
+    );
+    let out = Command::new(py)
+        .arg("-c")
+        .arg(code)
+        .output()
+        .expect("run python");
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+}
+
+fn csv(path: &Path, rows: &[(String, f64)]) {
+    let mut text = String::from("file,rotation\n");
+    for (f, r) in rows {
+        text.push_str(&format!("{f},{r}\n"));
+    }
+    std::fs::write(path, text).unwrap();
+}
+
+fn ok(run: &common::Run) {
+    assert_eq!(
+        run.code,
+        Some(0),
+        "stdout:\n{}\nstderr:\n{}",
+        run.stdout,
+        run.stderr
+    );
+}
+
+/// The series of an `evaluate --relative` JSON (or the cross-validation of a report) by label.
+fn series<'a>(v: &'a Value, label: Option<&str>) -> &'a Value {
+    v["series"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|s| s["calibration"].as_str() == label)
+        .unwrap_or_else(|| panic!("no series {label:?} in {v}"))
+}
+
+fn rmse(s: &Value) -> f64 {
+    s["error"]["rmse_deg"].as_f64().unwrap()
+}
+
+fn harmonic(s: &Value, order: u64) -> f64 {
+    s["error"]["harmonics"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|h| h["order"].as_u64() == Some(order))
+        .and_then(|h| h["amplitude_deg"].as_f64())
+        .unwrap()
+}
+
+/// Figures of one lens: relative RMSE (mean removed) and the 2nd and 4th harmonics on the
+/// held-out frames, uncalibrated, with the true and with the field calibration.
+#[derive(Debug)]
+struct Figures {
+    uncalibrated: (f64, f64, f64),
+    truth: (f64, f64, f64),
+    field: (f64, f64, f64),
+}
+
+fn figures(s: &Value) -> (f64, f64, f64) {
+    (rmse(s), harmonic(s, 2), harmonic(s, 4))
+}
+
+/// Renders `n` frames turned evenly over 0°…180°, calibrates with cross-validation, then
+/// calibrates on the even frames and evaluates the odd ones against the true calibration.
+fn turntable(lens: &Lens, n: u32) -> Option<Figures> {
+    let py = python()?;
+    let dir = tempfile::tempdir().unwrap();
+    let frames = dir.path().join("frames");
+    let rotations: Vec<f64> = (0..n)
+        .map(|k| 180.0 * f64::from(k) / f64::from(n - 1))
+        .collect();
+    let (even_n, odd_n) = (n.div_ceil(2), n / 2);
+    render(&py, &frames, lens, "f", &rotations, 100);
+    let cfg = dir.path().join("skycompass.toml");
+    std::fs::write(&cfg, &lens.config).unwrap();
+    let rows: Vec<(String, f64)> = rotations
+        .iter()
+        .enumerate()
+        .map(|(k, r)| (format!("f{k:02}.pgm"), *r))
+        .collect();
+    let (all, even, odd) = (
+        dir.path().join("refs.csv"),
+        dir.path().join("even.csv"),
+        dir.path().join("odd.csv"),
+    );
+    csv(&all, &rows);
+    csv(&even, &rows.iter().step_by(2).cloned().collect::<Vec<_>>());
+    csv(
+        &odd,
+        &rows.iter().skip(1).step_by(2).cloned().collect::<Vec<_>>(),
+    );
+    let truth = dir.path().join("truth.npy");
+    true_calibration(&py, &truth, lens);
+
+    // The whole sequence, with the cross-validation printed and in the report.
+    let (cal, report) = (dir.path().join("cal.npy"), dir.path().join("report.json"));
+    let run = skycompass([
+        "calibrate",
+        "--frames",
+        &s(&frames),
+        "--attitude",
+        &s(&all),
+        "--relative",
+        "--config",
+        &s(&cfg),
+        "--out",
+        &s(&cal),
+        "--report",
+        &s(&report),
+        "--cross-validate",
+    ]);
+    ok(&run);
+    eprintln!(
+        "{}: calibrate --relative --cross-validate:\n{}",
+        lens.name, run.stdout
+    );
+    // Over a half turn the default is sensor-wide, for the whole and for the even half.
+    assert!(
+        run.stdout.contains(&format!(
+            "scope: sensor (the default for {n} frames over 180.0° of rotation"
+        )),
+        "{}",
+        run.stdout
+    );
+    assert!(run.stdout.contains(&format!(
+        "cross-validation: calibrated on the {even_n} even frames (scope sensor (as the full calibration)), solved the {odd_n} odd frames"
+    )));
+    let rep: Value = serde_json::from_str(&std::fs::read_to_string(&report).unwrap()).unwrap();
+    assert_eq!(rep["scope"], "sensor");
+    let sun = &rep["relative_sun"];
+    let bearing = sun["bearing_offset_deg"].as_f64().unwrap();
+    let el = sun["elevation_deg"].as_f64().unwrap();
+    // The sun stood at 135° (or, the AOP being symmetric, 315°) and 35°.
+    let off = (bearing - 135.0).rem_euclid(180.0);
+    assert!(off.min(180.0 - off) < 2.0, "bearing {bearing}");
+    assert!((el - 35.0).abs() < 8.0, "elevation {el}");
+    let cv = &rep["cross_validation"];
+    assert_eq!(cv["calibrated_frames"], even_n);
+
+    // The same cross-validation by hand: calibrate on the even frames, evaluate the odd ones.
+    let cal_even = dir.path().join("even.npy");
+    let run = skycompass([
+        "calibrate",
+        "--frames",
+        &s(&frames),
+        "--attitude",
+        &s(&even),
+        "--relative",
+        "--config",
+        &s(&cfg),
+        "--out",
+        &s(&cal_even),
+    ]);
+    ok(&run);
+    assert!(
+        run.stdout.contains(&format!(
+            "scope: sensor (the default for {even_n} frames over 180.0°"
+        )),
+        "{}",
+        run.stdout
+    );
+    let out = dir.path().join("eval");
+    let run = skycompass([
+        "evaluate",
+        "--frames",
+        &s(&frames),
+        "--attitude",
+        &s(&odd),
+        "--relative",
+        "--config",
+        &s(&cfg),
+        "--out",
+        &s(&out),
+        "--calibration",
+        &format!("true={}", s(&truth)),
+        "--calibration",
+        &format!("field={}", s(&cal_even)),
+    ]);
+    ok(&run);
+    eprintln!(
+        "{}: evaluate --relative on the odd frames:\n{}",
+        lens.name, run.stdout
+    );
+    let ev: Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("evaluation.json")).unwrap())
+            .unwrap();
+    let (u, t, f) = (
+        series(&ev, None),
+        series(&ev, Some("true")),
+        series(&ev, Some("field")),
+    );
+    for s in [u, t, f] {
+        assert_eq!(s["error"]["solved"], odd_n, "{s}");
+        assert_eq!(s["error"]["half_turns"], 0, "{s}");
+    }
+    // The report's cross-validation is the same computation.
+    let (cu, cf) = (series(cv, None), series(cv, Some("cross-validated")));
+    assert!((rmse(cu) - rmse(u)).abs() < 1e-9, "{cu} {u}");
+    assert!((rmse(cf) - rmse(f)).abs() < 1e-9, "{cf} {f}");
+    Some(Figures {
+        uncalibrated: figures(u),
+        truth: figures(t),
+        field: figures(f),
+    })
+}
+
+/// The proof of the issue: the periodic part goes, down to within `ratio` of the true
+/// calibration's solve.
+fn check(lens: &Lens, fig: &Figures, ratio: f64) {
+    eprintln!("{}: {fig:?}", lens.name);
+    let (u, t, f) = (fig.uncalibrated, fig.truth, fig.field);
+    assert!(
+        f.0 <= ratio * t.0,
+        "{}: field {f:?} against true {t:?}",
+        lens.name
+    );
+    // The polarizer error is a visible, periodic error before.
+    assert!(
+        u.0 >= 3.0 * t.0,
+        "{}: uncalibrated {u:?}, true {t:?}",
+        lens.name
+    );
+    let periodic = |x: (f64, f64, f64)| x.1.hypot(x.2);
+    assert!(
+        periodic(f) <= 0.2 * periodic(u) && periodic(f) <= ratio * 1.5 * t.0,
+        "{}: harmonics field {f:?}, uncalibrated {u:?}, true {t:?}",
+        lens.name
+    );
+}
+
+#[test]
+fn a_narrow_pinhole_turntable_is_calibrated_sensor_wide_without_time_or_place() {
+    let lens = pinhole();
+    if let Some(fig) = turntable(&lens, 37) {
+        check(&lens, &fig, 1.2);
+    }
+}
+
+/// The issue's set's layout (19 frames in 10° steps): cross-validated, 10 frames calibrate, and
+/// the pinhole comes within 1.3× of the true calibration (the calibration's own noise from ten
+/// frames), the fisheye, which sees the AOP vary across the sky, within 1.2×.
+#[test]
+fn nineteen_frames_in_ten_degree_steps_calibrate_a_pinhole_and_a_fisheye() {
+    let lens = pinhole();
+    if let Some(fig) = turntable(&lens, 19) {
+        check(&lens, &fig, 1.3);
+    }
+    let lens = fisheye();
+    if let Some(fig) = turntable(&lens, 19) {
+        check(&lens, &fig, 1.2);
+    }
+}
+
+/// Eight frames over 90°: the periodic error goes, the calibration's own noise from eight frames
+/// stays.
+const EIGHT_FRAME_RATIO: f64 = 2.0;
+
+#[test]
+fn eight_frames_over_ninety_degrees_calibrate_the_sensor() {
+    let Some(py) = python() else { return };
+    let lens = pinhole();
+    let dir = tempfile::tempdir().unwrap();
+    let frames = dir.path().join("frames");
+    // Eight frames over 90°, and nine others between 5° and 165° to check on.
+    let rot8: Vec<f64> = (0..8).map(|k| 90.0 * f64::from(k) / 7.0).collect();
+    let check_rot: Vec<f64> = (0..9).map(|k| 5.0 + 20.0 * f64::from(k)).collect();
+    render(&py, &frames, &lens, "g", &rot8, 300);
+    render(&py, &frames, &lens, "h", &check_rot, 400);
+    let cfg = dir.path().join("skycompass.toml");
+    std::fs::write(&cfg, &lens.config).unwrap();
+    let names = |p: &str, r: &[f64]| -> Vec<(String, f64)> {
+        r.iter()
+            .enumerate()
+            .map(|(k, r)| (format!("{p}{k:02}.pgm"), *r))
+            .collect()
+    };
+    let (c8, cc) = (dir.path().join("eight.csv"), dir.path().join("check.csv"));
+    csv(&c8, &names("g", &rot8));
+    csv(&cc, &names("h", &check_rot));
+    let truth = dir.path().join("truth.npy");
+    true_calibration(&py, &truth, &lens);
+    let cal = dir.path().join("cal.npy");
+    let run = skycompass([
+        "calibrate",
+        "--frames",
+        &s(&frames),
+        "--attitude",
+        &s(&c8),
+        "--relative",
+        "--config",
+        &s(&cfg),
+        "--out",
+        &s(&cal),
+    ]);
+    ok(&run);
+    assert!(
+        run.stdout
+            .contains("scope: sensor (the default for 8 frames over 90.0° of rotation"),
+        "{}",
+        run.stdout
+    );
+    let out = dir.path().join("eval");
+    let run = skycompass([
+        "evaluate",
+        "--frames",
+        &s(&frames),
+        "--attitude",
+        &s(&cc),
+        "--relative",
+        "--config",
+        &s(&cfg),
+        "--out",
+        &s(&out),
+        "--calibration",
+        &format!("true={}", s(&truth)),
+        "--calibration",
+        &format!("field={}", s(&cal)),
+    ]);
+    ok(&run);
+    eprintln!(
+        "eight frames over 90°, checked on nine others:\n{}",
+        run.stdout
+    );
+    let ev: Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("evaluation.json")).unwrap())
+            .unwrap();
+    let fig = Figures {
+        uncalibrated: figures(series(&ev, None)),
+        truth: figures(series(&ev, Some("true"))),
+        field: figures(series(&ev, Some("field"))),
+    };
+    check(&lens, &fig, EIGHT_FRAME_RATIO);
+}
+
+#[test]
+fn bad_relative_csvs_are_refused_naming_the_file_line_and_reason() {
+    let Some(py) = python() else { return };
+    let lens = pinhole();
+    let dir = tempfile::tempdir().unwrap();
+    let frames = dir.path().join("frames");
+    let rot: Vec<f64> = (0..9).map(|k| 10.0 * f64::from(k)).collect();
+    render(&py, &frames, &lens, "f", &rot, 500);
+    let cfg = dir.path().join("skycompass.toml");
+    std::fs::write(&cfg, &lens.config).unwrap();
+    let refs = dir.path().join("refs.csv");
+    let refused = |body: &str, expect: &[&str]| {
+        std::fs::write(&refs, body).unwrap();
+        let out = dir.path().join("cal.npy");
+        let run = skycompass([
+            "calibrate",
+            "--frames",
+            &s(&frames),
+            "--attitude",
+            &s(&refs),
+            "--relative",
+            "--config",
+            &s(&cfg),
+            "--out",
+            &s(&out),
+        ]);
+        assert_eq!(run.code, Some(2), "{body}\n{}{}", run.stdout, run.stderr);
+        for e in expect {
+            assert!(
+                run.stderr.contains(e),
+                "{body}\nwanted {e:?} in {}",
+                run.stderr
+            );
+        }
+        assert!(run.stderr.contains(&s(&refs)), "{}", run.stderr);
+        assert!(!out.exists());
+    };
+    let good = |n: usize, step: f64| -> String {
+        let mut t = String::from("file,rotation\n");
+        for k in 0..n {
+            t.push_str(&format!("f{k:02}.pgm,{}\n", step * k as f64));
+        }
+        t
+    };
+    refused(
+        "file,rotation\nf00.pgm,0\nf01.pgm,10\nmissing.pgm,20\n",
+        &["line 4", "missing.pgm", "does not exist"],
+    );
+    refused(
+        "file,rotation\nf00.pgm,0\nf01.pgm,10\nf00.pgm,20\n",
+        &["line 4", "\"f00.pgm\" is listed twice (first on line 2)"],
+    );
+    refused(
+        "file,rotation\nf00.pgm,0\nf01.pgm,ten\n",
+        &["line 3", "rotation \"ten\" is not a finite number"],
+    );
+    refused(
+        "file,rotation\nf00.pgm,0\nf01.pgm,NaN\n",
+        &["line 3", "rotation \"NaN\" is not a finite number"],
+    );
+    refused(
+        "file,heading\nf00.pgm,0\n",
+        &["line 1", "--relative needs the columns file,rotation"],
+    );
+    refused(
+        "file,rotation,pitch\nf00.pgm,0\n",
+        &["line 2", "2 values for the 3 columns"],
+    );
+    refused(
+        &good(7, 15.0),
+        &[
+            "too few frames or too little rotation for the sensor calibration: 7 frames",
+            "at least 8 frames over at least 90°",
+        ],
+    );
+    refused(
+        &good(9, 10.0),
+        &["too few frames or too little rotation for the sensor calibration: 9 frames (9 distinct sky states) over 80.0° of rotation"],
+    );
+    // Cross-validation halves the frames: 9 frames over 80° are too few either way, and 8
+    // frames over 120° leave 4 to calibrate on.
+    std::fs::write(&refs, good(8, 120.0 / 7.0)).unwrap();
+    let run = skycompass([
+        "calibrate",
+        "--frames",
+        &s(&frames),
+        "--attitude",
+        &s(&refs),
+        "--relative",
+        "--config",
+        &s(&cfg),
+        "--out",
+        &s(&dir.path().join("cal.npy")),
+        "--cross-validate",
+    ]);
+    assert_eq!(run.code, Some(2), "{}{}", run.stdout, run.stderr);
+    assert!(
+        run.stderr
+            .contains("--cross-validate calibrates on every other frame (4 of 8)"),
+        "{}",
+        run.stderr
+    );
+    // --cross-validate needs --relative.
+    let run = skycompass([
+        "calibrate",
+        "--recording",
+        "x.mcap",
+        "--out",
+        "y.npy",
+        "--cross-validate",
+    ]);
+    assert_eq!(run.code, Some(2), "{}", run.stderr);
+    assert!(run.stderr.contains("--relative"), "{}", run.stderr);
+}
