@@ -14,13 +14,14 @@
 //!   most once per `diagnostics_period_s` while the level stays, at once when it changes.
 //!
 //! The task reads the report broadcast and never blocks the processing thread; a reliable
-//! writer whose window is full fails the sample instead of waiting (logged, at most once in
-//! 10 s).
+//! writer whose window is full fails the sample instead of waiting (counted in
+//! `skycompass_publish_errors_total{sink="ros2"}`, logged at most once in 10 s).
 
 use super::{HeadingReport, Outcome, PublishError, Shared};
 use crate::config::{Ros2Reliability, Ros2Section};
 use crate::geometry::attitude::attitude_to_quaternion;
 use crate::publish::nmea_out::RateLimit;
+use crate::service::metrics::Sink;
 use ros2_client::builtin_interfaces::Time;
 use ros2_client::qos::{History, QosProfile, WhenFull};
 use ros2_client::{Context, ContextOptions, MessageTypeName, Name, Node, NodeName, NodeOptions};
@@ -399,7 +400,8 @@ impl Ros2Publisher {
         self.node.fully_qualified_name()
     }
 
-    fn warn(&mut self, what: &str, e: impl std::fmt::Display) {
+    fn warn(&mut self, shared: &Shared, what: &str, e: impl std::fmt::Display) {
+        shared.metrics.inc_publish_errors(Sink::Ros2);
         if let Some(suppressed) = self.errors.check() {
             tracing::warn!(sink = "ros2", suppressed, "ROS 2 {what} not published: {e}");
         }
@@ -413,7 +415,7 @@ impl Ros2Publisher {
         }
         if let Some(imu) = imu_message(report, &self.cfg) {
             if let Err(e) = self.imu.publish(imu) {
-                self.warn("Imu", e);
+                self.warn(shared, "Imu", e);
             }
         }
         let (level, _) = level_of(report);
@@ -430,7 +432,7 @@ impl Ros2Publisher {
             let msg = diagnostics_message(report, &self.cfg, ctx);
             match self.diagnostics.publish(msg) {
                 Ok(()) => self.last_diagnostics = Some((now, level)),
-                Err(e) => self.warn("diagnostics", e),
+                Err(e) => self.warn(shared, "diagnostics", e),
             }
         }
     }

@@ -177,11 +177,13 @@ pub enum Sink {
     TcpNmea,
     /// JSON-lines TCP clients.
     TcpJson,
+    /// ROS 2 topics over DDS.
+    Ros2,
 }
 
 impl Sink {
     /// Every sink, in label order.
-    pub const ALL: [Sink; 3] = [Sink::Udp, Sink::TcpNmea, Sink::TcpJson];
+    pub const ALL: [Sink; 4] = [Sink::Udp, Sink::TcpNmea, Sink::TcpJson, Sink::Ros2];
 
     /// The label value.
     pub fn label(self) -> &'static str {
@@ -189,6 +191,7 @@ impl Sink {
             Sink::Udp => "udp",
             Sink::TcpNmea => "tcp_nmea",
             Sink::TcpJson => "tcp_json",
+            Sink::Ros2 => "ros2",
         }
     }
 }
