@@ -10,7 +10,7 @@ mod common;
 mod daemon_support;
 
 use daemon_support::*;
-use skycompass::config::Config;
+use skycompass::config::{Config, Ros2Reliability};
 use std::io::{BufRead, BufReader};
 use std::net::TcpStream;
 use std::process::{Child, Command, Stdio};
@@ -42,7 +42,7 @@ fn in_own_namespace(test: &str) -> bool {
 
 /// The listener, started before the daemon: it stops after `stamps` distinct Imu stamps and a
 /// diagnostics array, or after `seconds`.
-fn listen(py: &str, seconds: f64, stamps: usize) -> Child {
+fn listen(py: &str, seconds: f64, stamps: usize, imu_reader: Ros2Reliability) -> Child {
     let script =
         std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("scripts/interop/ros2_listen.py");
     let mut child = Command::new("timeout")
@@ -55,6 +55,10 @@ fn listen(py: &str, seconds: f64, stamps: usize) -> Child {
             DIAGNOSTICS_TOPIC.into(),
             seconds.to_string(),
             stamps.to_string(),
+            match imu_reader {
+                Ros2Reliability::BestEffort => "best_effort".into(),
+                Ros2Reliability::Reliable => "reliable".into(),
+            },
         ])
         .stdout(Stdio::piped())
         .stderr(Stdio::piped())
@@ -135,7 +139,7 @@ fn cyclone_dds_receives_the_headings_of_the_recording_as_ros_2_imu_and_diagnosti
     let dir = tempfile::tempdir().unwrap();
 
     // Valid headings: every frame of the recording arrives as an Imu.
-    let listener = listen(&py, 60.0, truth.len());
+    let listener = listen(&py, 60.0, truth.len(), Ros2Reliability::BestEffort);
     let started = Instant::now();
     let mut d = Daemon::start(&write_config(dir.path(), &config(None)), &[]);
     let ros2 = d.wait_log("ROS 2 node started", Duration::from_secs(20));
@@ -233,7 +237,7 @@ fn cyclone_dds_receives_the_headings_of_the_recording_as_ros_2_imu_and_diagnosti
 
     // Status V (every fit refused by an impossible residual limit): no Imu at all, and the
     // diagnostics say why.
-    let listener = listen(&py, 8.0, 1);
+    let listener = listen(&py, 8.0, 1, Ros2Reliability::BestEffort);
     let mut d = Daemon::start(&write_config(dir.path(), &config(Some(0.01))), &[]);
     d.wait_log("ROS 2 node started", Duration::from_secs(20));
     let Samples {
@@ -254,5 +258,24 @@ fn cyclone_dds_receives_the_headings_of_the_recording_as_ros_2_imu_and_diagnosti
         );
         assert_eq!(value(d, "status"), "invalid");
         assert_eq!(value(d, "heading_deg"), "");
+    }
+
+    // reliability = "reliable": a reliable reader, which a best-effort writer would not
+    // match, receives every frame.
+    let listener = listen(&py, 40.0, truth.len(), Ros2Reliability::Reliable);
+    let mut cfg = config(None);
+    cfg.publish.ros2.reliability = Ros2Reliability::Reliable;
+    let mut d = Daemon::start(&write_config(dir.path(), &cfg), &[]);
+    d.wait_log("ROS 2 node started", Duration::from_secs(20));
+    let Samples { imu, .. } = samples(listener);
+    d.signal("TERM");
+    assert_eq!(d.wait_exit(Duration::from_secs(10)), 0, "{}", d.log_text());
+    for row in &truth {
+        let stamp = stamp_of(&row.time);
+        assert!(
+            imu.iter().any(|m| m["stamp_ns"].as_i64() == Some(stamp)),
+            "reliable: no Imu stamped {}",
+            row.time
+        );
     }
 }

@@ -4,7 +4,10 @@ package, an independent DDS implementation), the ROS 2 IDL types declared here a
 declares them on the wire (`sensor_msgs::msg::dds_::Imu_` on `rt/<topic>`), and prints one
 JSON line per sample received.
 
-    ros2_listen.py DOMAIN IMU_TOPIC DIAGNOSTICS_TOPIC SECONDS STAMPS
+    ros2_listen.py DOMAIN IMU_TOPIC DIAGNOSTICS_TOPIC SECONDS STAMPS [best_effort|reliable]
+
+The last argument is the Imu reader's reliability (default best_effort, which matches either
+kind of writer; a reliable reader matches only a reliable writer).
 
 Stops when STAMPS distinct Imu stamps, a diagnostics array and a node announcement have
 arrived, or after SECONDS. Prints {"ready": true} on standard error once the readers exist.
@@ -110,13 +113,18 @@ def stamp_ns(h):
 def main():
     domain, imu_topic, diag_topic = int(sys.argv[1]), sys.argv[2], sys.argv[3]
     seconds, stamps = float(sys.argv[4]), int(sys.argv[5])
+    reliable = len(sys.argv) > 6 and sys.argv[6] == "reliable"
     dp = DomainParticipant(domain)
-    # A best-effort reader matches a best-effort or a reliable writer; the diagnostics
-    # reader is reliable, as diagnostic_aggregator's is.
+    # The diagnostics reader is reliable, as ROS 2's default profile is.
     imu_reader = DataReader(
         dp,
         Topic(dp, "rt" + imu_topic, Imu),
-        qos=Qos(Policy.Reliability.BestEffort, Policy.History.KeepLast(100)),
+        qos=Qos(
+            Policy.Reliability.Reliable(max_blocking_time=0)
+            if reliable
+            else Policy.Reliability.BestEffort,
+            Policy.History.KeepLast(100),
+        ),
     )
     diag_reader = DataReader(
         dp,
