@@ -98,17 +98,24 @@ fn init_logging(verbose: u8, default: &str, format: LogFormat) {
         _ => "debug",
     };
     // The DDS stack (RustDDS, ros2-client) logs every socket and discovery step at info:
-    // warnings only, unless `RUST_LOG` names it.
+    // warnings only, unless `RUST_LOG` names it; and not the warning that `ROS_DISTRO` is
+    // unset, which is the rule on a host without ROS.
     let spec = std::env::var("RUST_LOG")
         .ok()
         .filter(|s| !s.trim().is_empty())
         .unwrap_or_else(|| level.to_string());
     let quiet = |spec: &str| -> String {
-        ["rustdds", "ros2_client"]
-            .iter()
-            .filter(|c| !spec.contains(*c))
-            .map(|c| format!(",{c}=warn"))
-            .collect()
+        [
+            ("rustdds", "rustdds=warn"),
+            (
+                "ros2_client",
+                "ros2_client=warn,ros2_client::distributions=error",
+            ),
+        ]
+        .iter()
+        .filter(|(c, _)| !spec.contains(*c))
+        .map(|(_, d)| format!(",{d}"))
+        .collect()
     };
     let filter = EnvFilter::try_new(format!("{spec}{}", quiet(&spec)))
         .unwrap_or_else(|_| EnvFilter::new(format!("{level}{}", quiet(level))));
