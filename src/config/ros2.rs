@@ -130,8 +130,13 @@ fn frame_id_problem(id: &str) -> Option<String> {
 
 /// Checks `[publish.ros2]`, naming the first bad key.
 pub(super) fn validate(s: &Ros2Section) -> Result<(), ConfigError> {
+    validate_for(s, cfg!(feature = "ros2"))
+}
+
+/// [`validate`] for a build with (`built_with_ros2`) or without the `ros2` feature.
+fn validate_for(s: &Ros2Section, built_with_ros2: bool) -> Result<(), ConfigError> {
     let bad = |key: &str, detail: String| Err(invalid(&format!("publish.ros2.{key}"), detail));
-    if s.enabled && !cfg!(feature = "ros2") {
+    if s.enabled && !built_with_ros2 {
         return bad(
             "enabled",
             "enabled = true, but this build has no ROS 2 support (build with the cargo feature \
@@ -250,5 +255,19 @@ mod tests {
             ..Ros2Section::default()
         };
         assert!(validate(&long).is_err());
+    }
+
+    #[test]
+    fn a_build_without_ros_2_refuses_to_enable_it() {
+        let on = Ros2Section {
+            enabled: true,
+            ..Ros2Section::default()
+        };
+        validate_for(&on, true).unwrap();
+        let e = validate_for(&on, false).unwrap_err();
+        assert_eq!(e.key(), Some("publish.ros2.enabled"), "{e}");
+        assert!(e.to_string().contains("cargo feature ros2"), "{e}");
+        // Off, the section is accepted by either build.
+        validate_for(&Ros2Section::default(), false).unwrap();
     }
 }
