@@ -189,17 +189,24 @@ macro_rules! sep {
     };
 }
 
+/// The last two dependencies of every schema here: `std_msgs/Header`, then the
+/// `builtin_interfaces/Time` it holds.
+macro_rules! header_dependencies {
+    () => {
+        concat!(
+            sep!(),
+            "MSG: std_msgs/Header\n",
+            header_msg!(),
+            sep!(),
+            "MSG: builtin_interfaces/Time\n",
+            time_msg!(),
+        )
+    };
+}
+
 /// `sensor_msgs/msg/Image` as rosbag2 stores it: the ROS 2 Humble `.msg` text followed by its
 /// dependencies (depth first, each dependency once, in `std::set` order).
-pub const IMAGE_SCHEMA: &str = concat!(
-    image_msg!(),
-    sep!(),
-    "MSG: std_msgs/Header\n",
-    header_msg!(),
-    sep!(),
-    "MSG: builtin_interfaces/Time\n",
-    time_msg!(),
-);
+pub const IMAGE_SCHEMA: &str = concat!(image_msg!(), header_dependencies!(),);
 
 /// `sensor_msgs/msg/Imu` as rosbag2 stores it (see [`IMAGE_SCHEMA`]).
 pub const IMU_SCHEMA: &str = concat!(
@@ -210,12 +217,7 @@ pub const IMU_SCHEMA: &str = concat!(
     sep!(),
     "MSG: geometry_msgs/Vector3\n",
     vector3_msg!(),
-    sep!(),
-    "MSG: std_msgs/Header\n",
-    header_msg!(),
-    sep!(),
-    "MSG: builtin_interfaces/Time\n",
-    time_msg!(),
+    header_dependencies!(),
 );
 
 /// `sensor_msgs/msg/CameraInfo` with its dependencies (see [`IMAGE_SCHEMA`]).
@@ -224,36 +226,21 @@ pub const CAMERA_INFO_SCHEMA: &str = concat!(
     sep!(),
     "MSG: sensor_msgs/RegionOfInterest\n",
     roi_msg!(),
-    sep!(),
-    "MSG: std_msgs/Header\n",
-    header_msg!(),
-    sep!(),
-    "MSG: builtin_interfaces/Time\n",
-    time_msg!(),
+    header_dependencies!(),
 );
 
 /// `skycompass_msgs/msg/FrameMetadata` (`msg/skycompass_msgs/msg/FrameMetadata.msg`) with its
 /// dependencies.
 pub const FRAME_METADATA_SCHEMA: &str = concat!(
     include_str!("../../../msg/skycompass_msgs/msg/FrameMetadata.msg"),
-    sep!(),
-    "MSG: std_msgs/Header\n",
-    header_msg!(),
-    sep!(),
-    "MSG: builtin_interfaces/Time\n",
-    time_msg!(),
+    header_dependencies!(),
 );
 
 /// `skycompass_msgs/msg/HeadingSolution` (`msg/skycompass_msgs/msg/HeadingSolution.msg`) with
 /// its dependencies.
 pub const HEADING_SCHEMA: &str = concat!(
     include_str!("../../../msg/skycompass_msgs/msg/HeadingSolution.msg"),
-    sep!(),
-    "MSG: std_msgs/Header\n",
-    header_msg!(),
-    sep!(),
-    "MSG: builtin_interfaces/Time\n",
-    time_msg!(),
+    header_dependencies!(),
 );
 
 /// The QoS rosbag2 (Humble) records for a reliable, volatile publisher; the `ros2` profile
