@@ -7,9 +7,10 @@ set -euo pipefail
 # camera), gpsd, gpsd-clients (gpspipe), python3-gps, libgps-dev (a libgps C client is
 # compiled) and prometheus (promtool checks the metrics text). g++: libFuzzer
 # (scripts/fuzz.sh) is C++. iproute2 and util-linux: the camera test that sets a loopback MTU
-# in a network namespace of its own (ip, unshare).
+# in a network namespace of its own (ip, unshare). chromium and fonts-dejavu-core: the live
+# view's page is loaded in headless Chromium (tests/live_view.rs).
 packages=(pkg-config libaravis-dev libusb-1.0-0-dev aravis-tools gpsd gpsd-clients python3-gps
-    libgps-dev prometheus g++ iproute2 util-linux)
+    libgps-dev prometheus g++ iproute2 util-linux chromium fonts-dejavu-core)
 
 missing=()
 for p in "${packages[@]}"; do

@@ -506,6 +506,18 @@ impl Engine {
         &self.meas
     }
 
+    /// The units the engine measures: their sensor positions, view directions and
+    /// corrections.
+    pub fn geometry(&self) -> &UnitGeometry {
+        &self.geom
+    }
+
+    /// The parameters of the last fit that explained its frame (the start of the next
+    /// frame's tracking); None after a frame without one, or once tracking was reset.
+    pub fn last_fit(&self) -> Option<Params> {
+        self.prior
+    }
+
     /// Solves one frame.
     pub fn process(&mut self, frame: &RawFrame<'_>, ctx: &FrameContext) -> HeadingSolution {
         if frame.width() != self.cfg.sensor.width || frame.height() != self.cfg.sensor.height {

@@ -1,6 +1,6 @@
 //! Figures drawn with `plotters`: the evaluation's heading error ([`heading`]) and AOP pictures
 //! (the paper's Fig. 6, [`aop`]), the calibration maps ([`calibration_maps`]), and the sky-image
-//! renderer they share with any live view ([`sky`]).
+//! renderer they share with the live view ([`sky`], [`live`]).
 //!
 //! Everything is rendered in memory — a PNG as an [`image::RgbImage`], an SVG as a string —
 //! with the DejaVu Sans font embedded in the binary, so no system font is looked up; writing
@@ -10,6 +10,7 @@ pub mod aop;
 pub mod calibration_maps;
 mod canvas;
 pub mod heading;
+pub mod live;
 pub mod sky;
 
 pub use canvas::{FigureError, Rendered};

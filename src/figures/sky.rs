@@ -233,6 +233,28 @@ impl OverlayGeometry<'_> {
 }
 
 impl Overlays {
+    /// Moves every point through `f` (into the coordinates of a subsampled grid, say); the
+    /// sun's outward direction keeps its sense.
+    pub fn map_points(&mut self, f: impl Fn((f64, f64)) -> (f64, f64)) {
+        for p in self
+            .fov_circle
+            .iter_mut()
+            .chain(self.neutral_points.iter_mut())
+        {
+            *p = f(*p);
+        }
+        for p in self.meridian.iter_mut().flatten() {
+            *p = f(*p);
+        }
+        self.sun = self.sun.map(|s| match s {
+            SunMark::InView(p) => SunMark::InView(f(p)),
+            SunMark::Outside { edge, toward } => SunMark::Outside {
+                edge: f(edge),
+                toward,
+            },
+        });
+    }
+
     /// The overlays of one sky.
     pub fn compute(g: &OverlayGeometry<'_>) -> Self {
         let half = 0.5 * g.fov_deg.to_radians();

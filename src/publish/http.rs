@@ -1,4 +1,10 @@
-//! `GET /metrics` (Prometheus text) and `GET /health` (JSON) over HTTP/1.1, served by hyper.
+//! `GET /metrics` (Prometheus text) and `GET /health` (JSON) over HTTP/1.1, served by hyper,
+//! and the live view ([`super::live`]) when the daemon has one: the status page at `/` (one
+//! self-contained HTML document, [`PAGE`]: its script, styles and drawings inline, nothing
+//! fetched from elsewhere), its JSON at `/live.json`, and the PNG images `/live/aop.png`,
+//! `/live/dop.png`, `/live/residual.png` and `/live/raw.png` (the raw mosaic). Every request
+//! of the live view keeps the images coming for [`super::live::WANTED_FOR`]; an image not
+//! rendered yet is 503.
 //!
 //! One request per connection (`Connection: close`), answered also to a client that shuts
 //! its sending side after the request. hyper parses the request: a head larger
@@ -68,8 +74,11 @@ impl Default for Limits {
 
 type Reply = Response<Full<Bytes>>;
 
-fn reply(status: StatusCode, content_type: &'static str, body: String) -> Reply {
-    let mut r = Response::new(Full::new(Bytes::from(body)));
+/// The status page.
+pub const PAGE: &str = include_str!("live_page.html");
+
+fn reply(status: StatusCode, content_type: &'static str, body: impl Into<Bytes>) -> Reply {
+    let mut r = Response::new(Full::new(body.into()));
     *r.status_mut() = status;
     let h = r.headers_mut();
     h.insert(CONTENT_TYPE, HeaderValue::from_static(content_type));
@@ -105,6 +114,51 @@ pub(crate) fn respond<B>(req: &Request<B>, shared: &Shared, stale: Duration) -> 
             let mut body = serde_json::to_string(&h).unwrap_or_else(|_| "{}".into());
             body.push('\n');
             reply(status, "application/json", body)
+        }
+        path => match &shared.live {
+            Some(live) => live_view(path, live, shared),
+            None => text(StatusCode::NOT_FOUND, "not found"),
+        },
+    }
+}
+
+/// The live view's routes.
+fn live_view(path: &str, live: &super::live::LiveState, shared: &Shared) -> Reply {
+    let image = |pick: fn(&super::live::LiveImages) -> Option<Bytes>| match live
+        .images()
+        .as_deref()
+        .and_then(pick)
+    {
+        Some(png) => reply(StatusCode::OK, "image/png", png),
+        None => text(StatusCode::SERVICE_UNAVAILABLE, "no image yet"),
+    };
+    match path {
+        "/" => reply(StatusCode::OK, "text/html; charset=utf-8", PAGE),
+        "/live.json" => {
+            live.want(false);
+            let latest = shared
+                .latest
+                .lock()
+                .unwrap_or_else(|e| e.into_inner())
+                .clone();
+            let body = live.status_json(latest.as_deref(), shared.health.source_state());
+            reply(StatusCode::OK, "application/json", body)
+        }
+        "/live/aop.png" => {
+            live.want(false);
+            image(|i| Some(i.aop.clone()))
+        }
+        "/live/dop.png" => {
+            live.want(false);
+            image(|i| Some(i.dop.clone()))
+        }
+        "/live/residual.png" => {
+            live.want(false);
+            image(|i| i.residual.clone())
+        }
+        "/live/raw.png" => {
+            live.want(true);
+            image(|i| i.raw.as_ref().map(|r| r.1.clone()))
         }
         _ => text(StatusCode::NOT_FOUND, "not found"),
     }

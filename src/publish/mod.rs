@@ -1,6 +1,6 @@
 //! Publishers of headings on tokio: NMEA 0183 over UDP and TCP ([`nmea_out`]), gpsd's JSON
-//! protocol over TCP ([`json_out`]) and `/metrics` and `/health` over HTTP on hyper
-//! ([`http`]).
+//! protocol over TCP ([`json_out`]) and `/metrics`, `/health` and the live view's status page
+//! over HTTP on hyper ([`http`], with the images of [`live`]).
 //!
 //! [`start`] binds every configured listener and spawns the tasks; the returned [`Publisher`]
 //! takes reports from any thread ([`Publisher::publish`] is a non-blocking broadcast send) and
@@ -18,6 +18,7 @@
 
 pub mod http;
 pub mod json_out;
+pub mod live;
 pub mod nmea_out;
 
 use crate::config::{PublishSection, MAX_AGE_S};
@@ -351,6 +352,8 @@ pub(crate) struct Shared {
     pub(crate) started: DateTime<Utc>,
     /// Least time between two warnings about refused connections ([`REFUSAL_LOG_EVERY`]).
     pub(crate) refusal_log_every: Duration,
+    /// The live view (None: the status page and its images are not served).
+    pub(crate) live: Option<Arc<live::LiveState>>,
 }
 
 impl Shared {
@@ -372,6 +375,7 @@ impl Shared {
             latest: Arc::new(Mutex::new(None)),
             started: Utc::now(),
             refusal_log_every: REFUSAL_LOG_EVERY,
+            live: None,
         }
     }
 
@@ -396,6 +400,7 @@ pub struct Publisher {
     metrics: Arc<Metrics>,
     health: Arc<Health>,
     latest: Arc<Mutex<Option<Arc<HeadingReport>>>>,
+    live: Option<Arc<live::LiveState>>,
 }
 
 /// At most one warning about refused connections per listener in this time; the next one
@@ -412,6 +417,17 @@ pub async fn start(
     metrics: Arc<Metrics>,
     health: Arc<Health>,
 ) -> Result<Publisher, PublishError> {
+    start_with_live(cfg, metrics, health, None).await
+}
+
+/// [`start`], with the live view's status page and images served on the HTTP listener from
+/// `live` (and the heading history noted there).
+pub async fn start_with_live(
+    cfg: PublishConfig,
+    metrics: Arc<Metrics>,
+    health: Arc<Health>,
+    live: Option<Arc<live::LiveState>>,
+) -> Result<Publisher, PublishError> {
     if !(cfg.client_write_timeout_s.is_finite() && cfg.client_write_timeout_s > 0.0) {
         return Err(PublishError::Config(format!(
             "client_write_timeout_s = {} is not a positive number of seconds",
@@ -420,7 +436,8 @@ pub async fn start(
     }
     let (tx, _) = broadcast::channel(cfg.client_queue.max(1));
     let (stop, stop_rx) = watch::channel(false);
-    let shared = Shared::new(&cfg, metrics.clone(), health.clone(), stop_rx);
+    let mut shared = Shared::new(&cfg, metrics.clone(), health.clone(), stop_rx);
+    shared.live = live.clone();
     let mut addrs = BoundAddrs::default();
 
     // Bind everything first so that a failure leaves nothing running.
@@ -487,6 +504,7 @@ pub async fn start(
         metrics,
         health,
         latest: shared.latest.clone(),
+        live,
     })
 }
 
@@ -820,6 +838,9 @@ impl Publisher {
     /// hands it to every publisher. Never blocks; callable from any thread.
     pub fn publish(&self, report: HeadingReport) {
         self.health.note_report(&report);
+        if let Some(l) = &self.live {
+            l.note_report(&report);
+        }
         // From the frame's arrival on this host: a replayed frame's capture time lies in the
         // past by as long as the recording is old.
         self.metrics.observe_stage(

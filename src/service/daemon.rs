@@ -294,8 +294,29 @@ pub fn run(
         "engine ready"
     );
 
-    let publisher =
-        runtime.block_on(publish::start(publish_cfg, metrics.clone(), health.clone()))?;
+    // The live view, served on the HTTP listener: its renderer thread runs only while the
+    // processing loop holds the tap.
+    let live = publish_cfg
+        .http
+        .is_some()
+        .then(|| Arc::new(publish::live::LiveState::new(metrics.clone())));
+    let publisher = runtime.block_on(publish::start_with_live(
+        publish_cfg,
+        metrics.clone(),
+        health.clone(),
+        live.clone(),
+    ))?;
+    let live_tap = match live {
+        Some(state) => {
+            Some(
+                publish::live::LiveTap::start(state).map_err(|source| DaemonError::Spawn {
+                    what: "live-render",
+                    source,
+                })?,
+            )
+        }
+        None => None,
+    };
     listen_inputs(&runtime, input_addrs, &inputs, &metrics)?;
     let bound = publisher.local_addrs();
     tracing::info!(
@@ -319,7 +340,8 @@ pub fn run(
         let processing = std::thread::Builder::new()
             .name("processing".into())
             .spawn_scoped(scope, || {
-                process_loop(
+                let (tap, renderer) = live_tap.unzip();
+                let summary = process_loop(
                     &cfg,
                     FrameSolver::new(engines, inputs.clone()),
                     &Loop {
@@ -332,7 +354,13 @@ pub fn run(
                         alive: hooks.alive,
                         strict: overrides.strict,
                     },
-                )
+                    tap,
+                );
+                // The tap is gone with the loop: the renderer finishes its capture and ends.
+                if let Some(r) = renderer {
+                    let _ = r.join();
+                }
+                summary
             })
             .map_err(|source| DaemonError::Spawn {
                 what: "processing",
@@ -576,7 +604,12 @@ impl FailureLog {
     }
 }
 
-fn process_loop(cfg: &Config, mut solver: FrameSolver, l: &Loop<'_>) -> RunSummary {
+fn process_loop(
+    cfg: &Config,
+    mut solver: FrameSolver,
+    l: &Loop<'_>,
+    mut live: Option<publish::live::LiveTap>,
+) -> RunSummary {
     let Loop {
         frames,
         returns,
@@ -643,8 +676,31 @@ fn process_loop(cfg: &Config, mut solver: FrameSolver, l: &Loop<'_>) -> RunSumma
         }
         let t0 = Instant::now();
         let raw = frame.raw().map_err(|e| e.to_string());
+        let tilt = crate::service::frame_solver::tilt_of(&attitude);
         let solution = solver.solve(&frame, raw, attitude);
         metrics.observe_stage(Stage::MeasureFit, t0.elapsed().as_secs_f64());
+        // The live view: nothing but two atomic loads unless a viewer asked recently.
+        if let Some(tap) = live.as_mut() {
+            if let Some(wants) = tap.due() {
+                if let Some(view) = solver.sky_view(&frame, &solution, tilt) {
+                    let raw = wants
+                        .raw
+                        .then(|| {
+                            frame
+                                .raw()
+                                .ok()
+                                .and_then(|r| publish::live::RawCopy::of(&r))
+                        })
+                        .flatten();
+                    tap.offer(publish::live::Capture {
+                        frame_index: frame.index,
+                        capture_time: frame.capture_time,
+                        view,
+                        raw,
+                    });
+                }
+            }
+        }
         count += 1;
         metrics.record_solution(&solution);
         failures.note(&solution);

@@ -218,6 +218,14 @@ impl TiltFrom {
     }
 }
 
+/// The roll and pitch a frame is solved with, from its attitude.
+pub fn tilt_of(attitude: &AttitudeResult) -> Option<Tilt> {
+    attitude.as_ref().ok().copied().flatten().map(|a| Tilt {
+        roll_deg: a.roll_deg,
+        pitch_deg: a.pitch_deg,
+    })
+}
+
 /// A heading for a frame that could not be decoded.
 pub fn undecodable(message: String) -> HeadingSolution {
     HeadingSolution::failed_with(SolveFailure::Decode { message })
@@ -259,6 +267,25 @@ impl FrameSolver {
         &self.engines
     }
 
+    /// The live view's picture of `frame` as its engine measured it, just solved into
+    /// `solution` with `tilt` ([`tilt_of`] its attitude); None when the frame does not decode
+    /// or its readout is refused.
+    pub fn sky_view(
+        &mut self,
+        frame: &Frame,
+        solution: &HeadingSolution,
+        tilt: Option<Tilt>,
+    ) -> Option<crate::figures::live::SkyView> {
+        let raw = frame.raw().ok()?;
+        let engine = self.engines.for_geometry(frame.geometry).ok()?;
+        crate::figures::live::SkyView::capture(
+            engine,
+            &raw,
+            solution.residual_rms_deg.is_some(),
+            tilt,
+        )
+    }
+
     /// The attitude the frame is solved with (see [`TiltFrom::for_solving`]).
     pub fn attitude(&self, frame: &Frame) -> AttitudeResult {
         self.tilt.attitude(frame, &self.inputs)
@@ -291,10 +318,7 @@ impl FrameSolver {
         let ctx = FrameContext {
             time: Some(frame.capture_time),
             position: self.inputs.position(self.max_age).or(self.static_position),
-            tilt: attitude.as_ref().ok().copied().flatten().map(|a| Tilt {
-                roll_deg: a.roll_deg,
-                pitch_deg: a.pitch_deg,
-            }),
+            tilt: tilt_of(&attitude),
             sun: None,
         };
         // A frame whose readout is refused fails by itself; the other frames keep theirs.

@@ -333,6 +333,8 @@ pub struct Metrics {
     tcp_clients_dropped: [AtomicU64; Sink::ALL.len()],
     tcp_clients_refused: [AtomicU64; Sink::ALL.len()],
     http_refused: AtomicU64,
+    live_captures: AtomicU64,
+    live_renders: AtomicU64,
     source_restarts: AtomicU64,
     heading_deg: Gauge,
     heading_std_deg: Gauge,
@@ -373,6 +375,8 @@ impl Metrics {
             tcp_clients_dropped: counters(),
             tcp_clients_refused: counters(),
             http_refused: AtomicU64::new(0),
+            live_captures: AtomicU64::new(0),
+            live_renders: AtomicU64::new(0),
             source_restarts: AtomicU64::new(0),
             heading_deg: Gauge::new(),
             heading_std_deg: Gauge::new(),
@@ -459,6 +463,22 @@ impl Metrics {
     /// The counter `http_refused`.
     pub fn http_refused(&self) -> u64 {
         self.http_refused.load(Relaxed)
+    }
+    /// The processing thread captured a frame for the live view.
+    pub fn inc_live_captures(&self) {
+        self.live_captures.fetch_add(1, Relaxed);
+    }
+    /// The counter `live_captures`.
+    pub fn live_captures(&self) -> u64 {
+        self.live_captures.load(Relaxed)
+    }
+    /// The live view's renderer turned a capture into images.
+    pub fn inc_live_renders(&self) {
+        self.live_renders.fetch_add(1, Relaxed);
+    }
+    /// The counter `live_renders`.
+    pub fn live_renders(&self) -> u64 {
+        self.live_renders.load(Relaxed)
     }
     /// The frame source was reopened.
     pub fn inc_source_restarts(&self) {
@@ -678,6 +698,18 @@ impl Metrics {
             "http_refused_total",
             "HTTP connections refused: too many in all or from one address.",
             &self.http_refused,
+        );
+        counter(
+            &mut o,
+            "live_captures_total",
+            "Frames the processing thread captured for the live view (only while a viewer asks).",
+            &self.live_captures,
+        );
+        counter(
+            &mut o,
+            "live_renders_total",
+            "Live view captures rendered into images.",
+            &self.live_renders,
         );
         counter(
             &mut o,

@@ -1,0 +1,274 @@
+//! What a live view shows of one frame: the measured AOP, the DOP and the fit's AOP residual
+//! on a subsampled grid of the engine's units, with the sky's geometry (FOV circle, the fitted
+//! solar meridian, the sun, the neutral points) in the same grid coordinates. No I/O: the
+//! service captures a [`SkyView`] on the processing thread when a viewer asks for one, and
+//! renders it ([`SkyView::render`]) elsewhere.
+//!
+//! The grid takes every `stride`-th unit row and column of the engine's FOV, so that its
+//! larger side has at most [`MAX_CELLS`] cells whatever the sensor: a capture reads at most
+//! [`MAX_CELLS`]² units.
+
+use super::aop::residual_range;
+use super::sky::{self, Colormap, OverlayGeometry, Overlays, Reduce, SkyGrid, SkyImageError};
+use crate::engine::Engine;
+use crate::geometry::coordinates::{levelling_rotation, stereo, transfer_axial, Tilt, C64};
+use crate::pixel::{PixelError, RawFrame};
+use crate::sky::{neutral_points, ModelField, SunPos};
+use image::{GrayImage, RgbImage};
+
+/// Most cells on the larger side of a view's grid.
+pub const MAX_CELLS: usize = 240;
+
+/// One frame as a live view shows it.
+#[derive(Debug, Clone, PartialEq)]
+pub struct SkyView {
+    /// Cells per row.
+    pub width: usize,
+    /// Rows.
+    pub height: usize,
+    /// Unit rows and columns between two cells.
+    pub stride: u32,
+    /// Measured AOP per cell: the E-vector angle in the camera's ζ-plane, degrees in
+    /// (−90°, 90°]; NaN where the unit is dark or saturated (or outside the FOV).
+    pub aop_deg: Vec<f32>,
+    /// Degree of linear polarization per cell, clipped to [0, 1]; NaN where the unit is dark.
+    pub dop: Vec<f32>,
+    /// The fit's residual per cell (model − measured AOP, wrapped to ±90°), degrees; NaN
+    /// where the unit would not enter the fit or there is no fit.
+    pub residual_deg: Vec<f32>,
+    /// Whether the frame had a fit (the residual and the model's overlays exist).
+    pub fitted: bool,
+    /// The sky's geometry in cell coordinates (a cell's centre at (x + 0.5, y + 0.5)): the
+    /// FOV circle always, the solar meridian, the sun and the neutral points with a fit.
+    pub overlays: Overlays,
+}
+
+/// The three sky images of a view, rendered.
+#[derive(Debug, Clone)]
+pub struct SkyImages {
+    /// Measured AOP with the overlays.
+    pub aop: RgbImage,
+    /// DOP with the FOV circle.
+    pub dop: RgbImage,
+    /// Residual with the overlays (None without a fit).
+    pub residual: Option<RgbImage>,
+    /// The residual's colour range, ± degrees.
+    pub residual_range_deg: f64,
+}
+
+/// `x` wrapped to (−90, 90].
+fn wrap_axial_deg(x: f64) -> f64 {
+    let r = (x + 90.0).rem_euclid(180.0) - 90.0;
+    if r == -90.0 {
+        90.0
+    } else {
+        r
+    }
+}
+
+impl SkyView {
+    /// The view of `frame` as `engine` measured it: `fitted` when the engine's last fit
+    /// ([`Engine::last_fit`]) is this frame's, `tilt` the roll and pitch it was solved with.
+    /// None when the frame does not have the engine's size or the FOV holds no unit.
+    pub fn capture(
+        engine: &Engine,
+        frame: &RawFrame<'_>,
+        fitted: bool,
+        tilt: Option<Tilt>,
+    ) -> Option<Self> {
+        let cfg = engine.config();
+        let g = engine.geometry();
+        if frame.width() != cfg.sensor.width || frame.height() != cfg.sensor.height || g.len() == 0
+        {
+            return None;
+        }
+        let r0 = *g.rows.iter().min()?;
+        let r1 = *g.rows.iter().max()?;
+        let c0 = *g.cols.iter().min()?;
+        let c1 = *g.cols.iter().max()?;
+        let extent = (r1 - r0 + 1).max(c1 - c0 + 1) as usize;
+        let stride = extent.div_ceil(MAX_CELLS).max(1) as u32;
+        let width = ((c1 - c0) / stride + 1) as usize;
+        let height = ((r1 - r0) / stride + 1) as usize;
+        let mut aop = vec![f32::NAN; width * height];
+        let mut dop = vec![f32::NAN; width * height];
+        let mut residual = vec![f32::NAN; width * height];
+
+        let layout = &cfg.sensor.layout;
+        let mut position_of = [0usize; 4];
+        for (p, &c) in layout.channel_of_position.iter().enumerate() {
+            position_of[c] = p;
+        }
+        let scale = 1.0 / f64::from(frame.format().max_value());
+        let max = frame.format().max_value();
+        let filter = &cfg.filter;
+        let level = tilt.filter(|t| !t.is_level());
+        let rotation = level.map(|t| levelling_rotation(cfg.sensor.mount_yaw_offset_deg, t));
+        let params = engine.last_fit().filter(|_| fitted);
+        let model =
+            params.map(|p| ModelField::new(cfg.solver.model, SunPos::new(p.chi, p.beta), p.atmos));
+        for i in 0..g.len() {
+            let (r, c) = (g.rows[i] - r0, g.cols[i] - c0);
+            if r % stride != 0 || c % stride != 0 {
+                continue;
+            }
+            let Some(q) = frame.get_unit(g.rows[i], g.cols[i]) else {
+                continue;
+            };
+            let ch = position_of.map(|p| f64::from(q[p]) * scale);
+            let (s0, s1, s2) = match g.correction.as_ref().map(|f| &f[i]) {
+                None => (0.5 * ch.iter().sum::<f64>(), ch[0] - ch[2], ch[1] - ch[3]),
+                Some(f) => {
+                    let row = |k: usize| {
+                        (0..4).map(|j| f64::from(f[4 * k + j]) * ch[j]).sum::<f64>()
+                            + f64::from(f[12 + k])
+                    };
+                    (row(0), row(1), row(2))
+                }
+            };
+            if s0 < filter.dark_floor {
+                continue;
+            }
+            let cell = (r / stride) as usize * width + (c / stride) as usize;
+            let p = s1.hypot(s2) / s0;
+            dop[cell] = p.clamp(0.0, 1.0) as f32;
+            let saturated = q.iter().any(|&v| v >= max);
+            if saturated || p <= 0.0 {
+                continue;
+            }
+            let mut m = C64::new(s1, layout.e_vector_sign * s2);
+            if let Some(t) = &g.image_to_zeta {
+                m *= t[i];
+            }
+            aop[cell] = wrap_axial_deg(0.5 * m.arg().to_degrees()) as f32;
+            let Some(field) = model.filter(|_| p >= filter.dop_floor) else {
+                continue;
+            };
+            // The residual where the fit saw it: in the levelled frame when tilted.
+            let (d, z, m) = match &rotation {
+                None => (g.dirs[i], g.zeta[i], m),
+                Some(rot) => match transfer_axial(rot, &g.dirs[i], m)
+                    .and_then(|(d2, m2)| stereo(&d2).map(|z2| (d2, z2, m2)))
+                {
+                    Some(v) => v,
+                    None => continue,
+                },
+            };
+            let w = field.at(&d, z);
+            if w.norm_sqr() > 0.0 {
+                residual[cell] = wrap_axial_deg(0.5 * (w.arg() - m.arg()).to_degrees()) as f32;
+            }
+        }
+
+        let overlays = if cfg.sensor.readout.is_some_and(|r| {
+            r.offset_x != 0
+                || r.offset_y != 0
+                || r.reverse_x
+                || r.reverse_y
+                || (r.sensor_width, r.sensor_height) != (cfg.sensor.width, cfg.sensor.height)
+        }) {
+            // The grid is the delivered frame's, the lens the full sensor's.
+            Overlays::default()
+        } else {
+            let sun = params.map_or(SunPos::new(0.0, -1.0), |p| SunPos::new(p.chi, p.beta));
+            let mut o = Overlays::compute(&OverlayGeometry {
+                lens: &cfg.sensor.lens,
+                fov_deg: cfg.fov_deg,
+                origin: (r0, c0),
+                sun,
+                camera_from_level: rotation.map(|r| r.transpose()),
+                neutral_zetas: params
+                    .filter(|_| cfg.solver.model.has_neutral_points())
+                    .map(|p| {
+                        neutral_points(&sun, &cfg.solver.model.effective(p.atmos)).zetas(sun.chi)
+                    }),
+            });
+            if params.is_none() {
+                o.meridian.clear();
+                o.sun = None;
+                o.neutral_points.clear();
+            }
+            o.map_points(|(x, y)| {
+                let s = f64::from(stride);
+                ((x + 0.5) / s - 0.5, (y + 0.5) / s - 0.5)
+            });
+            o
+        };
+        Some(Self {
+            width,
+            height,
+            stride,
+            aop_deg: aop,
+            dop,
+            residual_deg: residual,
+            fitted: params.is_some(),
+            overlays,
+        })
+    }
+
+    /// The three images, each scaled to fit `max_side` pixels (at least the grid's size).
+    pub fn render(&self, max_side: u32) -> Result<SkyImages, SkyImageError> {
+        let side = max_side.max(self.width.max(self.height) as u32);
+        let size = sky::fit(self.width, self.height, side, side);
+        let grid = |values| SkyGrid {
+            width: self.width,
+            height: self.height,
+            values,
+        };
+        let aop = sky::render(
+            &grid(&self.aop_deg),
+            &Colormap::Aop,
+            Reduce::Nearest,
+            size,
+            Some(&self.overlays),
+        )?;
+        let fov_only = Overlays {
+            fov_circle: self.overlays.fov_circle.clone(),
+            ..Overlays::default()
+        };
+        let dop = sky::render(
+            &grid(&self.dop),
+            &Colormap::DOP,
+            Reduce::Nearest,
+            size,
+            Some(&fov_only),
+        )?;
+        let range = residual_range(&self.residual_deg);
+        let residual = if self.fitted {
+            Some(sky::render(
+                &grid(&self.residual_deg),
+                &Colormap::Diverging { range },
+                Reduce::Nearest,
+                size,
+                Some(&self.overlays),
+            )?)
+        } else {
+            None
+        };
+        Ok(SkyImages {
+            aop,
+            dop,
+            residual,
+            residual_range_deg: range,
+        })
+    }
+}
+
+/// A frame's raw mosaic as an 8-bit grayscale image, unchanged but for the bit depth (deeper
+/// formats keep their top 8 bits).
+pub fn raw_mosaic(frame: &RawFrame<'_>) -> GrayImage {
+    let shift = frame.format().bits().saturating_sub(8);
+    GrayImage::from_fn(frame.width(), frame.height(), |x, y| {
+        image::Luma([(frame.pixel(x, y) >> shift).min(255) as u8])
+    })
+}
+
+/// [`raw_mosaic`] of a copied frame's bytes.
+pub fn raw_mosaic_of(
+    width: u32,
+    height: u32,
+    format: crate::pixel::PixelFormat,
+    data: &[u8],
+) -> Result<GrayImage, PixelError> {
+    Ok(raw_mosaic(&RawFrame::new(width, height, format, data)?))
+}
