@@ -78,7 +78,7 @@ impl SkyView {
     ) -> Option<Self> {
         let cfg = engine.config();
         let g = engine.geometry();
-        if frame.width() != cfg.sensor.width || frame.height() != cfg.sensor.height || g.len() == 0
+        if frame.width() != cfg.sensor.width || frame.height() != cfg.sensor.height || g.is_empty()
         {
             return None;
         }

@@ -556,6 +556,7 @@ fn test_shared(
         latest: Default::default(),
         started: chrono::Utc::now(),
         refusal_log_every,
+        live: None,
     };
     (shared, stop, metrics)
 }
