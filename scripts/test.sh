@@ -5,10 +5,10 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 scripts/install-deps.sh
 venv=target/interop-venv
-if [ ! -x "$venv/bin/python" ] || ! "$venv/bin/python" -c "import mcap, mcap_ros2, rosbags, numpy, pynmea2, scipy, astropy, pyskylumos" 2>/dev/null; then
+if [ ! -x "$venv/bin/python" ] || ! "$venv/bin/python" -c "import mcap, mcap_ros2, rosbags, numpy, pynmea2, scipy, astropy, pyskylumos, websockets" 2>/dev/null; then
     python3 -m venv "$venv"
     "$venv/bin/pip" install --quiet --disable-pip-version-check mcap mcap-ros2-support rosbags numpy pynmea2 \
-        scipy 'astropy>=8,<9'
+        scipy 'astropy>=8,<9' websockets
     # pyskylumos (the independent sky renderer of tests/trust.rs) declares Python ≥ 3.12 for
     # its PEP 695 type aliases alone; bookworm has 3.11, so the aliases become assignments.
     "$venv/bin/pip" install --quiet --disable-pip-version-check --no-deps --ignore-requires-python pyskylumos==0.1.3
@@ -21,9 +21,11 @@ export SKYCOMPASS_PYTHON="$PWD/$venv/bin/python"
 # without it, building and linking the test binaries and fuzz targets is quicker.
 export CARGO_PROFILE_RELEASE_DEBUG=0
 cargo fmt --all -- --check
-cargo clippy --release --all-targets -- -D warnings
+# The default build with the Foxglove WebSocket listener (the foxglove feature), linted and
+# tested in the same build.
+cargo clippy --release --features foxglove --all-targets -- -D warnings
 # Everything but the camera builds and lints without libaravis.
 cargo clippy --release --no-default-features --all-targets -- -D warnings
-cargo test --release --lib --bins --tests
+cargo test --release --features foxglove --lib --bins --tests
 # Every parser's fuzz target for a few seconds (scripts/fuzz.sh SECONDS for longer runs).
 scripts/fuzz.sh 5

@@ -316,3 +316,139 @@ fn the_status_page_in_chromium_shows_the_published_heading_and_the_images() {
     d.signal("TERM");
     assert_eq!(d.wait_exit(Duration::from_secs(10)), 0, "{}", d.log_text());
 }
+
+/// The Foxglove WebSocket listener, read by a client written from the protocol's
+/// specification (`scripts/interop/foxglove_client.py`, the `websockets` package): the
+/// advertised channels, a heading that is the daemon's gpsd JSON output for its frame, the AOP
+/// image and the raw mosaic decoded to their pixels; and nothing captured before the client
+/// subscribed.
+#[cfg(feature = "foxglove")]
+#[test]
+fn a_foxglove_websocket_client_sees_the_channels_and_decodes_a_heading_and_images() {
+    let Some(python) = std::env::var("SKYCOMPASS_PYTHON")
+        .ok()
+        .filter(|p| !p.is_empty())
+    else {
+        assert!(
+            std::env::var_os("CI").is_none(),
+            "SKYCOMPASS_PYTHON is not set: run the tests through scripts/test.sh"
+        );
+        eprintln!("skipped: SKYCOMPASS_PYTHON not set (scripts/test.sh sets it)");
+        return;
+    };
+    let dir = tempfile::tempdir().unwrap();
+    let mut cfg = fixture_config(None, 4.0);
+    cfg.publish.foxglove.enabled = true;
+    cfg.publish.foxglove.address = ([127, 0, 0, 1], 0).into();
+    let path = write_config(dir.path(), &cfg);
+    let mut d = Daemon::start(&path, &[]);
+    let (_, json_tcp, http) = d.addrs();
+    let fox: SocketAddr = field(
+        &d.wait_log("publishing", Duration::from_secs(5)),
+        "foxglove",
+    )
+    .parse()
+    .expect("foxglove address in the log");
+    assert!(fox.ip().is_loopback() && fox.port() != 0, "{fox}");
+    let json = TcpStream::connect(json_tcp).expect("connect json");
+    let atts =
+        std::thread::spawn(move || read_json_lines(json, "ATT", 1000, Duration::from_secs(25)));
+
+    // Frames flow; with the client connected but not yet subscribed, nothing is captured.
+    std::thread::sleep(Duration::from_secs(2));
+    assert_eq!(
+        metric(&metrics(http), "skycompass_live_captures_total"),
+        Some(0.0)
+    );
+
+    let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("scripts/interop/foxglove_client.py");
+    let run = |offered: &str| {
+        let out = Command::new(&python)
+            .arg(&script)
+            .arg(format!("ws://{fox}"))
+            .arg("15")
+            .args([
+                "/skycompass/heading",
+                "/skycompass/aop",
+                "/skycompass/raw_mosaic",
+            ])
+            .env("FOXGLOVE_SUBPROTOCOLS", offered)
+            .output()
+            .expect("run the Foxglove client");
+        assert!(
+            out.status.success(),
+            "{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        serde_json::from_slice::<serde_json::Value>(&out.stdout)
+            .unwrap_or_else(|e| panic!("{e}: {}", String::from_utf8_lossy(&out.stdout)))
+    };
+    // The foxglove crate's server names the protocol foxglove.sdk.v1 and refuses the older
+    // name alone.
+    let refused = run("foxglove.websocket.v1");
+    assert_eq!(refused["refused"], 400, "{refused}");
+    let r = run("foxglove.websocket.v1,foxglove.sdk.v1");
+    assert_eq!(r["subprotocol"], "foxglove.sdk.v1", "{r}");
+    assert_eq!(r["server"], "skycompass");
+    let channels: Vec<(String, String, String)> = r["channels"]
+        .as_array()
+        .expect("channels")
+        .iter()
+        .map(|c| {
+            (
+                c["topic"].as_str().unwrap_or("").to_string(),
+                c["encoding"].as_str().unwrap_or("").to_string(),
+                c["schemaName"].as_str().unwrap_or("").to_string(),
+            )
+        })
+        .collect();
+    for (topic, encoding, schema) in [
+        ("/skycompass/heading", "json", "skycompass.Heading"),
+        ("/skycompass/aop", "protobuf", "foxglove.CompressedImage"),
+        ("/skycompass/dop", "protobuf", "foxglove.CompressedImage"),
+        (
+            "/skycompass/residual",
+            "protobuf",
+            "foxglove.CompressedImage",
+        ),
+        (
+            "/skycompass/raw_mosaic",
+            "protobuf",
+            "foxglove.CompressedImage",
+        ),
+    ] {
+        assert!(
+            channels.contains(&(topic.into(), encoding.into(), schema.into())),
+            "{topic} not advertised: {channels:?}"
+        );
+    }
+    let msgs = &r["messages"];
+    let heading = msgs["/skycompass/heading"]
+        .as_array()
+        .and_then(|m| m.iter().rev().find(|m| m["json"]["status"] == "valid"))
+        .unwrap_or_else(|| panic!("no valid heading: {r}"))["json"]
+        .clone();
+    let aop = &msgs["/skycompass/aop"][0];
+    assert_eq!(aop["format"], "png", "{r}");
+    assert_eq!(aop["image"]["width"], 480, "{aop}");
+    assert!(
+        aop["image"]["distinct_bytes"].as_u64().unwrap_or(0) > 50,
+        "{aop}"
+    );
+    let raw = &msgs["/skycompass/raw_mosaic"][0];
+    assert_eq!(raw["image"]["width"], cfg.sensor.width, "{raw}");
+    assert_eq!(raw["image"]["height"], cfg.sensor.height, "{raw}");
+    assert_eq!(raw["image"]["colour_type"], 0, "{raw}");
+
+    // The heading is the one the gpsd JSON output published for that frame.
+    d.signal("TERM");
+    assert_eq!(d.wait_exit(Duration::from_secs(10)), 0, "{}", d.log_text());
+    let atts = atts.join().expect("ATT reader");
+    let frame = heading["frame"].as_u64().expect("frame");
+    let published = atts
+        .iter()
+        .find(|a| a["frame"].as_u64() == Some(frame))
+        .unwrap_or_else(|| panic!("frame {frame} not in the JSON output"));
+    assert_eq!(published["heading"], heading["heading"], "frame {frame}");
+    println!("Foxglove: frame {frame}, heading {}", heading["heading"]);
+}

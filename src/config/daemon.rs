@@ -262,6 +262,31 @@ pub struct PublishSection {
     pub stale_after_s: f64,
     /// Also print every frame's JSON line (class ATT) on standard output.
     pub stdout: bool,
+    /// `[publish.foxglove]`: the live view over the Foxglove WebSocket protocol.
+    pub foxglove: FoxgloveSection,
+}
+
+/// `[publish.foxglove]`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct FoxgloveSection {
+    /// Serve the Foxglove WebSocket protocol (needs the `foxglove` cargo feature).
+    pub enabled: bool,
+    /// Listener address.
+    #[serde(deserialize_with = "typed::foxglove_address")]
+    pub address: SocketAddr,
+    /// Messages queued per client before the oldest are dropped, in [1, 1024].
+    pub message_backlog: usize,
+}
+
+impl Default for FoxgloveSection {
+    fn default() -> Self {
+        Self {
+            enabled: false,
+            address: SocketAddr::from((Ipv4Addr::LOCALHOST, 8765)),
+            message_backlog: 64,
+        }
+    }
 }
 
 impl Default for PublishSection {
@@ -276,6 +301,7 @@ impl Default for PublishSection {
             http: Some(local(9735)),
             stale_after_s: 2.0,
             stdout: false,
+            foxglove: FoxgloveSection::default(),
         }
     }
 }
@@ -426,6 +452,24 @@ pub(super) fn validate(
                 format!("{key} = \"{a}\": port 0 is not a destination; give the port to send to"),
             );
         }
+    }
+    let fox = &publish.foxglove;
+    if !(1..=1024).contains(&fox.message_backlog) {
+        return bad(
+            "publish.foxglove.message_backlog",
+            format!(
+                "publish.foxglove.message_backlog = {}: must be in [1, 1024]",
+                fox.message_backlog
+            ),
+        );
+    }
+    if fox.enabled && !cfg!(feature = "foxglove") {
+        return bad(
+            "publish.foxglove.enabled",
+            "publish.foxglove.enabled = true: this build has no Foxglove support (build with \
+             the cargo feature foxglove)"
+                .to_string(),
+        );
     }
     for (key, v) in [
         ("publish.stale_after_s", publish.stale_after_s),

@@ -524,6 +524,7 @@ fn all_key_bounds() -> Vec<KeyBounds> {
         ),
         int("pipeline.queue_depth", 1.0, 64.0),
         float("publish.stale_after_s", 0.0, 3600.0, OPEN_LO),
+        int("publish.foxglove.message_backlog", 1.0, 1024.0),
         float("inputs.max_age_s", 0.0, 3600.0, OPEN_LO),
         float("inputs.attitude_max_gap_s", 0.0, 10.0, CLOSED),
         with(

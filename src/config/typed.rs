@@ -27,6 +27,12 @@ fn optional_addr<'de, D: Deserializer<'de>>(
     addr(key, &text).map(Some).map_err(D::Error::custom)
 }
 
+/// An address that must be given.
+fn required_addr<'de, D: Deserializer<'de>>(d: D, key: &str) -> Result<SocketAddr, D::Error> {
+    let text = String::deserialize(d)?;
+    addr(key, &text).map_err(D::Error::custom)
+}
+
 /// A list of addresses, each named by its index.
 fn addr_list<'de, D: Deserializer<'de>>(d: D, key: &str) -> Result<Vec<SocketAddr>, D::Error> {
     let texts = Vec::<String>::deserialize(d)?;
@@ -81,6 +87,7 @@ keyed! {
     json_tcp: Option<SocketAddr> = optional_addr("publish.json_tcp");
     http: Option<SocketAddr> = optional_addr("publish.http");
     nmea_talker: Talker = talker("publish.nmea_talker");
+    foxglove_address: SocketAddr = required_addr("publish.foxglove.address");
     position_udp: Option<SocketAddr> = optional_addr("inputs.position_udp");
     attitude_udp: Option<SocketAddr> = optional_addr("inputs.attitude_udp");
     simulator_time: DateTime<Utc> = utc_time("source.simulator.time");

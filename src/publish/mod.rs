@@ -16,6 +16,8 @@
 //! ([`PublishConfig::tcp_send_buffer`]) so that the kernel holds few seconds of a client that
 //! does not read. No client can hold up another or the sender.
 
+#[cfg(feature = "foxglove")]
+pub mod foxglove;
 pub mod http;
 pub mod json_out;
 pub mod live;
@@ -128,6 +130,17 @@ pub struct PublishConfig {
     pub tcp_send_buffer: Option<u32>,
     /// Talker and THS mode of the NMEA sentences.
     pub nmea: nmea_out::NmeaStyle,
+    /// The Foxglove WebSocket listener (None: disabled).
+    pub foxglove: Option<FoxgloveConfig>,
+}
+
+/// `[publish.foxglove]` as the publishers use it.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct FoxgloveConfig {
+    /// Listener address.
+    pub address: SocketAddr,
+    /// Messages queued per client.
+    pub message_backlog: usize,
 }
 
 impl PublishConfig {
@@ -153,6 +166,10 @@ impl PublishConfig {
                 talker: section.nmea_talker,
                 mode,
             },
+            foxglove: section.foxglove.enabled.then_some(FoxgloveConfig {
+                address: section.foxglove.address,
+                message_backlog: section.foxglove.message_backlog,
+            }),
         }
     }
 }
@@ -334,6 +351,8 @@ pub struct BoundAddrs {
     pub json_tcp: Option<SocketAddr>,
     /// HTTP listener.
     pub http: Option<SocketAddr>,
+    /// Foxglove WebSocket listener.
+    pub foxglove: Option<SocketAddr>,
 }
 
 /// Shared by all publisher tasks.
@@ -455,6 +474,18 @@ pub async fn start_with_live(
         Some(a) => Some(bind_tcp("HTTP listener", a, None)?),
         None => None,
     };
+    #[cfg(feature = "foxglove")]
+    let foxglove = match &cfg.foxglove {
+        Some(f) => Some(foxglove::FoxgloveServer::start(f).await?),
+        None => None,
+    };
+    #[cfg(not(feature = "foxglove"))]
+    if let Some(f) = &cfg.foxglove {
+        return Err(PublishError::Config(format!(
+            "the Foxglove listener {} needs a build with the cargo feature foxglove",
+            f.address
+        )));
+    }
 
     let mut tasks = Vec::new();
     if udp.has_targets() {
@@ -489,11 +520,22 @@ pub async fn start_with_live(
             cfg.stale_after,
         )));
     }
+    #[cfg(feature = "foxglove")]
+    if let Some((server, a)) = foxglove {
+        addrs.foxglove = Some(a);
+        tasks.push(tokio::spawn(foxglove::run(
+            server,
+            tx.subscribe(),
+            shared.clone(),
+            live.clone(),
+        )));
+    }
     tracing::info!(
         nmea_udp = %list(&cfg.nmea_udp),
         nmea_tcp = %show(addrs.nmea_tcp),
         json_tcp = %show(addrs.json_tcp),
         http = %show(addrs.http),
+        foxglove = %show(addrs.foxglove),
         "publishers started"
     );
     Ok(Publisher {

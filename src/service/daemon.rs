@@ -294,11 +294,9 @@ pub fn run(
         "engine ready"
     );
 
-    // The live view, served on the HTTP listener: its renderer thread runs only while the
-    // processing loop holds the tap.
-    let live = publish_cfg
-        .http
-        .is_some()
+    // The live view, served on the HTTP and Foxglove listeners: its renderer thread runs only
+    // while the processing loop holds the tap.
+    let live = (publish_cfg.http.is_some() || publish_cfg.foxglove.is_some())
         .then(|| Arc::new(publish::live::LiveState::new(metrics.clone())));
     let publisher = runtime.block_on(publish::start_with_live(
         publish_cfg,
@@ -324,6 +322,7 @@ pub fn run(
         nmea_tcp = %publish::show(bound.nmea_tcp),
         json_tcp = %publish::show(bound.json_tcp),
         http = %publish::show(bound.http),
+        foxglove = %publish::show(bound.foxglove),
         "publishing"
     );
 
