@@ -144,7 +144,9 @@ impl SkyView {
             let Some(field) = model.filter(|_| p >= filter.dop_floor) else {
                 continue;
             };
-            // The residual where the fit saw it: in the levelled frame when tilted.
+            // The residual where the fit saw it: in the levelled frame when tilted (the
+            // transfer takes a unit doubled angle).
+            let m = m / m.norm();
             let (d, z, m) = match &rotation {
                 None => (g.dirs[i], g.zeta[i], m),
                 Some(rot) => match transfer_axial(rot, &g.dirs[i], m)
@@ -271,4 +273,107 @@ pub fn raw_mosaic_of(
     data: &[u8],
 ) -> Result<GrayImage, PixelError> {
     Ok(raw_mosaic(&RawFrame::new(width, height, format, data)?))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::engine::{EngineConfig, FrameContext};
+    use crate::figures::sky::SunMark;
+    use crate::geometry::coordinates::sun_direction;
+    use crate::geometry::sun::SunAngles;
+    use crate::sim::{render, Camera, Scene};
+
+    #[test]
+    fn a_view_of_a_solved_sky_has_a_small_residual_and_the_sun_where_it_stands() {
+        let cam = Camera::phx050s(4);
+        for tilt in [
+            None,
+            Some(Tilt {
+                roll_deg: 6.0,
+                pitch_deg: -4.0,
+            }),
+        ] {
+            let scene = Scene {
+                sun: SunAngles {
+                    azimuth_deg: 150.0,
+                    elevation_deg: 55.0,
+                },
+                heading_deg: 30.0,
+                tilt: tilt.unwrap_or_default(),
+                ..Scene::default()
+            };
+            let cfg = EngineConfig {
+                sensor: cam.sensor,
+                fov_deg: 88.0,
+                ..EngineConfig::default()
+            };
+            let mut engine = Engine::new(cfg, None).unwrap();
+            let img = render(&scene, &cam, 1).unwrap();
+            let frame = img.as_frame().unwrap();
+            let ctx = FrameContext {
+                sun: Some(scene.sun),
+                tilt,
+                ..FrameContext::default()
+            };
+            let sol = engine.process(&frame, &ctx);
+            assert!(sol.is_valid(), "{:?}", sol.error);
+            let v = SkyView::capture(&engine, &frame, true, tilt).unwrap();
+            assert!(v.width.max(v.height) <= MAX_CELLS);
+            // The residual is the fit's: its typical size that of the fit's RMS (the median of
+            // |x| is 0.67 σ for Gaussian noise), not larger, not zero.
+            let mut r: Vec<f32> = v
+                .residual_deg
+                .iter()
+                .filter(|x| x.is_finite())
+                .map(|x| x.abs())
+                .collect();
+            r.sort_by(f32::total_cmp);
+            assert!(r.len() > 2000, "{} residual cells", r.len());
+            let median = r[r.len() / 2];
+            let rms = sol.residual_rms_deg.unwrap() as f32;
+            assert!(
+                (0.4 * rms..rms).contains(&median),
+                "median residual {median}°, fit RMS {rms}° (tilt {tilt:?})"
+            );
+            assert!(v.dop.iter().filter(|d| d.is_finite()).count() >= r.len());
+            // The sun's mark is where the true sun projects (40° from the zenith: in view).
+            let level = tilt.map_or(nalgebra::Matrix3::identity(), |t| {
+                levelling_rotation(cam.sensor.mount_yaw_offset_deg, t)
+            });
+            let delta = (scene.sun.azimuth_deg - scene.heading_deg).to_radians();
+            let s_c =
+                level.transpose() * sun_direction(delta, scene.sun.elevation_deg.to_radians());
+            let (u, w) = cam.sensor.lens.project(&s_c).unwrap();
+            let (r0, c0) = (
+                *engine.geometry().rows.iter().min().unwrap(),
+                *engine.geometry().cols.iter().min().unwrap(),
+            );
+            let s = f64::from(v.stride);
+            let want = (
+                ((u - 0.5) / 2.0 - f64::from(c0) + 0.5) / s - 0.5,
+                ((w - 0.5) / 2.0 - f64::from(r0) + 0.5) / s - 0.5,
+            );
+            match v.overlays.sun {
+                Some(SunMark::InView(p)) => {
+                    let off = (p.0 - want.0).hypot(p.1 - want.1);
+                    assert!(off < 1.0, "sun at {p:?}, expected {want:?} (tilt {tilt:?})");
+                }
+                other => panic!("{other:?}"),
+            }
+            assert!(!v.overlays.meridian.is_empty());
+            let images = v.render(480).unwrap();
+            assert!(images.residual.is_some());
+            assert!(images.aop.width() <= 480 && images.aop.height() <= 480);
+
+            // Without this frame's fit: the measurement alone.
+            let bare = SkyView::capture(&engine, &frame, false, tilt).unwrap();
+            assert!(bare.residual_deg.iter().all(|x| x.is_nan()));
+            assert!(bare.overlays.sun.is_none() && bare.overlays.meridian.is_empty());
+            assert!(!bare.overlays.fov_circle.is_empty());
+            let bits = |x: &[f32]| x.iter().map(|v| v.to_bits()).collect::<Vec<_>>();
+            assert_eq!(bits(&bare.aop_deg), bits(&v.aop_deg));
+            assert!(bare.render(480).unwrap().residual.is_none());
+        }
+    }
 }
