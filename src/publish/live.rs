@@ -415,3 +415,48 @@ fn render_loop(state: &LiveState, rx: &Receiver<Capture>) {
         }
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_tap_captures_only_while_asked_and_at_most_at_its_rate() {
+        let state = Arc::new(LiveState::new(Arc::new(Metrics::new())));
+        let (mut tap, renderer) = LiveTap::start(state.clone()).unwrap();
+        // Nobody asked: never due.
+        for _ in 0..100 {
+            assert_eq!(tap.due(), None);
+        }
+        state.want(false);
+        assert_eq!(tap.due(), Some(Wants { raw: false }));
+        // Asked, but the last capture is younger than 1 / MAX_RATE_HZ.
+        assert_eq!(tap.due(), None);
+        std::thread::sleep(Duration::from_secs_f64(1.1 / MAX_RATE_HZ));
+        state.want(true);
+        assert_eq!(tap.due(), Some(Wants { raw: true }));
+        std::thread::sleep(Duration::from_secs_f64(1.1 / MAX_RATE_HZ));
+        // The raw mosaic at its own, slower rate.
+        assert_eq!(tap.due(), Some(Wants { raw: false }));
+        assert_eq!(state.wanted(), (true, true));
+        drop(tap);
+        renderer.join().unwrap();
+        assert_eq!(state.metrics.live_renders(), 0);
+    }
+
+    #[test]
+    fn the_history_keeps_a_bounded_minute() {
+        let state = LiveState::new(Arc::new(Metrics::new()));
+        for i in 0..(HISTORY_LEN as u64 + 100) {
+            state.note_report(&crate::publish::testutil::report(i, Some(10.0)));
+        }
+        let v: serde_json::Value =
+            serde_json::from_str(&state.status_json(None, SourceState::Streaming)).unwrap();
+        assert_eq!(
+            v["history"]["heading"].as_array().unwrap().len(),
+            HISTORY_LEN
+        );
+        assert_eq!(v["history"]["heading"][0], 10.0);
+        assert!(v["att"].is_null() && v["images"].is_null());
+    }
+}
