@@ -430,7 +430,7 @@ fn a_foxglove_websocket_client_sees_the_channels_and_decodes_a_heading_and_image
         .clone();
     let aop = &msgs["/skycompass/aop"][0];
     assert_eq!(aop["format"], "png", "{r}");
-    assert_eq!(aop["image"]["width"], 480, "{aop}");
+    assert_eq!(aop["image"]["width"], 360, "{aop}");
     assert!(
         aop["image"]["distinct_bytes"].as_u64().unwrap_or(0) > 50,
         "{aop}"

@@ -17,7 +17,7 @@ use crate::sky::{neutral_points, ModelField, SunPos};
 use image::{GrayImage, RgbImage};
 
 /// Most cells on the larger side of a view's grid.
-pub const MAX_CELLS: usize = 240;
+pub const MAX_CELLS: usize = 180;
 
 /// One frame as a live view shows it.
 #[derive(Debug, Clone, PartialEq)]
@@ -362,9 +362,9 @@ mod tests {
                 other => panic!("{other:?}"),
             }
             assert!(!v.overlays.meridian.is_empty());
-            let images = v.render(480).unwrap();
+            let images = v.render(360).unwrap();
             assert!(images.residual.is_some());
-            assert!(images.aop.width() <= 480 && images.aop.height() <= 480);
+            assert!(images.aop.width() <= 360 && images.aop.height() <= 360);
 
             // Without this frame's fit: the measurement alone.
             let bare = SkyView::capture(&engine, &frame, false, tilt).unwrap();

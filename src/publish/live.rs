@@ -31,11 +31,11 @@ use std::time::{Duration, Instant};
 /// How long one request from a viewer keeps the images coming.
 pub const WANTED_FOR: Duration = Duration::from_secs(3);
 /// Most captures per second while someone watches.
-pub const MAX_RATE_HZ: f64 = 4.0;
+pub const MAX_RATE_HZ: f64 = 3.0;
 /// Most raw-mosaic captures per second while someone asks for it.
 pub const RAW_RATE_HZ: f64 = 1.0;
 /// Largest side of a sky image, pixels.
-pub const IMAGE_SIDE: u32 = 480;
+pub const IMAGE_SIDE: u32 = 360;
 /// Largest raw mosaic served, pixels (the PHX050S-P has 5 million); a larger frame's mosaic
 /// is not captured.
 pub const MAX_RAW_PIXELS: u64 = 16 * 1024 * 1024;
