@@ -8,9 +8,10 @@ set -euo pipefail
 # compiled) and prometheus (promtool checks the metrics text). g++: libFuzzer
 # (scripts/fuzz.sh) is C++. iproute2 and util-linux: the camera test that sets a loopback MTU
 # and the ROS 2 test that runs DDS discovery, each in a network namespace of its own (ip,
-# unshare).
+# unshare). chromium and fonts-dejavu-core: the live view's page is loaded in headless Chromium
+# (tests/live_view.rs).
 packages=(pkg-config libaravis-dev libusb-1.0-0-dev aravis-tools gpsd gpsd-clients python3-gps
-    libgps-dev prometheus g++ iproute2 util-linux)
+    libgps-dev prometheus g++ iproute2 util-linux chromium fonts-dejavu-core)
 
 missing=()
 for p in "${packages[@]}"; do

@@ -528,6 +528,7 @@ fn all_key_bounds() -> Vec<KeyBounds> {
         int("publish.ros2.history_depth", 1.0, 1000.0),
         float("publish.ros2.attitude_std_deg", 0.0, 90.0, OPEN_LO),
         float("publish.ros2.diagnostics_period_s", 0.0, 60.0, CLOSED),
+        int("publish.foxglove.message_backlog", 1.0, 1024.0),
         float("inputs.max_age_s", 0.0, 3600.0, OPEN_LO),
         float("inputs.attitude_max_gap_s", 0.0, 10.0, CLOSED),
         with(

@@ -1,7 +1,8 @@
 //! Publishers of headings on tokio: NMEA 0183 over UDP and TCP ([`nmea_out`]), gpsd's JSON
-//! protocol over TCP ([`json_out`]) and `/metrics` and `/health` over HTTP on hyper
-//! ([`http`]); with the `ros2` feature, `sensor_msgs/msg/Imu` and diagnostics on ROS 2 topics
-//! over DDS (`ros2`).
+//! protocol over TCP ([`json_out`]), `/metrics`, `/health` and the live view's status page
+//! over HTTP on hyper ([`http`], with the images of [`live`]); with the `ros2` feature,
+//! `sensor_msgs/msg/Imu` and diagnostics on ROS 2 topics over DDS (`ros2`); with the
+//! `foxglove` feature, the live view over the Foxglove WebSocket protocol (`foxglove`).
 //!
 //! [`start`] binds every configured listener and spawns the tasks; the returned [`Publisher`]
 //! takes reports from any thread ([`Publisher::publish`] is a non-blocking broadcast send) and
@@ -17,8 +18,11 @@
 //! ([`PublishConfig::tcp_send_buffer`]) so that the kernel holds few seconds of a client that
 //! does not read. No client can hold up another or the sender.
 
+#[cfg(feature = "foxglove")]
+pub mod foxglove;
 pub mod http;
 pub mod json_out;
+pub mod live;
 pub mod nmea_out;
 #[cfg(feature = "ros2")]
 pub mod ros2;
@@ -135,6 +139,17 @@ pub struct PublishConfig {
     pub nmea: nmea_out::NmeaStyle,
     /// `[publish.ros2]` (published only when `enabled`, in a build with the `ros2` feature).
     pub ros2: crate::config::Ros2Section,
+    /// The Foxglove WebSocket listener (None: disabled).
+    pub foxglove: Option<FoxgloveConfig>,
+}
+
+/// `[publish.foxglove]` as the publishers use it.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct FoxgloveConfig {
+    /// Listener address.
+    pub address: SocketAddr,
+    /// Messages queued per client.
+    pub message_backlog: usize,
 }
 
 impl PublishConfig {
@@ -161,6 +176,10 @@ impl PublishConfig {
                 mode,
             },
             ros2: section.ros2.clone(),
+            foxglove: section.foxglove.enabled.then_some(FoxgloveConfig {
+                address: section.foxglove.address,
+                message_backlog: section.foxglove.message_backlog,
+            }),
         }
     }
 }
@@ -342,6 +361,8 @@ pub struct BoundAddrs {
     pub json_tcp: Option<SocketAddr>,
     /// HTTP listener.
     pub http: Option<SocketAddr>,
+    /// Foxglove WebSocket listener.
+    pub foxglove: Option<SocketAddr>,
 }
 
 /// Shared by all publisher tasks.
@@ -360,6 +381,8 @@ pub(crate) struct Shared {
     pub(crate) started: DateTime<Utc>,
     /// Least time between two warnings about refused connections ([`REFUSAL_LOG_EVERY`]).
     pub(crate) refusal_log_every: Duration,
+    /// The live view (None: the status page and its images are not served).
+    pub(crate) live: Option<Arc<live::LiveState>>,
 }
 
 impl Shared {
@@ -381,6 +404,7 @@ impl Shared {
             latest: Arc::new(Mutex::new(None)),
             started: Utc::now(),
             refusal_log_every: REFUSAL_LOG_EVERY,
+            live: None,
         }
     }
 
@@ -405,6 +429,7 @@ pub struct Publisher {
     metrics: Arc<Metrics>,
     health: Arc<Health>,
     latest: Arc<Mutex<Option<Arc<HeadingReport>>>>,
+    live: Option<Arc<live::LiveState>>,
 }
 
 /// At most one warning about refused connections per listener in this time; the next one
@@ -421,6 +446,17 @@ pub async fn start(
     metrics: Arc<Metrics>,
     health: Arc<Health>,
 ) -> Result<Publisher, PublishError> {
+    start_with_live(cfg, metrics, health, None).await
+}
+
+/// [`start`], with the live view's status page and images served on the HTTP listener from
+/// `live` (and the heading history noted there).
+pub async fn start_with_live(
+    cfg: PublishConfig,
+    metrics: Arc<Metrics>,
+    health: Arc<Health>,
+    live: Option<Arc<live::LiveState>>,
+) -> Result<Publisher, PublishError> {
     if !(cfg.client_write_timeout_s.is_finite() && cfg.client_write_timeout_s > 0.0) {
         return Err(PublishError::Config(format!(
             "client_write_timeout_s = {} is not a positive number of seconds",
@@ -429,7 +465,8 @@ pub async fn start(
     }
     let (tx, _) = broadcast::channel(cfg.client_queue.max(1));
     let (stop, stop_rx) = watch::channel(false);
-    let shared = Shared::new(&cfg, metrics.clone(), health.clone(), stop_rx);
+    let mut shared = Shared::new(&cfg, metrics.clone(), health.clone(), stop_rx);
+    shared.live = live.clone();
     let mut addrs = BoundAddrs::default();
 
     // Bind everything first so that a failure leaves nothing running.
@@ -452,6 +489,18 @@ pub async fn start(
         true => Some(ros2::Ros2Publisher::create(&cfg.ros2)?),
         false => None,
     };
+    #[cfg(feature = "foxglove")]
+    let foxglove = match &cfg.foxglove {
+        Some(f) => Some(foxglove::FoxgloveServer::start(f).await?),
+        None => None,
+    };
+    #[cfg(not(feature = "foxglove"))]
+    if let Some(f) = &cfg.foxglove {
+        return Err(PublishError::Config(format!(
+            "the Foxglove listener {} needs a build with the cargo feature foxglove",
+            f.address
+        )));
+    }
 
     let mut tasks = Vec::new();
     if udp.has_targets() {
@@ -492,12 +541,22 @@ pub async fn start(
             imu = %cfg.ros2.resolve(&cfg.ros2.imu_topic),
             diagnostics = %cfg.ros2.resolve(&cfg.ros2.diagnostics_topic), "ROS 2 node started");
         tasks.push(tokio::spawn(node.run(tx.subscribe(), shared.clone())));
+    #[cfg(feature = "foxglove")]
+    if let Some((server, a)) = foxglove {
+        addrs.foxglove = Some(a);
+        tasks.push(tokio::spawn(foxglove::run(
+            server,
+            tx.subscribe(),
+            shared.clone(),
+            live.clone(),
+        )));
     }
     tracing::info!(
         nmea_udp = %list(&cfg.nmea_udp),
         nmea_tcp = %show(addrs.nmea_tcp),
         json_tcp = %show(addrs.json_tcp),
         http = %show(addrs.http),
+        foxglove = %show(addrs.foxglove),
         "publishers started"
     );
     Ok(Publisher {
@@ -508,6 +567,7 @@ pub async fn start(
         metrics,
         health,
         latest: shared.latest.clone(),
+        live,
     })
 }
 
@@ -841,6 +901,9 @@ impl Publisher {
     /// hands it to every publisher. Never blocks; callable from any thread.
     pub fn publish(&self, report: HeadingReport) {
         self.health.note_report(&report);
+        if let Some(l) = &self.live {
+            l.note_report(&report);
+        }
         // From the frame's arrival on this host: a replayed frame's capture time lies in the
         // past by as long as the recording is old.
         self.metrics.observe_stage(
