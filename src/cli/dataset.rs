@@ -255,6 +255,25 @@ pub fn check_stop(stop: &AtomicBool) -> anyhow::Result<()> {
     }
 }
 
+/// A CSV file's header (lower case) and its other non-empty lines, each with its index from 0.
+fn read_csv(path: &Path) -> anyhow::Result<(String, Vec<(usize, String)>)> {
+    let text = skycompass::formats::input_file::read_capped_string(
+        path,
+        skycompass::formats::input_file::MAX_CSV_BYTES,
+    )
+    .with_context(|| format!("reading {}", path.display()))?;
+    let mut lines = text
+        .lines()
+        .enumerate()
+        .filter(|(_, l)| !l.trim().is_empty())
+        .map(|(n, l)| (n, l.to_string()));
+    let header = lines
+        .next()
+        .map(|(_, h)| h.to_ascii_lowercase())
+        .unwrap_or_default();
+    Ok((header, lines.collect()))
+}
+
 fn split_csv(line: &str) -> Vec<String> {
     line.split(',').map(|s| s.trim().to_string()).collect()
 }
@@ -485,19 +504,7 @@ impl Dataset {
             let (Some(dir), Some(csv_path)) = (&args.frames, &args.attitude) else {
                 return Err(usage("give --recording, or --frames with --attitude"));
             };
-            let text = skycompass::formats::input_file::read_capped_string(
-                csv_path,
-                skycompass::formats::input_file::MAX_CSV_BYTES,
-            )
-            .with_context(|| format!("reading {}", csv_path.display()))?;
-            let mut lines = text
-                .lines()
-                .enumerate()
-                .filter(|(_, l)| !l.trim().is_empty());
-            let header = lines
-                .next()
-                .map(|(_, h)| h.to_ascii_lowercase())
-                .unwrap_or_default();
+            let (header, lines) = read_csv(csv_path)?;
             let cols = split_csv(&header);
             let find = |name: &str| cols.iter().position(|c| c == name);
             let (Some(fc), Some(tc), Some(hc)) = (find("file"), find("time"), find("heading"))
@@ -509,8 +516,8 @@ impl Dataset {
             };
             let (pc, rc) = (find("pitch"), find("roll"));
             let mut files = Vec::new();
-            for (n, l) in lines {
-                let v = split_csv(l);
+            for (n, l) in &lines {
+                let (n, v) = (*n, split_csv(l));
                 let get = |i: usize| v.get(i).map(String::as_str).unwrap_or("");
                 let t = parse_csv_time(get(tc), csv_path, n + 1)?;
                 times.push(t);

@@ -606,7 +606,7 @@ impl Calibrator {
     /// counts units over all passes (units × passes in all).
     pub fn solve(&self, control: &Control<'_>) -> Result<CalibrationOutcome, CalibrateError> {
         self.check()?;
-        let modelled = self.model_targets(None);
+        let mut modelled = self.model_targets(None, None);
         let mut sun = modelled.sun;
         let mut out = self.solve_pass(control, &modelled)?;
         let mut pass = 1;
@@ -614,7 +614,7 @@ impl Calibrator {
             // A relative sequence's sun and the sensor errors are fitted in turn, and the two
             // are correlated: passes go on until the sun stands still.
             let more = pass < self.cfg.passes.max(1)
-                || (self.cfg.relative.is_some() && pass < MAX_RELATIVE_PASSES && pass >= 2 && {
+                || (self.cfg.relative.is_some() && (2..MAX_RELATIVE_PASSES).contains(&pass) && {
                     let (a, b) = (out.report.relative_sun, sun);
                     !a.zip(b)
                         .is_some_and(|(a, b)| a.moved_from(&b) < RELATIVE_SUN_TOLERANCE_DEG)
@@ -626,7 +626,7 @@ impl Calibrator {
                 return Err(CalibrateError::Interrupted);
             }
             sun = out.report.relative_sun;
-            let modelled = self.model_targets(Some(&out.calibration));
+            modelled = self.model_targets(Some(&out.calibration), modelled.sky.as_ref());
             out = self.solve_pass(control, &modelled)?;
             pass += 1;
         }
@@ -638,7 +638,11 @@ impl Calibrator {
     /// `calibration` (nominal when None) with the sun held at each frame's reference, and the
     /// theoretical doubled polarizer-frame AOP of every stored observation (unit-major like the
     /// observations; NaN: unusable), with the frame reports.
-    fn model_targets(&self, calibration: Option<&Calibration>) -> Modelled {
+    fn model_targets(
+        &self,
+        calibration: Option<&Calibration>,
+        warm: Option<&SunSkyFit>,
+    ) -> Modelled {
         let n = self.geom.len();
         let cap = self.capacity;
         let folded: Vec<Option<crate::calibration::FoldedCorrection>> = (0..n)
@@ -690,6 +694,7 @@ impl Calibrator {
         let c = &self.cfg;
         let mut refs = self.refs.clone();
         let mut sun_fit = None;
+        let mut sky = None;
         let fits: Vec<AtmosFit> = match (c.relative, c.atmosphere) {
             (Some(rel), _) => {
                 let frames: Vec<(&FitData, SunPos)> =
@@ -701,6 +706,7 @@ impl Calibrator {
                     &c.atmos_bounds,
                     c.start_atmos,
                     c.k_prior_weight,
+                    warm,
                 );
                 for r in &mut refs {
                     r.sun.azimuth_deg = wrap_360(r.sun.azimuth_deg + fit.bearing_offset_deg);
@@ -717,7 +723,9 @@ impl Calibrator {
                     bearing_offset_deg: fit.bearing_offset_deg,
                     elevation_deg: fit.elevation_deg,
                 });
-                fit.frames
+                let frames = fit.frames.clone();
+                sky = Some(fit);
+                frames
             }
             (None, AtmosphereFit::Sequence) => {
                 let frames: Vec<(&FitData, SunPos)> =
@@ -778,6 +786,7 @@ impl Calibrator {
             targets,
             reports,
             sun: sun_fit,
+            sky,
         }
     }
 
@@ -834,7 +843,7 @@ impl Calibrator {
                         .par_iter()
                         .zip(errors.par_iter())
                         .map(|(o, e)| {
-                            (o.len() >= 1).then(|| UnitFit {
+                            (!o.is_empty()).then(|| UnitFit {
                                 errors: *e,
                                 rms_before_deg: aop_rms_deg(o, &UnitErrors::NOMINAL),
                                 rms_after_deg: aop_rms_deg(o, e),
@@ -1011,4 +1020,6 @@ struct Modelled {
     targets: Vec<f32>,
     reports: Vec<FrameReport>,
     sun: Option<RelativeSunReport>,
+    /// The fitted sun and atmosphere of a relative sequence, the start of the next pass.
+    sky: Option<SunSkyFit>,
 }

@@ -49,9 +49,9 @@ const GRID_UNITS: usize = 1500;
 const STARTS: usize = 3;
 
 /// Fits the bearing offset, the elevation (when `sun.fit_elevation`) and the atmosphere of
-/// `model` to the frames (each its levelled data and its base sun), with a coarse grid over the
-/// offset and elevation first. `k_prior_weight` pulls k1, k2 toward 1 per unit, as in
-/// [`super::atmosphere::fit_atmosphere_joint`].
+/// `model` to the frames (each its levelled data and its base sun): from `warm` (a previous
+/// fit) when given, else after a coarse grid over the offset and elevation. `k_prior_weight`
+/// pulls k1, k2 toward 1 per unit, as in [`super::atmosphere::fit_atmosphere_joint`].
 pub fn fit_sun_and_atmosphere(
     frames: &[(&FitData, SunPos)],
     sun: RelativeSun,
@@ -59,7 +59,33 @@ pub fn fit_sun_and_atmosphere(
     bounds: &Bounds,
     start: AtmosParams,
     k_prior_weight: f64,
+    warm: Option<&SunSkyFit>,
 ) -> SunSkyFit {
+    let lm = Lm {
+        sun,
+        model,
+        bounds,
+        prior: k_prior_weight,
+    };
+    let x = match warm {
+        Some(w) => {
+            let x0 = V5::new(
+                w.bearing_offset_deg.to_radians(),
+                w.elevation_deg.map_or(0.0, f64::to_radians),
+                w.atmos.a,
+                w.atmos.k1,
+                w.atmos.k2,
+            );
+            lm.run(frames, x0, 30)
+        }
+        None => grid_start(frames, &lm, start),
+    };
+    solution(frames, &x, sun, model)
+}
+
+/// The best of the coarse grid's starts, refined.
+fn grid_start(frames: &[(&FitData, SunPos)], lm: &Lm<'_>, start: AtmosParams) -> V5 {
+    let (sun, model, bounds, k_prior_weight) = (lm.sun, lm.model, lm.bounds, lm.prior);
     let start = model.effective(start);
     let a0 = [start.a, start.k1, start.k2];
     let small: Vec<FitData> = frames
@@ -80,7 +106,7 @@ pub fn fit_sun_and_atmosphere(
             .map(|e| e.to_radians().clamp(bounds.beta.0, bounds.beta.1))
             .collect()
     } else {
-        vec![f64::NAN]
+        vec![0.0]
     };
     let mut grid = Vec::new();
     let steps = (360.0 / GRID_STEP_DEG) as usize;
@@ -93,12 +119,6 @@ pub fn fit_sun_and_atmosphere(
         }
     }
     grid.sort_by(|a, b| a.0.total_cmp(&b.0));
-    let lm = Lm {
-        sun,
-        model,
-        bounds,
-        prior: k_prior_weight,
-    };
     let mut best: Option<(f64, V5)> = None;
     for (_, x0) in grid.iter().take(STARTS) {
         // The subsample first, then every unit.
@@ -109,7 +129,16 @@ pub fn fit_sun_and_atmosphere(
             best = Some((c, x2));
         }
     }
-    let x = best.map_or(grid[0].1, |b| b.1);
+    best.map_or(grid[0].1, |b| b.1)
+}
+
+/// The fit at `x` with each frame's statistics.
+fn solution(
+    frames: &[(&FitData, SunPos)],
+    x: &V5,
+    sun: RelativeSun,
+    model: ModelKind,
+) -> SunSkyFit {
     let atmos = model.effective(AtmosParams {
         a: x[2],
         k1: x[3],
@@ -118,7 +147,7 @@ pub fn fit_sun_and_atmosphere(
     let stats = frames
         .iter()
         .map(|(d, s)| {
-            let ne = normal(d, &params(&x, s, sun), model);
+            let ne = normal(d, &params(x, s, sun), model);
             AtmosFit {
                 atmos,
                 residual_rms_deg: if ne.n == 0 {
@@ -355,6 +384,7 @@ mod tests {
                 k2: 1.0,
             },
             0.0,
+            None,
         );
         assert!(
             (fit.bearing_offset_deg - 135.0).abs() < 1e-4,

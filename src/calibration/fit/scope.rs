@@ -133,7 +133,7 @@ pub fn aop_rms_deg(obs: &[UnitObservation], errors: &UnitErrors) -> f64 {
     for o in obs {
         let s = corr.apply(o.i);
         let m = s[1].hypot(s[2]);
-        if !(m > 0.0) {
+        if m.is_nan() || m <= 0.0 {
             continue;
         }
         // Doubled angles: measured (s1, s2)/m against the target (c, s).
@@ -270,15 +270,12 @@ pub fn fit_smooth(units: &[PooledUnit<'_>], cfg: &UnitFitConfig) -> Option<Vec<U
 /// `e` with every parameter inside `bounds`.
 fn clamp_to(e: &UnitErrors, b: &ErrorBounds) -> UnitErrors {
     let mut out = *e;
-    for k in 0..4 {
+    for (k, nominal) in NOMINAL_ALPHA.iter().enumerate() {
         out.lambda[k] = out.lambda[k].clamp(b.lambda.0, b.lambda.1);
         out.delta[k] = out.delta[k].clamp(b.delta.0, b.delta.1);
         out.beta[k] = out.beta[k].clamp(b.beta.0, b.beta.1);
         out.eta[k] = out.eta[k].clamp(b.eta.0, b.eta.1);
-        out.alpha[k] = out.alpha[k].clamp(
-            NOMINAL_ALPHA[k] - b.alpha_dev,
-            NOMINAL_ALPHA[k] + b.alpha_dev,
-        );
+        out.alpha[k] = out.alpha[k].clamp(nominal - b.alpha_dev, nominal + b.alpha_dev);
     }
     out
 }

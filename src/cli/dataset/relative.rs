@@ -1,9 +1,10 @@
 //! A folder of frames with rotations relative to the first (`--relative`): the CSV
 //! `file,rotation[,pitch,roll][,time]`, checked line by line before any frame is processed.
 
-use super::{load_options, parse_csv_time, parse_num, split_csv, Dataset, Skipped, Source};
+use super::{
+    load_options, parse_csv_time, parse_num, read_csv, split_csv, Dataset, Skipped, Source,
+};
 use crate::cli::usage;
-use anyhow::Context;
 use skycompass::calibration::fit::{FrameReference, RelativeSun};
 use skycompass::config::Config;
 use skycompass::formats::frame_file::load_frame_with;
@@ -28,19 +29,7 @@ pub(super) fn open(
     config: Config,
     position: Option<Position>,
 ) -> anyhow::Result<Dataset> {
-    let text = skycompass::formats::input_file::read_capped_string(
-        csv_path,
-        skycompass::formats::input_file::MAX_CSV_BYTES,
-    )
-    .with_context(|| format!("reading {}", csv_path.display()))?;
-    let mut lines = text
-        .lines()
-        .enumerate()
-        .filter(|(_, l)| !l.trim().is_empty());
-    let header = lines
-        .next()
-        .map(|(_, h)| h.to_ascii_lowercase())
-        .unwrap_or_default();
+    let (header, lines) = read_csv(csv_path)?;
     let cols = split_csv(&header);
     let find = |name: &str| cols.iter().position(|c| c == name);
     let (Some(fc), Some(rc)) = (find("file"), find("rotation")) else {
@@ -52,7 +41,7 @@ pub(super) fn open(
     let (pc, oc, tc) = (find("pitch"), find("roll"), find("time"));
     let mut seen: BTreeMap<String, usize> = BTreeMap::new();
     let mut rows = Vec::new();
-    for (n, l) in lines {
+    for (n, l) in &lines {
         let line = n + 1;
         let v = split_csv(l);
         if v.len() < cols.len() {
