@@ -71,6 +71,20 @@ fn fisheye() -> Lens {
 /// Renders frames `name` at `rotations` (the sun at azimuth 135°, elevation 35° in the frame of
 /// rotation 0; improved Berry A 0.2, k1 1.2, k2 0.9), with the sensor-wide polarizer error.
 fn render(py: &str, dir: &Path, lens: &Lens, prefix: &str, rotations: &[f64], seed: u64) {
+    render_sky(py, dir, lens, prefix, rotations, seed, None);
+}
+
+/// As [`render`], or with `timed` = (heading at rotation 0, the frames' times) the sun of each
+/// frame's time at 48.1° N, 11.6° E from astropy's ephemeris.
+fn render_sky(
+    py: &str,
+    dir: &Path,
+    lens: &Lens,
+    prefix: &str,
+    rotations: &[f64],
+    seed: u64,
+    timed: Option<(f64, &[String])>,
+) {
     let frames: Vec<Value> = rotations
         .iter()
         .enumerate()
@@ -88,6 +102,14 @@ fn render(py: &str, dir: &Path, lens: &Lens, prefix: &str, rotations: &[f64], se
             });
             if let (Some(m), Some(l)) = (f.as_object_mut(), lens.spec.as_object()) {
                 m.extend(l.clone());
+                if let Some((h0, times)) = timed {
+                    m.remove("sun_azimuth_deg");
+                    m.remove("sun_elevation_deg");
+                    m.insert("heading_deg".into(), json!(h0 + r));
+                    m.insert("time".into(), json!(times[k]));
+                    m.insert("lat".into(), json!(48.1));
+                    m.insert("lon".into(), json!(11.6));
+                }
             }
             f
         })
@@ -169,8 +191,9 @@ fn evaluate(
     out: &Path,
     truth: &Path,
     field: &Path,
+    extra: &[&str],
 ) -> (common::Run, Value) {
-    let run = skycompass([
+    let mut args = vec![
         "evaluate".to_string(),
         "--frames".into(),
         s(frames),
@@ -185,7 +208,9 @@ fn evaluate(
         format!("true={}", s(truth)),
         "--calibration".into(),
         format!("field={}", s(field)),
-    ]);
+    ];
+    args.extend(extra.iter().map(|e| e.to_string()));
+    let run = skycompass(args);
     ok(&run);
     let ev = serde_json::from_str(&std::fs::read_to_string(out.join("evaluation.json")).unwrap())
         .unwrap();
@@ -328,7 +353,7 @@ fn turntable(lens: &Lens, n: u32) -> Option<Figures> {
         run.stdout
     );
     let out = dir.path().join("eval");
-    let (run, ev) = evaluate(&frames, &odd, &cfg, &out, &truth, &cal_even);
+    let (run, ev) = evaluate(&frames, &odd, &cfg, &out, &truth, &cal_even, &[]);
     eprintln!(
         "{}: evaluate --relative on the odd frames:\n{}",
         lens.name, run.stdout
@@ -448,7 +473,7 @@ fn eight_frames(py: &str, lens: &Lens) {
         run.stdout
     );
     let out = dir.path().join("eval");
-    let (run, ev) = evaluate(&frames, &cc, &cfg, &out, &truth, &cal);
+    let (run, ev) = evaluate(&frames, &cc, &cfg, &out, &truth, &cal, &[]);
     eprintln!(
         "eight frames over 90°, checked on nine others:\n{}",
         run.stdout
@@ -478,6 +503,71 @@ fn eight_frames(py: &str, lens: &Lens) {
     );
 }
 
+/// With a time on every line and a place, each frame's sun comes from SPA and only the heading
+/// at rotation 0 is fitted: 19 frames over 36 minutes (the sun moves by about 8° of azimuth),
+/// the camera at 40° at rotation 0, the even frames calibrate and the odd ones check, with the
+/// sun's azimuth of each frame's time taken out of the relative error.
+#[test]
+fn a_turntable_with_times_and_a_place_fits_only_the_first_heading() {
+    let Some(py) = python() else { return };
+    let lens = pinhole();
+    let dir = tempfile::tempdir().unwrap();
+    let frames = dir.path().join("frames");
+    let rotations: Vec<f64> = (0..19).map(|k| 10.0 * f64::from(k)).collect();
+    let times: Vec<String> = (0..19)
+        .map(|k| format!("2026-06-21T08:{:02}:00Z", 2 * k))
+        .collect();
+    render_sky(
+        &py,
+        &frames,
+        &lens,
+        "f",
+        &rotations,
+        700,
+        Some((40.0, &times)),
+    );
+    let cfg = dir.path().join("skycompass.toml");
+    std::fs::write(&cfg, &lens.config).unwrap();
+    let write = |path: &Path, keep: usize| {
+        let mut t = String::from("file,rotation,time\n");
+        for k in (keep..19).step_by(2) {
+            t.push_str(&format!("f{k:02}.pgm,{},{}\n", rotations[k], times[k]));
+        }
+        std::fs::write(path, t).unwrap();
+    };
+    let (even, odd) = (dir.path().join("even.csv"), dir.path().join("odd.csv"));
+    write(&even, 0);
+    write(&odd, 1);
+    let truth = dir.path().join("truth.npy");
+    true_calibration(&py, &truth, &lens);
+    let cal = dir.path().join("cal.npy");
+    let place = ["--lat", "48.1", "--lon", "11.6"];
+    let run = calibrate(&frames, &even, &cfg, &cal, &place);
+    ok(&run);
+    eprintln!("timed: {}", run.stdout);
+    let line = run
+        .stdout
+        .lines()
+        .find(|l| l.starts_with("sun from the frame times: the heading at rotation 0 is "))
+        .unwrap_or_else(|| panic!("{}", run.stdout));
+    let h0: f64 = line
+        .trim_start_matches("sun from the frame times: the heading at rotation 0 is ")
+        .split('°')
+        .next()
+        .and_then(|v| v.parse().ok())
+        .unwrap();
+    assert!((h0 - 40.0).abs() < 1.0, "{line}");
+    let out = dir.path().join("eval");
+    let (run, ev) = evaluate(&frames, &odd, &cfg, &out, &truth, &cal, &place);
+    eprintln!("timed: {}", run.stdout);
+    let fig = Figures {
+        uncalibrated: figures(series(&ev, None)),
+        truth: figures(series(&ev, Some("true"))),
+        field: figures(series(&ev, Some("field"))),
+    };
+    check(&lens, &fig, 1.2);
+}
+
 #[test]
 fn bad_relative_csvs_are_refused_naming_the_file_line_and_reason() {
     let Some(py) = python() else { return };
@@ -489,10 +579,10 @@ fn bad_relative_csvs_are_refused_naming_the_file_line_and_reason() {
     let cfg = dir.path().join("skycompass.toml");
     std::fs::write(&cfg, &lens.config).unwrap();
     let refs = dir.path().join("refs.csv");
-    let refused = |body: &str, expect: &[&str]| {
+    let refused_with = |body: &str, extra: &[&str], expect: &[&str]| {
         std::fs::write(&refs, body).unwrap();
         let out = dir.path().join("cal.npy");
-        let run = calibrate(&frames, &refs, &cfg, &out, &[]);
+        let run = calibrate(&frames, &refs, &cfg, &out, extra);
         assert_eq!(run.code, Some(2), "{body}\n{}{}", run.stdout, run.stderr);
         for e in expect {
             assert!(
@@ -504,6 +594,7 @@ fn bad_relative_csvs_are_refused_naming_the_file_line_and_reason() {
         assert!(run.stderr.contains(&s(&refs)), "{}", run.stderr);
         assert!(!out.exists());
     };
+    let refused = |body: &str, expect: &[&str]| refused_with(body, &[], expect);
     let good = |n: usize, step: f64| -> String {
         let mut t = String::from("file,rotation\n");
         for k in 0..n {
@@ -534,6 +625,15 @@ fn bad_relative_csvs_are_refused_naming_the_file_line_and_reason() {
     refused(
         "file,rotation,pitch\nf00.pgm,0\n",
         &["line 2", "2 values for the 3 columns"],
+    );
+    refused(
+        "file,rotation,time\nf00.pgm,0,2026-06-21T10:00:00Z\nf01.pgm,10,\n",
+        &["line 3", "no time, while 1 other lines have one"],
+    );
+    refused_with(
+        "file,rotation,time\nf00.pgm,0,2026-06-21T23:30:00Z\n",
+        &["--lat", "48.1", "--lon", "11.6"],
+        &["line 2", "below the horizon at that time and place"],
     );
     refused(
         &good(7, 15.0),

@@ -255,6 +255,19 @@ pub fn check_stop(stop: &AtomicBool) -> anyhow::Result<()> {
     }
 }
 
+/// Refuses frames (of size `size`, None: none read) that are not the configured sensor's.
+fn check_size(size: Option<(u32, u32)>, config: &Config) -> anyhow::Result<()> {
+    let size = size.unwrap_or((0, 0));
+    if size != (config.sensor.width, config.sensor.height) {
+        return Err(usage(format!(
+            "the frames are {}×{} raw pixels, but the configured sensor and lens are {}×{} \
+             (see [sensor] width/height and [lens] in the configuration)",
+            size.0, size.1, config.sensor.width, config.sensor.height
+        )));
+    }
+    Ok(())
+}
+
 /// A CSV file's header (lower case) and its other non-empty lines, each with its index from 0.
 fn read_csv(path: &Path) -> anyhow::Result<(String, Vec<(usize, String)>)> {
     let text = skycompass::formats::input_file::read_capped_string(
@@ -574,14 +587,7 @@ impl Dataset {
             }
             Source::Folder(usable)
         };
-        let size = size.unwrap_or((0, 0));
-        if size != (config.sensor.width, config.sensor.height) {
-            return Err(usage(format!(
-                "the frames are {}×{} raw pixels, but the configured sensor and lens are {}×{} \
-                 (see [sensor] width/height and [lens] in the configuration)",
-                size.0, size.1, config.sensor.width, config.sensor.height
-            )));
-        }
+        check_size(size, &config)?;
         for line in unreadable.lines() {
             eprintln!("skycompass: warning: {line}");
         }

@@ -68,7 +68,7 @@ pub fn evaluate_frames(
         check_stop(stop)?;
         if keep(index) {
             let frame = img.as_frame().map_err(|e| usage(e.to_string()))?;
-            ev.add_frame(&frame, r.heading_deg, r.tilt);
+            ev.add_frame(&frame, r.heading_deg, r.tilt, r.sun.azimuth_deg);
         }
         Ok(())
     })?;

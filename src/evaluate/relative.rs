@@ -191,8 +191,16 @@ impl RelativeEvaluator {
         })
     }
 
-    /// Solves one frame (cold, each on its own) with its reference rotation and tilt.
-    pub fn add_frame(&mut self, frame: &RawFrame<'_>, rotation_deg: f64, tilt: Tilt) {
+    /// Solves one frame (cold, each on its own) with its reference rotation and tilt, and the
+    /// sun's azimuth at the frame's time (SPA; 0 for a sequence without times, whose sun stands
+    /// still): the frame's heading is that azimuth less the solved bearing, up to a constant.
+    pub fn add_frame(
+        &mut self,
+        frame: &RawFrame<'_>,
+        rotation_deg: f64,
+        tilt: Tilt,
+        sun_azimuth_deg: f64,
+    ) {
         let ctx = FrameContext {
             time: None,
             position: None,
@@ -203,7 +211,8 @@ impl RelativeEvaluator {
             engine.reset_tracking();
             let sol = engine.process(frame, &ctx);
             let bearing = match (&sol.error, sol.sun_bearing_deg) {
-                (None, Some(b)) => Some(b),
+                // δ − α☉: the heading, negated, up to the constant the error removes.
+                (None, Some(b)) => Some(b - sun_azimuth_deg),
                 (Some(e), _) => {
                     let reason = crate::service::metrics::FailReason::of(e).label();
                     *self.failures[k].entry(reason.to_string()).or_insert(0) += 1;

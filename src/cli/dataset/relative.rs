@@ -2,7 +2,8 @@
 //! `file,rotation[,pitch,roll][,time]`, checked line by line before any frame is processed.
 
 use super::{
-    load_options, parse_csv_time, parse_num, read_csv, split_csv, Dataset, Skipped, Source,
+    check_size, load_options, parse_csv_time, parse_num, read_csv, split_csv, Dataset, Skipped,
+    Source,
 };
 use crate::cli::usage;
 use skycompass::calibration::fit::{FrameReference, RelativeSun};
@@ -140,14 +141,7 @@ pub(super) fn open(
         });
         files.push(path);
     }
-    let size = size.unwrap_or((0, 0));
-    if size != (config.sensor.width, config.sensor.height) {
-        return Err(usage(format!(
-            "the frames are {}×{} raw pixels, but the configured sensor and lens are {}×{} \
-             (see [sensor] width/height and [lens] in the configuration)",
-            size.0, size.1, config.sensor.width, config.sensor.height
-        )));
-    }
+    check_size(size, &config)?;
     Ok(Dataset {
         source: Source::Folder(files),
         config,
