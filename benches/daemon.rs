@@ -2,7 +2,8 @@
 //! right and back left, so that the looping replay is one continuous drive): replayed as fast
 //! as possible (frames/s and CPU per frame) and at its recorded 22 fps (CPU use of the process,
 //! and frame-to-publish latency p50/p99 from the published JSON). With the `ros2` feature, then
-//! the CPU at 22 fps without and with ROS 2 publishing, alternating in one session, in a network
+//! the CPU at 22 fps without ROS 2, with ROS 2 publishing and with ROS 2 and the status page
+//! watched, alternating in one session, in a network
 //! namespace of the benchmark's own (DDS discovery stays on its `lo`) with a Cyclone DDS
 //! subscriber (`SKYCOMPASS_PYTHON`, as in the tests) taking every Imu in a process of its own.
 //! Not a timed test: run with `cargo bench --bench daemon`; the numbers are printed.
@@ -95,7 +96,10 @@ fn ros2_cpu(rec: &std::path::Path) {
             .spawn()
             .expect("Cyclone DDS listener")
     });
-    let (mut without, mut with, mut published) = (Vec::new(), Vec::new(), 0);
+    let (mut without, mut with, mut watched, mut published) =
+        (Vec::new(), Vec::new(), Vec::new(), 0);
+    let port = free_port();
+    cfg.publish.http = Some(([127, 0, 0, 1], port).into());
     for _ in 0..3 {
         cfg.publish.ros2.enabled = false;
         without.push(100.0 * timed(cfg.clone(), 12.0).3);
@@ -103,6 +107,16 @@ fn ros2_cpu(rec: &std::path::Path) {
         let (s, _, _, steady) = timed(cfg.clone(), 12.0);
         with.push(100.0 * steady);
         published += s.solved;
+        // ROS 2 publishing and a status page open: what the page asks for, at its pace.
+        let stop = Arc::new(std::sync::atomic::AtomicBool::new(false));
+        let viewer = {
+            let stop = stop.clone();
+            std::thread::spawn(move || watch_status_page(port, &stop))
+        };
+        watched.push(100.0 * timed(cfg.clone(), 12.0).3);
+        stop.store(true, std::sync::atomic::Ordering::SeqCst);
+        let images = viewer.join().expect("viewer");
+        assert!(images > 0, "the status page got no image");
     }
     let received = listener.map(|l| {
         // `timeout` passes the TERM on to the listener, whose lines are already written.
@@ -115,14 +129,60 @@ fn ros2_cpu(rec: &std::path::Path) {
             .filter(|l| l.contains("\"imu\""))
             .count()
     });
+    let runs = |v: &[f64]| {
+        v.iter()
+            .map(|v| (v * 10.0).round() / 10.0)
+            .collect::<Vec<_>>()
+    };
     println!(
-        "replay at {FPS} fps, CPU in steady state: without ROS 2 median {:.1} % (runs {:?}), with ROS 2 publishing median {:.1} % (runs {:?}); the Cyclone DDS subscriber took {} of the {published} Imu",
+        "replay at {FPS} fps, CPU in steady state: without ROS 2 median {:.1} % (runs {:?}), with ROS 2 publishing median {:.1} % (runs {:?}), with ROS 2 and the status page watched median {:.1} % (runs {:?}); the Cyclone DDS subscriber took {} of the {published} Imu",
         percentile(&mut without.clone(), 0.5),
-        without.iter().map(|v| (v * 10.0).round() / 10.0).collect::<Vec<_>>(),
+        runs(&without),
         percentile(&mut with.clone(), 0.5),
-        with.iter().map(|v| (v * 10.0).round() / 10.0).collect::<Vec<_>>(),
+        runs(&with),
+        percentile(&mut watched.clone(), 0.5),
+        runs(&watched),
         received.map_or("no (SKYCOMPASS_PYTHON not set)".to_string(), |n| n.to_string()),
     );
+}
+
+/// A status page held open on `port` until `stop`: `/live.json` every 400 ms and the three
+/// images whenever it names new ones, as the page does; returns the images fetched.
+#[cfg(feature = "ros2")]
+fn watch_status_page(port: u16, stop: &std::sync::atomic::AtomicBool) -> usize {
+    use std::io::{Read, Write};
+    let get = |path: &str| -> Option<Vec<u8>> {
+        let mut s = TcpStream::connect(("127.0.0.1", port)).ok()?;
+        s.set_read_timeout(Some(Duration::from_secs(2))).ok()?;
+        write!(
+            s,
+            "GET {path} HTTP/1.1\r\nHost: 127.0.0.1\r\nConnection: close\r\n\r\n"
+        )
+        .ok()?;
+        let mut body = Vec::new();
+        s.read_to_end(&mut body).ok()?;
+        Some(body)
+    };
+    let (mut images, mut last) = (0, String::new());
+    while !stop.load(std::sync::atomic::Ordering::SeqCst) {
+        if let Some(reply) = get("/live.json") {
+            let text = String::from_utf8_lossy(&reply);
+            let seq = text
+                .split_once("\"images\"")
+                .map(|(_, rest)| rest.chars().take(40).collect::<String>())
+                .unwrap_or_default();
+            if !seq.is_empty() && seq != last {
+                last = seq;
+                for image in ["/live/aop.png", "/live/dop.png", "/live/residual.png"] {
+                    if get(image).is_some_and(|r| r.starts_with(b"HTTP/1.1 200")) {
+                        images += 1;
+                    }
+                }
+            }
+        }
+        std::thread::sleep(Duration::from_millis(400));
+    }
+    images
 }
 
 fn main() {

@@ -120,5 +120,53 @@ fn stage_benches(c: &mut Criterion) {
     g.finish();
 }
 
-criterion_group!(benches, frame_benches, stage_benches);
+/// The live view while a viewer watches: the capture on the processing thread (a grid of at
+/// most 180 units a side from the frame just solved) and the renderer thread's three images at
+/// 360 pixels with their PNG encoding; each runs at most 3 times a second.
+fn live_view_benches(c: &mut Criterion) {
+    use image::codecs::png::{CompressionType, FilterType, PngEncoder};
+    use image::ImageEncoder;
+    use skycompass::figures::live::SkyView;
+    let mut g = c.benchmark_group("live_view_2448x2048_fov88");
+    g.sample_size(30);
+    let (_cam, img, mut engine, ctx) = setup(true);
+    let frame = img.as_frame().expect("frame");
+    engine.process(&frame, &ctx);
+    g.bench_function("capture", |b| {
+        b.iter(|| black_box(SkyView::capture(&engine, black_box(&frame), true, None)))
+    });
+    let view = SkyView::capture(&engine, &frame, true, None).expect("view");
+    g.bench_function("render_360", |b| {
+        b.iter(|| black_box(view.render(360).expect("render")))
+    });
+    g.bench_function("render_360_and_png", |b| {
+        b.iter(|| {
+            let images = view.render(360).expect("render");
+            let mut bytes = 0;
+            for im in [
+                Some(&images.aop),
+                Some(&images.dop),
+                images.residual.as_ref(),
+            ]
+            .into_iter()
+            .flatten()
+            {
+                let mut out = Vec::new();
+                PngEncoder::new_with_quality(&mut out, CompressionType::Fast, FilterType::Sub)
+                    .write_image(
+                        im.as_raw(),
+                        im.width(),
+                        im.height(),
+                        image::ExtendedColorType::Rgb8,
+                    )
+                    .expect("png");
+                bytes += out.len();
+            }
+            black_box(bytes)
+        })
+    });
+    g.finish();
+}
+
+criterion_group!(benches, frame_benches, stage_benches, live_view_benches);
 criterion_main!(benches);

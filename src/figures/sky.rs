@@ -352,6 +352,26 @@ pub fn render(
     let sx = f64::from(size.0) / w as f64;
     let sy = f64::from(size.1) / h as f64;
     let mut img = RgbImage::new(size.0, size.1);
+    let pixels = u64::from(size.0) * u64::from(size.1);
+    let nearest = reduce == Reduce::Nearest || (sx >= 1.0 && sy >= 1.0);
+    // An image larger than its grid (the live view's) repeats each cell's colour over several
+    // pixels: the colour, whose conversion is the costly part, is made once a cell.
+    if nearest && (w * h) as u64 <= pixels {
+        let colors: Vec<[u8; 3]> = grid
+            .values
+            .iter()
+            .map(|&v| map.color(f64::from(v)))
+            .collect();
+        for (px, py, p) in img.enumerate_pixels_mut() {
+            let cx = (((f64::from(px) + 0.5) / sx) as usize).min(w - 1);
+            let cy = (((f64::from(py) + 0.5) / sy) as usize).min(h - 1);
+            *p = image::Rgb(colors[cy * w + cx]);
+        }
+        if let Some(o) = overlays {
+            draw_overlays(&mut img, o, (sx, sy)).map_err(SkyImageError::Overlay)?;
+        }
+        return Ok(img);
+    }
     for (px, py, p) in img.enumerate_pixels_mut() {
         let cx = ((f64::from(px) + 0.5) / sx) as usize;
         let cy = ((f64::from(py) + 0.5) / sy) as usize;

@@ -12,7 +12,6 @@
 use crate::config::Config;
 use crate::daemon_config::SourceKind;
 use crate::engine::HeadingSolution;
-use crate::geometry::coordinates::Tilt;
 use crate::publish::{self, HeadingReport, Health, Outcome};
 use crate::service::frame_solver::{Engines, FrameSolver, TiltFrom};
 use crate::service::inputs::{listen_nmea_udp_addr, InputKind, LiveInputs};

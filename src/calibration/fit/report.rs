@@ -1,0 +1,141 @@
+//! What a calibration reports: per frame, per parameter, the sun of a relative sequence, and
+//! the outcome; and the solve's cancellation and progress.
+
+use super::unit_fit::UnitFit;
+use super::Scope;
+use crate::calibration::Calibration;
+use crate::sky::ModelKind;
+use serde::Serialize;
+use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
+
+/// What was learnt from one frame.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct FrameReport {
+    /// Index of the frame in the sequence.
+    pub index: usize,
+    /// Reference heading, degrees.
+    pub heading_deg: f64,
+    /// Sun azimuth, degrees.
+    pub sun_azimuth_deg: f64,
+    /// Sun elevation, degrees.
+    pub sun_elevation_deg: f64,
+    /// Usable units.
+    pub valid_units: usize,
+    /// Fitted A.
+    #[serde(rename = "A")]
+    pub a: f64,
+    /// Fitted k1.
+    pub k1: f64,
+    /// Fitted k2.
+    pub k2: f64,
+    /// RMS AOP residual of the uncorrected units against the model, degrees.
+    pub residual_rms_deg: f64,
+    /// Similarity coefficient of the uncorrected units (eq. 28).
+    pub similarity: f64,
+}
+
+/// Cancellation and progress of [`Calibrator::solve`].
+#[derive(Debug, Default, Clone, Copy)]
+pub struct Control<'a> {
+    /// Set to stop; the solve returns [`CalibrateError::Interrupted`].
+    pub cancel: Option<&'a AtomicBool>,
+    /// Incremented once per solved unit.
+    pub progress: Option<&'a AtomicUsize>,
+}
+
+impl Control<'_> {
+    pub(super) fn cancelled(&self) -> bool {
+        self.cancel.is_some_and(|c| c.load(Ordering::Relaxed))
+    }
+}
+
+/// Statistics of one parameter over the calibrated units.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct ParamStats {
+    /// The parameter, e.g. `lambda_45` or `alpha_135` (degrees).
+    pub name: String,
+    /// Mean.
+    pub mean: f64,
+    /// Standard deviation.
+    pub std: f64,
+    /// Smallest value.
+    pub min: f64,
+    /// Largest value.
+    pub max: f64,
+}
+
+/// The report of a calibration.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct CalibrationReport {
+    /// Model of the theoretical AOP.
+    pub model: ModelKind,
+    /// What one fit covered.
+    pub scope: Scope,
+    /// Passes made.
+    pub passes: usize,
+    /// Spread of the reference headings (rotations), degrees.
+    pub rotation_spread_deg: f64,
+    /// For rotations relative to the first frame: the fitted sun.
+    pub relative_sun: Option<RelativeSunReport>,
+    /// FOV, degrees.
+    pub fov_deg: f64,
+    /// Frames used.
+    pub frames: usize,
+    /// Distinct sky states among them.
+    pub sky_states: usize,
+    /// Units in the FOV.
+    pub units_in_fov: usize,
+    /// Units calibrated.
+    pub units_calibrated: usize,
+    /// Units left nominal for lack of usable observations.
+    pub units_skipped: usize,
+    /// Median over units of the weighted RMS AOP residual before calibration, degrees.
+    pub aop_rms_before_deg: f64,
+    /// Median over units of it after calibration, degrees.
+    pub aop_rms_after_deg: f64,
+    /// Mean fit iterations (Levenberg–Marquardt and Newton, over every start) per unit.
+    pub mean_iterations: f64,
+    /// Mean number of parameters per unit on a bound.
+    pub mean_params_at_bound: f64,
+    /// Statistics of each of the 20 parameters (order of eq. 29; angles in degrees).
+    pub parameters: Vec<ParamStats>,
+    /// Per frame.
+    pub frames_detail: Vec<FrameReport>,
+}
+
+/// The sun fitted to a relative sequence.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct RelativeSunReport {
+    /// The sun's azimuth in the reference (first) frame's heading frame, degrees clockwise
+    /// from forward (without a time), or the offset added to every SPA azimuth (with one).
+    pub bearing_offset_deg: f64,
+    /// The fitted elevation, degrees (None: SPA's per frame).
+    pub elevation_deg: Option<f64>,
+}
+
+impl RelativeSunReport {
+    /// How far this sun stands from `other`: the larger of the bearing and elevation
+    /// differences, degrees.
+    pub fn moved_from(&self, other: &RelativeSunReport) -> f64 {
+        let b =
+            crate::geometry::angles::wrap_180(self.bearing_offset_deg - other.bearing_offset_deg);
+        let e = match (self.elevation_deg, other.elevation_deg) {
+            (Some(a), Some(b)) => a - b,
+            _ => 0.0,
+        };
+        b.abs().max(e.abs())
+    }
+}
+
+/// The result of a calibration.
+#[derive(Debug, Clone)]
+pub struct CalibrationOutcome {
+    /// The per-unit calibration (calibrated units only; the rest is nominal).
+    pub calibration: Calibration,
+    /// Per unit in the FOV (table order): the fit, or None when skipped.
+    pub fits: Vec<Option<UnitFit>>,
+    /// Unit (row, col) in table order.
+    pub units: Vec<(u32, u32)>,
+    /// The report.
+    pub report: CalibrationReport,
+}
