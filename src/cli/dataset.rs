@@ -58,8 +58,8 @@ pub struct DatasetArgs {
     /// and reporting what was skipped.
     #[arg(long)]
     pub strict: bool,
-    /// The CSV of --frames gives rotations relative to the first frame:
-    /// file,rotation[,pitch,roll][,time]. The sun's bearing in the first frame (and, without
+    /// The CSV of --frames gives rotations relative to the first frame, degrees clockwise seen
+    /// from above (the sense of a heading): file,rotation[,pitch,roll][,time]. The sun's bearing in the first frame (and, without
     /// times and a place, its elevation) is fitted once for the sequence.
     #[arg(long, requires = "frames")]
     pub relative: bool,

@@ -320,12 +320,16 @@ impl LiveTap {
     }
 
     /// Whether this frame is to be captured, and with what: None unless a viewer asked within
-    /// [`WANTED_FOR`] and the last capture is [`MAX_RATE_HZ`] old. Two atomic loads when
-    /// nobody watches.
+    /// [`WANTED_FOR`], the last capture is [`MAX_RATE_HZ`] old and the renderer has taken the
+    /// last one (a capture it could not take would be dropped). Two atomic loads when nobody
+    /// watches.
     pub fn due(&mut self) -> Option<Wants> {
         let (images, raw) = self.state.wanted();
+        if !images {
+            return None;
+        }
         let now = Instant::now();
-        if !images || now < self.next {
+        if now < self.next || self.tx.is_full() {
             return None;
         }
         self.next = now + Duration::from_secs_f64(1.0 / MAX_RATE_HZ);

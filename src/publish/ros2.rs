@@ -1,7 +1,8 @@
 //! The heading on ROS 2 topics over DDS, with `ros2-client` on RustDDS (no ROS installation),
 //! for `robot_localization` and `navsat_transform` (REP 103/105).
 //!
-//! * `sensor_msgs/msg/Imu` on `[publish.ros2] imu_topic` for every valid heading: the
+//! * `sensor_msgs/msg/Imu` on `[publish.ros2] imu_topic` for every valid heading whose
+//!   half-turn choice is safe: the
 //!   orientation of the body frame (`frame_id`: x forward, y left, z up) in ENU, yaw
 //!   `90° − heading` (0 at east, counter-clockwise), roll and pitch of the attitude the frame
 //!   was levelled with (level without one); `orientation_covariance` with the fit's σ on yaw
@@ -135,9 +136,16 @@ fn header(report: &HeadingReport, cfg: &Ros2Section) -> Header {
 }
 
 /// The `Imu` message of a report with a valid heading; None otherwise (status V).
+///
+/// A valid heading whose half-turn choice is unsafe (`ambiguity_resolved` false) gets no
+/// `Imu` either: it may be 180° off, which no Gaussian covariance can say, and a filter would
+/// take it as a confident measurement (the diagnostics report it at WARN).
 pub fn imu_message(report: &HeadingReport, cfg: &Ros2Section) -> Option<Imu> {
     let heading = report.valid_heading()?;
     let solution = report.solution()?;
+    if !solution.ambiguity_resolved {
+        return None;
+    }
     let (roll, pitch) = report
         .tilt
         .map_or((0.0, 0.0), |t| (t.roll_deg, t.pitch_deg));
@@ -533,12 +541,12 @@ mod tests {
         assert_eq!(value("frame_rate_hz").as_deref(), Some("22.00"));
         assert_eq!(value("source_state").as_deref(), Some("streaming"));
 
-        // A valid heading whose half-turn choice is unsafe: published, diagnostics at WARN.
+        // A valid heading whose half-turn choice is unsafe: no Imu, diagnostics at WARN.
         let mut unsafe_choice = report(5, Some(10.0));
         if let Outcome::Frame(s) = &mut unsafe_choice.outcome {
             s.ambiguity_resolved = false;
         }
-        assert!(imu_message(&unsafe_choice, &cfg).is_some());
+        assert!(imu_message(&unsafe_choice, &cfg).is_none());
         let d = diagnostics_message(&unsafe_choice, &cfg, ctx);
         assert_eq!(d.status[0].level, LEVEL_WARN);
         assert!(

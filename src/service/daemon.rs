@@ -679,28 +679,7 @@ fn process_loop(
         let tilt = crate::service::frame_solver::tilt_of(&attitude);
         let solution = solver.solve(&frame, raw, attitude);
         metrics.observe_stage(Stage::MeasureFit, t0.elapsed().as_secs_f64());
-        // The live view: nothing but two atomic loads unless a viewer asked recently.
-        if let Some(tap) = live.as_mut() {
-            if let Some(wants) = tap.due() {
-                if let Some(view) = solver.sky_view(&frame, &solution, tilt) {
-                    let raw = wants
-                        .raw
-                        .then(|| {
-                            frame
-                                .raw()
-                                .ok()
-                                .and_then(|r| publish::live::RawCopy::of(&r))
-                        })
-                        .flatten();
-                    tap.offer(publish::live::Capture {
-                        frame_index: frame.index,
-                        capture_time: frame.capture_time,
-                        view,
-                        raw,
-                    });
-                }
-            }
-        }
+        let fitted = solution.residual_rms_deg.is_some();
         count += 1;
         metrics.record_solution(&solution);
         failures.note(&solution);
@@ -722,6 +701,29 @@ fn process_loop(
             let _ = out.flush();
         }
         publisher.publish(report);
+        // The live view, once the report is out: nothing but two atomic loads unless a viewer
+        // asked recently.
+        if let Some(tap) = live.as_mut() {
+            if let Some(wants) = tap.due() {
+                if let Some(view) = solver.sky_view(&frame, fitted, tilt) {
+                    let raw = wants
+                        .raw
+                        .then(|| {
+                            frame
+                                .raw()
+                                .ok()
+                                .and_then(|r| publish::live::RawCopy::of(&r))
+                        })
+                        .flatten();
+                    tap.offer(publish::live::Capture {
+                        frame_index: frame.index,
+                        capture_time: frame.capture_time,
+                        view,
+                        raw,
+                    });
+                }
+            }
+        }
         returns.give_back(frame);
     };
     failures.warn();

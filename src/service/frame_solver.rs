@@ -267,23 +267,18 @@ impl FrameSolver {
         &self.engines
     }
 
-    /// The live view's picture of `frame` as its engine measured it, just solved into
-    /// `solution` with `tilt` ([`tilt_of`] its attitude); None when the frame does not decode
-    /// or its readout is refused.
+    /// The live view's picture of `frame` as its engine measured it, just solved with `tilt`
+    /// ([`tilt_of`] its attitude), `fitted` when the solution has a fit (a residual); None
+    /// when the frame does not decode or its readout is refused.
     pub fn sky_view(
         &mut self,
         frame: &Frame,
-        solution: &HeadingSolution,
+        fitted: bool,
         tilt: Option<Tilt>,
     ) -> Option<crate::figures::live::SkyView> {
         let raw = frame.raw().ok()?;
         let engine = self.engines.for_geometry(frame.geometry).ok()?;
-        crate::figures::live::SkyView::capture(
-            engine,
-            &raw,
-            solution.residual_rms_deg.is_some(),
-            tilt,
-        )
+        crate::figures::live::SkyView::capture(engine, &raw, fitted, tilt)
     }
 
     /// The attitude the frame is solved with (see [`TiltFrom::for_solving`]).

@@ -1,5 +1,6 @@
 //! A folder of frames with rotations relative to the first (`--relative`): the CSV
 //! `file,rotation[,pitch,roll][,time]`, checked line by line before any frame is processed.
+//! A rotation is in degrees clockwise seen from above, the sense of a heading.
 
 use super::{
     check_size, load_options, parse_csv_time, parse_num, read_csv, split_csv, Dataset, Skipped,
