@@ -17,31 +17,12 @@ mod common;
 use common::{python, rms, s, skycompass};
 use serde_json::{json, Value};
 use std::collections::BTreeMap;
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::process::Command;
-
-fn script(name: &str) -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR"))
-        .join("scripts/interop")
-        .join(name)
-}
 
 /// Renders `frames` (render_sky.py specs) into `dir`; returns the truth per frame name.
 fn render(py: &str, dir: &Path, frames: &[Value]) -> BTreeMap<String, Value> {
-    let spec = dir.join("spec.json");
-    std::fs::create_dir_all(dir).unwrap();
-    std::fs::write(&spec, json!({ "frames": frames }).to_string()).unwrap();
-    let out = Command::new(py)
-        .arg(script("render_sky.py"))
-        .arg(&spec)
-        .arg(dir)
-        .output()
-        .expect("run the renderer");
-    assert!(
-        out.status.success(),
-        "render_sky.py: {}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    common::render_sky(py, dir, "spec.json", frames);
     let truth: BTreeMap<String, Value> =
         serde_json::from_str(&std::fs::read_to_string(dir.join("truth.json")).unwrap()).unwrap();
     truth
@@ -216,7 +197,7 @@ fn efficiency_frames(py: &str, root: &Path) -> Vec<Solved> {
         if ci == 0 {
             // The paper's L1 method on the first 12 frames of the first case.
             let l1 = Command::new(py)
-                .arg(script("l1_fit.py"))
+                .arg(common::interop_script("l1_fit.py"))
                 .arg(&dir)
                 .arg("4")
                 .arg("88")

@@ -12,14 +12,8 @@ mod common;
 
 use common::{python, s, skycompass};
 use serde_json::{json, Value};
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::process::Command;
-
-fn script(name: &str) -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR"))
-        .join("scripts/interop")
-        .join(name)
-}
 
 /// The sensor-wide polarizer error, channels 0°, 45°, 90°, 135°.
 const GAIN: [f64; 4] = [1.02, 1.0, 1.0, 1.0];
@@ -114,20 +108,7 @@ fn render_sky(
             f
         })
         .collect();
-    std::fs::create_dir_all(dir).unwrap();
-    let spec = dir.join(format!("spec_{prefix}.json"));
-    std::fs::write(&spec, json!({ "frames": frames }).to_string()).unwrap();
-    let out = Command::new(py)
-        .arg(script("render_sky.py"))
-        .arg(&spec)
-        .arg(dir)
-        .output()
-        .expect("run the renderer");
-    assert!(
-        out.status.success(),
-        "render_sky.py: {}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    common::render_sky(py, dir, &format!("spec_{prefix}.json"), &frames);
 }
 
 /// The true calibration of every unit, written by numpy (`np.save`, N × 22).

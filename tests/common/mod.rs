@@ -197,3 +197,30 @@ pub fn in_own_network_namespace(test: &str, timeout_s: u32) -> bool {
     assert!(text.contains("1 passed"), "{text}");
     false
 }
+
+/// A script of `scripts/interop`.
+pub fn interop_script(name: &str) -> std::path::PathBuf {
+    std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("scripts/interop")
+        .join(name)
+}
+
+/// Renders `frames` (specs of `scripts/interop/render_sky.py`, the independent renderer) into
+/// `dir` with `py`, the spec written to `dir/spec_file`; panics with the renderer's message when
+/// it fails.
+pub fn render_sky(py: &str, dir: &std::path::Path, spec_file: &str, frames: &[serde_json::Value]) {
+    std::fs::create_dir_all(dir).unwrap();
+    let spec = dir.join(spec_file);
+    std::fs::write(&spec, serde_json::json!({ "frames": frames }).to_string()).unwrap();
+    let out = std::process::Command::new(py)
+        .arg(interop_script("render_sky.py"))
+        .arg(&spec)
+        .arg(dir)
+        .output()
+        .expect("run the renderer");
+    assert!(
+        out.status.success(),
+        "render_sky.py: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+}
