@@ -7,13 +7,15 @@
 
 use crate::calibration::Calibration;
 use crate::geometry::angles::{wrap_360, wrap_pi};
-use crate::geometry::coordinates::{bearing_from_chi, Tilt};
+use crate::geometry::coordinates::{bearing_from_chi, inverse_stereo, Tilt, C64};
 use crate::geometry::sun::{sun_position, Position, SunAngles};
 use crate::measure::{
-    self, GeometryError, Measurement, Rejections, SensorNoise, UnitFilter, UnitGeometry,
+    self, GeometryError, Measurement, Rejections, SensorMask, SensorNoise, SkyMask, UnitFilter,
+    UnitGeometry,
 };
 use crate::pixel::RawFrame;
 use crate::sensor::SensorGeometry;
+use crate::sky::{ModelField, SunPos};
 use crate::solver::{self, Fit, Params, SolverConfig};
 use chrono::{DateTime, Utc};
 use serde::Serialize;
@@ -45,6 +47,13 @@ pub struct EngineConfig {
     pub ambiguity_min_contrast: f64,
     /// The fit.
     pub solver: SolverConfig,
+    /// The sky mask that keeps cloud and obstructions out of the fit.
+    pub sky_mask: SkyMask,
+    /// Smallest usable share of the FOV's units (after every mask and test) for a solution:
+    /// below it the frame is published invalid with the reason `clouds` or `obstructed`.
+    pub min_usable_sky_fraction: f64,
+    /// The vehicle's own parts in view: pixels never used (None: none).
+    pub static_mask: Option<std::sync::Arc<SensorMask>>,
 }
 
 impl Default for EngineConfig {
@@ -60,6 +69,9 @@ impl Default for EngineConfig {
             max_residual_deg: 15.0,
             ambiguity_min_contrast: 0.02,
             solver: SolverConfig::default(),
+            sky_mask: SkyMask::default(),
+            min_usable_sky_fraction: 0.1,
+            static_mask: None,
         }
     }
 }
@@ -191,6 +203,22 @@ pub enum SolveFailure {
         /// Why it was refused.
         detail: String,
     },
+    /// Too little usable sky is left, mostly because cloud covers it (bright, weakly or
+    /// incoherently polarized units).
+    Clouds {
+        /// Usable share of the FOV's units.
+        usable_sky_fraction: f64,
+        /// Required.
+        required: f64,
+    },
+    /// Too little usable sky is left, mostly because something stands in front of it (units
+    /// far dimmer than the open sky, or the static mask).
+    Obstructed {
+        /// Usable share of the FOV's units.
+        usable_sky_fraction: f64,
+        /// Required.
+        required: f64,
+    },
 }
 
 impl std::fmt::Display for SolveFailure {
@@ -251,6 +279,24 @@ impl std::fmt::Display for SolveFailure {
             SolveFailure::Decode { message } => write!(f, "undecodable frame: {message}"),
             SolveFailure::Attitude { message } => write!(f, "attitude: {message}"),
             SolveFailure::Position { detail } => write!(f, "live position refused: {detail}"),
+            SolveFailure::Clouds {
+                usable_sky_fraction,
+                required,
+            } => write!(
+                f,
+                "clouds: only {:.1} % of the FOV shows usable sky ({:.1} % needed); cloud covers most of the rest",
+                100.0 * usable_sky_fraction,
+                100.0 * required
+            ),
+            SolveFailure::Obstructed {
+                usable_sky_fraction,
+                required,
+            } => write!(
+                f,
+                "obstructed: only {:.1} % of the FOV shows usable sky ({:.1} % needed); obstructions hide most of the rest",
+                100.0 * usable_sky_fraction,
+                100.0 * required
+            ),
         }
     }
 }
@@ -312,6 +358,9 @@ pub struct HeadingSolution {
     pub units_rejected: usize,
     /// Why they did not.
     pub rejected: Rejections,
+    /// Share of the FOV's units (the static mask's included) that entered the fit: the sky
+    /// that clouds, obstructions and the vehicle left usable.
+    pub usable_sky_fraction: f64,
     /// Cold search or tracking.
     pub mode: Option<SolveMode>,
     /// LM iterations of the final refinement.
@@ -356,11 +405,22 @@ impl HeadingSolution {
             similarity: None,
             units_used: used,
             units_rejected: rejected.total(),
+            usable_sky_fraction: usable_fraction(used, &rejected),
             rejected,
             mode: None,
             iterations: 0,
             error: Some(error),
         }
+    }
+}
+
+/// Share of the units of the FOV that were used, from the used and the rejected ones.
+fn usable_fraction(used: usize, rejected: &Rejections) -> f64 {
+    let all = used + rejected.total();
+    if all == 0 {
+        0.0
+    } else {
+        used as f64 / all as f64
     }
 }
 
@@ -466,7 +526,16 @@ pub struct Engine {
 impl Engine {
     /// Builds the unit table and buffers. `calibration` corrects the sensor; None is ideal.
     pub fn new(cfg: EngineConfig, calibration: Option<&Calibration>) -> Result<Self, EngineError> {
-        let geom = cfg.sensor.units(cfg.fov_deg, calibration)?;
+        let s = &cfg.sensor;
+        let geom = UnitGeometry::build_masked(
+            &s.lens,
+            s.width,
+            s.height,
+            cfg.fov_deg,
+            calibration,
+            s.readout.as_ref(),
+            cfg.static_mask.as_deref(),
+        )?;
         // The measurement in two halves where there is a second core: most of a tracked frame's
         // time (see the README's speed section).
         let meas =
@@ -542,6 +611,8 @@ impl Engine {
             &mut self.meas,
         );
         self.meas.fit.huber = self.cfg.huber_threshold;
+        measure::apply_sky_mask(&mut self.meas, &self.geom, &self.cfg.sky_mask);
+        self.meas.rejected.masked = self.geom.masked;
         // A FOV that is mostly dark while the frame elsewhere is lit: the lens or the sensor
         // size does not match the frames (a dark frame is night, or a lens cap).
         let lit = 1.0 - self.meas.rejected.dark as f64 / self.geom.len().max(1) as f64;
@@ -566,7 +637,12 @@ impl Engine {
     fn solve_measured(&mut self, ctx: &FrameContext) -> HeadingSolution {
         let used = self.meas.fit.len();
         let rejected = self.meas.rejected;
-        let in_fov = self.geom.len().max(1);
+        let in_fov = (self.geom.len() + self.geom.masked).max(1);
+        let usable = usable_fraction(used, &rejected);
+        if let Some(failure) = self.too_little_sky(used, usable) {
+            self.prior = None;
+            return HeadingSolution::failed(failure, used, rejected);
+        }
         if used < self.cfg.min_units {
             self.prior = None;
             let cause = if rejected.total() == 0 {
@@ -623,6 +699,32 @@ impl Engine {
                 (a, Some(b))
             }
         };
+        // Thick cloud the fit now shows to be far less polarized than the sky it placed: out,
+        // and the fit again without it.
+        let field = ModelField::new(
+            scfg.model,
+            SunPos::new(best.params.chi, best.params.beta),
+            best.params.atmos,
+        );
+        let shape = |x: f64, y: f64| {
+            let z = C64::new(x, y);
+            field.at(&inverse_stereo(z), z).norm()
+        };
+        if measure::apply_polarization_mask(&mut self.meas, &self.geom, shape, &self.cfg.sky_mask)
+            > 0
+        {
+            let used = self.meas.fit.len();
+            let rejected = self.meas.rejected;
+            let usable = usable_fraction(used, &rejected);
+            if let Some(failure) = self.too_little_sky(used, usable) {
+                self.prior = None;
+                return HeadingSolution::failed(failure, used, rejected);
+            }
+            best = solver::refine_full(&self.meas.fit, &best, scfg);
+            alt = alt.map(|b| solver::refine_full(&self.meas.fit, &b, scfg));
+        }
+        let (used, rejected) = (self.meas.fit.len(), self.meas.rejected);
+        let usable = usable_fraction(used, &rejected);
 
         // Half-turn choice from the intensity image.
         let mut side = sun_side(&self.meas, best.params.chi);
@@ -705,6 +807,7 @@ impl Engine {
             similarity: Some(similarity),
             units_used: used,
             units_rejected: rejected.total(),
+            usable_sky_fraction: usable,
             rejected,
             mode: Some(mode),
             iterations: best.iterations,
@@ -735,10 +838,48 @@ impl Engine {
         out
     }
 
+    /// The `clouds` or `obstructed` failure of a frame with too little usable sky (fewer
+    /// than `min_units` units or less than `min_usable_sky_fraction` of the FOV), told apart
+    /// by why the units were lost; None when enough is left, or when the frame is simply dark
+    /// (night, a lens cap: nine tenths of the FOV below the dark floor).
+    fn too_little_sky(&self, used: usize, usable: f64) -> Option<SolveFailure> {
+        let r = &self.meas.rejected;
+        let required = self.cfg.min_usable_sky_fraction;
+        if used >= self.cfg.min_units && usable >= required {
+            return None;
+        }
+        let all = used + r.total();
+        if all == 0 || r.dark * 10 >= all * 9 {
+            return None;
+        }
+        let dim_low_dop = self.meas.low_dop_dim.min(r.low_dop);
+        let obstructed = r.dark + r.masked + r.obstructed + dim_low_dop;
+        let clouds = r.cloud + r.saturated + (r.low_dop - dim_low_dop);
+        Some(if obstructed > clouds {
+            SolveFailure::Obstructed {
+                usable_sky_fraction: usable,
+                required,
+            }
+        } else {
+            SolveFailure::Clouds {
+                usable_sky_fraction: usable,
+                required,
+            }
+        })
+    }
+
     /// The integrity checks of a solution (None: it passes).
     fn integrity(&self, out: &HeadingSolution, sun: Option<&SunAngles>) -> Option<SolveFailure> {
         let ic = &self.cfg.integrity;
-        let similarity = out.similarity.unwrap_or(0.0);
+        // Over the units the masks and the DOP floor left as sky: cloud and obstructions taken
+        // out do not count against the model (the usable sky fraction answers for them).
+        let r = &out.rejected;
+        let lost = r.cloud + r.obstructed + r.masked + r.low_dop;
+        let similarity = out.similarity.unwrap_or(0.0)
+            * (out.units_used + out.units_rejected) as f64
+            / (out.units_used + out.units_rejected)
+                .saturating_sub(lost)
+                .max(1) as f64;
         if similarity < ic.min_similarity {
             return Some(SolveFailure::Similarity {
                 similarity,

@@ -138,6 +138,40 @@ pub struct SimulateArgs {
     /// Frame rate of the recording, frames per second.
     #[arg(long, value_name = "HZ", default_value_t = 10.0, value_parser = parse_finite)]
     rate: f64,
+    /// Broken cloud covering this share of the sky within 45° of the zenith, [0, 1] (1:
+    /// overcast); the cloud field's seed is --seed.
+    #[arg(long, value_name = "COVER", value_parser = parse_unit_interval)]
+    clouds: Option<f64>,
+    /// Size of a cloud seen at the zenith, degrees.
+    #[arg(long, value_name = "DEG", default_value_t = 12, value_parser = clap::value_parser!(u32).range(1..=90))]
+    cloud_scale: u32,
+    /// Optical thickness of the clouds' cores (0.3 thin … 8 thick), [0, 50].
+    #[arg(long, value_name = "TAU", default_value_t = 6.0, value_parser = parse_cloud_depth)]
+    cloud_depth: f64,
+    /// An urban canyon (a street toward north) blocking this share of the hemisphere, [0, 0.95].
+    #[arg(long, value_name = "SHARE", value_parser = parse_unit_interval)]
+    canyon: Option<f64>,
+    /// A leaf canopy overhead with this share of the sky within 45° of the zenith open, [0, 1].
+    #[arg(long, value_name = "OPEN", value_parser = parse_unit_interval)]
+    canopy: Option<f64>,
+}
+
+fn parse_unit_interval(s: &str) -> Result<f64, String> {
+    let v: f64 = s.parse().map_err(|e| format!("{s}: {e}"))?;
+    if (0.0..=1.0).contains(&v) {
+        Ok(v)
+    } else {
+        Err(format!("{v} is not in [0, 1]"))
+    }
+}
+
+fn parse_cloud_depth(s: &str) -> Result<f64, String> {
+    let v: f64 = s.parse().map_err(|e| format!("{s}: {e}"))?;
+    if (0.0..=50.0).contains(&v) {
+        Ok(v)
+    } else {
+        Err(format!("{v} is not in [0, 50]"))
+    }
 }
 
 /// One entry of truth.json.
@@ -331,6 +365,20 @@ pub fn run(args: SimulateArgs) -> anyhow::Result<()> {
                 k2: args.k2,
             },
             dop_max: args.dop_max,
+            conditions: sim::SkyConditions {
+                clouds: args.clouds.map(|c| {
+                    sim::CloudField::new(
+                        args.seed,
+                        c,
+                        f64::from(args.cloud_scale),
+                        args.cloud_depth,
+                    )
+                }),
+                horizon: args
+                    .canyon
+                    .map(|f| sim::HorizonProfile::urban_canyon(0.0, f)),
+                canopy: args.canopy.map(|o| sim::Canopy::new(args.seed, o, 10.0)),
+            },
         };
         let noise_seed = args
             .seed

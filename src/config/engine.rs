@@ -228,6 +228,17 @@ pub struct QualitySection {
     pub min_similarity: f64,
     /// Largest reduced χ² of the noise-weighted residual of a valid solution.
     pub max_residual_chi2: f64,
+    /// Smallest agreement of a unit's AOP with its neighbours' (the length of their mean
+    /// doubled E-vector) for it to count as clear sky, not cloud; 0 turns the test off.
+    pub cloud_coherence_min: f64,
+    /// Largest intensity of an obstruction as a fraction of the open sky's; 0 turns the test
+    /// off.
+    pub obstruction_dim_fraction: f64,
+    /// Smallest DOP of a clear-sky unit as a fraction of what the fitted model expects there;
+    /// 0 turns the test off.
+    pub cloud_dop_fraction: f64,
+    /// Smallest usable share of the FOV for a solution (below it: `clouds` or `obstructed`).
+    pub min_usable_sky_fraction: f64,
 }
 
 impl Default for QualitySection {
@@ -244,6 +255,10 @@ impl Default for QualitySection {
             min_lit_fraction: d.integrity.min_lit_fraction,
             min_similarity: d.integrity.min_similarity,
             max_residual_chi2: d.integrity.max_residual_chi2,
+            cloud_coherence_min: d.sky_mask.coherence_min,
+            obstruction_dim_fraction: d.sky_mask.dim_fraction,
+            cloud_dop_fraction: d.sky_mask.cloud_dop_fraction,
+            min_usable_sky_fraction: d.min_usable_sky_fraction,
         }
     }
 }
@@ -516,6 +531,35 @@ pub(super) fn validate(cfg: &Config) -> Result<(), ConfigError> {
         true,
     )?;
     check_in(
+        "quality.cloud_coherence_min",
+        q.cloud_coherence_min,
+        0.0,
+        1.0,
+        false,
+    )?;
+    check_in(
+        "quality.obstruction_dim_fraction",
+        q.obstruction_dim_fraction,
+        0.0,
+        1.0,
+        false,
+    )?;
+    check_in(
+        "quality.cloud_dop_fraction",
+        q.cloud_dop_fraction,
+        0.0,
+        1.0,
+        false,
+    )?;
+    check_in(
+        "quality.min_usable_sky_fraction",
+        q.min_usable_sky_fraction,
+        0.0,
+        1.0,
+        false,
+    )?;
+    super::mask::validate(&cfg.mask, (cfg.sensor.width, cfg.sensor.height))?;
+    check_in(
         "sensor.full_well_e",
         cfg.sensor.full_well_e,
         1.0,
@@ -623,6 +667,16 @@ impl Config {
             max_residual_deg: self.quality.max_residual_deg,
             ambiguity_min_contrast: self.quality.ambiguity_min_contrast,
             solver,
+            sky_mask: crate::measure::SkyMask {
+                coherence_min: self.quality.cloud_coherence_min,
+                dim_fraction: self.quality.obstruction_dim_fraction,
+                cloud_dop_fraction: self.quality.cloud_dop_fraction,
+            },
+            min_usable_sky_fraction: self.quality.min_usable_sky_fraction,
+            static_mask: self
+                .mask
+                .load((self.sensor.width, self.sensor.height))?
+                .map(std::sync::Arc::new),
             ..EngineConfig::default()
         })
     }

@@ -17,6 +17,7 @@
 pub mod daemon;
 pub mod engine;
 pub mod lens;
+pub mod mask;
 pub mod ros2;
 #[cfg(test)]
 mod tests;
@@ -25,6 +26,7 @@ mod typed;
 pub use daemon::*;
 pub use engine::*;
 pub use lens::*;
+pub use mask::MaskSection;
 pub use ros2::{Ros2Reliability, Ros2Section};
 
 use crate::calibration::CalibrationError;
@@ -132,6 +134,8 @@ pub struct Config {
     pub quality: QualitySection,
     /// `[calibration]`: per-unit sensor calibration.
     pub calibration: CalibrationSection,
+    /// `[mask]`: the vehicle's own parts in view.
+    pub mask: MaskSection,
     /// `[location]`: a static position, when the sensor does not move far.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub location: Option<LocationSection>,
@@ -170,6 +174,7 @@ impl Config {
         let base = path.parent().unwrap_or_else(|| Path::new(""));
         for file in [
             cfg.calibration.file.as_mut(),
+            cfg.mask.file.as_mut(),
             cfg.source.replay.path.as_mut(),
         ]
         .into_iter()

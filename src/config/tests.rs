@@ -479,6 +479,10 @@ fn all_key_bounds() -> Vec<KeyBounds> {
         float("quality.sun_elevation_tolerance_deg", 0.0, 90.0, CLOSED),
         float("quality.min_lit_fraction", 0.0, 1.0, CLOSED),
         float("quality.min_similarity", 0.0, 1.0, CLOSED),
+        float("quality.cloud_coherence_min", 0.0, 1.0, CLOSED),
+        float("quality.obstruction_dim_fraction", 0.0, 1.0, CLOSED),
+        float("quality.cloud_dop_fraction", 0.0, 1.0, CLOSED),
+        float("quality.min_usable_sky_fraction", 0.0, 1.0, CLOSED),
         float("quality.max_residual_chi2", 0.0, 1e9, OPEN_LO),
         float("sensor.full_well_e", 1.0, 1e9, CLOSED),
         float("sensor.read_noise_e", 0.0, 1e6, CLOSED),
@@ -553,7 +557,7 @@ fn all_key_bounds() -> Vec<KeyBounds> {
         // Each end of a range may reach its limit; the other end stays where it is.
         let (d_lo, d_hi) = match key {
             "solver.bounds.a" => (0.0, 0.6),
-            "solver.bounds.sun_elevation_deg" => (0.0, 88.0),
+            "solver.bounds.sun_elevation_deg" => (-10.0, 88.0),
             _ => (0.5, 2.0),
         };
         v.push(at(float(key, lo, d_hi, CLOSED), 0));

@@ -4,7 +4,12 @@
 //! stereographic coordinate and measured doubled E-vector angle in the camera's ζ-plane.
 
 mod grid;
+mod sky_mask;
+mod static_mask;
 mod units;
+
+pub use sky_mask::{apply_polarization_mask, apply_sky_mask, SkyMask, CLEAR_SKY_MIN_DOP};
+pub use static_mask::{MaskError, SensorMask};
 
 pub use grid::{intensity_gradients, GradientScratch, UnitGrid, NEIGHBOUR_OFFSETS};
 pub use units::{GeometryError, Readout, ReadoutError, Split, UnitGeometry};
@@ -25,12 +30,18 @@ pub struct Rejections {
     pub dark: usize,
     /// Degree of polarization below the floor (cloud, haze, an occluder, a neutral point).
     pub low_dop: usize,
+    /// Taken out by the sky mask as cloud: an AOP that disagrees with its neighbours'.
+    pub cloud: usize,
+    /// Taken out by the sky mask as an obstruction: far dimmer than the open sky.
+    pub obstructed: usize,
+    /// Hidden by the static mask of the vehicle's own parts.
+    pub masked: usize,
 }
 
 impl Rejections {
     /// Total rejected units.
     pub fn total(&self) -> usize {
-        self.saturated + self.dark + self.low_dop
+        self.saturated + self.dark + self.low_dop + self.cloud + self.obstructed + self.masked
     }
 }
 
@@ -107,6 +118,20 @@ pub struct Measurement {
     pub bright_s0: Vec<f64>,
     /// Why units were rejected.
     pub rejected: Rejections,
+    /// Every fit unit's index in the unit geometry, as measured (in the camera frame, before
+    /// levelling or the sky mask).
+    pub used_unit: Vec<u32>,
+    /// Every fit unit's intensity s0, full scale (see `used_unit`).
+    pub used_s0: Vec<f32>,
+    /// Every fit unit's degree of polarization (see `used_unit`).
+    pub used_dop: Vec<f32>,
+    /// Every fit unit's index among the brightness samples (see `used_unit`).
+    pub used_bright: Vec<u32>,
+    /// Rejected units with a weak polarization that are as dim as an obstruction, not as
+    /// bright as the sky (set by the sky mask).
+    pub low_dop_dim: usize,
+    /// Scratch of the sky mask.
+    mask_scratch: sky_mask::Scratch,
     /// Scratch of the brightness gradients.
     scratch: GradientScratch,
     /// The second half's units, measured on the helper thread, before they join the first's:
@@ -126,6 +151,10 @@ struct Half {
     bright_y: Vec<f64>,
     bright_s0: Vec<f64>,
     rejected: Rejections,
+    used_unit: Vec<u32>,
+    used_s0: Vec<f32>,
+    used_dop: Vec<f32>,
+    used_bright: Vec<u32>,
 }
 
 /// Where one half's loop writes: the measurement's own buffers, or a [`Half`]'s.
@@ -135,6 +164,10 @@ struct Sink<'a> {
     bright_y: &'a mut Vec<f64>,
     bright_s0: &'a mut Vec<f64>,
     rejected: &'a mut Rejections,
+    used_unit: &'a mut Vec<u32>,
+    used_s0: &'a mut Vec<f32>,
+    used_dop: &'a mut Vec<f32>,
+    used_bright: &'a mut Vec<u32>,
 }
 
 impl Sink<'_> {
@@ -145,6 +178,10 @@ impl Sink<'_> {
         self.bright_y.clear();
         self.bright_s0.clear();
         *self.rejected = Rejections::default();
+        self.used_unit.clear();
+        self.used_s0.clear();
+        self.used_dop.clear();
+        self.used_bright.clear();
     }
 }
 
@@ -156,6 +193,10 @@ impl Half {
             bright_y: Vec::with_capacity(n),
             bright_s0: Vec::with_capacity(n),
             rejected: Rejections::default(),
+            used_unit: Vec::with_capacity(n),
+            used_s0: Vec::with_capacity(n),
+            used_dop: Vec::with_capacity(n),
+            used_bright: Vec::with_capacity(n),
         }
     }
 
@@ -166,6 +207,10 @@ impl Half {
             bright_y: &mut self.bright_y,
             bright_s0: &mut self.bright_s0,
             rejected: &mut self.rejected,
+            used_unit: &mut self.used_unit,
+            used_s0: &mut self.used_s0,
+            used_dop: &mut self.used_dop,
+            used_bright: &mut self.used_bright,
         }
     }
 
@@ -183,6 +228,12 @@ impl Measurement {
             bright_y: Vec::with_capacity(n),
             bright_s0: Vec::with_capacity(n),
             rejected: Rejections::default(),
+            used_unit: Vec::with_capacity(n),
+            used_s0: Vec::with_capacity(n),
+            used_dop: Vec::with_capacity(n),
+            used_bright: Vec::with_capacity(n),
+            low_dop_dim: 0,
+            mask_scratch: sky_mask::Scratch::default(),
             scratch: GradientScratch::default(),
             second: Box::default(),
             helper: Helper::serial(),
@@ -206,6 +257,7 @@ impl Measurement {
 
     fn clear(&mut self) {
         self.sink().clear();
+        self.low_dop_dim = 0;
     }
 
     fn sink(&mut self) -> Sink<'_> {
@@ -215,6 +267,10 @@ impl Measurement {
             bright_y: &mut self.bright_y,
             bright_s0: &mut self.bright_s0,
             rejected: &mut self.rejected,
+            used_unit: &mut self.used_unit,
+            used_s0: &mut self.used_s0,
+            used_dop: &mut self.used_dop,
+            used_bright: &mut self.used_bright,
         }
     }
 
@@ -226,6 +282,12 @@ impl Measurement {
     /// The second half's results after the first's.
     fn join_second(&mut self) {
         let h = &self.second;
+        let bright_offset = self.bright_x.len() as u32;
+        self.used_unit.extend_from_slice(&h.used_unit);
+        self.used_s0.extend_from_slice(&h.used_s0);
+        self.used_dop.extend_from_slice(&h.used_dop);
+        self.used_bright
+            .extend(h.used_bright.iter().map(|&b| b + bright_offset));
         self.fit.append(&h.fit);
         self.bright_x.extend_from_slice(&h.bright_x);
         self.bright_y.extend_from_slice(&h.bright_y);
@@ -234,6 +296,29 @@ impl Measurement {
         self.rejected.dark += h.rejected.dark;
         self.rejected.low_dop += h.rejected.low_dop;
     }
+
+    /// Keeps the fit units whose flag in `flags` (one per fit unit, as measured) is set, with
+    /// their records, in order.
+    pub(crate) fn retain_units(&mut self, flags: &[bool]) {
+        let mut k = 0;
+        self.fit.retain_map(|x, y, mre, mim| {
+            k += 1;
+            flags[k - 1].then_some([x, y, mre, mim])
+        });
+        retain_flagged(&mut self.used_unit, flags);
+        retain_flagged(&mut self.used_s0, flags);
+        retain_flagged(&mut self.used_dop, flags);
+        retain_flagged(&mut self.used_bright, flags);
+    }
+}
+
+/// Keeps the elements of `v` whose flag is set.
+fn retain_flagged<T>(v: &mut Vec<T>, flags: &[bool]) {
+    let mut i = 0;
+    v.retain(|_| {
+        i += 1;
+        flags[i - 1]
+    });
 }
 
 /// Measures every unit of `geom` in `frame` into `out` (camera frame). The frame must have the
@@ -332,6 +417,10 @@ impl UnitVisitor for MeasureUnits<'_> {
                     bright_y: &mut out.bright_y,
                     bright_s0: &mut out.bright_s0,
                     rejected: &mut out.rejected,
+                    used_unit: &mut out.used_unit,
+                    used_s0: &mut out.used_s0,
+                    used_dop: &mut out.used_dop,
+                    used_bright: &mut out.used_bright,
                 };
                 helper.join(
                     || pass.run(0..sp.unit, first_tiles, first_sink),
@@ -446,6 +535,10 @@ impl<R: UnitReader> Pass<'_, R> {
             // numerator here, the weight 1/var ψ below.
             let spread = s2 * s2 * v11 + s1 * s1 * v22 - 2.0 * s1 * s2 * v12;
             out.fit.push_weighted(z.re, z.im, m.re, m.im, spread);
+            out.used_unit.push(i as u32);
+            out.used_s0.push(s0 as f32);
+            out.used_dop.push((pol2.sqrt() / s0) as f32);
+            out.used_bright.push(out.bright_x.len() as u32 - 1);
         }
         normalise(out.fit, first_used);
     }

@@ -153,6 +153,8 @@ pub struct UnitGeometry {
     /// Where the per-frame loop splits the units between two threads (None: too few units, or
     /// halves whose cells interleave).
     pub split: Option<Split>,
+    /// Units of the FOV left out because the static mask covers them.
+    pub masked: usize,
 }
 
 /// A split of a [`UnitGeometry`]'s units into two halves at the start of a row of sensor
@@ -292,6 +294,20 @@ impl UnitGeometry {
         calibration: Option<&Calibration>,
         readout: Option<&Readout>,
     ) -> Result<Self, GeometryError> {
+        Self::build_masked(lens, width, height, fov_deg, calibration, readout, None)
+    }
+
+    /// [`UnitGeometry::build_with_readout`] without the units that `mask` (over the delivered
+    /// frames) covers; they are counted in [`UnitGeometry::masked`].
+    pub fn build_masked(
+        lens: &Lens,
+        width: u32,
+        height: u32,
+        fov_deg: f64,
+        calibration: Option<&Calibration>,
+        readout: Option<&Readout>,
+        mask: Option<&super::SensorMask>,
+    ) -> Result<Self, GeometryError> {
         let (tw, th) = readout
             .map(|r| (r.sensor_width, r.sensor_height))
             .unwrap_or((width, height));
@@ -316,6 +332,7 @@ impl UnitGeometry {
             tile_starts: Vec::new(),
             grid: UnitGrid::default(),
             split: None,
+            masked: 0,
         };
         let mut tile = None;
         let mut tile_row_starts = Vec::new();
@@ -328,6 +345,10 @@ impl UnitGeometry {
                     None => continue,
                 },
             };
+            if mask.is_some_and(|m| m.covers_unit(row, col)) {
+                g.masked += 1;
+                continue;
+            }
             let z = stereo(&ray.dir).ok_or(GeometryError::Nadir {
                 row: ray.row,
                 col: ray.col,

@@ -49,6 +49,7 @@ const HEADING_SCHEMA: &str = r#"{
     "residual_rms": {"type": ["number", "null"]},
     "similarity": {"type": ["number", "null"]},
     "units_used": {"type": "integer"},
+    "usable_sky_fraction": {"type": ["number", "null"], "description": "share of the FOV's units in the fit, 0..1"},
     "error": {"type": ["string", "null"]},
     "frame": {"type": "integer"},
     "latency": {"type": "number"}

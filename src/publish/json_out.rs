@@ -74,6 +74,9 @@ pub struct Att {
     pub similarity: Option<f64>,
     /// Units in the fit.
     pub units_used: usize,
+    /// Share of the FOV's units that entered the fit (clouds, obstructions and the static
+    /// mask take the rest); null in a status report without a frame.
+    pub usable_sky_fraction: Option<f64>,
     /// Why there is no heading.
     pub error: Option<String>,
     /// Frame sequence number.
@@ -104,6 +107,7 @@ impl Att {
             residual_rms: field(|s| s.residual_rms_deg),
             similarity: field(|s| s.similarity),
             units_used: s.map_or(0, |s| s.units_used),
+            usable_sky_fraction: s.map(|s| s.usable_sky_fraction),
             error: r.error(),
             frame: r.frame_index,
             latency: r.latency_s,

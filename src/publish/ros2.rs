@@ -247,6 +247,10 @@ pub fn diagnostics_message(
                 ),
             );
             kv("units_used", s.units_used.to_string());
+            kv(
+                "usable_sky_fraction",
+                format!("{:.4}", s.usable_sky_fraction),
+            );
             kv("units_rejected", s.units_rejected.to_string());
             kv("residual_rms_deg", opt(s.residual_rms_deg, 3));
             kv("similarity", opt(s.similarity, 4));

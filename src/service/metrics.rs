@@ -42,11 +42,15 @@ pub enum FailReason {
     /// [`SolveFailure::Attitude`]: tilt configured, no attitude at the frame's time, or the
     /// live attitude was refused.
     Attitude,
+    /// [`SolveFailure::Clouds`]: too little usable sky, cloud covers it.
+    Clouds,
+    /// [`SolveFailure::Obstructed`]: too little usable sky, obstructions hide it.
+    Obstructed,
 }
 
 impl FailReason {
     /// Every reason, in label order.
-    pub const ALL: [FailReason; 12] = [
+    pub const ALL: [FailReason; 14] = [
         FailReason::FrameSize,
         FailReason::TooFewUnits,
         FailReason::ResidualTooLarge,
@@ -59,6 +63,8 @@ impl FailReason {
         FailReason::NoFrame,
         FailReason::Position,
         FailReason::Attitude,
+        FailReason::Clouds,
+        FailReason::Obstructed,
     ];
 
     /// The label value.
@@ -76,6 +82,8 @@ impl FailReason {
             FailReason::NoFrame => "no_frame",
             FailReason::Position => "position",
             FailReason::Attitude => "attitude",
+            FailReason::Clouds => "clouds",
+            FailReason::Obstructed => "obstructed",
         }
     }
 
@@ -93,6 +101,8 @@ impl FailReason {
             SolveFailure::Decode { .. } => FailReason::Decode,
             SolveFailure::Position { .. } => FailReason::Position,
             SolveFailure::Attitude { .. } => FailReason::Attitude,
+            SolveFailure::Clouds { .. } => FailReason::Clouds,
+            SolveFailure::Obstructed { .. } => FailReason::Obstructed,
         }
     }
 
@@ -343,6 +353,7 @@ pub struct Metrics {
     heading_std_deg: Gauge,
     residual_rms_deg: Gauge,
     similarity: Gauge,
+    usable_sky_fraction: Gauge,
     camera_temperature_c: Gauge,
     units_used: AtomicU64,
     source_state: AtomicU8,
@@ -385,6 +396,7 @@ impl Metrics {
             heading_std_deg: Gauge::new(),
             residual_rms_deg: Gauge::new(),
             similarity: Gauge::new(),
+            usable_sky_fraction: Gauge::new(),
             camera_temperature_c: Gauge::new(),
             units_used: AtomicU64::new(0),
             source_state: AtomicU8::new(0),
@@ -502,6 +514,8 @@ impl Metrics {
         self.heading_std_deg.set(g(s.heading_std_deg));
         self.residual_rms_deg.set(g(s.residual_rms_deg));
         self.similarity.set(g(s.similarity));
+        // Also for a frame without a fit: how much sky was left is what tells why.
+        self.usable_sky_fraction.set(s.usable_sky_fraction);
         self.units_used.store(s.units_used as u64, Relaxed);
     }
 
@@ -743,6 +757,12 @@ impl Metrics {
             "similarity",
             "Fraction of units within 10 degrees of the model in the last fit.",
             self.similarity.get(),
+        );
+        gauge(
+            &mut o,
+            "usable_sky_fraction",
+            "Share of the FOV's units that entered the last frame's fit (clouds, obstructions and the static mask take the rest).",
+            self.usable_sky_fraction.get(),
         );
         gauge(
             &mut o,

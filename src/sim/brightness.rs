@@ -35,9 +35,43 @@ pub fn cie_clear_sky(cos_zenith: f64, cos_gamma: f64, cos_sun: f64) -> f64 {
     indicatrix(gamma) * gradation(cos_zenith.max(0.0)) / zen
 }
 
+/// Radiance of the twilight sky (the sun at `sun_elevation_rad` < 0) at zenith-angle cosine
+/// `cos_zenith` and scattering-angle cosine `cos_gamma`, relative to the zenith's.
+///
+/// With the sun below the horizon no direct light reaches the air the camera sees; what lights
+/// it is sunlight scattered once high up, where the sun still shines, so the sky is brightest
+/// toward the sun's horizon (the twilight glow), darkest opposite it (the Earth's shadow), and
+/// a little brighter toward every horizon than at the zenith. The shape here is that of an
+/// exponential in the cosine of the scattering angle with a mild horizon brightening; its
+/// absolute fall (about a decade of zenith radiance for every 2.5° the sun sinks between 0° and
+/// −6°) is the camera's exposure's business: [`super::Camera::exposure`] is the zenith's level.
+pub fn twilight_sky(cos_zenith: f64, cos_gamma: f64, sun_elevation_rad: f64) -> f64 {
+    // Steeper as the sun sinks: the glow draws toward the solar horizon.
+    let depression_deg = (-sun_elevation_rad.to_degrees()).clamp(0.0, 18.0);
+    let k = 1.0 + 0.1 * depression_deg;
+    let cos_gamma_zenith = sun_elevation_rad.sin();
+    let horizon = 1.0 + 0.5 * (1.0 - cos_zenith.clamp(0.0, 1.0));
+    (k * (cos_gamma - cos_gamma_zenith)).exp() * horizon
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_twilight_sky_is_brightest_toward_the_sun_horizon() {
+        let el = (-4f64).to_radians();
+        assert!((twilight_sky(1.0, el.sin(), el) - 1.0).abs() < 1e-12);
+        // 40° from the zenith toward the sun's azimuth and away from it.
+        let z = 40f64.to_radians();
+        let toward = (z.sin() * el.cos() + z.cos() * el.sin()).clamp(-1.0, 1.0);
+        let away = (-z.sin() * el.cos() + z.cos() * el.sin()).clamp(-1.0, 1.0);
+        let (t, a) = (
+            twilight_sky(z.cos(), toward, el),
+            twilight_sky(z.cos(), away, el),
+        );
+        assert!(t > 2.0 && a < 0.7, "toward {t}, away {a}");
+    }
 
     #[test]
     fn zenith_is_one_and_the_sun_side_is_brighter() {

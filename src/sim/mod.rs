@@ -3,8 +3,12 @@
 //! shot and read noise, quantisation, saturation and opaque occluders. Deterministic for a seed.
 
 mod brightness;
+pub mod clouds;
+pub mod obstruction;
 
-pub use brightness::{cie_clear_sky, SUN_GLARE_RADIUS_DEG};
+pub use brightness::{cie_clear_sky, twilight_sky, SUN_GLARE_RADIUS_DEG};
+pub use clouds::CloudField;
+pub use obstruction::{Canopy, HorizonProfile, Surface};
 
 use crate::calibration::{Calibration, ErrorBounds, UnitErrors, NOMINAL_ALPHA};
 use crate::geometry::coordinates::{
@@ -35,6 +39,39 @@ pub struct Scene {
     pub atmos: AtmosParams,
     /// Largest degree of polarization of the sky.
     pub dop_max: f64,
+    /// Clouds, a skyline and leaves overhead (default: none, a clear open sky).
+    pub conditions: SkyConditions,
+}
+
+/// What stands between the camera and the clear sky, fixed in the world (default: nothing).
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct SkyConditions {
+    /// A cloud layer.
+    pub clouds: Option<CloudField>,
+    /// The skyline of buildings or trees around the camera.
+    pub horizon: Option<HorizonProfile>,
+    /// Leaves overhead.
+    pub canopy: Option<Canopy>,
+}
+
+impl SkyConditions {
+    /// The obstruction's surface that blocks the world direction `d`, if one does.
+    fn blocking(&self, d: &nalgebra::Vector3<f64>) -> Option<Surface> {
+        if let Some(h) = self.horizon.as_ref().filter(|h| h.blocks(d)) {
+            return Some(h.surface);
+        }
+        self.canopy
+            .as_ref()
+            .filter(|c| c.blocks(d))
+            .map(|c| c.surface)
+    }
+}
+
+/// The world direction (east, north, up) of a direction `d` of the levelled frame whose
+/// image-up axis has the heading `up_heading_deg`.
+fn world_direction(d: &nalgebra::Vector3<f64>, up_heading_deg: f64) -> nalgebra::Vector3<f64> {
+    let (sh, ch) = up_heading_deg.to_radians().sin_cos();
+    nalgebra::Vector3::new(-d.x * ch - d.y * sh, -d.y * ch + d.x * sh, d.z)
 }
 
 impl Default for Scene {
@@ -53,6 +90,7 @@ impl Default for Scene {
                 k2: 0.9,
             },
             dop_max: 0.7,
+            conditions: SkyConditions::default(),
         }
     }
 }
@@ -124,6 +162,9 @@ pub struct Camera {
     pub errors: SensorErrors,
     /// Opaque occluders.
     pub occluders: Vec<Occluder>,
+    /// Radiance of the occluders relative to the clear zenith (0: black; a roof bar or an
+    /// antenna lit by the sky reflects some of it, unpolarized).
+    pub occluder_radiance: f64,
     /// Zenith angle beyond which the lens sees nothing (half the lens's field), degrees.
     pub lens_limit_deg: f64,
     /// Render only units within this zenith angle of the optical axis (speed; the rest stays
@@ -152,6 +193,7 @@ impl Camera {
             read_noise_e: 2.5,
             errors: SensorErrors::Ideal,
             occluders: Vec::new(),
+            occluder_radiance: 0.0,
             lens_limit_deg: 92.5,
             render_limit_deg: 92.5,
         }
@@ -327,6 +369,17 @@ pub fn render(scene: &Scene, cam: &Camera, noise_seed: u64) -> Result<RawImage, 
         scene.sun.elevation_deg.to_radians(),
     );
     let field = ModelField::from_direction(scene.model, &s_l, scene.atmos);
+    let cond = &scene.conditions;
+    let sun_world = world_direction(&s_l, up_heading);
+    let twilight = scene.sun.elevation_deg < 0.0;
+    // The disc shows above the horizon, outside the skyline and leaves, dimmed by cloud.
+    let sun_transmittance = if twilight || cond.blocking(&sun_world).is_some() {
+        0.0
+    } else {
+        cond.clouds
+            .as_ref()
+            .map_or(1.0, |c| (-c.optical_depth_at(&sun_world)).exp())
+    };
     let (cx, cy) = cam.sensor.lens.principal_point();
     let sun_cos = SUN_GLARE_RADIUS_DEG.to_radians().cos();
     let lens_cos = cam.lens_limit_deg.to_radians().cos();
@@ -363,14 +416,31 @@ pub fn render(scene: &Scene, cam: &Camera, noise_seed: u64) -> Result<RawImage, 
             return None;
         }
         if cam.occluders.iter().any(|o| o.contains(&d)) {
+            if cam.occluder_radiance > 0.0 {
+                return Some((cam.exposure * cam.occluder_radiance, 0.0, 0.0, false));
+            }
             return Some((0.0, 0.0, 0.0, true));
         }
         let d_l = r * d;
         let gamma_cos = d_l.dot(&s_l);
         let zenith_cos = d_l.z;
-        let mut intensity = cam.exposure * cie_clear_sky(zenith_cos, gamma_cos, s_l.z);
-        if gamma_cos >= sun_cos {
-            intensity = 1e3;
+        let d_w = world_direction(&d_l, up_heading);
+        if let Some(surface) = cond.blocking(&d_w) {
+            let psi = obstruction_angle(&d_w);
+            return Some((cam.exposure * surface.radiance, surface.dop, psi, false));
+        }
+        let mut intensity = cam.exposure
+            * if twilight {
+                twilight_sky(zenith_cos, gamma_cos, scene.sun.elevation_deg.to_radians())
+            } else {
+                cie_clear_sky(zenith_cos, gamma_cos, s_l.z)
+            };
+        let tau = cond
+            .clouds
+            .as_ref()
+            .map_or(0.0, |c| c.optical_depth_at(&d_w));
+        if gamma_cos >= sun_cos && sun_transmittance > 0.05 {
+            intensity = 1e3 * sun_transmittance;
         }
         let (dop, psi_pol) = match stereo(&d_l) {
             Some(z_l) => {
@@ -397,6 +467,18 @@ pub fn render(scene: &Scene, cam: &Camera, noise_seed: u64) -> Result<RawImage, 
             }
             None => (0.0, 0.0),
         };
+        if tau > 0.0 {
+            if let Some(c) = &cond.clouds {
+                let gamma = gamma_cos.clamp(-1.0, 1.0).acos();
+                let own = (
+                    cam.exposure * clouds::cloud_radiance(gamma),
+                    c.cloud_dop,
+                    c.own_angle(&d_w),
+                );
+                let (i, p, a) = clouds::mix((intensity, dop, psi_pol), (-tau).exp(), own);
+                return Some((i, p, a, false));
+            }
+        }
         Some((intensity, dop, psi_pol, false))
     };
     for row in 0..cam.sensor.height / 2 {
@@ -433,6 +515,13 @@ pub fn render(scene: &Scene, cam: &Camera, noise_seed: u64) -> Result<RawImage, 
         cam.format,
         &px,
     )?)
+}
+
+/// The E-vector angle of an obstruction's reflected light at the world direction `d`,
+/// turning slowly over the surface, radians.
+fn obstruction_angle(d: &nalgebra::Vector3<f64>) -> f64 {
+    let (x, y) = clouds::layer_coordinates(d, 15.0);
+    std::f64::consts::PI * clouds::fbm(0x0B57, x, y, 2)
 }
 
 /// The true calibration of a simulated camera for the units within `fov_deg` (for loading into

@@ -34,7 +34,7 @@ pub struct Bounds {
 impl Default for Bounds {
     fn default() -> Self {
         Self {
-            beta: (0.0, 88f64.to_radians()),
+            beta: ((-10f64).to_radians(), 88f64.to_radians()),
             a: (0.0, 0.6),
             k1: (0.5, 2.0),
             k2: (0.5, 2.0),

@@ -63,6 +63,12 @@ uint32 iterations
 
 # Why there is no valid heading: "" when valid, else frame_size, too_few_units,
 # residual_too_large, sun_elevation, geometry, similarity, residual_structure, sun_position,
-# decode, attitude or position. error_message says it in words, with the figures.
+# decode, attitude, position, clouds or obstructed. error_message says it in words, with the
+# figures.
 string error_reason
 string error_message
+
+# Share of the field of view's polarization units that entered the fit, 0..1: the sky that
+# clouds, obstructions and the vehicle's static mask left usable. Appended after the first
+# version of this message: readers take a message that ends before it as NaN.
+float64 usable_sky_fraction

@@ -325,6 +325,16 @@ impl<'a> Decoder<'a> {
         self.array::<8>(field).map(f64::from_le_bytes)
     }
 
+    /// A float64 field appended to a message after its first version: read when the body
+    /// holds it, NaN when it ends first (a recording from before the field).
+    fn f64_if_present(&mut self, field: &'static str) -> Result<f64, CdrError> {
+        let pad = (8 - self.pos % 8) % 8;
+        if self.body.len() < self.pos + pad + 8 {
+            return Ok(f64::NAN);
+        }
+        self.f64(field)
+    }
+
     fn bool(&mut self, field: &'static str) -> Result<bool, CdrError> {
         match self.u8(field)? {
             0 => Ok(false),

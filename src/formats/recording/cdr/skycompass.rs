@@ -224,6 +224,9 @@ pub struct HeadingMsg {
     pub error_reason: String,
     /// The failure in words.
     pub error_message: String,
+    /// Share of the FOV's units that entered the fit, 0..1 (NaN in recordings from before
+    /// the field).
+    pub usable_sky_fraction: f64,
 }
 
 fn count(n: usize) -> u32 {
@@ -276,6 +279,7 @@ impl HeadingMsg {
                 .as_ref()
                 .map(ToString::to_string)
                 .unwrap_or_default(),
+            usable_sky_fraction: s.usable_sky_fraction,
         }
     }
 
@@ -319,6 +323,7 @@ impl HeadingMsg {
                 self.mode.clone().into()
             },
             "iterations": self.iterations,
+            "usable_sky_fraction": f(self.usable_sky_fraction),
             "error": error,
         })
     }
@@ -363,6 +368,7 @@ pub fn encode_heading(m: &HeadingMsg) -> Vec<u8> {
     e.u32(m.iterations);
     e.string(&m.error_reason);
     e.string(&m.error_message);
+    e.f64(m.usable_sky_fraction);
     e.buf
 }
 
@@ -398,6 +404,7 @@ pub fn decode_heading(data: &[u8]) -> Result<HeadingMsg, CdrError> {
         iterations: d.u32("iterations")?,
         error_reason: d.string("error_reason")?,
         error_message: d.string("error_message")?,
+        usable_sky_fraction: d.f64_if_present("usable_sky_fraction")?,
     })
 }
 

@@ -1,0 +1,289 @@
+//! The sky mask: takes the units that do not show the clear sky out of a measurement before the
+//! fit, on top of the fit's robust loss.
+//!
+//! * **Cloud.** The clear sky's AOP changes smoothly: a unit whose AOP disagrees with its
+//!   neighbours' (the doubled E-vectors of the 3 × 3 units around it add up to a short mean
+//!   vector) sees thick cloud, whose weak polarization leaves an AOP of noise and of the cloud's
+//!   own, or the ragged edge of one. Units that are too weakly polarized for any AOP were
+//!   already rejected by the DOP floor.
+//! * **Obstruction.** A building, a tree or the vehicle seen against the sky is far dimmer
+//!   than the open sky around it: a unit below a fraction of the frame's open-sky brightness
+//!   (the 99th percentile of its units' intensity) is not sky.
+//!
+//! * **Too weakly polarized for the clear sky.** Once a fit has placed the sun, the model says
+//!   how strongly each unit's sky should be polarized; thick cloud is polarized far less
+//!   ([`apply_polarization_mask`]). Thin cloud, which lowers the DOP a little and keeps the
+//!   AOP, stays in the fit.
+//!
+//! The masked units also leave the brightness samples of the half-turn choice: a bright cloud
+//! or a dark wall on one side of the sky would otherwise decide it.
+
+use super::{Measurement, UnitGeometry};
+
+/// Thresholds of the sky mask.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SkyMask {
+    /// Smallest length of the mean doubled E-vector of a unit's 3 × 3 neighbourhood (1: all
+    /// agree; about 0.3 for random angles); below it the unit is cloud. 0 disables the test.
+    pub coherence_min: f64,
+    /// Largest intensity of an obstruction, as a fraction of the open sky's (the 99th
+    /// percentile of the frame's unit intensities). 0 disables the test.
+    pub dim_fraction: f64,
+    /// Smallest DOP of a clear-sky unit as a fraction of what the fitted model expects there
+    /// (the model's shape times the sky's DOP scale, at least [`CLEAR_SKY_MIN_DOP`]); below
+    /// it the unit is cloud. 0 disables the test.
+    pub cloud_dop_fraction: f64,
+}
+
+/// Smallest largest-DOP of a clear sky: even a hazy clear sky polarizes this much 90° from
+/// the sun, while thick cloud stays below about 0.05.
+pub const CLEAR_SKY_MIN_DOP: f64 = 0.2;
+
+impl Default for SkyMask {
+    fn default() -> Self {
+        Self {
+            coherence_min: 0.5,
+            dim_fraction: 0.06,
+            cloud_dop_fraction: 0.75,
+        }
+    }
+}
+
+/// Buffers of the sky mask, allocated on the first frame and reused.
+#[derive(Debug, Clone, Default)]
+pub(super) struct Scratch {
+    /// Doubled E-vector of every grid cell's fit unit (0 where there is none).
+    grid: Vec<[f32; 2]>,
+    /// Which fit units stay.
+    keep: Vec<bool>,
+    /// Which brightness samples stay.
+    keep_bright: Vec<bool>,
+    /// A sample of intensities for the percentile.
+    sample: Vec<f64>,
+    /// Every brightness sample's index after the masked ones left.
+    new_index: Vec<u32>,
+    /// Ratios of measured to modelled DOP.
+    ratio: Vec<f64>,
+}
+
+/// Every how many brightness samples the open-sky percentile reads.
+const PERCENTILE_SAMPLES: usize = 4096;
+
+/// Applies the sky mask to `m`, measured over `geom` (before levelling): the masked units leave
+/// the fit and the brightness samples and are counted in `m.rejected.cloud` and
+/// `m.rejected.obstructed`; `m.low_dop_dim` counts the weakly polarized rejects that are as dim
+/// as an obstruction.
+pub fn apply_sky_mask(m: &mut Measurement, geom: &UnitGeometry, cfg: &SkyMask) {
+    let n = m.fit.len();
+    if n == 0 || m.used_unit.len() != n || (cfg.coherence_min <= 0.0 && cfg.dim_fraction <= 0.0) {
+        return;
+    }
+    let mut sc = std::mem::take(&mut m.mask_scratch);
+    // The open sky's brightness: the 99th percentile of the brightness samples.
+    let stride = (m.bright_s0.len() / PERCENTILE_SAMPLES).max(1);
+    sc.sample.clear();
+    sc.sample
+        .extend(m.bright_s0.iter().step_by(stride).copied());
+    let dim = if sc.sample.is_empty() || cfg.dim_fraction <= 0.0 {
+        f64::NEG_INFINITY
+    } else {
+        let k = (sc.sample.len() * 99 / 100).min(sc.sample.len() - 1);
+        let (_, p90, _) = sc.sample.select_nth_unstable_by(k, f64::total_cmp);
+        cfg.dim_fraction * *p90
+    };
+
+    // The fit units' doubled E-vectors on the grid.
+    let cells = geom.grid.cells;
+    if sc.grid.len() != cells {
+        sc.grid = vec![[0.0; 2]; cells];
+    }
+    let cell_of = &geom.grid.cell;
+    for k in 0..n {
+        let c = cell_of[m.used_unit[k] as usize];
+        sc.grid[c] = [m.fit.mre[k] as f32, m.fit.mim[k] as f32];
+    }
+    let stride = geom.grid.stride;
+    let offsets = [
+        0,
+        1,
+        usize::MAX,
+        stride,
+        stride.wrapping_neg(),
+        stride + 1,
+        stride - 1,
+        (stride + 1).wrapping_neg(),
+        (stride - 1).wrapping_neg(),
+    ];
+    let coh2 = (cfg.coherence_min * cfg.coherence_min) as f32;
+    sc.keep.clear();
+    let (mut cloud, mut obstructed) = (0usize, 0usize);
+    for k in 0..n {
+        if f64::from(m.used_s0[k]) < dim {
+            obstructed += 1;
+            sc.keep.push(false);
+            continue;
+        }
+        let c = cell_of[m.used_unit[k] as usize];
+        let (mut sx, mut sy, mut count) = (0f32, 0f32, 0u32);
+        for &o in &offsets {
+            // The grid's two-cell margin keeps every neighbour inside it.
+            let [x, y] = sc.grid[c.wrapping_add(o)];
+            if x != 0.0 || y != 0.0 {
+                sx += x;
+                sy += y;
+                count += 1;
+            }
+        }
+        let cf = count as f32;
+        let incoherent = count >= 5 && sx * sx + sy * sy < coh2 * cf * cf;
+        if incoherent && cfg.coherence_min > 0.0 {
+            cloud += 1;
+            sc.keep.push(false);
+        } else {
+            sc.keep.push(true);
+        }
+    }
+    // Clear the grid for the next frame (only the cells written).
+    for k in 0..n {
+        sc.grid[cell_of[m.used_unit[k] as usize]] = [0.0; 2];
+    }
+
+    // The brightness samples of the dim and the masked units leave too.
+    sc.keep_bright.clear();
+    sc.keep_bright.extend(m.bright_s0.iter().map(|&s| s >= dim));
+    let dim_samples = sc.keep_bright.iter().filter(|&&k| !k).count();
+    m.low_dop_dim = dim_samples
+        .saturating_sub(obstructed)
+        .min(m.rejected.low_dop);
+    m.rejected.cloud += cloud;
+    m.rejected.obstructed += obstructed;
+    drop_units(m, &mut sc);
+    m.mask_scratch = sc;
+}
+
+/// Takes the fit units whose `sc.keep` flag is clear out of `m`, and with them the brightness
+/// samples whose `sc.keep_bright` flag is clear and those of the dropped units.
+fn drop_units(m: &mut Measurement, sc: &mut Scratch) {
+    for k in 0..sc.keep.len() {
+        if !sc.keep[k] {
+            sc.keep_bright[m.used_bright[k] as usize] = false;
+        }
+    }
+    if sc.keep.iter().any(|&k| !k) {
+        m.retain_units(&sc.keep);
+    }
+    if sc.keep_bright.iter().any(|&k| !k) {
+        super::retain_flagged(&mut m.bright_x, &sc.keep_bright);
+        super::retain_flagged(&mut m.bright_y, &sc.keep_bright);
+        super::retain_flagged(&mut m.bright_s0, &sc.keep_bright);
+        // The fit units' brightness indices move with the samples.
+        sc.new_index.clear();
+        let mut j = 0u32;
+        for &k in &sc.keep_bright {
+            sc.new_index.push(j);
+            j += u32::from(k);
+        }
+        for b in &mut m.used_bright {
+            *b = sc.new_index[*b as usize];
+        }
+    }
+}
+
+/// Takes the units whose DOP is below `cfg.cloud_dop_fraction` of what the fitted model
+/// expects out of `m`: `shape(x, y)` is the model's unscaled DOP |w| at the fit coordinate
+/// (x, y); the sky's scale is the 80th percentile of the ratio of measured DOP to |w| over the
+/// well-polarized units (the clear part of the sky), at least [`CLEAR_SKY_MIN_DOP`]. Units
+/// where |w| < 0.15 (next to the sun and the neutral points) are left alone, unless the scale
+/// itself is below half of [`CLEAR_SKY_MIN_DOP`]: then the whole sky is cloud. Returns how many units were taken out (counted in
+/// `m.rejected.cloud`), together with their neighbours (the clouds' ragged edges; `geom` is
+/// the unit geometry the measurement was made over). Nothing happens when the measurement's records do not match its fit
+/// (units were levelled away).
+pub fn apply_polarization_mask(
+    m: &mut Measurement,
+    geom: &UnitGeometry,
+    shape: impl Fn(f64, f64) -> f64,
+    cfg: &SkyMask,
+) -> usize {
+    let n = m.fit.len();
+    if n == 0 || m.used_dop.len() != n || m.used_bright.len() != n || cfg.cloud_dop_fraction <= 0.0
+    {
+        return 0;
+    }
+    let mut sc = std::mem::take(&mut m.mask_scratch);
+    // The model's shape at every unit.
+    sc.sample.clear();
+    for k in 0..n {
+        sc.sample.push(shape(m.fit.x[k], m.fit.y[k]));
+    }
+    let mut r = std::mem::take(&mut sc.ratio);
+    r.clear();
+    for k in 0..n {
+        if sc.sample[k] > 0.3 {
+            r.push(f64::from(m.used_dop[k]) / sc.sample[k]);
+        }
+    }
+    // The clear part of the sky sets the scale, also when cloud covers most of it.
+    let raw = if r.is_empty() {
+        0.0
+    } else {
+        let k = r.len() * 4 / 5;
+        let (_, p80, _) = r.select_nth_unstable_by(k, f64::total_cmp);
+        *p80
+    };
+    sc.ratio = r;
+    // A sky polarized less than half as much as any clear sky is cloud all over.
+    let overcast = raw < 0.5 * CLEAR_SKY_MIN_DOP;
+    let limit = cfg.cloud_dop_fraction * raw.max(CLEAR_SKY_MIN_DOP);
+    sc.keep.clear();
+    let mut cloud = 0;
+    for k in 0..n {
+        let w = sc.sample[k];
+        let thin = !overcast && (w < 0.15 || f64::from(m.used_dop[k]) >= limit * w);
+        sc.keep.push(thin);
+        cloud += usize::from(!thin);
+    }
+    // The ragged edges of the clouds go with them: a unit next to a cloud unit sees some of
+    // the cloud's light, with its own AOP.
+    if cloud > 0 && !overcast && sc.grid.len() == geom.grid.cells {
+        let cell_of = &geom.grid.cell;
+        let stride = geom.grid.stride;
+        for k in 0..n {
+            if !sc.keep[k] {
+                sc.grid[cell_of[m.used_unit[k] as usize]] = [1.0, 0.0];
+            }
+        }
+        let offsets = [
+            1,
+            usize::MAX,
+            stride,
+            stride.wrapping_neg(),
+            stride + 1,
+            stride - 1,
+            (stride + 1).wrapping_neg(),
+            (stride - 1).wrapping_neg(),
+        ];
+        for k in 0..n {
+            if sc.keep[k] {
+                let c = cell_of[m.used_unit[k] as usize];
+                if offsets
+                    .iter()
+                    .any(|&o| sc.grid[c.wrapping_add(o)][0] != 0.0)
+                {
+                    sc.keep[k] = false;
+                    cloud += 1;
+                }
+            }
+        }
+        for k in 0..n {
+            sc.grid[cell_of[m.used_unit[k] as usize]] = [0.0; 2];
+        }
+    }
+    if cloud > 0 {
+        sc.keep_bright.clear();
+        sc.keep_bright.resize(m.bright_s0.len(), true);
+        m.rejected.cloud += cloud;
+        drop_units(m, &mut sc);
+    }
+    m.mask_scratch = sc;
+    cloud
+}

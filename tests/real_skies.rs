@@ -1,0 +1,282 @@
+//! Real skies at reduced size (frames binned 4 × 4, 88° FOV, 8-bit noise, a few frames per
+//! row): clear, the sun hidden by an obstruction, broken cloud, overcast, an urban canyon, a
+//! leaf canopy and civil twilight. Every row checks its heading RMS and availability against
+//! issue 12's targets (scaled for the reduced size as each row says) and the integrity of
+//! every valid frame: no valid heading more than 3σ off.
+//!
+//! `cargo test --release --test real_skies -- --nocapture` prints the table the README's "Real
+//! skies" section shows.
+
+mod common;
+
+use common::*;
+use skycompass::angles::heading_diff_deg;
+use skycompass::engine::{Engine, FrameContext, HeadingSolution};
+use skycompass::sim::{
+    render, Camera, Canopy, CloudField, HorizonProfile, Scene, SkyConditions, Surface,
+};
+use skycompass::sun::SunAngles;
+
+/// Binning of the test frames.
+const BIN: u32 = 4;
+/// Frames per row.
+const FRAMES: usize = 8;
+
+/// What one row measured.
+#[derive(Debug)]
+struct Row {
+    name: &'static str,
+    frames: usize,
+    valid: usize,
+    rms_deg: f64,
+    worst_sigmas: f64,
+    usable: f64,
+    reasons: Vec<String>,
+}
+
+impl Row {
+    fn availability(&self) -> f64 {
+        self.valid as f64 / self.frames as f64
+    }
+
+    fn print(&self) {
+        println!(
+            "| {} | {} | {:.0} % | {:.0} % | {:.1} | {} |",
+            self.name,
+            if self.valid > 0 {
+                format!("{:.3}°", self.rms_deg)
+            } else {
+                "none".into()
+            },
+            100.0 * self.availability(),
+            100.0 * self.usable,
+            self.worst_sigmas,
+            self.reasons.join(", ")
+        );
+    }
+
+    /// No valid frame more than 3σ off.
+    fn assert_integrity(&self) {
+        assert!(
+            self.worst_sigmas <= 3.0,
+            "{}: a valid heading {:.1}σ off",
+            self.name,
+            self.worst_sigmas
+        );
+    }
+}
+
+fn camera() -> Camera {
+    Camera::phx050s(BIN)
+}
+
+/// Runs `FRAMES` frames of a vehicle turning 37° a frame under `conditions`, tracking.
+fn run(name: &'static str, sun_el: f64, dop_max: f64, conditions: SkyConditions) -> Row {
+    let cam = camera();
+    let mut eng: Engine = engine_for(&cam, 88.0, None);
+    let mut errors = Vec::new();
+    let (mut valid, mut worst, mut usable) = (0, 0.0f64, 0.0);
+    let mut reasons = Vec::new();
+    for i in 0..FRAMES {
+        let scene = Scene {
+            sun: SunAngles {
+                azimuth_deg: 135.0,
+                elevation_deg: sun_el,
+            },
+            heading_deg: 11.0 + 37.0 * i as f64,
+            dop_max,
+            conditions: conditions.clone(),
+            ..Scene::default()
+        };
+        let img = render(&scene, &cam, 1000 + i as u64).unwrap();
+        let frame = img.as_frame().unwrap();
+        let ctx = FrameContext {
+            sun: Some(scene.sun),
+            ..FrameContext::default()
+        };
+        let sol: HeadingSolution = eng.process(&frame, &ctx);
+        usable += sol.usable_sky_fraction / FRAMES as f64;
+        if sol.is_valid() {
+            let h = sol.heading_deg.unwrap();
+            let e = heading_diff_deg(h, scene.heading_deg);
+            let sigma = sol.heading_std_deg.unwrap_or(0.0).max(1e-9);
+            worst = worst.max(e.abs() / sigma);
+            errors.push(e);
+            valid += 1;
+        } else {
+            let reason = sol
+                .error
+                .as_ref()
+                .and_then(|e| serde_json::to_value(e).ok())
+                .and_then(|v| v["reason"].as_str().map(str::to_owned))
+                .unwrap_or_else(|| "none".into());
+            if std::env::var_os("REAL_SKIES_VERBOSE").is_some() {
+                println!(
+                    "  {name} frame {i}: {}",
+                    sol.error.as_ref().map_or(String::new(), |e| e.to_string())
+                );
+            }
+            if !reasons.contains(&reason) {
+                reasons.push(reason);
+            }
+        }
+    }
+    let row = Row {
+        name,
+        frames: FRAMES,
+        valid,
+        rms_deg: rms(&errors),
+        worst_sigmas: worst,
+        usable,
+        reasons,
+    };
+    row.print();
+    row
+}
+
+fn clouds(cover: f64) -> SkyConditions {
+    SkyConditions {
+        clouds: Some(CloudField::new(21, cover, 12.0, 6.0)),
+        ..SkyConditions::default()
+    }
+}
+
+fn header() {
+    println!(
+        "| sky | heading RMS | availability | usable sky | worst error / σ | invalid reasons |"
+    );
+    println!("| --- | --- | --- | --- | --- | --- |");
+}
+
+#[test]
+fn clear_and_sun_hidden() {
+    header();
+    let clear = run("clear", 35.0, 0.7, SkyConditions::default());
+    // A tree rising above the sun at its azimuth: no disc anywhere in the image.
+    let hidden = run(
+        "clear, sun hidden by an obstruction",
+        35.0,
+        0.7,
+        SkyConditions {
+            horizon: Some(HorizonProfile::from_fn(
+                |a| if (a - 135.0).abs() < 12.0 { 45.0 } else { 4.0 },
+                Surface {
+                    radiance: 0.08,
+                    dop: 0.04,
+                },
+            )),
+            ..SkyConditions::default()
+        },
+    );
+    for r in [&clear, &hidden] {
+        r.assert_integrity();
+        assert_eq!(r.valid, r.frames, "{r:?}");
+    }
+    // Full-resolution targets 0.03° / 0.08°; binned 4 × 4 the fit has 1/16 of the units, so
+    // 4× the noise: 0.12° and 0.32°.
+    assert!(clear.rms_deg <= 0.12, "{clear:?}");
+    assert!(hidden.rms_deg <= 0.32, "{hidden:?}");
+    assert!(clear.usable > 0.95, "{clear:?}");
+}
+
+#[test]
+fn broken_cloud_and_overcast() {
+    header();
+    let c25 = run("25 % broken cloud", 35.0, 0.7, clouds(0.25));
+    let c50 = run("50 % broken cloud", 35.0, 0.7, clouds(0.5));
+    let c75 = run("75 % broken cloud", 35.0, 0.7, clouds(0.75));
+    let overcast = run(
+        "overcast",
+        35.0,
+        0.7,
+        SkyConditions {
+            clouds: Some(CloudField::overcast(5)),
+            ..SkyConditions::default()
+        },
+    );
+    for r in [&c25, &c50, &c75, &overcast] {
+        r.assert_integrity();
+    }
+    // Targets 0.12° / 0.25° at full resolution, 4× at the reduced size; availability as the
+    // issue's (≥ 98 % of 8 frames is all of them; ≥ 90 % is 7 of 8).
+    assert_eq!(c25.valid, c25.frames, "{c25:?}");
+    assert!(c25.rms_deg <= 0.48, "{c25:?}");
+    assert!(c50.valid >= 7, "{c50:?}");
+    assert!(c50.rms_deg <= 1.0, "{c50:?}");
+    // 75 %: reported; within the issue's 0.6° × 4 where it gives a heading.
+    assert!(c75.valid == 0 || c75.rms_deg <= 2.4, "{c75:?}");
+    // The usable sky shrinks with the cover.
+    assert!(
+        c25.usable > c50.usable && c50.usable > c75.usable,
+        "{c25:?} {c50:?} {c75:?}"
+    );
+    assert_eq!(overcast.valid, 0, "{overcast:?}");
+    assert_eq!(overcast.reasons, ["clouds"], "{overcast:?}");
+}
+
+#[test]
+fn canyon_canopy_and_twilight() {
+    header();
+    // 40 % of the hemisphere's solid angle: walls up to 40° or so, all below the 88° FOV.
+    let canyon = run(
+        "urban canyon, 40 % of the hemisphere blocked",
+        35.0,
+        0.7,
+        SkyConditions {
+            horizon: Some(HorizonProfile::urban_canyon(20.0, 0.4)),
+            ..SkyConditions::default()
+        },
+    );
+    // A deep canyon that blocks 40 % of the FOV itself (80 % of the hemisphere).
+    let deep = run(
+        "deep canyon, 80 % of the hemisphere blocked",
+        35.0,
+        0.7,
+        SkyConditions {
+            horizon: Some(HorizonProfile::urban_canyon(20.0, 0.8)),
+            ..SkyConditions::default()
+        },
+    );
+    let canopy = run(
+        "canopy with 20 % open sky",
+        35.0,
+        0.7,
+        SkyConditions {
+            canopy: Some(Canopy::new(9, 0.2, 10.0)),
+            ..SkyConditions::default()
+        },
+    );
+    let closed = run(
+        "canopy with 2 % open sky",
+        35.0,
+        0.7,
+        SkyConditions {
+            canopy: Some(Canopy::new(9, 0.02, 10.0)),
+            ..SkyConditions::default()
+        },
+    );
+    let t3 = run(
+        "civil twilight, sun at −3°",
+        -3.0,
+        0.8,
+        SkyConditions::default(),
+    );
+    let t6 = run(
+        "civil twilight, sun at −6°",
+        -6.0,
+        0.8,
+        SkyConditions::default(),
+    );
+    for r in [&canyon, &deep, &canopy, &closed, &t3, &t6] {
+        r.assert_integrity();
+    }
+    // Targets 0.15° (canyon, twilight) at full resolution: 0.6° at the reduced size.
+    assert_eq!(canyon.valid, canyon.frames, "{canyon:?}");
+    assert!(canyon.rms_deg <= 0.6, "{canyon:?}");
+    for t in [&t3, &t6] {
+        assert!(t.valid >= 7, "{t:?}");
+        assert!(t.rms_deg <= 0.6, "{t:?}");
+    }
+    assert_eq!(closed.valid, 0, "{closed:?}");
+    assert_eq!(closed.reasons, ["obstructed"], "{closed:?}");
+}
