@@ -61,6 +61,7 @@ fn scene(heading: f64, model: ModelKind) -> Scene {
         model,
         atmos: ATMOS,
         dop_max: 0.7,
+        ..Scene::default()
     }
 }
 

@@ -280,3 +280,77 @@ fn canyon_canopy_and_twilight() {
     assert_eq!(closed.valid, 0, "{closed:?}");
     assert_eq!(closed.reasons, ["obstructed"], "{closed:?}");
 }
+
+#[test]
+fn the_static_mask_takes_the_vehicle_parts_out_and_a_full_one_leaves_no_sky() {
+    use skycompass::engine::EngineConfig;
+    use skycompass::measure::SensorMask;
+    use skycompass::sim::Occluder;
+    use std::sync::Arc;
+    // A lit, unpolarized antenna 25° from the zenith, straight down the image.
+    let mut cam = camera();
+    cam.occluders.push(Occluder {
+        zenith_deg: 25.0,
+        azimuth_deg: 90.0,
+        radius_deg: 8.0,
+    });
+    cam.occluder_radiance = 0.8;
+    let frame_size = (cam.sensor.width, cam.sensor.height);
+    let (cx, cy) = cam.sensor.lens.principal_point();
+    let r = 521.74 / f64::from(BIN) * 25f64.to_radians();
+    let (u, v, half) = (cx, cy + r, 25.0);
+    let bar = vec![
+        [u - half, v - half],
+        [u + half, v - half],
+        [u + half, v + half],
+        [u - half, v + half],
+    ];
+    let mask = SensorMask::from_polygons(&[bar], frame_size).unwrap();
+    let scene = Scene::default();
+    let ctx = FrameContext {
+        sun: Some(scene.sun),
+        ..FrameContext::default()
+    };
+    let img = render(&scene, &cam, 3).unwrap();
+    let frame = img.as_frame().unwrap();
+    let cfg = EngineConfig {
+        static_mask: Some(Arc::new(mask)),
+        ..EngineConfig::default()
+    };
+    let mut eng = engine_for(&cam, 88.0, Some(cfg));
+    let sol = eng.process(&frame, &ctx);
+    assert!(sol.is_valid(), "{:?}", sol.error);
+    // The box covers about 50 × 50 raw pixels: some 600 units of the FOV.
+    assert!(
+        (500..800).contains(&sol.rejected.masked),
+        "{:?}",
+        sol.rejected
+    );
+    let in_fov = (sol.units_used + sol.units_rejected) as f64;
+    assert!((sol.usable_sky_fraction - sol.units_used as f64 / in_fov).abs() < 1e-12);
+    assert!(
+        sol.usable_sky_fraction < 0.93,
+        "{}",
+        sol.usable_sky_fraction
+    );
+    assert!(heading_diff_deg(sol.heading_deg.unwrap(), scene.heading_deg).abs() < 0.2);
+
+    // Every pixel masked: no sky at all, and the reason says what hides it.
+    let w = f64::from(frame_size.0) - 0.5;
+    let h = f64::from(frame_size.1) - 0.5;
+    let all = SensorMask::from_polygons(
+        &[vec![[-0.5, -0.5], [w, -0.5], [w, h], [-0.5, h]]],
+        frame_size,
+    )
+    .unwrap();
+    let cfg = EngineConfig {
+        static_mask: Some(Arc::new(all)),
+        ..EngineConfig::default()
+    };
+    let mut eng = engine_for(&cam, 88.0, Some(cfg));
+    let sol = eng.process(&frame, &ctx);
+    assert!(!sol.is_valid());
+    let v = serde_json::to_value(sol.error.as_ref().unwrap()).unwrap();
+    assert_eq!(v["reason"], "obstructed", "{:?}", sol.error);
+    assert_eq!(sol.usable_sky_fraction, 0.0);
+}

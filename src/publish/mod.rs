@@ -859,6 +859,7 @@ pub(crate) mod testutil {
             units_used: if valid { 5000 } else { 12 },
             units_rejected: 100,
             rejected: Default::default(),
+            usable_sky_fraction: if valid { 0.98 } else { 0.1 },
             mode: valid.then_some(SolveMode::Tracking),
             iterations: 3,
             error: (!valid).then(|| SolveFailure::TooFewUnits {

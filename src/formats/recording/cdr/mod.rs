@@ -325,11 +325,11 @@ impl<'a> Decoder<'a> {
         self.array::<8>(field).map(f64::from_le_bytes)
     }
 
-    /// A float64 field appended to a message after its first version: read when the body
-    /// holds it, NaN when it ends first (a recording from before the field).
+    /// A float64 field appended to a message after its first version: NaN when the body ends
+    /// before it (a recording from before the field; at most the 3 bytes that pad a payload
+    /// to 4), else read, and an error when only part of it is there.
     fn f64_if_present(&mut self, field: &'static str) -> Result<f64, CdrError> {
-        let pad = (8 - self.pos % 8) % 8;
-        if self.body.len() < self.pos + pad + 8 {
+        if self.body.len().saturating_sub(self.pos) < 4 {
             return Ok(f64::NAN);
         }
         self.f64(field)

@@ -518,6 +518,7 @@ mod tests {
             rejected_low_dop: 18,
             mode: "cold".into(),
             iterations: 3,
+            usable_sky_fraction: 0.625,
             ..HeadingMsg::default()
         };
         let b = encode_heading(&m);
@@ -529,6 +530,7 @@ mod tests {
         assert!(v["sun_bearing_deg"].is_null());
         assert_eq!(v["rejected"]["saturated"], 111);
         assert_eq!(v["mode"], "cold");
+        assert_eq!(v["usable_sky_fraction"], 0.625);
         assert!(v["error"].is_null());
         m.valid = false;
         m.mode.clear();
@@ -538,8 +540,25 @@ mod tests {
         assert_eq!(v["error"]["reason"], "residual_too_large");
         assert!(v["mode"].is_null());
         for cut in 0..b.len() {
-            assert!(decode_heading(&b[..cut]).is_err(), "{cut}");
+            match decode_heading(&b[..cut]) {
+                Err(_) => {}
+                // Ending before the appended usable_sky_fraction (its padding and 8 bytes): a
+                // message from before the field, read with NaN for it.
+                Ok(old) => {
+                    assert!(cut + 15 >= b.len(), "{cut}");
+                    assert!(old.usable_sky_fraction.is_nan(), "{cut}");
+                    assert_eq!(old.iterations, 3);
+                }
+            }
         }
+        // The message without the field at all.
+        let old_len = (0..b.len())
+            .find(|&c| decode_heading(&b[..c]).is_ok())
+            .unwrap();
+        assert!(
+            old_len + 8 <= b.len() && old_len + 15 >= b.len(),
+            "{old_len}"
+        );
     }
 
     #[test]

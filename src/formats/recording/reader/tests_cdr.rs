@@ -163,13 +163,18 @@ fn a_bad_cdr_message_on_any_channel_costs_only_itself() {
     let mut info_bytes = cdr::encode_camera_info(&info);
     // The distortion count (at body offset 44) claims a billion coefficients.
     info_bytes[4 + 44..4 + 48].copy_from_slice(&1_000_000_000u32.to_le_bytes());
+    // The message as it was before `usable_sky_fraction` was appended: the shortest prefix
+    // that reads.
+    let old_len = (0..heading.len())
+        .find(|&c| cdr::decode_heading(&heading[..c]).is_ok())
+        .unwrap();
     let mut bad_bool = heading.clone();
     bad_bool[4 + 19] = 7; // `valid`, right after the header's "camera\0"
     const H: &str = "skycompass_msgs/msg/HeadingSolution";
     write_raw(
         &path,
         &[
-            (HEADING_TOPIC, H, 10, heading[..heading.len() - 3].to_vec()),
+            (HEADING_TOPIC, H, 10, heading[..old_len - 3].to_vec()),
             (HEADING_TOPIC, "std_msgs/msg/String", 20, heading.clone()),
             (
                 CAMERA_INFO_TOPIC,
