@@ -710,8 +710,15 @@ impl Engine {
             let z = C64::new(x, y);
             field.at(&inverse_stereo(z), z).norm()
         };
-        if measure::apply_polarization_mask(&mut self.meas, &self.geom, shape, &self.cfg.sky_mask)
-            > 0
+        // Rayleigh's DOP has no neutral points, unlike the sky's: its shape cannot tell cloud.
+        let model_dop = scfg.model != crate::sky::ModelKind::Rayleigh;
+        if model_dop
+            && measure::apply_polarization_mask(
+                &mut self.meas,
+                &self.geom,
+                shape,
+                &self.cfg.sky_mask,
+            ) > 0
         {
             let used = self.meas.fit.len();
             let rejected = self.meas.rejected;

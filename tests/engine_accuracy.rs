@@ -186,7 +186,7 @@ fn occluders_and_an_overcast_sky() {
     let (sol, _) = solve_scene(&mut eng, &cam, &sc, 2);
     assert!(sol.heading_deg.is_none());
     let msg = sol.error.unwrap().to_string();
-    assert!(msg.starts_with("no usable sky"), "{msg}");
+    assert!(msg.starts_with("clouds: only 0.0 % of the FOV"), "{msg}");
 
     // Night: too dark.
     let mut dark_cam = cam.clone();
@@ -211,10 +211,16 @@ fn sensor_errors_need_the_calibration() {
         ..EngineConfig::default()
     };
     let mut calibrated = Engine::new(cfg(&cam), Some(&cal)).unwrap();
-    // Without the calibration the fit leaves large residuals; let it report a heading anyway.
+    // Without the calibration the fit leaves large residuals and the sky mask takes the
+    // distorted DOP for cloud; let it report a heading anyway.
     let mut raw = Engine::new(
         EngineConfig {
             max_residual_deg: 60.0,
+            sky_mask: skycompass::measure::SkyMask {
+                coherence_min: 0.0,
+                dim_fraction: 0.0,
+                cloud_dop_fraction: 0.0,
+            },
             ..cfg(&cam)
         },
         None,

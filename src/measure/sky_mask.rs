@@ -195,7 +195,8 @@ fn drop_units(m: &mut Measurement, sc: &mut Scratch) {
 /// well-polarized units (the clear part of the sky), at least [`CLEAR_SKY_MIN_DOP`]. Units
 /// where |w| < 0.15 (next to the sun and the neutral points) are left alone, unless the scale
 /// itself is below half of [`CLEAR_SKY_MIN_DOP`]: then the whole sky is cloud. Returns how many units were taken out (counted in
-/// `m.rejected.cloud`), together with their neighbours (the clouds' ragged edges; `geom` is
+/// `m.rejected.cloud`; nothing when they are fewer than a twentieth of the fit), together with
+/// their neighbours (the clouds' ragged edges; `geom` is
 /// the unit geometry the measurement was made over). Nothing happens when the measurement's records do not match its fit
 /// (units were levelled away).
 pub fn apply_polarization_mask(
@@ -241,6 +242,12 @@ pub fn apply_polarization_mask(
         let thin = !overcast && (w < 0.15 || f64::from(m.used_dop[k]) >= limit * w);
         sc.keep.push(thin);
         cloud += usize::from(!thin);
+    }
+    // A few units below the model's DOP are the model's own shortfall, not cloud: the test
+    // acts when cloud takes a twentieth of the fit or more.
+    if !overcast && cloud * 20 < n {
+        m.mask_scratch = sc;
+        return 0;
     }
     // The ragged edges of the clouds go with them: a unit next to a cloud unit sees some of
     // the cloud's light, with its own AOP.
