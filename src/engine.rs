@@ -19,6 +19,10 @@ use chrono::{DateTime, Utc};
 use serde::Serialize;
 use std::f64::consts::PI;
 
+mod sun_disc;
+
+pub use sun_disc::{SunDiscConfig, SunDiscReport, SunDiscStatus};
+
 /// Everything the engine needs to know about the sensor, the optics and the solve.
 #[derive(Debug, Clone)]
 pub struct EngineConfig {
@@ -45,6 +49,8 @@ pub struct EngineConfig {
     pub ambiguity_min_contrast: f64,
     /// The fit.
     pub solver: SolverConfig,
+    /// The sun disc as a measurement.
+    pub sun_disc: SunDiscConfig,
 }
 
 impl Default for EngineConfig {
@@ -60,6 +66,7 @@ impl Default for EngineConfig {
             max_residual_deg: 15.0,
             ambiguity_min_contrast: 0.02,
             solver: SolverConfig::default(),
+            sun_disc: SunDiscConfig::default(),
         }
     }
 }
@@ -191,6 +198,12 @@ pub enum SolveFailure {
         /// Why it was refused.
         detail: String,
     },
+    /// The sun disc disagrees with the solution: its bearing with both half-turn candidates
+    /// beyond 3 combined σ, or its elevation with the computed one.
+    SunDisc {
+        /// The disagreement in words, with the figures.
+        detail: String,
+    },
 }
 
 impl std::fmt::Display for SolveFailure {
@@ -251,6 +264,7 @@ impl std::fmt::Display for SolveFailure {
             SolveFailure::Decode { message } => write!(f, "undecodable frame: {message}"),
             SolveFailure::Attitude { message } => write!(f, "attitude: {message}"),
             SolveFailure::Position { detail } => write!(f, "live position refused: {detail}"),
+            SolveFailure::SunDisc { detail } => write!(f, "integrity: {detail}"),
         }
     }
 }
@@ -318,6 +332,8 @@ pub struct HeadingSolution {
     pub iterations: usize,
     /// Why there is no heading, if there is none.
     pub error: Option<SolveFailure>,
+    /// The sun disc: used, not visible or rejected, and what it measured.
+    pub sun_disc: SunDiscReport,
 }
 
 impl HeadingSolution {
@@ -360,6 +376,7 @@ impl HeadingSolution {
             mode: None,
             iterations: 0,
             error: Some(error),
+            sun_disc: SunDiscReport::not_looked_for(),
         }
     }
 }
@@ -461,6 +478,8 @@ pub struct Engine {
     prior_rms_deg: f64,
     /// χ change between the last two tracked frames: the next start is extrapolated by it.
     turn: f64,
+    /// Buffers of the sun disc search.
+    disc_scratch: crate::measure::sun_disc::DiscScratch,
 }
 
 impl Engine {
@@ -478,6 +497,7 @@ impl Engine {
             prior: None,
             prior_rms_deg: 90.0,
             turn: 0.0,
+            disc_scratch: Default::default(),
         })
     }
 
@@ -560,10 +580,10 @@ impl Engine {
         if let Some(tilt) = ctx.tilt.filter(|t| !t.is_level()) {
             measure::level(&mut self.meas, self.cfg.sensor.mount_yaw_offset_deg, tilt);
         }
-        self.solve_measured(ctx)
+        self.solve_measured(frame, ctx)
     }
 
-    fn solve_measured(&mut self, ctx: &FrameContext) -> HeadingSolution {
+    fn solve_measured(&mut self, frame: &RawFrame<'_>, ctx: &FrameContext) -> HeadingSolution {
         let used = self.meas.fit.len();
         let rejected = self.meas.rejected;
         let in_fov = self.geom.len().max(1);
@@ -709,6 +729,7 @@ impl Engine {
             mode: Some(mode),
             iterations: best.iterations,
             error: None,
+            sun_disc: SunDiscReport::not_looked_for(),
         };
         let sun = match (ctx.sun, ctx.time, ctx.position) {
             (Some(s), _, _) => Some(s),
@@ -728,6 +749,28 @@ impl Engine {
             out.sun_elevation_expected_deg = Some(s.elevation_deg);
             out.heading_deg = Some(wrap_360(s.azimuth_deg - sun_bearing));
             out.heading_alt_deg = Some(wrap_360(s.azimuth_deg - sun_bearing_alt));
+        }
+        // The sun disc, where SPA's elevation (or the fit's) and the fit's bearing put it.
+        let tilted = ctx.tilt.is_some_and(|t| !t.is_level());
+        let pred = sun_disc::SunPrediction {
+            chis: [best.params.chi, alt_chi],
+            elevation: sun.map_or(best.params.beta, |s| s.elevation_deg.to_radians()),
+            elevation_uncertainty_deg: match sun {
+                Some(_) => {
+                    if tilted {
+                        2.0
+                    } else {
+                        0.0
+                    }
+                }
+                None => (3.0 * best.var_beta.sqrt().to_degrees()).min(20.0) + 15.0,
+            },
+            tilt: ctx.tilt,
+        };
+        let (report, disc) = self.look_for_sun_disc(frame, &pred);
+        out.sun_disc = report;
+        if let Some(d) = disc {
+            self.use_sun_disc(&mut out, &d, sun.as_ref(), &best.params, alt_chi, tilted);
         }
         if out.error.is_none() {
             out.error = self.integrity(&out, sun.as_ref());

@@ -248,6 +248,27 @@ impl Default for QualitySection {
     }
 }
 
+/// `[sun_disc]`.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct SunDiscSection {
+    /// Look for the sun disc and use it as a measurement.
+    pub enabled: bool,
+    /// 1-σ of the disc's position from the lens model's accuracy, pixels of the configured
+    /// lens.
+    pub sigma_px: f64,
+}
+
+impl Default for SunDiscSection {
+    fn default() -> Self {
+        let d = EngineConfig::default().sun_disc;
+        Self {
+            enabled: d.enabled,
+            sigma_px: d.sigma_px,
+        }
+    }
+}
+
 /// `[calibration]`.
 #[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
@@ -509,6 +530,13 @@ pub(super) fn validate(cfg: &Config) -> Result<(), ConfigError> {
     )?;
     check_in("quality.min_similarity", q.min_similarity, 0.0, 1.0, false)?;
     check_in(
+        "sun_disc.sigma_px",
+        cfg.sun_disc.sigma_px,
+        0.01,
+        100.0,
+        false,
+    )?;
+    check_in(
         "quality.max_residual_chi2",
         q.max_residual_chi2,
         0.0,
@@ -623,6 +651,10 @@ impl Config {
             max_residual_deg: self.quality.max_residual_deg,
             ambiguity_min_contrast: self.quality.ambiguity_min_contrast,
             solver,
+            sun_disc: crate::engine::SunDiscConfig {
+                enabled: self.sun_disc.enabled,
+                sigma_px: self.sun_disc.sigma_px,
+            },
             ..EngineConfig::default()
         })
     }

@@ -130,6 +130,8 @@ pub struct Config {
     pub solver: SolverSection,
     /// `[quality]`: unit and solution acceptance.
     pub quality: QualitySection,
+    /// `[sun_disc]`: the sun disc as a measurement.
+    pub sun_disc: SunDiscSection,
     /// `[calibration]`: per-unit sensor calibration.
     pub calibration: CalibrationSection,
     /// `[location]`: a static position, when the sensor does not move far.

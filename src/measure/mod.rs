@@ -4,6 +4,7 @@
 //! stereographic coordinate and measured doubled E-vector angle in the camera's ζ-plane.
 
 mod grid;
+pub mod sun_disc;
 mod units;
 
 pub use grid::{intensity_gradients, GradientScratch, UnitGrid, NEIGHBOUR_OFFSETS};

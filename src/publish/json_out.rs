@@ -80,6 +80,9 @@ pub struct Att {
     pub frame: u64,
     /// Capture to solution, seconds.
     pub latency: f64,
+    /// The sun disc (`status` used, not_visible, rejected or disabled, `reason`, and what it
+    /// measured); null for a status report without a frame.
+    pub sun_disc: Option<crate::engine::SunDiscReport>,
 }
 
 impl Att {
@@ -107,6 +110,7 @@ impl Att {
             error: r.error(),
             frame: r.frame_index,
             latency: r.latency_s,
+            sun_disc: s.map(|s| s.sun_disc.clone()),
         }
     }
 }

@@ -866,6 +866,7 @@ pub(crate) mod testutil {
                 required: 200,
                 cause: "88 units too dark".into(),
             }),
+            sun_disc: crate::engine::SunDiscReport::not_looked_for(),
         };
         HeadingReport {
             frame_index: index,

@@ -4,7 +4,7 @@
 //! operation and allocates nothing; [`Metrics::render`] writes the text for `GET /metrics`.
 //! f64 gauges are stored as the bits of the float in an `AtomicU64`; NaN means "no value yet".
 
-use crate::engine::{HeadingSolution, SolveFailure};
+use crate::engine::{HeadingSolution, SolveFailure, SunDiscStatus};
 use std::fmt::Write as _;
 use std::sync::atomic::{AtomicI64, AtomicU64, AtomicU8, Ordering::Relaxed};
 
@@ -42,11 +42,14 @@ pub enum FailReason {
     /// [`SolveFailure::Attitude`]: tilt configured, no attitude at the frame's time, or the
     /// live attitude was refused.
     Attitude,
+    /// [`SolveFailure::SunDisc`]: the sun disc disagrees with the solution, an integrity
+    /// failure.
+    SunDisc,
 }
 
 impl FailReason {
     /// Every reason, in label order.
-    pub const ALL: [FailReason; 12] = [
+    pub const ALL: [FailReason; 13] = [
         FailReason::FrameSize,
         FailReason::TooFewUnits,
         FailReason::ResidualTooLarge,
@@ -59,6 +62,7 @@ impl FailReason {
         FailReason::NoFrame,
         FailReason::Position,
         FailReason::Attitude,
+        FailReason::SunDisc,
     ];
 
     /// The label value.
@@ -76,6 +80,7 @@ impl FailReason {
             FailReason::NoFrame => "no_frame",
             FailReason::Position => "position",
             FailReason::Attitude => "attitude",
+            FailReason::SunDisc => "sun_disc",
         }
     }
 
@@ -93,6 +98,7 @@ impl FailReason {
             SolveFailure::Decode { .. } => FailReason::Decode,
             SolveFailure::Position { .. } => FailReason::Position,
             SolveFailure::Attitude { .. } => FailReason::Attitude,
+            SolveFailure::SunDisc { .. } => FailReason::SunDisc,
         }
     }
 
@@ -109,6 +115,14 @@ impl FailReason {
         )
     }
 }
+
+/// The sun disc's statuses, in label order of `skycompass_sun_disc_total`.
+const SUN_DISC_STATUSES: [SunDiscStatus; 4] = [
+    SunDiscStatus::Used,
+    SunDiscStatus::NotVisible,
+    SunDiscStatus::Rejected,
+    SunDiscStatus::Disabled,
+];
 
 /// A live input, as a label of `skycompass_input_errors_total`.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -328,6 +342,7 @@ pub struct Metrics {
     frames_incomplete: AtomicU64,
     frames_solved: AtomicU64,
     frames_failed: [AtomicU64; FailReason::ALL.len()],
+    sun_disc: [AtomicU64; SUN_DISC_STATUSES.len()],
     position_updates: AtomicU64,
     attitude_updates: AtomicU64,
     input_errors: [AtomicU64; InputSource::ALL.len()],
@@ -370,6 +385,7 @@ impl Metrics {
             frames_incomplete: AtomicU64::new(0),
             frames_solved: AtomicU64::new(0),
             frames_failed: counters(),
+            sun_disc: counters(),
             position_updates: AtomicU64::new(0),
             attitude_updates: AtomicU64::new(0),
             input_errors: counters(),
@@ -494,6 +510,12 @@ impl Metrics {
         match FailReason::of_solution(s) {
             None => self.inc_frames_solved(),
             Some(reason) => self.inc_frames_failed(reason),
+        }
+        if let Some(i) = SUN_DISC_STATUSES
+            .iter()
+            .position(|st| *st == s.sun_disc.status)
+        {
+            self.sun_disc[i].fetch_add(1, Relaxed);
         }
         // The fit's gauges also for a fit without a sun position (no heading, no error).
         let fitted = s.error.is_none();
@@ -643,6 +665,14 @@ impl Metrics {
             "reason",
             &self.frames_failed,
             &mut FailReason::ALL.iter().map(|r| r.label()),
+        );
+        labelled(
+            &mut o,
+            "sun_disc_total",
+            "Frames by what became of the sun disc: used (fused, half-turn settled), not_visible, rejected (not a usable disc, or one that disagrees: then the frame is invalid with reason sun_disc), disabled.",
+            "status",
+            &self.sun_disc,
+            &mut SUN_DISC_STATUSES.iter().map(|st| st.name()),
         );
         counter(
             &mut o,

@@ -1,10 +1,13 @@
 //! Sky and sensor simulator: renders raw PHX050S-P mosaics of a polarized sky for a sun
 //! position, a heading, roll and pitch, a lens and a sensor with the paper's error model,
-//! shot and read noise, quantisation, saturation and opaque occluders. Deterministic for a seed.
+//! shot and read noise, quantisation, saturation and opaque occluders, and optionally the sun
+//! disc with its glare, blooming and a lens-flare ghost ([`SunDisc`]). Deterministic for a seed.
 
 mod brightness;
+mod sun_disc;
 
 pub use brightness::{cie_clear_sky, SUN_GLARE_RADIUS_DEG};
+pub use sun_disc::{FlareGhost, SunDisc, SUN_DISC_RADIUS_DEG};
 
 use crate::calibration::{Calibration, ErrorBounds, UnitErrors, NOMINAL_ALPHA};
 use crate::geometry::coordinates::{
@@ -129,6 +132,9 @@ pub struct Camera {
     /// Render only units within this zenith angle of the optical axis (speed; the rest stays
     /// black), degrees.
     pub render_limit_deg: f64,
+    /// The sun as a lens shows it: the disc with glare, blooming and a flare ghost. None: the
+    /// older saturated circumsolar sky (see [`SunDisc`]), which the engine rejects as a disc.
+    pub sun_disc: Option<SunDisc>,
 }
 
 impl Camera {
@@ -154,6 +160,7 @@ impl Camera {
             occluders: Vec::new(),
             lens_limit_deg: 92.5,
             render_limit_deg: 92.5,
+            sun_disc: None,
         }
     }
 }
@@ -346,6 +353,40 @@ pub fn render(scene: &Scene, cam: &Camera, noise_seed: u64) -> Result<RawImage, 
 
     let (w, h) = (cam.sensor.width as usize, cam.sensor.height as usize);
     let mut px = vec![0u16; w * h];
+    // The sun's image and the lens's scale at its centre (pixels per radian), for the disc's
+    // blooming and ghost.
+    let sun_px = cam.sensor.lens.project(&(rt * s_l));
+    let scale = cam
+        .sensor
+        .lens
+        .unproject(cx, cy)
+        .ok()
+        .and_then(|_| {
+            let t = 1e-3f64;
+            let (u, v) = cam
+                .sensor
+                .lens
+                .project(&nalgebra::Vector3::new(t.sin(), 0.0, t.cos()))?;
+            Some((u - cx).hypot(v - cy) / t)
+        })
+        .unwrap_or(0.0);
+    let ghost = cam.sun_disc.and_then(|sd| sd.ghost).zip(sun_px);
+    let ghost_at = |u: f64, v: f64| -> f64 {
+        match ghost {
+            Some((g, (su, sv))) => {
+                let (gu, gv) = (2.0 * cx - su, 2.0 * cy - sv);
+                let r = g.radius_deg.to_radians() * scale;
+                if (u - gu).hypot(v - gv) <= r {
+                    g.intensity
+                } else {
+                    0.0
+                }
+            }
+            None => 0.0,
+        }
+    };
+    // With the sun disc, the linear values first (for the blooming), the noise after.
+    let mut lin = cam.sun_disc.map(|_| vec![f64::NAN; w * h]);
     let noise = |v: f64, rng: &mut ChaCha8Rng| -> u16 {
         let mut x = v.max(0.0);
         if e_per_fs > 0.0 {
@@ -369,7 +410,7 @@ pub fn render(scene: &Scene, cam: &Camera, noise_seed: u64) -> Result<RawImage, 
         let gamma_cos = d_l.dot(&s_l);
         let zenith_cos = d_l.z;
         let mut intensity = cam.exposure * cie_clear_sky(zenith_cos, gamma_cos, s_l.z);
-        if gamma_cos >= sun_cos {
+        if cam.sun_disc.is_none() && gamma_cos >= sun_cos {
             intensity = 1e3;
         }
         let (dop, psi_pol) = match stereo(&d_l) {
@@ -397,6 +438,13 @@ pub fn render(scene: &Scene, cam: &Camera, noise_seed: u64) -> Result<RawImage, 
             }
             None => (0.0, 0.0),
         };
+        let (intensity, dop) = match &cam.sun_disc {
+            Some(sd) => {
+                let (i, d) = sd.light(intensity, dop, gamma_cos);
+                (i + ghost_at(u, v), d)
+            }
+            None => (intensity, dop),
+        };
         Some((intensity, dop, psi_pol, false))
     };
     for row in 0..cam.sensor.height / 2 {
@@ -423,7 +471,26 @@ pub fn render(scene: &Scene, cam: &Camera, noise_seed: u64) -> Result<RawImage, 
                     errors.response(intensity, dop, psi_pol)
                 };
                 let value = cam.sensor.layout.to_positions(channels)[p];
-                px[(y0 + dy) * w + x0 + dx] = noise(value, &mut rng);
+                let i = (y0 + dy) * w + x0 + dx;
+                match lin.as_mut() {
+                    Some(l) => l[i] = value,
+                    None => px[i] = noise(value, &mut rng),
+                }
+            }
+        }
+    }
+    if let (Some(l), Some(sd)) = (lin.as_mut(), cam.sun_disc.as_ref()) {
+        if let Some(at) = sun_px {
+            sd.bloom(l, w, h, at, 12f64.to_radians() * scale);
+        }
+        for row in 0..h / 2 {
+            for col in 0..w / 2 {
+                for (dy, dx) in [(0usize, 0usize), (0, 1), (1, 0), (1, 1)] {
+                    let i = (2 * row + dy) * w + 2 * col + dx;
+                    if !l[i].is_nan() {
+                        px[i] = noise(l[i], &mut rng);
+                    }
+                }
             }
         }
     }

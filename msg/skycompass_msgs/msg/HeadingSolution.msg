@@ -63,6 +63,21 @@ uint32 iterations
 
 # Why there is no valid heading: "" when valid, else frame_size, too_few_units,
 # residual_too_large, sun_elevation, geometry, similarity, residual_structure, sun_position,
-# decode, attitude or position. error_message says it in words, with the figures.
+# decode, attitude, position or sun_disc. error_message says it in words, with the figures.
 string error_reason
 string error_message
+
+# The sun disc (appended after the fields above: a recording written before them ends at
+# error_message, and readers take the disc as unreported). sun_disc is "used" (found where the
+# sun should be, in agreement with the polarization, fused into heading_deg; it settled the
+# half-turn), "not_visible", "rejected" (not a usable disc, or one that disagrees with the
+# solution: then valid is false and error_reason is sun_disc) or "disabled"; sun_disc_reason
+# says why it is not visible or was rejected.
+string sun_disc
+string sun_disc_reason
+# The sun bearing from the disc (clockwise from forward) and its 1-sigma, the sun elevation
+# from the disc, and the degrees of heading a 1-pixel lens error moves the disc's bearing by.
+float64 sun_disc_bearing_deg
+float64 sun_disc_bearing_std_deg
+float64 sun_disc_elevation_deg
+float64 sun_disc_heading_deg_per_px

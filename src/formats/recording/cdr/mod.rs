@@ -283,6 +283,11 @@ impl<'a> Decoder<'a> {
         })
     }
 
+    /// Bytes of the body not read yet.
+    fn remaining(&self) -> usize {
+        self.body.len().saturating_sub(self.pos)
+    }
+
     fn take(&mut self, field: &'static str, n: u64, align: usize) -> Result<&'a [u8], CdrError> {
         let pad = (align - self.pos % align) % align;
         let err = CdrError::UnexpectedEnd {

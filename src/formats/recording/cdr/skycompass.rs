@@ -224,6 +224,19 @@ pub struct HeadingMsg {
     pub error_reason: String,
     /// The failure in words.
     pub error_message: String,
+    /// What became of the sun disc: `used`, `not_visible`, `rejected`, `disabled`; empty in
+    /// recordings written before the field existed.
+    pub sun_disc: String,
+    /// Why the disc is not visible or was rejected.
+    pub sun_disc_reason: String,
+    /// Sun bearing from the disc, degrees.
+    pub sun_disc_bearing_deg: f64,
+    /// Its 1-σ.
+    pub sun_disc_bearing_std_deg: f64,
+    /// Sun elevation from the disc, degrees.
+    pub sun_disc_elevation_deg: f64,
+    /// Degrees of heading per pixel of lens error at the disc.
+    pub sun_disc_heading_deg_per_px: f64,
 }
 
 fn count(n: usize) -> u32 {
@@ -276,6 +289,12 @@ impl HeadingMsg {
                 .as_ref()
                 .map(ToString::to_string)
                 .unwrap_or_default(),
+            sun_disc: s.sun_disc.status.name().into(),
+            sun_disc_reason: s.sun_disc.reason.clone().unwrap_or_default(),
+            sun_disc_bearing_deg: nan_for(s.sun_disc.bearing_deg),
+            sun_disc_bearing_std_deg: nan_for(s.sun_disc.bearing_std_deg),
+            sun_disc_elevation_deg: nan_for(s.sun_disc.elevation_deg),
+            sun_disc_heading_deg_per_px: nan_for(s.sun_disc.heading_deg_per_px),
         }
     }
 
@@ -320,6 +339,22 @@ impl HeadingMsg {
             },
             "iterations": self.iterations,
             "error": error,
+            "sun_disc": if self.sun_disc.is_empty() {
+                serde_json::Value::Null
+            } else {
+                serde_json::json!({
+                    "status": self.sun_disc,
+                    "reason": if self.sun_disc_reason.is_empty() {
+                        serde_json::Value::Null
+                    } else {
+                        self.sun_disc_reason.clone().into()
+                    },
+                    "bearing_deg": f(self.sun_disc_bearing_deg),
+                    "bearing_std_deg": f(self.sun_disc_bearing_std_deg),
+                    "elevation_deg": f(self.sun_disc_elevation_deg),
+                    "heading_deg_per_px": f(self.sun_disc_heading_deg_per_px),
+                })
+            },
         })
     }
 }
@@ -327,7 +362,12 @@ impl HeadingMsg {
 /// Encodes a heading solution as little-endian CDR with its encapsulation header.
 pub fn encode_heading(m: &HeadingMsg) -> Vec<u8> {
     let mut e = Encoder::with_capacity(
-        m.header.frame_id.len() + m.mode.len() + m.error_reason.len() + m.error_message.len() + 256,
+        m.header.frame_id.len()
+            + m.mode.len()
+            + m.error_reason.len()
+            + m.error_message.len()
+            + m.sun_disc_reason.len()
+            + 320,
     );
     e.header(&m.header);
     e.bool(m.valid);
@@ -363,13 +403,23 @@ pub fn encode_heading(m: &HeadingMsg) -> Vec<u8> {
     e.u32(m.iterations);
     e.string(&m.error_reason);
     e.string(&m.error_message);
+    e.string(&m.sun_disc);
+    e.string(&m.sun_disc_reason);
+    e.f64_array(&[
+        m.sun_disc_bearing_deg,
+        m.sun_disc_bearing_std_deg,
+        m.sun_disc_elevation_deg,
+        m.sun_disc_heading_deg_per_px,
+    ]);
     e.buf
 }
 
-/// Decodes a CDR `skycompass_msgs/msg/HeadingSolution`, checking every length.
+/// Decodes a CDR `skycompass_msgs/msg/HeadingSolution`, checking every length. A message
+/// that ends after `error_message` (written before the sun disc fields were appended) reads
+/// with `sun_disc` empty and its figures NaN.
 pub fn decode_heading(data: &[u8]) -> Result<HeadingMsg, CdrError> {
     let mut d = Decoder::new(data)?;
-    Ok(HeadingMsg {
+    let mut m = HeadingMsg {
         header: d.header()?,
         valid: d.bool("valid")?,
         heading_deg: d.f64("heading_deg")?,
@@ -398,7 +448,24 @@ pub fn decode_heading(data: &[u8]) -> Result<HeadingMsg, CdrError> {
         iterations: d.u32("iterations")?,
         error_reason: d.string("error_reason")?,
         error_message: d.string("error_message")?,
-    })
+        sun_disc: String::new(),
+        sun_disc_reason: String::new(),
+        sun_disc_bearing_deg: f64::NAN,
+        sun_disc_bearing_std_deg: f64::NAN,
+        sun_disc_elevation_deg: f64::NAN,
+        sun_disc_heading_deg_per_px: f64::NAN,
+    };
+    // Fewer bytes than the shortest string (length and NUL) left: at most the padding a
+    // writer may add, no appended field.
+    if d.remaining() >= 5 {
+        m.sun_disc = d.string("sun_disc")?;
+        m.sun_disc_reason = d.string("sun_disc_reason")?;
+        m.sun_disc_bearing_deg = d.f64("sun_disc_bearing_deg")?;
+        m.sun_disc_bearing_std_deg = d.f64("sun_disc_bearing_std_deg")?;
+        m.sun_disc_elevation_deg = d.f64("sun_disc_elevation_deg")?;
+        m.sun_disc_heading_deg_per_px = d.f64("sun_disc_heading_deg_per_px")?;
+    }
+    Ok(m)
 }
 
 #[cfg(test)]

@@ -1,0 +1,662 @@
+//! The sun disc in a raw frame: the saturated core the disc and its glare leave on the
+//! sensor, found inside search windows (where the sun can be), told apart from what else can
+//! saturate (a bright cloud, a reflection, a lens-flare ghost) and located to a fraction of a
+//! pixel despite blooming along the sensor's columns.
+//!
+//! Numerical core, no I/O. The method, per window:
+//!
+//! 1. saturated pixels (any raw pixel at the format's largest code) grouped into 4-connected
+//!    components;
+//! 2. per component, the *streak columns*: columns whose saturated run is longer than the
+//!    component's widest row plus two pixels, which only charge overflowing along a column
+//!    (blooming) makes;
+//! 3. the component must fit inside the window (a larger saturated region is no disc), be
+//!    round once the streaks are set aside (its tallest non-streak column within a factor 2
+//!    of its widest row, and its area within a factor 1.5 of that circle's) and no wider than
+//!    the largest disc with glare;
+//! 4. a glare halo must surround it: the mean of a ring just outside the core must exceed the
+//!    sky farther out by [`DiscLimits::min_glare`] of full scale. A reflection or a flare
+//!    ghost has a hard edge and no halo;
+//! 5. the centre is the centroid of the brightness above the sky in a square twice the core's
+//!    size, pixels weighted by their overlap with the square (so that the square's pixel grid
+//!    does not pull the centre to a pixel), iterated three times. The column coordinate uses
+//!    every pixel (the streaks lie along the disc's own columns, symmetric about its centre);
+//!    the row coordinate leaves the streak columns out (their overflow need not be symmetric
+//!    up and down).
+//!
+//! The sun is the passing component with the strongest glare; two passing components of
+//! similar glare far apart are refused (no safe choice).
+
+use crate::pixel::RawFrame;
+
+/// A square region of a frame where the sun can be, frame pixels (pixel centres at integer
+/// coordinates).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct DiscWindow {
+    /// Column of the window's centre.
+    pub u: f64,
+    /// Row of the window's centre.
+    pub v: f64,
+    /// Half the window's side.
+    pub half_size_px: f64,
+}
+
+/// What counts as a sun disc with its glare.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct DiscLimits {
+    /// Largest width of the saturated core (the disc and its glare), frame pixels.
+    pub max_core_px: f64,
+    /// Smallest excess of the glare ring's mean over the sky farther out, full scale.
+    pub min_glare: f64,
+}
+
+impl Default for DiscLimits {
+    fn default() -> Self {
+        Self {
+            max_core_px: 60.0,
+            min_glare: 0.08,
+        }
+    }
+}
+
+/// A sun disc found in a frame.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct DiscFix {
+    /// Column of the disc's centre, frame pixels.
+    pub u: f64,
+    /// Row of the disc's centre, frame pixels.
+    pub v: f64,
+    /// Width of the saturated core, pixels.
+    pub core_px: f64,
+    /// Excess of the glare ring over the sky farther out, full scale.
+    pub glare: f64,
+    /// Columns that bloom beyond the core.
+    pub streak_columns: usize,
+}
+
+/// The outcome of a search.
+#[derive(Debug, Clone, PartialEq)]
+pub enum DiscSearch {
+    /// The disc.
+    Found(DiscFix),
+    /// Nothing saturated in the windows.
+    NotFound,
+    /// Something saturated that is not a usable disc, and why.
+    Rejected(String),
+}
+
+/// Buffers of the search, reused from frame to frame.
+#[derive(Debug, Clone, Default)]
+pub struct DiscScratch {
+    values: Vec<u16>,
+    labels: Vec<u32>,
+    stack: Vec<u32>,
+    members: Vec<u32>,
+    rows: Vec<u32>,
+    cols: Vec<u32>,
+    streak: Vec<bool>,
+}
+
+/// A window clipped to the frame.
+#[derive(Debug, Clone, Copy)]
+struct Box2 {
+    x0: u32,
+    y0: u32,
+    w: u32,
+    h: u32,
+}
+
+/// One component's verdict.
+enum Verdict {
+    Pass(DiscFix),
+    Fail(String),
+}
+
+/// Looks for the sun disc inside `windows` of `frame`.
+pub fn find_sun_disc(
+    frame: &RawFrame<'_>,
+    windows: &[DiscWindow],
+    limits: &DiscLimits,
+    scratch: &mut DiscScratch,
+) -> DiscSearch {
+    let mut passed: Vec<DiscFix> = Vec::new();
+    let mut failed: Option<(u32, String)> = None;
+    for win in windows {
+        let Some(bx) = clip(frame, win) else { continue };
+        search_window(
+            frame,
+            bx,
+            limits,
+            scratch,
+            &mut |n, verdict| match verdict {
+                Verdict::Pass(f) => passed.push(f),
+                Verdict::Fail(why) => {
+                    if failed.as_ref().is_none_or(|(m, _)| n > *m) {
+                        failed = Some((n, why));
+                    }
+                }
+            },
+        );
+    }
+    // Windows overlap: the same disc can be found twice.
+    passed.dedup_by(|a, b| (a.u - b.u).hypot(a.v - b.v) < 1.0);
+    passed.sort_by(|a, b| b.glare.total_cmp(&a.glare));
+    match passed.as_slice() {
+        [] => failed.map_or(DiscSearch::NotFound, |(_, why)| DiscSearch::Rejected(why)),
+        [best, rest @ ..] => {
+            let rival = rest.iter().find(|o| {
+                o.glare >= 0.7 * best.glare
+                    && (o.u - best.u).hypot(o.v - best.v) > 2.0 * best.core_px.max(o.core_px)
+            });
+            match rival {
+                Some(o) => DiscSearch::Rejected(format!(
+                    "two sun-like discs with glare, at ({:.1}, {:.1}) and ({:.1}, {:.1}) pixels",
+                    best.u, best.v, o.u, o.v
+                )),
+                None => DiscSearch::Found(*best),
+            }
+        }
+    }
+}
+
+fn clip(frame: &RawFrame<'_>, win: &DiscWindow) -> Option<Box2> {
+    let (fw, fh) = (f64::from(frame.width()), f64::from(frame.height()));
+    let h = win.half_size_px.max(1.0);
+    if !(win.u.is_finite() && win.v.is_finite() && h.is_finite()) {
+        return None;
+    }
+    let x0 = (win.u - h).floor().clamp(0.0, fw);
+    let x1 = (win.u + h).ceil().clamp(0.0, fw);
+    let y0 = (win.v - h).floor().clamp(0.0, fh);
+    let y1 = (win.v + h).ceil().clamp(0.0, fh);
+    (x1 - x0 >= 3.0 && y1 - y0 >= 3.0).then_some(Box2 {
+        x0: x0 as u32,
+        y0: y0 as u32,
+        w: (x1 - x0) as u32,
+        h: (y1 - y0) as u32,
+    })
+}
+
+fn search_window(
+    frame: &RawFrame<'_>,
+    bx: Box2,
+    limits: &DiscLimits,
+    s: &mut DiscScratch,
+    report: &mut dyn FnMut(u32, Verdict),
+) {
+    let max = frame.format().max_value();
+    let (w, h) = (bx.w as usize, bx.h as usize);
+    s.values.clear();
+    for y in 0..bx.h {
+        for x in 0..bx.w {
+            s.values.push(frame.pixel(bx.x0 + x, bx.y0 + y));
+        }
+    }
+    s.labels.clear();
+    s.labels.resize(w * h, 0);
+    let mut next = 0u32;
+    for start in 0..w * h {
+        if s.values[start] < max || s.labels[start] != 0 {
+            continue;
+        }
+        next += 1;
+        s.members.clear();
+        s.stack.clear();
+        s.stack.push(start as u32);
+        s.labels[start] = next;
+        while let Some(i) = s.stack.pop() {
+            s.members.push(i);
+            let i = i as usize;
+            let (x, y) = (i % w, i / w);
+            let mut visit = |j: usize| {
+                if s.values[j] >= max && s.labels[j] == 0 {
+                    s.labels[j] = next;
+                    s.stack.push(j as u32);
+                }
+            };
+            if x > 0 {
+                visit(i - 1);
+            }
+            if x + 1 < w {
+                visit(i + 1);
+            }
+            if y > 0 {
+                visit(i - w);
+            }
+            if y + 1 < h {
+                visit(i + w);
+            }
+        }
+        // A lone saturated pixel is a hot pixel or noise, not a disc.
+        if s.members.len() < 2 {
+            continue;
+        }
+        let n = s.members.len() as u32;
+        let verdict = judge(frame, bx, limits, s);
+        report(n, verdict);
+    }
+}
+
+/// Tests one component (in `s.members`) and locates it.
+fn judge(frame: &RawFrame<'_>, bx: Box2, limits: &DiscLimits, s: &mut DiscScratch) -> Verdict {
+    let (w, h) = (bx.w as usize, bx.h as usize);
+    s.rows.clear();
+    s.rows.resize(h, 0);
+    s.cols.clear();
+    s.cols.resize(w, 0);
+    for &i in &s.members {
+        let i = i as usize;
+        s.rows[i / w] += 1;
+        s.cols[i % w] += 1;
+    }
+    let wmax = s.rows.iter().copied().max().unwrap_or(0);
+    s.streak.clear();
+    s.streak.extend(s.cols.iter().map(|&c| c > wmax + 2));
+    let streaks = s.streak.iter().filter(|&&b| b).count();
+    let abs = |i: u32| -> (u32, u32) {
+        let i = i as usize;
+        (bx.x0 + (i % w) as u32, bx.y0 + (i / w) as u32)
+    };
+    let at = |i: u32| -> (f64, f64) {
+        let (x, y) = abs(i);
+        (f64::from(x), f64::from(y))
+    };
+    let (fw, fh) = (frame.width(), frame.height());
+    let mut clipped_window = false;
+    let mut clipped_frame = false;
+    for &i in &s.members {
+        let (x, y) = ((i as usize) % w, (i as usize) / w);
+        if s.streak[x] && (y == 0 || y + 1 == h) {
+            // A streak may run out of the window; the core may not.
+            continue;
+        }
+        if x == 0 || x + 1 == w || y == 0 || y + 1 == h {
+            let (ax, ay) = abs(i);
+            if ax == 0 || ay == 0 || ax + 1 == fw || ay + 1 == fh {
+                clipped_frame = true;
+            } else {
+                clipped_window = true;
+            }
+        }
+    }
+    if clipped_frame {
+        return Verdict::Fail(
+            "the saturated region around the sun touches the frame's edge".into(),
+        );
+    }
+    if clipped_window || f64::from(wmax) > limits.max_core_px {
+        return Verdict::Fail(format!(
+            "the saturated region around the sun is wider than a disc with glare ({} pixels or more, at most {:.0})",
+            wmax,
+            limits.max_core_px
+        ));
+    }
+    // Roundness with the streaks set aside.
+    let hmax = s
+        .cols
+        .iter()
+        .zip(&s.streak)
+        .filter(|(_, &st)| !st)
+        .map(|(&c, _)| c)
+        .max()
+        .unwrap_or(wmax);
+    let area: u32 = s.cols.iter().map(|&c| c.min(wmax + 2)).sum();
+    let circle = std::f64::consts::PI * f64::from(wmax).powi(2) / 4.0;
+    let ratio = f64::from(hmax) / f64::from(wmax.max(1));
+    let fill = f64::from(area) / circle.max(1.0);
+    if !(0.5..=2.0).contains(&ratio) || !(0.45..=1.6).contains(&fill) {
+        return Verdict::Fail(format!(
+            "the saturated region is not round ({wmax}×{hmax} pixels, {:.0} % of its circle)",
+            100.0 * fill
+        ));
+    }
+    // A first centre: columns from every pixel, rows from the non-streak columns (every
+    // pixel when all columns bloom).
+    let (mut su, mut sv, mut nv) = (0.0, 0.0, 0usize);
+    for &i in &s.members {
+        su += at(i).0;
+    }
+    for &i in &s.members {
+        if !s.streak[(i as usize) % w] {
+            sv += at(i).1;
+            nv += 1;
+        }
+    }
+    if nv == 0 {
+        for &i in &s.members {
+            let y = (i as usize) / w;
+            if s.rows[y] * 2 >= wmax {
+                sv += at(i).1;
+                nv += 1;
+            }
+        }
+    }
+    let mut cu = su / s.members.len() as f64;
+    let mut cv = sv / nv.max(1) as f64;
+    let (cu0, cv0) = (cu, cv);
+    let r = 0.5 * f64::from(wmax) + 0.5;
+    // Streak columns in frame coordinates.
+    let streak_cols: (u32, u32) = {
+        let first = s.streak.iter().position(|&b| b);
+        let last = s.streak.iter().rposition(|&b| b);
+        match (first, last) {
+            (Some(a), Some(b)) => (bx.x0 + a as u32, bx.x0 + b as u32),
+            _ => (1, 0),
+        }
+    };
+    // The band of streak columns and one column either side (partly bloomed pixels).
+    let in_streak = |x: i64| x + 1 >= i64::from(streak_cols.0) && x <= i64::from(streak_cols.1) + 1;
+    let max = f64::from(frame.format().max_value());
+    let ring = |cu: f64, cv: f64, lo: f64, hi: f64| -> Option<f64> {
+        let (mut sum, mut n) = (0.0, 0usize);
+        let (x0, x1) = ((cu - hi).floor() as i64, (cu + hi).ceil() as i64);
+        let (y0, y1) = ((cv - hi).floor() as i64, (cv + hi).ceil() as i64);
+        for y in y0..=y1 {
+            for x in x0..=x1 {
+                if x < 0 || y < 0 || x >= i64::from(fw) || y >= i64::from(fh) || in_streak(x) {
+                    continue;
+                }
+                let d = (x as f64 - cu).hypot(y as f64 - cv);
+                if d >= lo && d <= hi {
+                    sum += f64::from(frame.pixel(x as u32, y as u32));
+                    n += 1;
+                }
+            }
+        }
+        (n > 0).then(|| sum / n as f64 / max)
+    };
+    let (Some(inner), Some(outer)) = (
+        ring(cu, cv, r + 1.0, 2.0 * r + 2.0),
+        ring(cu, cv, 3.0 * r + 3.0, 4.0 * r + 5.0),
+    ) else {
+        return Verdict::Fail("no sky around the saturated region".into());
+    };
+    let glare = inner - outer;
+    if glare < limits.min_glare {
+        return Verdict::Fail(format!(
+            "a saturated spot without glare around it ({:.2} of full scale above the sky, at least {:.2}): a reflection or a lens-flare ghost",
+            glare, limits.min_glare
+        ));
+    }
+    // The sky under the glare: a plane fitted to the outer ring.
+    let plane = sky_plane(frame, cu, cv, 3.0 * r + 3.0, 4.0 * r + 5.0, &in_streak);
+    let floor = |x: f64, y: f64| match plane {
+        Some([a, b, c]) => a + b * (x - cu0) + c * (y - cv0),
+        None => outer * max,
+    };
+    let half = 2.0 * r + 2.0;
+    for _ in 0..3 {
+        let (mut wu, mut wv, mut swu, mut swv) = (0.0, 0.0, 0.0, 0.0);
+        let (x0, x1) = ((cu - half).floor() as i64, (cu + half).ceil() as i64);
+        let (y0, y1) = ((cv - half).floor() as i64, (cv + half).ceil() as i64);
+        for y in y0..=y1 {
+            let oy = overlap(y as f64, cv - half, cv + half);
+            if oy <= 0.0 || y < 0 || y >= i64::from(fh) {
+                continue;
+            }
+            for x in x0..=x1 {
+                let ox = overlap(x as f64, cu - half, cu + half);
+                if ox <= 0.0 || x < 0 || x >= i64::from(fw) {
+                    continue;
+                }
+                let (xf, yf) = (x as f64, y as f64);
+                let b =
+                    (f64::from(frame.pixel(x as u32, y as u32)) - floor(xf, yf)).max(0.0) * ox * oy;
+                wu += b;
+                swu += b * x as f64;
+                if !in_streak(x) {
+                    wv += b;
+                    swv += b * y as f64;
+                }
+            }
+        }
+        if wu <= 0.0 {
+            break;
+        }
+        cu = swu / wu;
+        if wv > 0.0 {
+            cv = swv / wv;
+        }
+    }
+    Verdict::Pass(DiscFix {
+        u: cu,
+        v: cv,
+        core_px: f64::from(wmax),
+        glare,
+        streak_columns: streaks,
+    })
+}
+
+/// The plane a + b·(x − cu) + c·(y − cv) fitted (least squares, codes) to the pixels at
+/// distances [lo, hi] from (cu, cv) outside the columns `skip` says.
+fn sky_plane(
+    frame: &RawFrame<'_>,
+    cu: f64,
+    cv: f64,
+    lo: f64,
+    hi: f64,
+    skip: &dyn Fn(i64) -> bool,
+) -> Option<[f64; 3]> {
+    let (fw, fh) = (i64::from(frame.width()), i64::from(frame.height()));
+    let mut m = nalgebra::Matrix3::<f64>::zeros();
+    let mut rhs = nalgebra::Vector3::<f64>::zeros();
+    let (x0, x1) = ((cu - hi).floor() as i64, (cu + hi).ceil() as i64);
+    let (y0, y1) = ((cv - hi).floor() as i64, (cv + hi).ceil() as i64);
+    for y in y0.max(0)..=y1.min(fh - 1) {
+        for x in x0.max(0)..=x1.min(fw - 1) {
+            if skip(x) {
+                continue;
+            }
+            let (dx, dy) = (x as f64 - cu, y as f64 - cv);
+            let d = dx.hypot(dy);
+            if d < lo || d > hi {
+                continue;
+            }
+            let g = nalgebra::Vector3::new(1.0, dx, dy);
+            m += g * g.transpose();
+            rhs += g * f64::from(frame.pixel(x as u32, y as u32));
+        }
+    }
+    let p = m.try_inverse()? * rhs;
+    p.iter().all(|v| v.is_finite()).then(|| [p.x, p.y, p.z])
+}
+
+/// The length of pixel `x`'s extent [x − ½, x + ½] inside [lo, hi].
+fn overlap(x: f64, lo: f64, hi: f64) -> f64 {
+    ((x + 0.5).min(hi) - (x - 0.5).max(lo)).clamp(0.0, 1.0)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::pixel::{PixelFormat, RawImage};
+
+    /// A synthetic scene: a sky of 0.3 full scale with a gradient, a glare halo around
+    /// (`cu`, `cv`) that saturates within `r_sat` pixels and falls off as 1/r², blooming
+    /// streaks along the disc's columns, ±1 code of noise, and what else the test adds.
+    struct Scene {
+        cu: f64,
+        cv: f64,
+        r_sat: f64,
+        streak_up: f64,
+        streak_down: f64,
+        extra: Vec<(f64, f64, f64, f64)>,
+    }
+
+    impl Scene {
+        fn at(cu: f64, cv: f64) -> Self {
+            Self {
+                cu,
+                cv,
+                r_sat: 6.0,
+                streak_up: 30.0,
+                streak_down: 8.0,
+                extra: Vec::new(),
+            }
+        }
+
+        /// Light of a point at (x, y), full scale.
+        fn light(&self, x: f64, y: f64) -> f64 {
+            let mut v = 0.3 + 0.0005 * (x - 100.0) - 0.0003 * (y - 100.0);
+            if self.r_sat > 0.0 {
+                let r = (x - self.cu).hypot(y - self.cv);
+                v += 0.75 * (self.r_sat / r.max(0.3 * self.r_sat)).powi(2);
+                // The disc's columns bloom, more upward than downward.
+                if (x - self.cu).abs() <= 0.3 * self.r_sat
+                    && y >= self.cv - self.r_sat - self.streak_up
+                    && y <= self.cv + self.r_sat + self.streak_down
+                {
+                    v = 2.0;
+                }
+            }
+            for &(u, vv, r, level) in &self.extra {
+                if (x - u).hypot(y - vv) <= r {
+                    v = v.max(level);
+                }
+            }
+            v
+        }
+
+        fn render(&self, w: u32, h: u32) -> RawImage {
+            let mut state = 12345u64;
+            let mut px = Vec::with_capacity((w * h) as usize);
+            for y in 0..h {
+                for x in 0..w {
+                    // The pixel's mean over a 4×4 grid of sample points.
+                    let mut s = 0.0;
+                    for k in 0..16 {
+                        let (dx, dy) = (((k % 4) as f64 - 1.5) / 4.0, ((k / 4) as f64 - 1.5) / 4.0);
+                        s += self.light(f64::from(x) + dx, f64::from(y) + dy).min(1.5);
+                    }
+                    state = state
+                        .wrapping_mul(6364136223846793005)
+                        .wrapping_add(1442695040888963407);
+                    let noise = ((state >> 33) % 3) as f64 - 1.0;
+                    px.push((s / 16.0 * 255.0 + noise).round().clamp(0.0, 255.0) as u16);
+                }
+            }
+            RawImage::from_u16(w, h, PixelFormat::Mono8, &px).unwrap()
+        }
+    }
+
+    fn search(img: &RawImage, u: f64, v: f64, half: f64) -> DiscSearch {
+        let frame = img.as_frame().unwrap();
+        let win = DiscWindow {
+            u,
+            v,
+            half_size_px: half,
+        };
+        find_sun_disc(
+            &frame,
+            &[win],
+            &DiscLimits::default(),
+            &mut DiscScratch::default(),
+        )
+    }
+
+    #[test]
+    fn a_blooming_disc_is_located_to_a_twentieth_of_a_pixel() {
+        let mut worst = 0.0f64;
+        for k in 0..12 {
+            let (cu, cv) = (95.0 + 0.37 * k as f64, 104.0 + 0.23 * k as f64);
+            let img = Scene::at(cu, cv).render(200, 200);
+            let DiscSearch::Found(f) = search(&img, 100.0, 100.0, 60.0) else {
+                panic!("disc {k} not found: {:?}", search(&img, 100.0, 100.0, 60.0));
+            };
+            assert!(f.streak_columns >= 2, "{f:?}");
+            worst = worst.max((f.u - cu).hypot(f.v - cv));
+        }
+        // The streaks run 30 pixels up and 8 down: their own centroid lies 11 pixels up.
+        assert!(worst < 0.05, "worst centre error {worst:.3} px");
+    }
+
+    #[test]
+    fn a_flare_ghost_and_a_reflection_are_not_the_sun() {
+        // A saturated ghost mirrored through the centre, in a window of its own: the disc
+        // with glare wins.
+        let mut scene = Scene::at(60.3, 70.6);
+        scene.extra.push((140.0, 130.0, 8.0, 1.2));
+        let img = scene.render(200, 200);
+        let frame = img.as_frame().unwrap();
+        let wins = [
+            DiscWindow {
+                u: 62.0,
+                v: 68.0,
+                half_size_px: 40.0,
+            },
+            DiscWindow {
+                u: 138.0,
+                v: 132.0,
+                half_size_px: 40.0,
+            },
+        ];
+        let got = find_sun_disc(
+            &frame,
+            &wins,
+            &DiscLimits::default(),
+            &mut DiscScratch::default(),
+        );
+        let DiscSearch::Found(f) = got else {
+            panic!("{got:?}")
+        };
+        assert!((f.u - 60.3).hypot(f.v - 70.6) < 0.05, "{f:?}");
+        // The ghost alone (the sun hidden), and a reflection (a hard-edged saturated spot)
+        // alone: refused, not found.
+        let mut ghost = Scene::at(0.0, 0.0);
+        ghost.r_sat = 0.0;
+        ghost.extra.push((100.0, 100.0, 8.0, 1.2));
+        match search(&ghost.render(200, 200), 100.0, 100.0, 40.0) {
+            DiscSearch::Rejected(why) => assert!(why.contains("without glare"), "{why}"),
+            other => panic!("{other:?}"),
+        }
+        let mut glint = Scene::at(0.0, 0.0);
+        glint.r_sat = 0.0;
+        glint.extra.push((100.0, 100.0, 2.0, 1.5));
+        assert!(matches!(
+            search(&glint.render(200, 200), 100.0, 100.0, 40.0),
+            DiscSearch::Rejected(_)
+        ));
+    }
+
+    #[test]
+    fn a_clear_sky_without_the_disc_and_a_bright_cloud_give_no_disc() {
+        let mut clear = Scene::at(0.0, 0.0);
+        clear.r_sat = 0.0;
+        assert_eq!(
+            search(&clear.render(200, 200), 100.0, 100.0, 60.0),
+            DiscSearch::NotFound
+        );
+        // A bright, saturated cloud: overlapping blobs, larger than a disc and not round.
+        let mut cloud = Scene::at(0.0, 0.0);
+        cloud.r_sat = 0.0;
+        for k in 0..6 {
+            let k = f64::from(k);
+            cloud
+                .extra
+                .push((70.0 + 12.0 * k, 100.0 + 6.0 * (k * 1.3).sin(), 9.0, 1.3));
+        }
+        match search(&cloud.render(200, 200), 100.0, 100.0, 60.0) {
+            DiscSearch::Rejected(why) => {
+                assert!(why.contains("round") || why.contains("wider"), "{why}")
+            }
+            other => panic!("{other:?}"),
+        }
+        // A saturated region larger than the window (the older simulator's sun, a sky
+        // overexposed around it) is no disc.
+        let mut big = Scene::at(100.0, 100.0);
+        big.r_sat = 45.0;
+        match search(&big.render(200, 200), 100.0, 100.0, 30.0) {
+            DiscSearch::Rejected(why) => assert!(why.contains("wider"), "{why}"),
+            other => panic!("{other:?}"),
+        }
+    }
+
+    #[test]
+    fn a_disc_at_the_frame_edge_is_refused() {
+        let img = Scene::at(3.0, 100.0).render(200, 200);
+        match search(&img, 10.0, 100.0, 30.0) {
+            DiscSearch::Rejected(why) => assert!(why.contains("edge"), "{why}"),
+            other => panic!("{other:?}"),
+        }
+    }
+}
