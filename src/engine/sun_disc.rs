@@ -21,6 +21,7 @@ use crate::pixel::RawFrame;
 use crate::solver::Params;
 use nalgebra::{Matrix3, Vector3};
 use serde::Serialize;
+use std::borrow::Cow;
 
 /// The sun disc's part in the solution.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -43,14 +44,14 @@ impl Default for SunDiscConfig {
 
 /// Largest angle between where the sun is predicted and where its disc may be found, degrees,
 /// besides the fit's own uncertainty: the search window's half size.
-const WINDOW_DEG: f64 = 6.0;
+const WINDOW_DEG: f64 = 10.0;
 
 /// Extra elevation disagreement allowed when a tilt from an attitude source is in use (its
 /// own error), degrees.
 const TILT_ALLOWANCE_DEG: f64 = 1.0;
 
 /// Largest width of a disc with its glare, degrees of the lens's scale at the disc.
-const MAX_CORE_DEG: f64 = 6.0;
+const MAX_CORE_DEG: f64 = 8.0;
 
 /// What became of the sun disc in a frame.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
@@ -85,7 +86,7 @@ pub struct SunDiscReport {
     /// Used, not visible, rejected or disabled.
     pub status: SunDiscStatus,
     /// Why it is not visible or was rejected.
-    pub reason: Option<String>,
+    pub reason: Option<Cow<'static, str>>,
     /// The disc's centre on the full sensor, raw pixels (column, row).
     pub pixel: Option<[f64; 2]>,
     /// Sun bearing from the disc, clockwise from forward, degrees [0, 360).
@@ -103,10 +104,11 @@ pub struct SunDiscReport {
 
 impl SunDiscReport {
     /// A report of `status` without a disc, saying why.
-    pub fn without(status: SunDiscStatus, reason: &str) -> Self {
+    pub fn without(status: SunDiscStatus, reason: impl Into<Cow<'static, str>>) -> Self {
+        let reason = reason.into();
         Self {
             status,
-            reason: (!reason.is_empty()).then(|| reason.to_string()),
+            reason: (!reason.is_empty()).then_some(reason),
             pixel: None,
             bearing_deg: None,
             bearing_std_deg: None,
@@ -277,7 +279,7 @@ impl Engine {
                 None,
             ),
             DiscSearch::Rejected(why) => {
-                return (SunDiscReport::without(SunDiscStatus::Rejected, &why), None)
+                return (SunDiscReport::without(SunDiscStatus::Rejected, why), None)
             }
         };
         let (x, y) = to_sensor(readout.as_ref(), fix.u, fix.v);
@@ -344,7 +346,7 @@ impl Engine {
         let mut d = diff(pol);
         let reject = |out: &mut HeadingSolution, detail: String| {
             out.sun_disc.status = SunDiscStatus::Rejected;
-            out.sun_disc.reason = Some(detail.clone());
+            out.sun_disc.reason = Some(detail.clone().into());
             if out.error.is_none() {
                 out.error = Some(SolveFailure::SunDisc { detail });
             }

@@ -54,7 +54,7 @@ impl Default for DiscLimits {
     fn default() -> Self {
         Self {
             max_core_px: 60.0,
-            min_glare: 0.08,
+            min_glare: 0.04,
         }
     }
 }
@@ -95,6 +95,7 @@ pub struct DiscScratch {
     rows: Vec<u32>,
     cols: Vec<u32>,
     streak: Vec<bool>,
+    passed: Vec<DiscFix>,
 }
 
 /// A window clipped to the frame.
@@ -119,7 +120,8 @@ pub fn find_sun_disc(
     limits: &DiscLimits,
     scratch: &mut DiscScratch,
 ) -> DiscSearch {
-    let mut passed: Vec<DiscFix> = Vec::new();
+    let mut passed = std::mem::take(&mut scratch.passed);
+    passed.clear();
     let mut failed: Option<(u32, String)> = None;
     for win in windows {
         let Some(bx) = clip(frame, win) else { continue };
@@ -141,7 +143,7 @@ pub fn find_sun_disc(
     // Windows overlap: the same disc can be found twice.
     passed.dedup_by(|a, b| (a.u - b.u).hypot(a.v - b.v) < 1.0);
     passed.sort_by(|a, b| b.glare.total_cmp(&a.glare));
-    match passed.as_slice() {
+    let out = match passed.as_slice() {
         [] => failed.map_or(DiscSearch::NotFound, |(_, why)| DiscSearch::Rejected(why)),
         [best, rest @ ..] => {
             let rival = rest.iter().find(|o| {
@@ -156,7 +158,9 @@ pub fn find_sun_disc(
                 None => DiscSearch::Found(*best),
             }
         }
-    }
+    };
+    scratch.passed = passed;
+    out
 }
 
 fn clip(frame: &RawFrame<'_>, win: &DiscWindow) -> Option<Box2> {
@@ -357,8 +361,10 @@ fn judge(frame: &RawFrame<'_>, bx: Box2, limits: &DiscLimits, s: &mut DiscScratc
                     continue;
                 }
                 let d = (x as f64 - cu).hypot(y as f64 - cv);
-                if d >= lo && d <= hi {
-                    sum += f64::from(frame.pixel(x as u32, y as u32));
+                let p = f64::from(frame.pixel(x as u32, y as u32));
+                // Pixels outside the lens's image circle are no sky.
+                if d >= lo && d <= hi && p >= 0.02 * max {
+                    sum += p;
                     n += 1;
                 }
             }
@@ -371,6 +377,22 @@ fn judge(frame: &RawFrame<'_>, bx: Box2, limits: &DiscLimits, s: &mut DiscScratc
     ) else {
         return Verdict::Fail("no sky around the saturated region".into());
     };
+    // Where the lens's image circle ends the glare is cut off: no symmetric centroid there.
+    let dark = (2.0 * r + 3.0).ceil() as i64;
+    let (ru, rv) = (cu.round() as i64, cv.round() as i64);
+    let mut cut = false;
+    for y in (rv - dark).max(0)..=(rv + dark).min(i64::from(fh) - 1) {
+        for x in (ru - dark).max(0)..=(ru + dark).min(i64::from(fw) - 1) {
+            if f64::from(frame.pixel(x as u32, y as u32)) < 0.02 * max {
+                cut = true;
+            }
+        }
+    }
+    if cut {
+        return Verdict::Fail(
+            "the disc's glare is cut off by the edge of the lens's image circle".into(),
+        );
+    }
     let glare = inner - outer;
     if glare < limits.min_glare {
         return Verdict::Fail(format!(
@@ -438,6 +460,7 @@ fn sky_plane(
     skip: &dyn Fn(i64) -> bool,
 ) -> Option<[f64; 3]> {
     let (fw, fh) = (i64::from(frame.width()), i64::from(frame.height()));
+    let dark = 0.02 * f64::from(frame.format().max_value());
     let mut m = nalgebra::Matrix3::<f64>::zeros();
     let mut rhs = nalgebra::Vector3::<f64>::zeros();
     let (x0, x1) = ((cu - hi).floor() as i64, (cu + hi).ceil() as i64);
@@ -452,9 +475,13 @@ fn sky_plane(
             if d < lo || d > hi {
                 continue;
             }
+            let p = f64::from(frame.pixel(x as u32, y as u32));
+            if p < dark {
+                continue;
+            }
             let g = nalgebra::Vector3::new(1.0, dx, dy);
             m += g * g.transpose();
-            rhs += g * f64::from(frame.pixel(x as u32, y as u32));
+            rhs += g * p;
         }
     }
     let p = m.try_inverse()? * rhs;

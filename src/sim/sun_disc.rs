@@ -42,9 +42,9 @@ impl Default for SunDisc {
     fn default() -> Self {
         Self {
             disc_intensity: 1.0e3,
-            glare_peak: 50.0,
+            glare_peak: 20.0,
             glare_exponent: 2.0,
-            aureole_cap: 1.5,
+            aureole_cap: 1.0,
             bloom_fraction: 0.01,
             bloom_up: 0.67,
             ghost: None,
