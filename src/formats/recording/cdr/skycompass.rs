@@ -583,6 +583,11 @@ mod tests {
             rejected_low_dop: 18,
             mode: "cold".into(),
             iterations: 3,
+            sun_disc: "used".into(),
+            sun_disc_bearing_deg: 41.25,
+            sun_disc_bearing_std_deg: 0.12,
+            sun_disc_elevation_deg: 35.5,
+            sun_disc_heading_deg_per_px: 0.12,
             ..HeadingMsg::default()
         };
         let b = encode_heading(&m);
@@ -595,6 +600,9 @@ mod tests {
         assert_eq!(v["rejected"]["saturated"], 111);
         assert_eq!(v["mode"], "cold");
         assert!(v["error"].is_null());
+        assert_eq!(v["sun_disc"]["status"], "used");
+        assert_eq!(v["sun_disc"]["bearing_deg"], 41.25);
+        assert!(v["sun_disc"]["reason"].is_null());
         m.valid = false;
         m.mode.clear();
         m.error_reason = "residual_too_large".into();
@@ -602,9 +610,21 @@ mod tests {
         let v = decode_heading(&encode_heading(&m)).unwrap().to_json();
         assert_eq!(v["error"]["reason"], "residual_too_large");
         assert!(v["mode"].is_null());
-        for cut in 0..b.len() {
-            assert!(decode_heading(&b[..cut]).is_err(), "{cut}");
-        }
+        // A message that ends at error_message (from a recording written before the sun disc
+        // fields), with up to 4 bytes of padding, reads with the disc unreported; every other
+        // cut is an error.
+        let ok: Vec<usize> = (0..b.len())
+            .filter(|&c| decode_heading(&b[..c]).is_ok())
+            .collect();
+        assert_eq!(ok.len(), 5, "{ok:?}");
+        assert!(ok.windows(2).all(|w| w[1] == w[0] + 1), "{ok:?}");
+        let old = decode_heading(&b[..ok[0]]).unwrap();
+        assert_eq!(old.iterations, 3);
+        assert!(old.sun_disc.is_empty() && old.sun_disc_bearing_deg.is_nan());
+        assert!(old.to_json()["sun_disc"].is_null());
+        // The old layout ends exactly there: the appended strings are empty here (5 bytes
+        // each), then the four floats at 8-byte alignment.
+        assert!(b.len() - ok[0] >= 10 + 32);
     }
 
     #[test]

@@ -204,7 +204,7 @@ fn a_bad_cdr_message_on_any_channel_costs_only_itself() {
     assert_eq!(
         reasons,
         [
-            "/skycompass/heading @10: CDR field `error_message` needs 7 bytes at offset 205, but the message body has only 5".to_owned(),
+            "/skycompass/heading @10: CDR field `sun_disc_heading_deg_per_px` needs 8 bytes at offset 304, but the message body has only 5".to_owned(),
             "/skycompass/heading @20: message type \"std_msgs/msg/String\" is not supported (expected \"skycompass_msgs/msg/HeadingSolution\")".to_owned(),
             "/camera/camera_info @30: CDR field `d` needs 8000000000 bytes at offset 48, but the message body has only 297".to_owned(),
             "/skycompass/heading @40: CDR bool `valid` is 7, neither 0 nor 1".to_owned(),
