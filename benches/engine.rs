@@ -56,6 +56,55 @@ fn frame_benches(c: &mut Criterion) {
     g.finish();
 }
 
+/// A tracked frame with the sun disc in view (the simulator's disc with glare and blooming,
+/// the whole fisheye rendered), with the disc's search and fusion and without (`[sun_disc]
+/// enabled = false`), alternating in one run: their difference is the disc's cost.
+fn sun_disc_benches(c: &mut Criterion) {
+    let mut g = c.benchmark_group("sun_disc_2448x2048_mono8_fov88");
+    g.sample_size(30);
+    let mut cam = Camera::phx050s(1);
+    cam.sun_disc = Some(skycompass::sim::SunDisc::default());
+    let scene = Scene::default();
+    let img = render(&scene, &cam, 1).expect("render");
+    let frame = img.as_frame().expect("frame");
+    let ctx = FrameContext {
+        sun: Some(scene.sun),
+        ..FrameContext::default()
+    };
+    for enabled in [true, false] {
+        let cfg = EngineConfig {
+            sensor: cam.sensor,
+            fov_deg: 88.0,
+            sun_disc: skycompass::engine::SunDiscConfig {
+                enabled,
+                ..Default::default()
+            },
+            ..EngineConfig::default()
+        };
+        let mut engine = Engine::new(cfg, None).expect("engine");
+        let first = engine.process(&frame, &ctx);
+        assert_eq!(
+            first.sun_disc.status,
+            if enabled {
+                skycompass::engine::SunDiscStatus::Used
+            } else {
+                skycompass::engine::SunDiscStatus::Disabled
+            },
+            "{:?}",
+            first.sun_disc
+        );
+        let name = if enabled {
+            "tracking_disc_used"
+        } else {
+            "tracking_disc_disabled"
+        };
+        g.bench_function(name, |b| {
+            b.iter(|| black_box(engine.process(black_box(&frame), &ctx)))
+        });
+    }
+    g.finish();
+}
+
 fn stage_benches(c: &mut Criterion) {
     let mut g = c.benchmark_group("stages_fov88");
     g.sample_size(30);
@@ -168,5 +217,11 @@ fn live_view_benches(c: &mut Criterion) {
     g.finish();
 }
 
-criterion_group!(benches, frame_benches, stage_benches, live_view_benches);
+criterion_group!(
+    benches,
+    frame_benches,
+    sun_disc_benches,
+    stage_benches,
+    live_view_benches
+);
 criterion_main!(benches);

@@ -21,7 +21,7 @@ use std::f64::consts::PI;
 
 mod sun_disc;
 
-pub use sun_disc::{SunDiscConfig, SunDiscReport, SunDiscStatus};
+pub use sun_disc::{SunDiscConfig, SunDiscReason, SunDiscReport, SunDiscStatus};
 
 /// Everything the engine needs to know about the sensor, the optics and the solve.
 #[derive(Debug, Clone)]

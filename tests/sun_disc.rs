@@ -290,7 +290,7 @@ fn the_older_saturated_sun_and_a_hidden_sun_are_reported() {
     );
     assert!(s.is_valid());
     assert_eq!(s.sun_disc.status, SunDiscStatus::Rejected);
-    assert!(s.sun_disc.reason.as_deref().unwrap().contains("wider"));
+    assert!(s.sun_disc.reason.unwrap().to_string().contains("wider"));
     // The sun outside what is rendered: not visible, and the frame is valid.
     cam = camera();
     cam.render_limit_deg = 45.0;
@@ -317,5 +317,82 @@ fn the_older_saturated_sun_and_a_hidden_sun_are_reported() {
     );
     assert!(s.is_valid(), "{:?}", s.error);
     assert_eq!(s.sun_disc.status, SunDiscStatus::Used, "{:?}", s.sun_disc);
-    assert!(heading_diff_deg(s.heading_deg.unwrap(), 40.0).abs() < 0.5);
+    assert!(
+        heading_diff_deg(s.heading_deg.unwrap(), 40.0).abs() < 0.5,
+        "{:?} {:?}",
+        s.heading_deg,
+        s.sun_disc
+    );
+}
+
+#[test]
+fn frames_of_the_independent_renderer_with_the_disc() {
+    let Some(py) = python() else { return };
+    let dir = tempfile::tempdir().unwrap();
+    const ELEVATIONS: [f64; 4] = [12.0, 28.0, 44.0, 60.0];
+    let frames: Vec<serde_json::Value> = (0u32..4)
+        .map(|k| {
+            serde_json::json!({
+                "name": format!("disc{k}"),
+                "model": "improved-berry",
+                "binning": BIN,
+                "sun_azimuth_deg": 120.0 + 61.0 * f64::from(k),
+                "sun_elevation_deg": ELEVATIONS[k as usize],
+                "heading_deg": (23.0 + 97.0 * f64::from(k)) % 360.0,
+                "A": 0.2,
+                "k1": 1.2,
+                "k2": 0.9,
+                "seed": 40 + k,
+                "crb": false,
+                "sun_disc": {},
+            })
+        })
+        .collect();
+    common::render_sky(&py, dir.path(), "spec.json", &frames);
+    let truth: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.path().join("truth.json")).unwrap())
+            .unwrap();
+    let cam = Camera::phx050s(BIN);
+    let mut eng = engine(&cam, EngineConfig::default());
+    for k in 0..4 {
+        let name = format!("disc{k}");
+        let t = &truth[&name];
+        let img =
+            skycompass::frame_file::load_frame(&dir.path().join(format!("{name}.pgm")), Some(8))
+                .unwrap();
+        let sun = SunAngles {
+            azimuth_deg: t["sun_azimuth_deg"].as_f64().unwrap(),
+            elevation_deg: t["sun_elevation_deg"].as_f64().unwrap(),
+        };
+        eng.reset_tracking();
+        let s = eng.process(
+            &img.as_frame().unwrap(),
+            &FrameContext {
+                sun: Some(sun),
+                ..FrameContext::default()
+            },
+        );
+        assert!(s.is_valid(), "{name}: {:?} {:?}", s.error, s.sun_disc);
+        assert_eq!(
+            s.sun_disc.status,
+            SunDiscStatus::Used,
+            "{name}: {:?}",
+            s.sun_disc
+        );
+        let bearing = t["sun_bearing_deg"].as_f64().unwrap();
+        let db = heading_diff_deg(s.sun_disc.bearing_deg.unwrap(), bearing);
+        let de = s.sun_disc.elevation_deg.unwrap() - sun.elevation_deg;
+        // Within the disc's own σ (1 pixel): a fifth of it here.
+        assert!(
+            db.abs() < 0.2 * s.sun_disc.bearing_std_deg.unwrap(),
+            "{name}: disc bearing off by {db}°"
+        );
+        assert!(
+            de.abs() < 0.2 * s.sun_disc.elevation_std_deg.unwrap(),
+            "{name}: disc elevation off by {de}°"
+        );
+        let e = heading_diff_deg(s.heading_deg.unwrap(), t["heading_deg"].as_f64().unwrap());
+        assert!(e.abs() < 3.0 * s.heading_std_deg.unwrap(), "{name}: {e}°");
+        eprintln!("{name}: disc bearing {db:+.4}°, elevation {de:+.4}°, heading {e:+.4}°");
+    }
 }

@@ -15,7 +15,8 @@ the frame's quantisation. Sky models:
   (``twist_deg``: an asymmetric aerosol layer);
 - ``pan`` and ``queen``: pyskylumos's Pan et al. (2023) and QuEEN models, with its CIE radiance.
 
-Radiance is the CIE standard clear sky (type 12) with the sun disc saturating.
+Radiance is the CIE standard clear sky (type 12) with the sun disc saturating, or, with
+``"sun_disc": {...}``, the disc as a lens shows it: glare, a capped aureole and blooming.
 
 Lenses: the PHX050S-P fisheye binned by ``binning`` (equidistant), or, with ``"lens":
 {"model": "pinhole", "width", "height", "fx", "fy", "cx", "cy"}``, an ideal pinhole camera of
@@ -267,6 +268,30 @@ def pinhole_directions(w, h, fx, fy, cx, cy):
     return d, np.arccos(np.clip(d[..., 2], -1, 1))
 
 
+def bloom(mean, fraction, up_share):
+    """Charge above full scale overflows along each column past its saturated run: `fraction`
+    saturated pixels per full well of excess, `up_share` of them toward row 0."""
+    mean = mean.copy()
+    h = mean.shape[0]
+    for x in np.nonzero((mean > 1.0).any(axis=0))[0]:
+        col = mean[:, x]
+        over = np.nonzero(col > 1.0)[0]
+        spill = fraction * (col[over] - 1.0).sum()
+        for amount, start, step in ((spill * up_share, over.min() - 1, -1),
+                                    (spill * (1.0 - up_share), over.max() + 1, 1)):
+            y = start
+            while amount > 0.0 and 0 <= y < h and col[y] > 0.0:
+                if amount >= 1.0:
+                    col[y] = max(col[y], 1.01)
+                    amount -= 1.0
+                else:
+                    col[y] += amount
+                    amount = 0.0
+                y += step
+        mean[:, x] = col
+    return mean
+
+
 def render_mean(spec):
     """The noise-free mean of every pixel (full scale), the largest code and the truth."""
     pinhole = spec.get("lens", {}).get("model") == "pinhole"
@@ -310,7 +335,22 @@ def render_mean(spec):
     exposure = float(spec.get("exposure", 0.4))
     intensity = exposure * rad
     sun_cos = math.cos(math.radians(SUN_RADIUS_DEG))
-    intensity = np.where((dirs * s).sum(-1) >= sun_cos, 1e3, intensity)
+    disc = spec.get("sun_disc")
+    if disc is None:
+        intensity = np.where((dirs * s).sum(-1) >= sun_cos, 1e3, intensity)
+    else:
+        # The disc as a lens shows it, written from its description (README, The sun disc):
+        # the 0.53° disc, unpolarized glare falling off as (rho/gamma)^n, the circumsolar sky
+        # capped at `aureole_cap`; blooming is applied to the pixel means below.
+        rho = math.radians(0.2665)
+        gamma = np.arccos(np.clip((dirs * s).sum(-1), -1.0, 1.0))
+        sky = np.minimum(intensity, float(disc.get("aureole_cap", 1.0)))
+        glare = float(disc.get("glare_peak", 20.0)) * (rho / np.maximum(gamma, rho)) ** float(
+            disc.get("glare_exponent", 2.0)
+        )
+        total = sky + glare + np.where(gamma <= rho, float(disc.get("disc_intensity", 1e3)), 0.0)
+        dop = dop * sky / np.maximum(total, 1e-300)
+        intensity = total
     intensity = np.where(theta <= math.radians(LENS_LIMIT_DEG), intensity, 0.0)
     intensity = np.where(dirs[..., 2] > 0.0, intensity, 0.0)  # the ground is dark
     # The mosaic (DESIGN.md §4): row 0 = [90°, 45°], row 1 = [135°, 0°]; the camera reports
@@ -330,6 +370,8 @@ def render_mean(spec):
             gain = np.where(nominal == a, g[k], gain)
             alpha = np.where(nominal == a, a + da[k], alpha)
     mean = 0.5 * gain * intensity * (1 + dop * np.cos(2 * psi_pol - 2 * np.radians(alpha)))
+    if disc is not None:
+        mean = bloom(mean, float(disc.get("bloom_fraction", 0.01)), float(disc.get("bloom_up", 0.67)))
     bits = int(spec.get("bits", 8))
     max_code = (1 << bits) - 1
     fw = float(spec.get("full_well_e", 10500.0))

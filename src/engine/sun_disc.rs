@@ -15,13 +15,13 @@ use super::{Engine, HeadingSolution, SolveFailure};
 use crate::geometry::angles::{wrap_360, wrap_pi};
 use crate::geometry::coordinates::{bearing_from_chi, levelling_rotation, sun_direction, Tilt};
 use crate::geometry::sun::SunAngles;
+use crate::measure::sun_disc::DiscRejection;
 use crate::measure::sun_disc::{find_sun_disc, DiscLimits, DiscSearch, DiscWindow};
 use crate::measure::Readout;
 use crate::pixel::RawFrame;
 use crate::solver::Params;
 use nalgebra::{Matrix3, Vector3};
 use serde::Serialize;
-use std::borrow::Cow;
 
 /// The sun disc's part in the solution.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -80,13 +80,97 @@ impl SunDiscStatus {
     }
 }
 
+/// Why the sun disc is not visible or was rejected.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum SunDiscReason {
+    /// The frame has no fit to look from.
+    NoFit,
+    /// The sun is below the horizon.
+    BelowHorizon,
+    /// The sun is outside the image.
+    OutsideImage,
+    /// Nothing saturated where the sun should be.
+    NothingSaturated,
+    /// Something saturated that is not a usable disc.
+    Detector(DiscRejection),
+    /// The disc lies where the lens model has no direction.
+    NoDirection,
+    /// The disc's bearing agrees with neither half-turn candidate.
+    Bearing {
+        /// The disc's bearing, degrees.
+        disc_deg: f64,
+        /// The fit's.
+        fit_deg: f64,
+        /// Its half-turn alternative.
+        alt_deg: f64,
+        /// The smaller disagreement.
+        off_deg: f64,
+        /// 3 combined σ.
+        limit_deg: f64,
+    },
+    /// The disc's elevation disagrees with the computed one.
+    Elevation {
+        /// The disc's elevation, degrees.
+        disc_deg: f64,
+        /// SPA's (or the given one).
+        expected_deg: f64,
+        /// The disagreement.
+        off_deg: f64,
+        /// The largest allowed.
+        limit_deg: f64,
+    },
+}
+
+impl std::fmt::Display for SunDiscReason {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            SunDiscReason::NoFit => write!(f, "not looked for: the frame has no fit"),
+            SunDiscReason::BelowHorizon => write!(f, "the sun is below the horizon"),
+            SunDiscReason::OutsideImage => write!(f, "the sun is outside the image"),
+            SunDiscReason::NothingSaturated => write!(
+                f,
+                "nothing saturated where the sun should be (hidden, or beyond the lens's field)"
+            ),
+            SunDiscReason::Detector(r) => r.fmt(f),
+            SunDiscReason::NoDirection => {
+                write!(f, "the disc lies where the lens model has no direction")
+            }
+            SunDiscReason::Bearing {
+                disc_deg,
+                fit_deg,
+                alt_deg,
+                off_deg,
+                limit_deg,
+            } => write!(
+                f,
+                "the sun disc's bearing {disc_deg:.2}° disagrees with the polarization's {fit_deg:.2}° (or {alt_deg:.2}°) by {off_deg:.2}°, beyond 3σ = {limit_deg:.2}°"
+            ),
+            SunDiscReason::Elevation {
+                disc_deg,
+                expected_deg,
+                off_deg,
+                limit_deg,
+            } => write!(
+                f,
+                "the sun disc's elevation {disc_deg:.2}° disagrees with the computed {expected_deg:.2}° by {off_deg:.2}°, beyond {limit_deg:.2}° (wrong time, position or tilt, or a lens that does not match the frames)"
+            ),
+        }
+    }
+}
+
+impl Serialize for SunDiscReason {
+    fn serialize<S: serde::Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+        s.collect_str(self)
+    }
+}
+
 /// The sun disc in one solution.
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct SunDiscReport {
     /// Used, not visible, rejected or disabled.
     pub status: SunDiscStatus,
     /// Why it is not visible or was rejected.
-    pub reason: Option<Cow<'static, str>>,
+    pub reason: Option<SunDiscReason>,
     /// The disc's centre on the full sensor, raw pixels (column, row).
     pub pixel: Option<[f64; 2]>,
     /// Sun bearing from the disc, clockwise from forward, degrees [0, 360).
@@ -104,11 +188,10 @@ pub struct SunDiscReport {
 
 impl SunDiscReport {
     /// A report of `status` without a disc, saying why.
-    pub fn without(status: SunDiscStatus, reason: impl Into<Cow<'static, str>>) -> Self {
-        let reason = reason.into();
+    pub fn without(status: SunDiscStatus, reason: Option<SunDiscReason>) -> Self {
         Self {
             status,
-            reason: (!reason.is_empty()).then_some(reason),
+            reason,
             pixel: None,
             bearing_deg: None,
             bearing_std_deg: None,
@@ -120,10 +203,7 @@ impl SunDiscReport {
 
     /// The report of a frame that has no fit to look from.
     pub fn not_looked_for() -> Self {
-        Self::without(
-            SunDiscStatus::NotVisible,
-            "not looked for: the frame has no fit",
-        )
+        Self::without(SunDiscStatus::NotVisible, Some(SunDiscReason::NoFit))
     }
 }
 
@@ -222,11 +302,14 @@ impl Engine {
     ) -> (SunDiscReport, Option<DiscDirection>) {
         let cfg = self.cfg.sun_disc;
         if !cfg.enabled {
-            return (SunDiscReport::without(SunDiscStatus::Disabled, ""), None);
+            return (SunDiscReport::without(SunDiscStatus::Disabled, None), None);
         }
         if pred.elevation < -SUN_RADIUS_RAD {
             return (
-                SunDiscReport::without(SunDiscStatus::NotVisible, "the sun is below the horizon"),
+                SunDiscReport::without(
+                    SunDiscStatus::NotVisible,
+                    Some(SunDiscReason::BelowHorizon),
+                ),
                 None,
             );
         }
@@ -261,34 +344,44 @@ impl Engine {
         }
         if windows.iter().all(|w| !w.u.is_finite()) {
             return (
-                SunDiscReport::without(SunDiscStatus::NotVisible, "the sun is outside the image"),
+                SunDiscReport::without(
+                    SunDiscStatus::NotVisible,
+                    Some(SunDiscReason::OutsideImage),
+                ),
                 None,
             );
         }
         let limits = DiscLimits {
             max_core_px: (MAX_CORE_DEG.to_radians() * scale).max(4.0),
+            // The disc is 0.53° wide; pixels are counted whole.
+            min_core_px: 0.9 * 2.0 * SUN_RADIUS_RAD * scale,
             ..DiscLimits::default()
         };
         let fix = match find_sun_disc(frame, &windows, &limits, &mut self.disc_scratch) {
             DiscSearch::Found(f) => f,
-            DiscSearch::NotFound => return (
-                SunDiscReport::without(
-                    SunDiscStatus::NotVisible,
-                    "nothing saturated where the sun should be (hidden, or below the lens's field)",
-                ),
-                None,
-            ),
+            DiscSearch::NotFound => {
+                return (
+                    SunDiscReport::without(
+                        SunDiscStatus::NotVisible,
+                        Some(SunDiscReason::NothingSaturated),
+                    ),
+                    None,
+                )
+            }
             DiscSearch::Rejected(why) => {
-                return (SunDiscReport::without(SunDiscStatus::Rejected, why), None)
+                return (
+                    SunDiscReport::without(
+                        SunDiscStatus::Rejected,
+                        Some(SunDiscReason::Detector(why)),
+                    ),
+                    None,
+                )
             }
         };
         let (x, y) = to_sensor(readout.as_ref(), fix.u, fix.v);
         let Ok(d_c) = self.cfg.sensor.lens.unproject(x, y) else {
             return (
-                SunDiscReport::without(
-                    SunDiscStatus::Rejected,
-                    "the disc lies where the lens model has no direction",
-                ),
+                SunDiscReport::without(SunDiscStatus::Rejected, Some(SunDiscReason::NoDirection)),
                 None,
             );
         };
@@ -298,10 +391,7 @@ impl Engine {
         let elevation = d_l.z.clamp(-1.0, 1.0).asin();
         let Some((_, pb, pe)) = self.disc_pixel(&rt, bearing, elevation) else {
             return (
-                SunDiscReport::without(
-                    SunDiscStatus::Rejected,
-                    "the disc lies where the lens model cannot project",
-                ),
+                SunDiscReport::without(SunDiscStatus::Rejected, Some(SunDiscReason::NoDirection)),
                 None,
             );
         };
@@ -344,11 +434,13 @@ impl Engine {
         let gate = 3.0 * sp.hypot(sd);
         let diff = |a: f64| wrap_pi((disc.bearing_deg - a).to_radians()).to_degrees();
         let mut d = diff(pol);
-        let reject = |out: &mut HeadingSolution, detail: String| {
+        let reject = |out: &mut HeadingSolution, why: SunDiscReason| {
             out.sun_disc.status = SunDiscStatus::Rejected;
-            out.sun_disc.reason = Some(detail.clone().into());
+            out.sun_disc.reason = Some(why);
             if out.error.is_none() {
-                out.error = Some(SolveFailure::SunDisc { detail });
+                out.error = Some(SolveFailure::SunDisc {
+                    detail: why.to_string(),
+                });
             }
         };
         if d.abs() > gate {
@@ -356,11 +448,13 @@ impl Engine {
             if d_alt.abs() > gate {
                 reject(
                     out,
-                    format!(
-                        "the sun disc's bearing {:.2}° disagrees with the polarization's {pol:.2}° (or {pol_alt:.2}°) by {:.2}°, beyond 3σ = {gate:.2}°",
-                        disc.bearing_deg,
-                        d.abs().min(d_alt.abs())
-                    ),
+                    SunDiscReason::Bearing {
+                        disc_deg: disc.bearing_deg,
+                        fit_deg: pol,
+                        alt_deg: pol_alt,
+                        off_deg: d.abs().min(d_alt.abs()),
+                        limit_deg: gate,
+                    },
                 );
                 return;
             }
@@ -382,10 +476,12 @@ impl Engine {
             if de.abs() > tol {
                 reject(
                     out,
-                    format!(
-                        "the sun disc's elevation {:.2}° disagrees with the computed {:.2}° by {:.2}°, beyond {tol:.2}° (wrong time, position or tilt, or a lens that does not match the frames)",
-                        disc.elevation_deg, s.elevation_deg, de.abs()
-                    ),
+                    SunDiscReason::Elevation {
+                        disc_deg: disc.elevation_deg,
+                        expected_deg: s.elevation_deg,
+                        off_deg: de.abs(),
+                        limit_deg: tol,
+                    },
                 );
                 return;
             }

@@ -46,6 +46,10 @@ pub struct DiscWindow {
 pub struct DiscLimits {
     /// Largest width of the saturated core (the disc and its glare), frame pixels.
     pub max_core_px: f64,
+    /// Smallest width of the saturated core, frame pixels: the disc itself, a thousand times
+    /// the sky, always saturates, so a smaller spot (a flare ghost's few clipped pixels, a
+    /// glint) is not the sun.
+    pub min_core_px: f64,
     /// Smallest excess of the glare ring's mean over the sky farther out, full scale.
     pub min_glare: f64,
 }
@@ -54,6 +58,7 @@ impl Default for DiscLimits {
     fn default() -> Self {
         Self {
             max_core_px: 60.0,
+            min_core_px: 1.0,
             min_glare: 0.04,
         }
     }
@@ -82,7 +87,92 @@ pub enum DiscSearch {
     /// Nothing saturated in the windows.
     NotFound,
     /// Something saturated that is not a usable disc, and why.
-    Rejected(String),
+    Rejected(DiscRejection),
+}
+
+/// Why something saturated is not a usable disc (figures in frame pixels and full scale).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum DiscRejection {
+    /// The saturated region touches the frame's edge.
+    FrameEdge,
+    /// Wider than a disc with glare, or reaching past the search window.
+    TooWide {
+        /// Its width (at least), pixels.
+        width: u32,
+        /// The largest allowed.
+        max: f64,
+    },
+    /// Narrower than the sun's disc.
+    TooSmall {
+        /// Its width, pixels.
+        width: u32,
+        /// The disc's.
+        min: f64,
+    },
+    /// Not round once the streaks are set aside.
+    NotRound {
+        /// Widest row, pixels.
+        width: u32,
+        /// Tallest non-streak column, pixels.
+        height: u32,
+        /// Its area over its circle's.
+        fill: f64,
+    },
+    /// No sky around it to measure the glare against.
+    NoSky,
+    /// The glare around it is cut off by the lens's image circle.
+    ImageCircle,
+    /// No glare around it: a reflection or a flare ghost.
+    NoGlare {
+        /// Glare ring over the sky farther out.
+        glare: f64,
+        /// The least a disc has.
+        min: f64,
+    },
+    /// Two sun-like discs of similar glare far apart.
+    TwoDiscs {
+        /// The first's centre.
+        first: [f64; 2],
+        /// The second's.
+        second: [f64; 2],
+    },
+}
+
+impl std::fmt::Display for DiscRejection {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match *self {
+            DiscRejection::FrameEdge => {
+                write!(f, "the saturated region around the sun touches the frame's edge")
+            }
+            DiscRejection::TooWide { width, max } => write!(
+                f,
+                "the saturated region around the sun is wider than a disc with glare ({width} pixels or more, at most {max:.0})"
+            ),
+            DiscRejection::TooSmall { width, min } => write!(
+                f,
+                "a saturated spot narrower than the sun's disc ({width} pixels, the disc {min:.1}): a glint or a flare ghost"
+            ),
+            DiscRejection::NotRound { width, height, fill } => write!(
+                f,
+                "the saturated region is not round ({width}×{height} pixels, {:.0} % of its circle)",
+                100.0 * fill
+            ),
+            DiscRejection::NoSky => write!(f, "no sky around the saturated region"),
+            DiscRejection::ImageCircle => write!(
+                f,
+                "the disc's glare is cut off by the edge of the lens's image circle"
+            ),
+            DiscRejection::NoGlare { glare, min } => write!(
+                f,
+                "a saturated spot without glare around it ({glare:.2} of full scale above the sky, at least {min:.2}): a reflection or a lens-flare ghost"
+            ),
+            DiscRejection::TwoDiscs { first, second } => write!(
+                f,
+                "two sun-like discs with glare, at ({:.1}, {:.1}) and ({:.1}, {:.1}) pixels",
+                first[0], first[1], second[0], second[1]
+            ),
+        }
+    }
 }
 
 /// Buffers of the search, reused from frame to frame.
@@ -110,7 +200,7 @@ struct Box2 {
 /// One component's verdict.
 enum Verdict {
     Pass(DiscFix),
-    Fail(String),
+    Fail(DiscRejection),
 }
 
 /// Looks for the sun disc inside `windows` of `frame`.
@@ -122,7 +212,7 @@ pub fn find_sun_disc(
 ) -> DiscSearch {
     let mut passed = std::mem::take(&mut scratch.passed);
     passed.clear();
-    let mut failed: Option<(u32, String)> = None;
+    let mut failed: Option<(u32, DiscRejection)> = None;
     for win in windows {
         let Some(bx) = clip(frame, win) else { continue };
         search_window(
@@ -151,10 +241,10 @@ pub fn find_sun_disc(
                     && (o.u - best.u).hypot(o.v - best.v) > 2.0 * best.core_px.max(o.core_px)
             });
             match rival {
-                Some(o) => DiscSearch::Rejected(format!(
-                    "two sun-like discs with glare, at ({:.1}, {:.1}) and ({:.1}, {:.1}) pixels",
-                    best.u, best.v, o.u, o.v
-                )),
+                Some(o) => DiscSearch::Rejected(DiscRejection::TwoDiscs {
+                    first: [best.u, best.v],
+                    second: [o.u, o.v],
+                }),
                 None => DiscSearch::Found(*best),
             }
         }
@@ -284,16 +374,19 @@ fn judge(frame: &RawFrame<'_>, bx: Box2, limits: &DiscLimits, s: &mut DiscScratc
         }
     }
     if clipped_frame {
-        return Verdict::Fail(
-            "the saturated region around the sun touches the frame's edge".into(),
-        );
+        return Verdict::Fail(DiscRejection::FrameEdge);
+    }
+    if f64::from(wmax) < limits.min_core_px {
+        return Verdict::Fail(DiscRejection::TooSmall {
+            width: wmax,
+            min: limits.min_core_px,
+        });
     }
     if clipped_window || f64::from(wmax) > limits.max_core_px {
-        return Verdict::Fail(format!(
-            "the saturated region around the sun is wider than a disc with glare ({} pixels or more, at most {:.0})",
-            wmax,
-            limits.max_core_px
-        ));
+        return Verdict::Fail(DiscRejection::TooWide {
+            width: wmax,
+            max: limits.max_core_px,
+        });
     }
     // Roundness with the streaks set aside.
     let hmax = s
@@ -304,15 +397,16 @@ fn judge(frame: &RawFrame<'_>, bx: Box2, limits: &DiscLimits, s: &mut DiscScratc
         .map(|(&c, _)| c)
         .max()
         .unwrap_or(wmax);
-    let area: u32 = s.cols.iter().map(|&c| c.min(wmax + 2)).sum();
+    let area: u32 = s.cols.iter().map(|&c| c.min(wmax)).sum();
     let circle = std::f64::consts::PI * f64::from(wmax).powi(2) / 4.0;
     let ratio = f64::from(hmax) / f64::from(wmax.max(1));
     let fill = f64::from(area) / circle.max(1.0);
     if !(0.5..=2.0).contains(&ratio) || !(0.45..=1.6).contains(&fill) {
-        return Verdict::Fail(format!(
-            "the saturated region is not round ({wmax}×{hmax} pixels, {:.0} % of its circle)",
-            100.0 * fill
-        ));
+        return Verdict::Fail(DiscRejection::NotRound {
+            width: wmax,
+            height: hmax,
+            fill,
+        });
     }
     // A first centre: columns from every pixel, rows from the non-streak columns (every
     // pixel when all columns bloom).
@@ -375,7 +469,7 @@ fn judge(frame: &RawFrame<'_>, bx: Box2, limits: &DiscLimits, s: &mut DiscScratc
         ring(cu, cv, r + 1.0, 2.0 * r + 2.0),
         ring(cu, cv, 3.0 * r + 3.0, 4.0 * r + 5.0),
     ) else {
-        return Verdict::Fail("no sky around the saturated region".into());
+        return Verdict::Fail(DiscRejection::NoSky);
     };
     // Where the lens's image circle ends the glare is cut off: no symmetric centroid there.
     let dark = (2.0 * r + 3.0).ceil() as i64;
@@ -389,16 +483,14 @@ fn judge(frame: &RawFrame<'_>, bx: Box2, limits: &DiscLimits, s: &mut DiscScratc
         }
     }
     if cut {
-        return Verdict::Fail(
-            "the disc's glare is cut off by the edge of the lens's image circle".into(),
-        );
+        return Verdict::Fail(DiscRejection::ImageCircle);
     }
     let glare = inner - outer;
     if glare < limits.min_glare {
-        return Verdict::Fail(format!(
-            "a saturated spot without glare around it ({:.2} of full scale above the sky, at least {:.2}): a reflection or a lens-flare ghost",
-            glare, limits.min_glare
-        ));
+        return Verdict::Fail(DiscRejection::NoGlare {
+            glare,
+            min: limits.min_glare,
+        });
     }
     // The sky under the glare: a plane fitted to the outer ring.
     let plane = sky_plane(frame, cu, cv, 3.0 * r + 3.0, 4.0 * r + 5.0, &in_streak);
@@ -633,7 +725,9 @@ mod tests {
         ghost.r_sat = 0.0;
         ghost.extra.push((100.0, 100.0, 8.0, 1.2));
         match search(&ghost.render(200, 200), 100.0, 100.0, 40.0) {
-            DiscSearch::Rejected(why) => assert!(why.contains("without glare"), "{why}"),
+            DiscSearch::Rejected(why) => {
+                assert!(matches!(why, DiscRejection::NoGlare { .. }), "{why}")
+            }
             other => panic!("{other:?}"),
         }
         let mut glint = Scene::at(0.0, 0.0);
@@ -663,9 +757,13 @@ mod tests {
                 .push((70.0 + 12.0 * k, 100.0 + 6.0 * (k * 1.3).sin(), 9.0, 1.3));
         }
         match search(&cloud.render(200, 200), 100.0, 100.0, 60.0) {
-            DiscSearch::Rejected(why) => {
-                assert!(why.contains("round") || why.contains("wider"), "{why}")
-            }
+            DiscSearch::Rejected(why) => assert!(
+                matches!(
+                    why,
+                    DiscRejection::NotRound { .. } | DiscRejection::TooWide { .. }
+                ),
+                "{why}"
+            ),
             other => panic!("{other:?}"),
         }
         // A saturated region larger than the window (the older simulator's sun, a sky
@@ -673,7 +771,9 @@ mod tests {
         let mut big = Scene::at(100.0, 100.0);
         big.r_sat = 45.0;
         match search(&big.render(200, 200), 100.0, 100.0, 30.0) {
-            DiscSearch::Rejected(why) => assert!(why.contains("wider"), "{why}"),
+            DiscSearch::Rejected(why) => {
+                assert!(matches!(why, DiscRejection::TooWide { .. }), "{why}")
+            }
             other => panic!("{other:?}"),
         }
     }
@@ -682,7 +782,7 @@ mod tests {
     fn a_disc_at_the_frame_edge_is_refused() {
         let img = Scene::at(3.0, 100.0).render(200, 200);
         match search(&img, 10.0, 100.0, 30.0) {
-            DiscSearch::Rejected(why) => assert!(why.contains("edge"), "{why}"),
+            DiscSearch::Rejected(why) => assert_eq!(why, DiscRejection::FrameEdge),
             other => panic!("{other:?}"),
         }
     }

@@ -290,12 +290,7 @@ impl HeadingMsg {
                 .map(ToString::to_string)
                 .unwrap_or_default(),
             sun_disc: s.sun_disc.status.name().into(),
-            sun_disc_reason: s
-                .sun_disc
-                .reason
-                .as_deref()
-                .map(str::to_owned)
-                .unwrap_or_default(),
+            sun_disc_reason: s.sun_disc.reason.map(|r| r.to_string()).unwrap_or_default(),
             sun_disc_bearing_deg: nan_for(s.sun_disc.bearing_deg),
             sun_disc_bearing_std_deg: nan_for(s.sun_disc.bearing_std_deg),
             sun_disc_elevation_deg: nan_for(s.sun_disc.elevation_deg),
