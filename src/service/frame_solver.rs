@@ -325,9 +325,14 @@ impl FrameSolver {
             },
             (None, Err(why)) => undecodable(why),
         };
-        // Solved as level although tilt is configured: published, but not as valid.
-        if let (Err(message), None) = (attitude, &solution.error) {
-            solution.error = Some(SolveFailure::Attitude { message });
+        // Solved as level although tilt is configured: published, but not as valid. Where the
+        // fit reached a heading that an integrity check then refused (the sun disc's or the
+        // fit's elevation against SPA's, which a tilt left out moves), the missing attitude is
+        // the reason to name.
+        if let Err(message) = attitude {
+            if solution.error.is_none() || solution.heading_deg.is_some() {
+                solution.error = Some(SolveFailure::Attitude { message });
+            }
         }
         solution
     }
