@@ -121,8 +121,10 @@ fn stage_benches(c: &mut Criterion) {
 }
 
 /// The live view while a viewer watches: the capture on the processing thread (a grid of at
-/// most 180 units a side from the frame just solved) and the renderer thread's three images at
-/// 360 pixels with their PNG encoding; each runs at most 3 times a second.
+/// most 180 units a side from the frame just solved; `capture` makes the grid too, as the
+/// daemon does once per engine, `capture_on_grid` reads a grid made before) and the renderer
+/// thread's three images at 360 pixels with their PNG encoding; each runs at most twice a
+/// second.
 fn live_view_benches(c: &mut Criterion) {
     use image::codecs::png::{CompressionType, FilterType, PngEncoder};
     use image::ImageEncoder;
@@ -134,6 +136,19 @@ fn live_view_benches(c: &mut Criterion) {
     engine.process(&frame, &ctx);
     g.bench_function("capture", |b| {
         b.iter(|| black_box(SkyView::capture(&engine, black_box(&frame), true, None)))
+    });
+    // What the daemon does: the grid made once per engine, each capture reading its units.
+    let grid = skycompass::figures::live::ViewGrid::of(engine.geometry()).expect("grid");
+    g.bench_function("capture_on_grid", |b| {
+        b.iter(|| {
+            black_box(SkyView::capture_on(
+                &grid,
+                &engine,
+                black_box(&frame),
+                true,
+                None,
+            ))
+        })
     });
     let view = SkyView::capture(&engine, &frame, true, None).expect("view");
     g.bench_function("render_360", |b| {

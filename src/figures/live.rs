@@ -12,6 +12,7 @@ use super::aop::residual_range;
 use super::sky::{self, Colormap, OverlayGeometry, Overlays, Reduce, SkyGrid, SkyImageError};
 use crate::engine::Engine;
 use crate::geometry::coordinates::{levelling_rotation, stereo, transfer_axial, Tilt, C64};
+use crate::measure::UnitGeometry;
 use crate::pixel::{PixelError, RawFrame};
 use crate::sky::{neutral_points, ModelField, SunPos};
 use image::{GrayImage, RgbImage};
@@ -66,6 +67,61 @@ fn wrap_axial_deg(x: f64) -> f64 {
     }
 }
 
+/// Which units a [`SkyView`] of a unit table reads, and the cell each goes to: every
+/// `stride`-th unit row and column of the FOV, found in one pass over the table. Made once per
+/// engine ([`ViewGrid::of`]), so that a capture reads its grid's units and no others.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct ViewGrid {
+    /// The FOV's first unit row and column.
+    r0: u32,
+    c0: u32,
+    /// Unit rows and columns between two cells.
+    stride: u32,
+    /// Cells per row, and rows.
+    width: usize,
+    height: usize,
+    /// (unit index, cell) of every unit on the grid, in the table's order.
+    units: Vec<(u32, u32)>,
+    /// Units in the table it was made of.
+    of_units: usize,
+}
+
+impl ViewGrid {
+    /// The grid of `g` (None when the FOV holds no unit, or more than 2³² of them).
+    pub fn of(g: &UnitGeometry) -> Option<Self> {
+        let r0 = *g.rows.iter().min()?;
+        let r1 = *g.rows.iter().max()?;
+        let c0 = *g.cols.iter().min()?;
+        let c1 = *g.cols.iter().max()?;
+        let extent = (r1 - r0 + 1).max(c1 - c0 + 1) as usize;
+        let stride = extent.div_ceil(MAX_CELLS).max(1) as u32;
+        let width = ((c1 - c0) / stride + 1) as usize;
+        let height = ((r1 - r0) / stride + 1) as usize;
+        let mut units = Vec::new();
+        for (i, (&r, &c)) in g.rows.iter().zip(&g.cols).enumerate() {
+            let (r, c) = (r - r0, c - c0);
+            if r % stride == 0 && c % stride == 0 {
+                let cell = (r / stride) as usize * width + (c / stride) as usize;
+                units.push((u32::try_from(i).ok()?, u32::try_from(cell).ok()?));
+            }
+        }
+        Some(Self {
+            r0,
+            c0,
+            stride,
+            width,
+            height,
+            units,
+            of_units: g.len(),
+        })
+    }
+
+    /// Cells per row and rows.
+    pub fn size(&self) -> (usize, usize) {
+        (self.width, self.height)
+    }
+}
+
 impl SkyView {
     /// The view of `frame` as `engine` measured it: `fitted` when the engine's last fit
     /// ([`Engine::last_fit`]) is this frame's, `tilt` the roll and pitch it was solved with.
@@ -76,20 +132,41 @@ impl SkyView {
         fitted: bool,
         tilt: Option<Tilt>,
     ) -> Option<Self> {
+        Self::capture_on(
+            &ViewGrid::of(engine.geometry())?,
+            engine,
+            frame,
+            fitted,
+            tilt,
+        )
+    }
+
+    /// [`SkyView::capture`] on a grid made before ([`ViewGrid::of`] the engine's geometry):
+    /// reads only the grid's units. None also when `grid` is not the engine's.
+    pub fn capture_on(
+        grid: &ViewGrid,
+        engine: &Engine,
+        frame: &RawFrame<'_>,
+        fitted: bool,
+        tilt: Option<Tilt>,
+    ) -> Option<Self> {
         let cfg = engine.config();
         let g = engine.geometry();
-        if frame.width() != cfg.sensor.width || frame.height() != cfg.sensor.height || g.is_empty()
+        if frame.width() != cfg.sensor.width
+            || frame.height() != cfg.sensor.height
+            || g.is_empty()
+            || grid.of_units != g.len()
         {
             return None;
         }
-        let r0 = *g.rows.iter().min()?;
-        let r1 = *g.rows.iter().max()?;
-        let c0 = *g.cols.iter().min()?;
-        let c1 = *g.cols.iter().max()?;
-        let extent = (r1 - r0 + 1).max(c1 - c0 + 1) as usize;
-        let stride = extent.div_ceil(MAX_CELLS).max(1) as u32;
-        let width = ((c1 - c0) / stride + 1) as usize;
-        let height = ((r1 - r0) / stride + 1) as usize;
+        let ViewGrid {
+            r0,
+            c0,
+            stride,
+            width,
+            height,
+            ..
+        } = *grid;
         let mut aop = vec![f32::NAN; width * height];
         let mut dop = vec![f32::NAN; width * height];
         let mut residual = vec![f32::NAN; width * height];
@@ -107,11 +184,8 @@ impl SkyView {
         let params = engine.last_fit().filter(|_| fitted);
         let model =
             params.map(|p| ModelField::new(cfg.solver.model, SunPos::new(p.chi, p.beta), p.atmos));
-        for i in 0..g.len() {
-            let (r, c) = (g.rows[i] - r0, g.cols[i] - c0);
-            if r % stride != 0 || c % stride != 0 {
-                continue;
-            }
+        for &(i, cell) in &grid.units {
+            let (i, cell) = (i as usize, cell as usize);
             let Some(q) = frame.get_unit(g.rows[i], g.cols[i]) else {
                 continue;
             };
@@ -129,8 +203,8 @@ impl SkyView {
             if s0 < filter.dark_floor {
                 continue;
             }
-            let cell = (r / stride) as usize * width + (c / stride) as usize;
-            let p = s1.hypot(s2) / s0;
+            // (No hypot: s1, s2 are of the order of s0, far from overflow.)
+            let p = (s1 * s1 + s2 * s2).sqrt() / s0;
             dop[cell] = p.clamp(0.0, 1.0) as f32;
             let saturated = q.iter().any(|&v| v >= max);
             if saturated || p <= 0.0 {
@@ -145,11 +219,10 @@ impl SkyView {
                 continue;
             };
             // The residual where the fit saw it: in the levelled frame when tilted (the
-            // transfer takes a unit doubled angle).
-            let m = m / m.norm();
+            // transfer takes a unit doubled angle; level, only m's angle is used).
             let (d, z, m) = match &rotation {
                 None => (g.dirs[i], g.zeta[i], m),
-                Some(rot) => match transfer_axial(rot, &g.dirs[i], m)
+                Some(rot) => match transfer_axial(rot, &g.dirs[i], m / m.norm())
                     .and_then(|(d2, m2)| stereo(&d2).map(|z2| (d2, z2, m2)))
                 {
                     Some(v) => v,
@@ -158,7 +231,8 @@ impl SkyView {
             };
             let w = field.at(&d, z);
             if w.norm_sqr() > 0.0 {
-                residual[cell] = wrap_axial_deg(0.5 * (w.arg() - m.arg()).to_degrees()) as f32;
+                // Model − measured: half the angle of w·m̄, one atan2.
+                residual[cell] = wrap_axial_deg(0.5 * (w * m.conj()).arg().to_degrees()) as f32;
             }
         }
 
@@ -320,6 +394,24 @@ mod tests {
             assert!(sol.is_valid(), "{:?}", sol.error);
             let v = SkyView::capture(&engine, &frame, true, tilt).unwrap();
             assert!(v.width.max(v.height) <= MAX_CELLS);
+            // The grid made once reads the same units into the same cells; a grid of another
+            // unit table (a narrower FOV) is refused, not read out of place.
+            let grid = ViewGrid::of(engine.geometry()).unwrap();
+            assert_eq!(grid.size(), (v.width, v.height));
+            let again = SkyView::capture_on(&grid, &engine, &frame, true, tilt).unwrap();
+            let bits = |x: &[f32]| x.iter().map(|v| v.to_bits()).collect::<Vec<_>>();
+            assert_eq!(bits(&again.residual_deg), bits(&v.residual_deg));
+            let narrow = Engine::new(
+                EngineConfig {
+                    fov_deg: 60.0,
+                    ..engine.config().clone()
+                },
+                None,
+            )
+            .unwrap();
+            let other = ViewGrid::of(narrow.geometry()).unwrap();
+            assert!(other.units.len() < grid.units.len());
+            assert!(SkyView::capture_on(&other, &engine, &frame, true, tilt).is_none());
             // The residual is the fit's: its typical size that of the fit's RMS (the median of
             // |x| is 0.67 σ for Gaussian noise), not larger, not zero.
             let mut r: Vec<f32> = v

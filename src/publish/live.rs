@@ -30,8 +30,11 @@ use std::time::{Duration, Instant};
 
 /// How long one request from a viewer keeps the images coming.
 pub const WANTED_FOR: Duration = Duration::from_secs(3);
-/// Most captures per second while someone watches.
-pub const MAX_RATE_HZ: f64 = 3.0;
+/// Most captures per second while someone watches: the status page asks for `/live.json`
+/// every 400 ms and loads the images when they are new, so two sets a second is all a viewer
+/// sees (each capture costs the processing thread its grid's units and the renderer three
+/// images).
+pub const MAX_RATE_HZ: f64 = 2.0;
 /// Most raw-mosaic captures per second while someone asks for it.
 pub const RAW_RATE_HZ: f64 = 1.0;
 /// Largest side of a sky image, pixels.

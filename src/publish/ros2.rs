@@ -184,7 +184,18 @@ pub struct DiagnosticContext<'a> {
     pub frame_rate_hz: Option<f64>,
 }
 
-/// The level and message of a report.
+/// The level of a report: [`LEVEL_OK`] for a valid heading, [`LEVEL_WARN`] for a valid one
+/// whose half-turn choice is unsafe, [`LEVEL_ERROR`] without one (no text made: it is read
+/// every frame, the message only when diagnostics are due).
+pub fn level(report: &HeadingReport) -> u8 {
+    match report.solution() {
+        Some(s) if s.is_valid() && s.ambiguity_resolved => LEVEL_OK,
+        Some(s) if s.is_valid() => LEVEL_WARN,
+        _ => LEVEL_ERROR,
+    }
+}
+
+/// The level ([`level`]) and message of a report.
 pub fn level_of(report: &HeadingReport) -> (u8, String) {
     match report.solution() {
         Some(s) if s.is_valid() && s.ambiguity_resolved => (LEVEL_OK, "heading valid".into()),
@@ -426,7 +437,7 @@ impl Ros2Publisher {
                 self.warn(shared, "Imu", e);
             }
         }
-        let (level, _) = level_of(report);
+        let level = level(report);
         let period = Duration::from_secs_f64(self.cfg.diagnostics_period_s);
         let due = self
             .last_diagnostics
@@ -522,6 +533,8 @@ mod tests {
         };
         let d = diagnostics_message(&invalid, &cfg, ctx);
         assert_eq!(d.status[0].level, LEVEL_ERROR);
+        assert_eq!(level(&invalid), LEVEL_ERROR);
+        assert_eq!(level(&tilted), LEVEL_OK);
         assert!(
             d.status[0].message.contains("88 units too dark"),
             "{}",
@@ -549,6 +562,7 @@ mod tests {
         assert!(imu_message(&unsafe_choice, &cfg).is_none());
         let d = diagnostics_message(&unsafe_choice, &cfg, ctx);
         assert_eq!(d.status[0].level, LEVEL_WARN);
+        assert_eq!(level(&unsafe_choice), LEVEL_WARN);
         assert!(
             d.status[0].message.contains("half-turn"),
             "{}",

@@ -239,6 +239,8 @@ pub struct FrameSolver {
     tilt: TiltFrom,
     static_position: Option<Position>,
     max_age: Duration,
+    /// The live view's grid of the last frame geometry captured, made once per engine.
+    view_grid: Option<(Option<SourceGeometry>, crate::figures::live::ViewGrid)>,
 }
 
 impl FrameSolver {
@@ -252,6 +254,7 @@ impl FrameSolver {
             max_age: Duration::from_secs_f64(cfg.inputs.max_age_s),
             engines,
             inputs,
+            view_grid: None,
         }
     }
 
@@ -260,6 +263,7 @@ impl FrameSolver {
     pub fn reload(&mut self, engines: Engines) {
         self.static_position = engines.tuning().position();
         self.engines = engines;
+        self.view_grid = None;
     }
 
     /// The engines.
@@ -276,9 +280,20 @@ impl FrameSolver {
         fitted: bool,
         tilt: Option<Tilt>,
     ) -> Option<crate::figures::live::SkyView> {
+        use crate::figures::live::{SkyView, ViewGrid};
         let raw = frame.raw().ok()?;
         let engine = self.engines.for_geometry(frame.geometry).ok()?;
-        crate::figures::live::SkyView::capture(engine, &raw, fitted, tilt)
+        // The grid's pass over every unit once per engine, not once per capture (the units
+        // of a geometry stay until the engines are reloaded, which forgets it).
+        if self
+            .view_grid
+            .as_ref()
+            .is_none_or(|(g, _)| *g != frame.geometry)
+        {
+            self.view_grid = Some((frame.geometry, ViewGrid::of(engine.geometry())?));
+        }
+        let (_, grid) = self.view_grid.as_ref()?;
+        SkyView::capture_on(grid, engine, &raw, fitted, tilt)
     }
 
     /// The attitude the frame is solved with (see [`TiltFrom::for_solving`]).
