@@ -53,6 +53,10 @@ const ROS2_CHILD: &str = "SKYCOMPASS_BENCH_ROS2_RECORDING";
 /// Set, with the HTTP port, in the copy of the benchmark that watches the status page.
 #[cfg(feature = "ros2")]
 const VIEWER_CHILD: &str = "SKYCOMPASS_BENCH_VIEWER";
+/// Set, with the gpsd JSON port, in the copy of the benchmark that reads which frames were
+/// sent as Imu.
+#[cfg(feature = "ros2")]
+const JSON_CHILD: &str = "SKYCOMPASS_BENCH_JSON";
 
 /// Start-up left out of the steady state: the unit table and the first cold solve.
 const WARMUP: Duration = Duration::from_secs(2);
@@ -68,6 +72,9 @@ struct Run {
     steady_wall: f64,
     steady_cpu: f64,
     steady_frames: u64,
+    /// When the run started, and its steady state's start and end.
+    started: Instant,
+    steady: (Instant, Instant),
 }
 
 impl Run {
@@ -82,21 +89,22 @@ impl Run {
     }
 }
 
-/// Runs the daemon for [`WARMUP`] + `window`.
-fn timed(cfg: Config, window: Duration) -> Run {
+/// Runs the daemon for `warmup` + `window`.
+fn timed(cfg: Config, warmup: Duration, window: Duration) -> Run {
     let control = Arc::new(Control::default());
     // Once a frame (and at least every 250 ms without one): counts the frames.
     let loops = Arc::new(AtomicU64::new(0));
     let stopper = {
         let (c, loops) = (control.clone(), loops.clone());
         std::thread::spawn(move || {
-            std::thread::sleep(WARMUP);
+            std::thread::sleep(warmup);
             let (c1, w1, f1) = (cpu_seconds(), Instant::now(), loops.load(SeqCst));
             std::thread::sleep(window);
             let steady = (
                 w1.elapsed().as_secs_f64(),
                 cpu_seconds() - c1,
                 loops.load(SeqCst) - f1,
+                (w1, Instant::now()),
             );
             c.stop.store(true, SeqCst);
             steady
@@ -116,7 +124,7 @@ fn timed(cfg: Config, window: Duration) -> Run {
     };
     let summary = run(cfg, None, &Default::default(), control, &hooks).expect("run");
     let (wall, cpu) = (w0.elapsed().as_secs_f64(), cpu_seconds() - c0);
-    let (steady_wall, steady_cpu, steady_frames) = stopper.join().expect("stopper");
+    let (steady_wall, steady_cpu, steady_frames, steady) = stopper.join().expect("stopper");
     Run {
         summary,
         wall,
@@ -124,6 +132,8 @@ fn timed(cfg: Config, window: Duration) -> Run {
         steady_wall,
         steady_cpu,
         steady_frames,
+        started: w0,
+        steady,
     }
 }
 
@@ -169,7 +179,7 @@ impl Variant {
 #[cfg(feature = "ros2")]
 struct Subscriber {
     child: std::process::Child,
-    stamps: std::thread::JoinHandle<std::collections::HashSet<i64>>,
+    stamps: std::thread::JoinHandle<Vec<(Instant, i64)>>,
 }
 
 #[cfg(feature = "ros2")]
@@ -195,11 +205,11 @@ impl Subscriber {
         std::thread::spawn(move || std::io::copy(&mut err, &mut std::io::sink()));
         let out = child.stdout.take().expect("stdout");
         let stamps = std::thread::spawn(move || {
-            let mut seen = std::collections::HashSet::new();
+            let mut seen = Vec::new();
             for line in std::io::BufReader::new(out).lines().map_while(Result::ok) {
                 if let Ok(v) = serde_json::from_str::<serde_json::Value>(&line) {
                     if v["topic"] == "imu" {
-                        seen.extend(v["stamp_ns"].as_i64());
+                        seen.extend(v["stamp_ns"].as_i64().map(|s| (Instant::now(), s)));
                     }
                 }
             }
@@ -208,11 +218,85 @@ impl Subscriber {
         Some(Self { child, stamps })
     }
 
-    /// Distinct Imu received.
-    fn stop(mut self) -> usize {
+    /// The Imu received, with their arrival times.
+    fn stop(mut self) -> Vec<(Instant, i64)> {
         let _ = self.child.kill();
         let _ = self.child.wait();
-        self.stamps.join().map_or(0, |s| s.len())
+        self.stamps.join().unwrap_or_default()
+    }
+}
+
+/// A gpsd JSON client in a process of its own (this benchmark again, [`JSON_CHILD`]): the
+/// capture times (milliseconds) of the frames the ATT objects say got an Imu (a valid heading
+/// whose half-turn choice is safe), with their arrival times, collected as they arrive.
+#[cfg(feature = "ros2")]
+struct JsonClient {
+    child: std::process::Child,
+    sent: std::thread::JoinHandle<Vec<(Instant, i64)>>,
+}
+
+#[cfg(feature = "ros2")]
+impl JsonClient {
+    fn start(port: u16) -> Self {
+        let exe = std::env::current_exe().expect("benchmark executable");
+        let mut child = std::process::Command::new(exe)
+            .arg("--bench")
+            .env(JSON_CHILD, port.to_string())
+            .env_remove(ROS2_CHILD)
+            .stdout(std::process::Stdio::piped())
+            .spawn()
+            .expect("JSON client");
+        let out = child.stdout.take().expect("stdout");
+        let sent = std::thread::spawn(move || {
+            std::io::BufReader::new(out)
+                .lines()
+                .map_while(Result::ok)
+                .filter_map(|l| l.trim().parse().ok().map(|ms| (Instant::now(), ms)))
+                .collect()
+        });
+        Self { child, sent }
+    }
+
+    /// Once the daemon has stopped (the client ends with the connection).
+    fn stop(mut self) -> Vec<(Instant, i64)> {
+        let _ = self.child.wait();
+        self.sent.join().unwrap_or_default()
+    }
+}
+
+/// The JSON client's process: prints the capture time (ms) of every ATT object that had an
+/// Imu sent, until the daemon closes the connection.
+#[cfg(feature = "ros2")]
+fn read_json_output(port: u16) {
+    use std::io::Write;
+    let deadline = Instant::now() + Duration::from_secs(20);
+    let mut stream = loop {
+        if let Ok(s) = TcpStream::connect(("127.0.0.1", port)) {
+            break s;
+        }
+        if Instant::now() > deadline {
+            return;
+        }
+        std::thread::sleep(Duration::from_millis(5));
+    };
+    let _ = stream.write_all(b"?WATCH={\"enable\":true,\"json\":true};\n");
+    let mut out = std::io::stdout().lock();
+    for line in std::io::BufReader::new(stream)
+        .lines()
+        .map_while(Result::ok)
+    {
+        let Ok(v) = serde_json::from_str::<serde_json::Value>(&line) else {
+            continue;
+        };
+        if v["class"] == "ATT" && v["status"] == "valid" && v["ambiguity_resolved"] == true {
+            let t = v["time"]
+                .as_str()
+                .and_then(|t| t.parse::<chrono::DateTime<chrono::Utc>>().ok());
+            if let Some(t) = t {
+                let _ = writeln!(out, "{}", t.timestamp_millis());
+                let _ = out.flush();
+            }
+        }
     }
 }
 
@@ -282,17 +366,23 @@ fn ros2_cpu(rec: &std::path::Path) {
         assert!(ok.is_ok_and(|s| s.success()), "ip {args:?}");
     }
     let reps = env_or("SKYCOMPASS_BENCH_REPS", 5.0).round() as usize;
-    let window = Duration::from_secs_f64(env_or("SKYCOMPASS_BENCH_WINDOW_S", 4.0));
+    let window = Duration::from_secs_f64(env_or("SKYCOMPASS_BENCH_WINDOW_S", 3.0));
+    // Start-up, and DDS discovery: Cyclone and RustDDS take a few seconds to match the Imu
+    // writer and reader (what the subscriber receives before is not counted).
+    let warmup = Duration::from_secs_f64(env_or("SKYCOMPASS_BENCH_WARMUP_S", 3.0));
     let pos = full_resolution_position();
     let mut base = replay_config(rec, pos);
     base.source.replay.looping = true;
     base.source.replay.speed = ReplaySpeed::Recorded;
-    base.publish.json_tcp = None;
-    let port = free_port();
+    let (port, json_port) = (free_port(), free_port());
+    // In every variant: a gpsd JSON client, whose ATT objects say which frames got an Imu.
+    base.publish.json_tcp = Some(([127, 0, 0, 1], json_port).into());
     let n = Variant::ALL.len();
     let (mut cpu, mut ms) = (vec![Vec::new(); n], vec![Vec::new(); n]);
     let (mut rise_cpu, mut rise_ms) = (vec![Vec::new(); n], vec![Vec::new(); n]);
-    let (mut sent, mut heard, mut images) = (0, None::<usize>, 0);
+    // Frames of the steady states with a subscriber, the Imu it received of them, and the
+    // seconds from a run's start to its first Imu.
+    let (mut sent, mut heard, mut first, mut images) = (0, None::<usize>, Vec::new(), 0);
     let started = Instant::now();
     for round in 0..reps {
         let mut this = vec![None; n];
@@ -308,20 +398,36 @@ fn ros2_cpu(rec: &std::path::Path) {
                 v,
                 Variant::Ros2Alone | Variant::Ros2Heard | Variant::Ros2Watched
             );
-            let run_s = (WARMUP + window).as_secs_f64();
+            let run_s = (warmup + window).as_secs_f64();
             let subscriber = matches!(v, Variant::Ros2Heard | Variant::Ros2Watched)
                 .then(|| Subscriber::start(run_s + 30.0))
                 .flatten();
             let viewer = (v == Variant::Ros2Watched).then(|| Viewer::start(port));
-            let r = timed(cfg, window);
+            let json = JsonClient::start(json_port);
+            let r = timed(cfg, warmup, window);
+            let json = json.stop();
             if let Some(viewer) = viewer {
                 let got = viewer.stop();
                 assert!(got > 0, "the status page got no image");
                 images += got;
             }
             if let Some(s) = subscriber {
-                sent += r.summary.solved;
-                *heard.get_or_insert(0) += s.stop();
+                let got = s.stop();
+                let (from, to) = r.steady;
+                // The Imu sent in steady state, and which of them arrived (at any time).
+                let expected: std::collections::BTreeSet<i64> = json
+                    .iter()
+                    .filter(|(at, _)| (from..to).contains(at))
+                    .map(|(_, ms)| *ms)
+                    .collect();
+                let received: std::collections::BTreeSet<i64> =
+                    got.iter().map(|(_, ns)| ns.div_euclid(1_000_000)).collect();
+                sent += expected.len();
+                *heard.get_or_insert(0) += expected.intersection(&received).count();
+                first.extend(
+                    got.first()
+                        .map(|(at, _)| at.duration_since(r.started).as_secs_f64()),
+                );
             }
             cpu[i].push(r.cpu_percent());
             ms[i].push(r.ms_per_frame());
@@ -359,8 +465,9 @@ fn ros2_cpu(rec: &std::path::Path) {
         );
     }
     println!(
-        "  the Cyclone DDS subscriber received {} distinct Imu of the {sent} valid headings of its runs; the viewer fetched {images} images",
+        "  the Cyclone DDS subscriber received {} of the {sent} Imu sent in the steady states of its runs (its first Imu {} s after a run's start); the viewer fetched {images} images",
         heard.map_or("no (SKYCOMPASS_PYTHON not set)".to_string(), |n| n.to_string()),
+        if first.is_empty() { "-".to_string() } else { spread(&first, 1) },
     );
 }
 
@@ -422,6 +529,11 @@ fn main() {
         return;
     }
     #[cfg(feature = "ros2")]
+    if let Some(port) = std::env::var(JSON_CHILD).ok().and_then(|p| p.parse().ok()) {
+        read_json_output(port);
+        return;
+    }
+    #[cfg(feature = "ros2")]
     if let Some(rec) = std::env::var_os(ROS2_CHILD) {
         ros2_cpu(std::path::Path::new(&rec));
         return;
@@ -448,7 +560,7 @@ fn main() {
         cfg.publish.json_tcp = None;
         let (mut rates, mut cpus) = (Vec::new(), Vec::new());
         for _ in 0..3 {
-            let r = timed(cfg.clone(), Duration::from_secs(2));
+            let r = timed(cfg.clone(), WARMUP, Duration::from_secs(2));
             assert_eq!(r.summary.frames, r.summary.solved);
             rates.push(r.summary.frames as f64 / r.wall);
             cpus.push(r.cpu / r.summary.frames as f64 * 1e3);
@@ -489,7 +601,7 @@ fn main() {
             }
             lat
         });
-        let r = timed(cfg, Duration::from_secs(10));
+        let r = timed(cfg, WARMUP, Duration::from_secs(10));
         let mut lat = client.join().expect("client");
         println!(
             "replay at {FPS} fps: {} frames in {:.2} s, CPU {:.1} % of one core in steady state, {:.2} ms per frame ({:.1} % over the whole run, start-up included), latency p50 {:.2} ms, p99 {:.2} ms ({} frames measured, the first a cold solve)",
