@@ -5,14 +5,18 @@
 //!
 //! With the `ros2` feature, part 3: the CPU at 22 fps of the daemon without and with ROS 2
 //! publishing and the live view watched, in a network namespace of the benchmark's own (DDS
-//! discovery stays on its `lo`). The variants alternate, in a rotating order, for
-//! `SKYCOMPASS_BENCH_REPS` rounds (default 5) of `SKYCOMPASS_BENCH_WINDOW_S` seconds of steady
-//! state each (default 4, after 2 s of start-up); the CPU time is the process's own (user +
-//! system from `getrusage`), which the Cyclone DDS subscriber (`SKYCOMPASS_PYTHON`, as in the
-//! tests) and the status-page viewer do not enter: each runs in a process of its own. Every
-//! figure is a median over the rounds with its range, and every rise is the median of the
-//! rounds' own differences (the variants of one round run seconds apart, under the same load).
-//! `SKYCOMPASS_BENCH_ONLY=ros2` runs part 3 alone.
+//! discovery stays on its `lo`). Five variants (no HTTP listener and no ROS 2; the live view
+//! on, unwatched; and ROS 2 publishing; and a Cyclone DDS subscriber; and the status page
+//! watched) alternate, in a rotating order, for `SKYCOMPASS_BENCH_REPS` rounds (default 5) of
+//! `SKYCOMPASS_BENCH_WINDOW_S` seconds of steady state each (default 3, after
+//! `SKYCOMPASS_BENCH_WARMUP_S`, default 3, of start-up and DDS discovery). The CPU time is the
+//! process's own (user + system from `getrusage`, all threads); the Cyclone DDS subscriber
+//! (`SKYCOMPASS_PYTHON`, as in the tests), the status-page viewer and a gpsd JSON client (in
+//! every variant: its ATT objects say which frames got an Imu) each run in a process of their
+//! own and do not enter it. Every figure is a median over the rounds with its range, and every
+//! rise the median of the rounds' own differences (the variants of one round run seconds
+//! apart, under the same load). The subscriber's deliveries are counted against the Imu sent
+//! in steady state. `SKYCOMPASS_BENCH_ONLY=ros2` runs part 3 alone (about 3 minutes).
 //!
 //! Not a timed test: run with `cargo bench --bench daemon`; the numbers are printed.
 
@@ -72,8 +76,10 @@ struct Run {
     steady_wall: f64,
     steady_cpu: f64,
     steady_frames: u64,
-    /// When the run started, and its steady state's start and end.
+    /// When the run started, and its steady state's start and end (part 3's).
+    #[cfg_attr(not(feature = "ros2"), allow(dead_code))]
     started: Instant,
+    #[cfg_attr(not(feature = "ros2"), allow(dead_code))]
     steady: (Instant, Instant),
 }
 
