@@ -41,9 +41,9 @@ pub struct CalibrateArgs {
     /// Worker threads (default: one per core).
     #[arg(long, value_name = "N", value_parser = clap::value_parser!(u32).range(1..=256))]
     threads: Option<u32>,
-    /// Calibration passes (the atmosphere is refitted to the corrected AOP between passes). With
-    /// --relative the least: passes go on until the fitted sun moves by less than 0.002° (at
-    /// most 20).
+    /// Calibration passes (the atmosphere is refitted to the corrected AOP between passes).
+    /// Not with --relative, which makes two: the sky fitted to the uncorrected AOP, then the
+    /// sky and the sensor-wide errors fitted jointly.
     #[arg(long, default_value_t = 2, value_parser = clap::value_parser!(u32).range(1..=5))]
     passes: u32,
     /// The atmosphere of the theoretical AOP: one for the whole sequence, or one per frame (the
@@ -346,6 +346,7 @@ mod tests {
             passes: 2,
             rotation_spread_deg: 10.0,
             relative_sun: None,
+            joint: None,
             fov_deg: 88.0,
             frames: atmospheres.len(),
             sky_states: atmospheres.len(),

@@ -218,16 +218,22 @@ impl FrameModel {
     /// The theoretical doubled polarizer-frame AOP 2ψ_pol of unit `i` (NaN where undefined).
     #[inline]
     pub(super) fn target(&self, geom: &UnitGeometry, i: usize, sign: f64) -> f32 {
+        self.target_f64(geom, i, sign) as f32
+    }
+
+    /// [`FrameModel::target`] in full precision (for derivatives by differences).
+    #[inline]
+    pub(super) fn target_f64(&self, geom: &UnitGeometry, i: usize, sign: f64) -> f64 {
         let m = self.at(geom, i);
         if m.norm_sqr() <= 0.0 {
-            return f32::NAN;
+            return f64::NAN;
         }
         // ζ-plane → image angles → the polarizer frame of the raw channels.
         let m_img = match &geom.image_to_zeta {
             Some(t) => m * t[i].conj(),
             None => m,
         };
-        (sign * m_img.im).atan2(m_img.re) as f32
+        (sign * m_img.im).atan2(m_img.re)
     }
 }
 

@@ -16,6 +16,7 @@
 
 pub mod atmosphere;
 mod frame;
+mod joint;
 pub mod relative;
 mod report;
 pub mod scope;
@@ -25,7 +26,8 @@ pub use frame::{analyse_frame, FrameAnalysis};
 use frame::{atmosphere_data, measure_units, FrameModel};
 pub use relative::RelativeSun;
 pub use report::{
-    CalibrationOutcome, CalibrationReport, Control, FrameReport, ParamStats, RelativeSunReport,
+    CalibrationOutcome, CalibrationReport, Control, FrameReport, JointReport, ParamStats,
+    RelativeSunReport,
 };
 pub use scope::Scope;
 
@@ -39,24 +41,18 @@ use crate::sensor::SensorGeometry;
 use crate::sky::{AtmosParams, ModelKind, SunPos};
 use crate::solver::{Bounds, FitData};
 use atmosphere::{fit_atmosphere, fit_atmosphere_joint, AtmosFit};
+use joint::{JointObservation, JointProblem};
 use rayon::prelude::*;
-use relative::{fit_sun_and_atmosphere, SunSkyFit};
-use scope::{aop_rms_deg, fit_pooled, fit_smooth, rotation_spread_deg, PooledUnit};
+use relative::{fit_sun_and_atmosphere, sun_sky_at, SunSkyFit};
+use scope::{aop_rms_deg, fit_pooled, fit_smooth, rotation_spread_deg, PooledUnit, MAX_POOLED};
 use serde::Serialize;
 use std::collections::BTreeSet;
 use std::sync::atomic::Ordering;
-use unit_fit::{fit_unit, UnitFit, UnitFitConfig, UnitObservation, NPARAM};
+use unit_fit::{fit_unit, Reduced, UnitFit, UnitFitConfig, UnitObservation, NPARAM, V8};
 
 /// Fewest frames, and fewest distinct sky states (sun bearing, elevation, tilt), for the 20
 /// parameters of a unit: the paper asks for more than 20 AOP images of different positions.
 pub const MIN_SKY_STATES: usize = 20;
-
-/// Most passes of a relative calibration (see [`Calibrator::solve`]).
-pub const MAX_RELATIVE_PASSES: usize = 20;
-
-/// A relative calibration's passes stop once the fitted sun moves by less than this between
-/// two passes, degrees.
-pub const RELATIVE_SUN_TOLERANCE_DEG: f64 = 0.002;
 
 /// Settings of a field calibration.
 #[derive(Debug, Clone, PartialEq)]
@@ -95,7 +91,9 @@ pub struct CalibrateConfig {
     /// Passes: after the first, each frame's atmosphere is fitted again to the AOP corrected
     /// with the calibration so far, and the units are fitted again to the new theoretical AOP
     /// (the sensor errors bias the first atmosphere fit slightly, and every unit would inherit
-    /// the bias).
+    /// the bias). A relative sequence makes two instead: the sky fitted to the uncorrected AOP,
+    /// then the sky and the sensor-wide errors fitted jointly (see [`joint`]), and the scope's
+    /// fit at that sky.
     pub passes: usize,
     /// What one fit covers: each unit, the whole sensor, or smooth maps over it.
     pub scope: Scope,
@@ -478,32 +476,132 @@ impl Calibrator {
     /// counts units over all passes (units × passes in all).
     pub fn solve(&self, control: &Control<'_>) -> Result<CalibrationOutcome, CalibrateError> {
         self.check()?;
-        let mut modelled = self.model_targets(None, None);
-        let mut sun = modelled.sun;
-        let mut out = self.solve_pass(control, &modelled)?;
+        if let Some(rel) = self.cfg.relative {
+            return self.solve_relative(control, rel);
+        }
+        let mut modelled = self.model_targets(None, None, None);
+        let mut out = self.solve_pass(control, &modelled, None)?;
         let mut pass = 1;
-        loop {
-            // A relative sequence's sun and the sensor errors are fitted in turn, and the two
-            // are correlated: passes go on until the sun stands still.
-            let more = pass < self.cfg.passes.max(1)
-                || (self.cfg.relative.is_some() && (2..MAX_RELATIVE_PASSES).contains(&pass) && {
-                    let (a, b) = (out.report.relative_sun, sun);
-                    !a.zip(b)
-                        .is_some_and(|(a, b)| a.moved_from(&b) < RELATIVE_SUN_TOLERANCE_DEG)
-                });
-            if !more {
-                break;
-            }
+        while pass < self.cfg.passes.max(1) {
             if control.cancelled() {
                 return Err(CalibrateError::Interrupted);
             }
-            sun = out.report.relative_sun;
-            modelled = self.model_targets(Some(&out.calibration), modelled.sky.as_ref());
-            out = self.solve_pass(control, &modelled)?;
+            modelled = self.model_targets(Some(&out.calibration), None, None);
+            out = self.solve_pass(control, &modelled, None)?;
             pass += 1;
         }
         out.report.passes = pass;
         Ok(out)
+    }
+
+    /// A relative sequence: the sky fitted to the uncorrected AOP (from a coarse grid), then
+    /// the sensor-wide errors and the sky fitted jointly from there ([`joint`]), then the
+    /// scope's fit with the sky held at the joint solution. Fitting the sky and the sensor in
+    /// turn instead crawls along the valley where part of the sensor's signature looks like
+    /// the sky's shape, and stops far from the optimum.
+    fn solve_relative(
+        &self,
+        control: &Control<'_>,
+        rel: RelativeSun,
+    ) -> Result<CalibrationOutcome, CalibrateError> {
+        let first = self.model_targets(None, None, None);
+        let Some(sky0) = first.sky.as_ref() else {
+            return self.solve_pass(control, &first, None);
+        };
+        if control.cancelled() {
+            return Err(CalibrateError::Interrupted);
+        }
+        let obs = self.joint_observations();
+        let problem = JointProblem {
+            cfg: &self.cfg,
+            geom: &self.geom,
+            base: &self.refs,
+            sun: rel,
+            obs: &obs,
+        };
+        let s0 = nalgebra::SVector::<f64, { joint::NSKY }>::from([
+            sky0.bearing_offset_deg.to_radians(),
+            sky0.elevation_deg.map_or(0.0, f64::to_radians),
+            sky0.atmos.a,
+            sky0.atmos.k1,
+            sky0.atmos.k2,
+        ]);
+        let Some(fit) = problem.fit(&V8::zeros(), &s0) else {
+            return self.solve_pass(control, &first, None);
+        };
+        if control.cancelled() {
+            return Err(CalibrateError::Interrupted);
+        }
+        let red: Reduced = problem.red();
+        let errors = fit.errors(&red);
+        let mut calibration = Calibration::default();
+        for i in 0..self.geom.len() {
+            calibration
+                .units
+                .insert((self.geom.rows[i], self.geom.cols[i]), errors);
+        }
+        let hold = SunSkyFit {
+            bearing_offset_deg: wrap_360(fit.sky[0].to_degrees()),
+            elevation_deg: rel.fit_elevation.then(|| fit.sky[1].to_degrees()),
+            atmos: problem.atmos(&fit.sky),
+            frames: Vec::new(),
+        };
+        tracing::debug!(
+            iterations = fit.iterations,
+            offset = hold.bearing_offset_deg,
+            elevation = hold.elevation_deg,
+            a = hold.atmos.a,
+            k1 = hold.atmos.k1,
+            k2 = hold.atmos.k2,
+            "joint fit of the sensor-wide errors and the sky"
+        );
+        let modelled = self.model_targets(Some(&calibration), None, Some(&hold));
+        // The sensor-wide errors are the joint fit's (its cost corrected for the noise's
+        // share); the other scopes fit their maps or units to the sky found.
+        let mut out = self.solve_pass(control, &modelled, Some(&errors))?;
+        out.report.passes = 2;
+        out.report.joint = Some(fit.report(&red, obs.len()));
+        Ok(out)
+    }
+
+    /// Every usable observation of an even subsample of the units (at most [`MAX_POOLED`] in
+    /// all, as the pooled fit takes them), weights normalised to mean one.
+    fn joint_observations(&self) -> Vec<JointObservation> {
+        let cap = self.capacity;
+        let frames = self.frames;
+        let total = self
+            .obs
+            .iter()
+            .enumerate()
+            .filter(|(k, o)| k % cap < frames && o.target.is_finite())
+            .count();
+        let stride = total.div_ceil(MAX_POOLED).max(1);
+        const SCALE: f64 = 1.0 / 65535.0;
+        let mut out = Vec::with_capacity(total / stride + 1);
+        for i in (0..self.geom.len()).step_by(stride) {
+            for f in 0..frames {
+                let s = self.obs[i * cap + f];
+                if !s.target.is_finite() {
+                    continue;
+                }
+                let v = s.codes.map(|c| f64::from(c) * SCALE);
+                let s0 = 0.5 * (v[0] + v[1] + v[2] + v[3]);
+                let (s1, s2) = (v[0] - v[2], v[1] - v[3]);
+                out.push(JointObservation {
+                    unit: i as u32,
+                    frame: f as u32,
+                    i: v,
+                    w: (s1 * s1 + s2 * s2) / s0.max(1e-3),
+                });
+            }
+        }
+        let mean = out.iter().map(|o| o.w).sum::<f64>() / out.len().max(1) as f64;
+        if mean.is_finite() && mean > 0.0 {
+            for o in &mut out {
+                o.w /= mean;
+            }
+        }
+        out
     }
 
     /// Step 2 from the stored observations: the atmosphere fitted to the AOP corrected with
@@ -514,6 +612,7 @@ impl Calibrator {
         &self,
         calibration: Option<&Calibration>,
         warm: Option<&SunSkyFit>,
+        hold: Option<&SunSkyFit>,
     ) -> Modelled {
         let n = self.geom.len();
         let cap = self.capacity;
@@ -571,15 +670,18 @@ impl Calibrator {
             (Some(rel), _) => {
                 let frames: Vec<(&FitData, SunPos)> =
                     datas.iter().zip(suns.iter().copied()).collect();
-                let fit: SunSkyFit = fit_sun_and_atmosphere(
-                    &frames,
-                    rel,
-                    c.model,
-                    &c.atmos_bounds,
-                    c.start_atmos,
-                    c.k_prior_weight,
-                    warm,
-                );
+                let fit: SunSkyFit = match hold {
+                    Some(h) => sun_sky_at(&frames, h, rel, c.model),
+                    None => fit_sun_and_atmosphere(
+                        &frames,
+                        rel,
+                        c.model,
+                        &c.atmos_bounds,
+                        c.start_atmos,
+                        c.k_prior_weight,
+                        warm,
+                    ),
+                };
                 for r in &mut refs {
                     r.sun.azimuth_deg = wrap_360(r.sun.azimuth_deg + fit.bearing_offset_deg);
                     if let Some(e) = fit.elevation_deg {
@@ -662,10 +764,13 @@ impl Calibrator {
         }
     }
 
+    /// The scope's fit to the theoretical AOP of `modelled`; with `sensor`, a sensor-wide
+    /// scope takes those errors instead of fitting them.
     fn solve_pass(
         &self,
         control: &Control<'_>,
         modelled: &Modelled,
+        sensor: Option<&UnitErrors>,
     ) -> Result<CalibrationOutcome, CalibrateError> {
         let (states, spread) = self.check()?;
         let targets = &modelled.targets;
@@ -702,7 +807,10 @@ impl Calibrator {
                     })
                     .collect();
                 let errors: Option<Vec<UnitErrors>> = if scope == Scope::Sensor {
-                    fit_pooled(&units, &ucfg).map(|f| vec![f.errors; n])
+                    match sensor {
+                        Some(e) => Some(vec![*e; n]),
+                        None => fit_pooled(&units, &ucfg).map(|f| vec![f.errors; n]),
+                    }
                 } else {
                     fit_smooth(&units, &ucfg)
                 };
@@ -820,6 +928,7 @@ impl Calibrator {
             passes: 1,
             rotation_spread_deg: f64::NAN,
             relative_sun: None,
+            joint: None,
             fov_deg: self.cfg.fov_deg,
             frames: self.frames,
             sky_states: states,

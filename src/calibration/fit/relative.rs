@@ -83,6 +83,24 @@ pub fn fit_sun_and_atmosphere(
     solution(frames, &x, sun, model)
 }
 
+/// The per-frame statistics of the sky `fit` (its bearing offset, elevation and atmosphere,
+/// held) on `frames`.
+pub fn sun_sky_at(
+    frames: &[(&FitData, SunPos)],
+    fit: &SunSkyFit,
+    sun: RelativeSun,
+    model: ModelKind,
+) -> SunSkyFit {
+    let x = V5::new(
+        fit.bearing_offset_deg.to_radians(),
+        fit.elevation_deg.map_or(0.0, f64::to_radians),
+        fit.atmos.a,
+        fit.atmos.k1,
+        fit.atmos.k2,
+    );
+    solution(frames, &x, sun, model)
+}
+
 /// The best of the coarse grid's starts, refined.
 fn grid_start(frames: &[(&FitData, SunPos)], lm: &Lm<'_>, start: AtmosParams) -> V5 {
     let (sun, model, bounds, k_prior_weight) = (lm.sun, lm.model, lm.bounds, lm.prior);

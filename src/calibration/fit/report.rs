@@ -77,6 +77,9 @@ pub struct CalibrationReport {
     pub rotation_spread_deg: f64,
     /// For rotations relative to the first frame: the fitted sun.
     pub relative_sun: Option<RelativeSunReport>,
+    /// For rotations relative to the first frame: the joint fit of the sensor-wide errors and
+    /// the sky.
+    pub joint: Option<JointReport>,
     /// FOV, degrees.
     pub fov_deg: f64,
     /// Frames used.
@@ -125,6 +128,73 @@ impl RelativeSunReport {
         };
         b.abs().max(e.abs())
     }
+}
+
+/// The joint fit of a relative sequence (see [`super::joint`]): its convergence and what the
+/// data determine.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct JointReport {
+    /// Accepted Levenberg–Marquardt steps.
+    pub iterations: usize,
+    /// Weighted RMS AOP residual at the start (the sky fitted to the uncorrected AOP, the
+    /// sensor nominal), degrees.
+    pub rms_start_deg: f64,
+    /// At the solution, degrees.
+    pub rms_deg: f64,
+    /// The raw channels' noise as the residuals show it: the variance of a channel (full
+    /// scale) per unit of its value (shot noise) and its floor (read noise, quantisation). The
+    /// fit's cost is corrected for the share of the AOP residual this noise causes.
+    pub noise: [f64; 2],
+    /// Standard errors from the information matrix at the solution (the residual's scatter
+    /// taken as the noise), in the order of [`JointReport::NAMES`]; NaN for what the model
+    /// does not fit.
+    pub standard_errors: Vec<f64>,
+    /// The eigenvalues, ascending, of the information matrix over the free parameters of
+    /// [`JointReport::PARAMETERS`] scaled to unit diagonal (priors included): 1 for a
+    /// parameter independent of the rest, near 0 for a combination the data cannot tell from
+    /// the others.
+    pub scaled_eigenvalues: Vec<f64>,
+    /// The eigenvectors of the two smallest, over [`JointReport::PARAMETERS`] (0 where fixed).
+    pub weakest: Vec<Vec<f64>>,
+}
+
+impl JointReport {
+    /// The parameters of [`JointReport::standard_errors`]: the pooled sensor's seven
+    /// AOP-visible combinations (as [`super::unit_fit::AopCombinations`]: degrees, gain
+    /// ratios as logarithms, balance, offsets full scale) and the sky's bearing offset and
+    /// elevation (degrees), A, k1, k2.
+    pub const NAMES: [&'static str; 12] = [
+        "mean_angle_deg",
+        "pair_angle_deg",
+        "gain_ratio_0_90",
+        "gain_ratio_45_135",
+        "polarized_gain_balance",
+        "offset_0_90",
+        "offset_45_135",
+        "bearing_offset_deg",
+        "elevation_deg",
+        "A",
+        "k1",
+        "k2",
+    ];
+
+    /// The fitted parameters (those of [`JointReport::weakest`]): the reduced family's channel
+    /// gains, offset differences and pair angles (see [`super::unit_fit`]), then the sky's.
+    pub const PARAMETERS: [&'static str; 13] = [
+        "gain_0",
+        "gain_45",
+        "gain_90",
+        "gain_135",
+        "offset_0_90",
+        "offset_45_135",
+        "angle_0_90",
+        "angle_45_135",
+        "bearing_offset",
+        "elevation",
+        "A",
+        "k1",
+        "k2",
+    ];
 }
 
 /// The result of a calibration.

@@ -118,7 +118,7 @@ pub fn rotation_spread_deg(headings: &[f64]) -> f64 {
 }
 
 /// Most observations in one pooled fit (an even subsample of the units beyond).
-const MAX_POOLED: usize = 400_000;
+pub(super) const MAX_POOLED: usize = 400_000;
 
 /// Tiles of the smooth fit along each axis of the unit grid.
 const TILES: usize = 4;

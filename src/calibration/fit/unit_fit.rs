@@ -124,8 +124,8 @@ pub struct UnitFit {
 /// Number of parameters actually fitted (see [`Reduced`]).
 pub const NFIT: usize = 8;
 
-type M8 = SMatrix<f64, NFIT, NFIT>;
-type V8 = SVector<f64, NFIT>;
+pub(super) type M8 = SMatrix<f64, NFIT, NFIT>;
+pub(super) type V8 = SVector<f64, NFIT>;
 
 /// The fitted parameterisation: eight numbers that produce every AOP-relevant change while
 /// leaving the directions the AOP cannot see exactly at nominal.
@@ -144,15 +144,17 @@ type V8 = SVector<f64, NFIT>;
 /// full rank at nominal, so every sensor near nominal has an AOP-equivalent calibration in this
 /// family, reached exactly on noise-free data.
 #[derive(Debug, Clone, Copy)]
-struct Reduced {
+pub(super) struct Reduced {
     /// Half-widths h of the eight parameters.
-    h: [f64; NFIT],
-    lo: [f64; NFIT],
-    hi: [f64; NFIT],
+    pub(super) h: [f64; NFIT],
+    /// Lower bounds of the eight parameters.
+    pub(super) lo: [f64; NFIT],
+    /// Upper bounds of the eight parameters.
+    pub(super) hi: [f64; NFIT],
 }
 
 impl Reduced {
-    fn new(b: &ErrorBounds) -> Self {
+    pub(super) fn new(b: &ErrorBounds) -> Self {
         let sym = |(lo, hi): (f64, f64), nominal: f64| {
             let half = (hi - nominal).min(nominal - lo);
             half.max(0.0)
@@ -175,7 +177,7 @@ impl Reduced {
         r
     }
 
-    fn theta(&self, u: &V8) -> [f64; NPARAM] {
+    pub(super) fn theta(&self, u: &V8) -> [f64; NPARAM] {
         let mut t = UnitErrors::NOMINAL.to_array();
         for k in 0..4 {
             let l = 1.0 + self.h[k] * u[k];
@@ -195,8 +197,22 @@ impl Reduced {
         t
     }
 
+    /// The coordinates of `e` in this family (exact for parameters [`Reduced::theta`] made;
+    /// otherwise those of the gains λ, the offsets δ₀, δ₄₅ and the angles α₀, α₄₅).
+    pub(super) fn coordinates(&self, e: &UnitErrors) -> V8 {
+        let mut u = V8::zeros();
+        for k in 0..4 {
+            u[k] = (e.lambda[k] - 1.0) / self.h[k];
+        }
+        u[4] = e.delta[0] / self.h[4];
+        u[5] = e.delta[1] / self.h[5];
+        u[6] = (e.alpha[0] - NOMINAL_ALPHA[0]) / self.h[6];
+        u[7] = (e.alpha[1] - NOMINAL_ALPHA[1]) / self.h[7];
+        u
+    }
+
     /// dθ/du (20×8).
-    fn jacobian(&self) -> SMatrix<f64, NPARAM, NFIT> {
+    pub(super) fn jacobian(&self) -> SMatrix<f64, NPARAM, NFIT> {
         let mut t = SMatrix::<f64, NPARAM, NFIT>::zeros();
         for k in 0..4 {
             t[(k, k)] = self.h[k];
@@ -216,7 +232,7 @@ impl Reduced {
 
 /// K (rows 1, 2 of the folded correction with the offset as a fifth column) and, optionally,
 /// its derivative with respect to the normalised parameters (column j: vec(K) row-major).
-fn correction_matrix(
+pub(super) fn correction_matrix(
     theta: &[f64; NPARAM],
     h: &[f64; NPARAM],
     want_d: bool,
@@ -749,7 +765,7 @@ const NEWTON_TOL: f64 = 1e-14;
 const STOP_GAIN: f64 = 1e-3;
 
 /// Weight per observation of the prior on the common gain.
-const COMMON_GAIN_PRIOR: f64 = 1e-2;
+pub(super) const COMMON_GAIN_PRIOR: f64 = 1e-2;
 
 /// A fit that leaves more than this RMS AOP residual (degrees) and explains less than three
 /// quarters of the initial cost is tried again from other starts.
@@ -826,9 +842,26 @@ pub fn fit_unit(obs: &[UnitObservation], cfg: &UnitFitConfig) -> Option<UnitFit>
             consider(u0, p.evaluate(&u0, false), &mut best);
         }
     }
-    let (mut u, cur) = best?;
-    // The common gain is invisible to the AOP (K scales with it): put it back at nominal,
-    // mean λ = 1, or as close to it as the bounds of every gain allow.
+    let (u, cur) = best?;
+    let u = nominal_common_gain(&red, u);
+    let errors = UnitErrors::from_array(&red.theta(&u));
+    let at_bound = (0..NFIT)
+        .filter(|&j| u[j] <= red.lo[j] + 1e-9 || u[j] >= red.hi[j] - 1e-9)
+        .count();
+    Some(UnitFit {
+        errors,
+        rms_before_deg,
+        rms_after_deg: rms_deg(cur.data_cost, wsum),
+        n: obs.len(),
+        iterations,
+        at_bound,
+    })
+}
+
+/// `u` with its common gain put back at nominal: the common gain is invisible to the AOP (K
+/// scales with it), so the mean λ is set to 1, or as close to it as the bounds of every gain
+/// allow.
+pub(super) fn nominal_common_gain(red: &Reduced, mut u: V8) -> V8 {
     let lam: [f64; 4] = std::array::from_fn(|k| 1.0 + red.h[k] * u[k]);
     let mean = lam.iter().sum::<f64>() / 4.0;
     if mean > 0.0 && lam.iter().all(|l| *l > 0.0) {
@@ -844,18 +877,7 @@ pub fn fit_unit(obs: &[UnitObservation], cfg: &UnitFitConfig) -> Option<UnitFit>
             }
         }
     }
-    let errors = UnitErrors::from_array(&red.theta(&u));
-    let at_bound = (0..NFIT)
-        .filter(|&j| u[j] <= red.lo[j] + 1e-9 || u[j] >= red.hi[j] - 1e-9)
-        .count();
-    Some(UnitFit {
-        errors,
-        rms_before_deg,
-        rms_after_deg: rms_deg(cur.data_cost, wsum),
-        n: obs.len(),
-        iterations,
-        at_bound,
-    })
+    u
 }
 
 /// The seven AOP-relevant combinations of a unit's parameters (see the module documentation),
