@@ -21,7 +21,10 @@ Lenses: the PHX050S-P fisheye binned by ``binning`` (equidistant), or, with ``"l
 {"model": "pinhole", "width", "height", "fx", "fy", "cx", "cy"}``, an ideal pinhole camera of
 any size. A polarizer error common to the sensor (``"polarizer": {"gain": [g0, g45, g90, g135],
 "angle_offset_deg": [...]}``) is applied from the physics: each micro-polarizer passes, by
-Malus's law, g·(I/2)·(1 + p·cos 2(ψ − α − Δα)) for its own gain g and true angle α + Δα.
+Malus's law, g·(I/2)·(1 + p·cos 2(ψ − α − Δα)) for its own gain g and true angle α + Δα; with
+``"gain_radial"`` and ``"angle_radial_deg"`` (per channel) the gain and angle vary smoothly over
+the sensor as g·(1 + c·r²) and α + Δα + c·r², r the unit centre's distance from the image
+centre over half the diagonal (vignetting-like).
 
 For the Berry family the script also computes the Cramér–Rao bound of the sun bearing from the
 per-pixel Fisher information of its own noise model, with each unit's intensity and DOP as
@@ -259,6 +262,15 @@ def render(spec):
     return codes, max_code, dict(out)
 
 
+def radial2(w, h):
+    """Per raw pixel, the squared distance of its polarization unit's centre from the image
+    centre over half the image diagonal (the smooth polarizer maps' coordinate)."""
+    v, u = np.mgrid[0:h, 0:w].astype(np.float64)
+    uc, vc = u // 2 * 2 + 0.5, v // 2 * 2 + 0.5
+    half = 0.5 * math.hypot(w, h)
+    return ((uc - 0.5 * (w - 1)) ** 2 + (vc - 0.5 * (h - 1)) ** 2) / (half * half)
+
+
 def pinhole_directions(w, h, fx, fy, cx, cy):
     """Unit view directions of every raw pixel of an ideal pinhole camera (z the optical axis)."""
     v, u = np.mgrid[0:h, 0:w].astype(np.float64)
@@ -326,9 +338,15 @@ def render_mean(spec):
         g = [float(x) for x in pol.get("gain", [1, 1, 1, 1])]
         da = [float(x) for x in pol.get("angle_offset_deg", [0, 0, 0, 0])]
         nominal = alpha.copy()
+        # Smooth maps over the sensor (vignetting-like): each channel's gain times
+        # (1 + gain_radial·r²) and its angle plus angle_radial_deg·r², r the distance of the
+        # pixel's unit centre from the image centre over half the image diagonal.
+        gr = [float(x) for x in pol.get("gain_radial", [0, 0, 0, 0])]
+        ar = [float(x) for x in pol.get("angle_radial_deg", [0, 0, 0, 0])]
+        r2 = radial2(w, h)
         for k, a in enumerate((0.0, 45.0, 90.0, 135.0)):
-            gain = np.where(nominal == a, g[k], gain)
-            alpha = np.where(nominal == a, a + da[k], alpha)
+            gain = np.where(nominal == a, g[k] * (1.0 + gr[k] * r2), gain)
+            alpha = np.where(nominal == a, a + da[k] + ar[k] * r2, alpha)
     mean = 0.5 * gain * intensity * (1 + dop * np.cos(2 * psi_pol - 2 * np.radians(alpha)))
     bits = int(spec.get("bits", 8))
     max_code = (1 << bits) - 1

@@ -233,11 +233,18 @@ pub fn run(args: CalibrateArgs) -> anyhow::Result<()> {
                 sun.bearing_offset_deg, r.rotation_spread_deg
             ),
             None => println!(
-                "sun from the frame times: the heading at rotation 0 is {:.2}° (rotation spread {:.1}°)",
+                "sun from the frame times: the heading at rotation 0 is {:.2}° (rotation spread {:.1}°); the sky model's sun {:+.2}° off the ephemeris elevation",
                 skycompass::angles::wrap_360(-sun.bearing_offset_deg),
-                r.rotation_spread_deg
+                r.rotation_spread_deg,
+                sun.elevation_offset_deg
             ),
         }
+    }
+    if let Some(j) = &r.joint {
+        println!(
+            "sensor-wide errors and sky fitted jointly: {} iterations, AOP residual {:.3}° → {:.3}°; channel noise {:.3e} per unit of full scale, floor {:.2e}",
+            j.iterations, j.rms_start_deg, j.rms_deg, j.noise[0], j.noise[1]
+        );
     }
     println!(
         "per-unit AOP residual (median): {:.2}° before, {:.2}° after; {:.1} fit iterations per unit; {} units left nominal",

@@ -20,6 +20,24 @@
 //! does (nearly exactly for a narrow lens): a relative calibration leaves it, with the absolute
 //! heading, to an absolute reference. The information matrix at the solution is returned as
 //! well: its smallest eigenvalues name what the data leave undetermined.
+//!
+//! The two offset differences (δ₀ − δ₉₀, δ₄₅ − δ₁₃₅) are held at nominal, zero: a channel's
+//! offset is its black level, which a dark frame measures and the sensor's black-level clamp
+//! sets alike for all channels. The sky tells an offset difference from the gain ratio of its
+//! pair only through how the intensity varies between the observations (the offset's AOP error
+//! goes as 1/(I·d), the gain ratio's as 1/d), and a narrow lens over a few frames barely sees
+//! that: with eight frames of the 1280×720 pinhole over 90°, freeing the offsets multiplies
+//! the standard error of the gain ratios by four (a correlation of 0.97 between the two), and
+//! the held-out error went from 1.26× to 1.8× the true calibration's.
+//!
+//! With times, each frame's sun elevation is SPA's, and one offset is fitted to all of them:
+//! the sky model's sun need not stand exactly where the sun does (in the renderer's sky seen
+//! through the pinhole the model's fits put it 0.4°–0.8° low), and held at SPA's elevation that
+//! mismatch went into the sensor's gain ratio (1.011 for a true 1.02, 70 standard errors off).
+//!
+//! The cost is corrected for the share of the residual the channels' noise causes (see
+//! [`noise_terms`]); the noise's two coefficients are estimated from the residuals in each
+//! pass.
 
 use super::frame::FrameModel;
 use super::report::JointReport;
@@ -54,6 +72,10 @@ pub const MAX_JOINT_ITERATIONS: usize = 60;
 /// enough to fix the direction the bearing offset shares, far below what the data say about
 /// any other.
 const MEAN_ANGLE_PRIOR: f64 = 1e-4;
+
+/// Largest offset of the model's sun elevation from each frame's own (SPA) elevation, when the
+/// frames carry times, degrees.
+const ELEVATION_OFFSET_MAX_DEG: f64 = 5.0;
 
 /// Steps of the forward differences of the theoretical AOP in o, e (rad), A, k1, k2.
 const SKY_STEP: [f64; NSKY] = [1e-6, 1e-6, 1e-6, 1e-6, 1e-6];
@@ -250,7 +272,9 @@ impl JointProblem<'_> {
     pub fn free(&self) -> [bool; NJOINT] {
         let m = self.cfg.model;
         let mut f = [true; NJOINT];
-        f[NFIT + 1] = self.sun.fit_elevation;
+        // The offset differences are held at nominal (see the module documentation).
+        f[4] = false;
+        f[5] = false;
         f[NFIT + 2] = m.fits(AtmosParam::A);
         f[NFIT + 3] = m.fits(AtmosParam::K1);
         f[NFIT + 4] = m.fits(AtmosParam::K2);
@@ -266,6 +290,9 @@ impl JointProblem<'_> {
         let b = &self.cfg.atmos_bounds;
         if self.sun.fit_elevation {
             x[NFIT + 1] = x[NFIT + 1].clamp(b.beta.0.max(0.5f64.to_radians()), b.beta.1);
+        } else {
+            let most = ELEVATION_OFFSET_MAX_DEG.to_radians();
+            x[NFIT + 1] = x[NFIT + 1].clamp(-most, most);
         }
         x[NFIT + 2] = x[NFIT + 2].clamp(b.a.0, b.a.1);
         x[NFIT + 3] = x[NFIT + 3].clamp(b.k1.0, b.k1.1);
@@ -279,6 +306,8 @@ impl JointProblem<'_> {
         r.sun.azimuth_deg = wrap_360(r.sun.azimuth_deg + s[0].to_degrees());
         if self.sun.fit_elevation {
             r.sun.elevation_deg = s[1].to_degrees();
+        } else {
+            r.sun.elevation_deg += s[1].to_degrees();
         }
         r
     }
@@ -325,6 +354,7 @@ impl JointProblem<'_> {
     /// The cost at `x` and, with `derivs`, the normal equations, corrected for the noise's
     /// share (see [`noise_terms`]): with `derivs` the noise coefficients are estimated in the
     /// same pass, else `noise` is used.
+    #[allow(clippy::needless_range_loop)]
     fn evaluate(&self, x: &VJ, derivs: bool, noise: [f64; 2]) -> Option<Eval> {
         let red = self.red();
         let u: V8 = x.fixed_rows::<NFIT>(0).into_owned();
@@ -459,6 +489,11 @@ impl JointProblem<'_> {
         let mut x = VJ::zeros();
         x.fixed_rows_mut::<NFIT>(0).copy_from(u0);
         x.fixed_rows_mut::<NSKY>(NFIT).copy_from(s0);
+        for j in 0..NJOINT {
+            if !free[j] && j < NFIT {
+                x[j] = 0.0;
+            }
+        }
         let mut x = self.clamp(x);
         let mut cur = self.evaluate(&x, true, [0.0; 2])?;
         let cost_start = cur.data_cost;
@@ -598,8 +633,11 @@ impl JointFit {
                 let cn = &jac * c * jac.transpose();
                 (0..12)
                     .map(|r| {
-                        let sky = r >= 7;
-                        let fixed = sky && !self.free[NFIT + r - 7];
+                        let fixed = if r >= 7 {
+                            !self.free[NFIT + r - 7]
+                        } else {
+                            (r == 5 && !self.free[4]) || (r == 6 && !self.free[5])
+                        };
                         if fixed {
                             f64::NAN
                         } else {
@@ -634,6 +672,58 @@ impl JointFit {
             standard_errors,
             scaled_eigenvalues: order.iter().map(|&k| eig.eigenvalues[k]).collect(),
             weakest,
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The noise terms' gradients in K are those of their values (central differences), and
+    /// the shot term is the variance of φ for channel variances equal to the channels.
+    #[test]
+    #[allow(clippy::needless_range_loop)]
+    fn the_noise_terms_and_their_gradients_agree_with_differences() {
+        let k = [
+            [1.02, 0.01, -0.98, -0.02, 0.003],
+            [0.015, 0.99, -0.01, -1.01, -0.002],
+        ];
+        let v = [0.31, 0.22, 0.12, 0.25, 1.0];
+        let (p, dp) = noise_terms(&k, &v).expect("polarized");
+        let (x, y) = (
+            k[0].iter().zip(&v).map(|(a, b)| a * b).sum::<f64>(),
+            k[1].iter().zip(&v).map(|(a, b)| a * b).sum::<f64>(),
+        );
+        // var φ = Σ (∂φ/∂v_j)²·v_j by differences of φ.
+        let phi = |v: &[f64; 5]| {
+            let x = k[0].iter().zip(v).map(|(a, b)| a * b).sum::<f64>();
+            let y = k[1].iter().zip(v).map(|(a, b)| a * b).sum::<f64>();
+            y.atan2(x)
+        };
+        let mut var = 0.0;
+        for j in 0..4 {
+            let (mut up, mut dn) = (v, v);
+            up[j] += 1e-6;
+            dn[j] -= 1e-6;
+            let d = (phi(&up) - phi(&dn)) / 2e-6;
+            var += d * d * v[j];
+        }
+        assert!(x.hypot(y) > 0.1);
+        assert!((p[0] - var).abs() < 1e-8 * var.max(1.0), "{} {var}", p[0]);
+        for t in 0..2 {
+            for m in 0..10 {
+                let (mut up, mut dn) = (k, k);
+                up[m / 5][m % 5] += 1e-6;
+                dn[m / 5][m % 5] -= 1e-6;
+                let d = (noise_terms(&up, &v).unwrap().0[t] - noise_terms(&dn, &v).unwrap().0[t])
+                    / 2e-6;
+                assert!(
+                    (d - dp[t][m]).abs() < 1e-5 * d.abs().max(1.0),
+                    "term {t}, K{m}: {d} against {}",
+                    dp[t][m]
+                );
+            }
         }
     }
 }

@@ -543,6 +543,11 @@ impl Calibrator {
         let hold = SunSkyFit {
             bearing_offset_deg: wrap_360(fit.sky[0].to_degrees()),
             elevation_deg: rel.fit_elevation.then(|| fit.sky[1].to_degrees()),
+            elevation_offset_deg: if rel.fit_elevation {
+                0.0
+            } else {
+                fit.sky[1].to_degrees()
+            },
             atmos: problem.atmos(&fit.sky),
             frames: Vec::new(),
         };
@@ -565,7 +570,8 @@ impl Calibrator {
     }
 
     /// Every usable observation of an even subsample of the units (at most [`MAX_POOLED`] in
-    /// all, as the pooled fit takes them), weights normalised to mean one.
+    /// all, as the pooled fit takes them) polarized at least as the atmosphere fit asks
+    /// ([`CalibrateConfig::atmosphere_dop_floor`]), weights normalised to mean one.
     fn joint_observations(&self) -> Vec<JointObservation> {
         let cap = self.capacity;
         let frames = self.frames;
@@ -577,6 +583,12 @@ impl Calibrator {
             .count();
         let stride = total.div_ceil(MAX_POOLED).max(1);
         const SCALE: f64 = 1.0 / 65535.0;
+        // The sky is fitted here too: the atmosphere fit's floor keeps the neutral points out.
+        let floor2 = self
+            .cfg
+            .atmosphere_dop_floor
+            .max(self.cfg.dop_floor)
+            .powi(2);
         let mut out = Vec::with_capacity(total / stride + 1);
         for i in (0..self.geom.len()).step_by(stride) {
             for f in 0..frames {
@@ -587,6 +599,9 @@ impl Calibrator {
                 let v = s.codes.map(|c| f64::from(c) * SCALE);
                 let s0 = 0.5 * (v[0] + v[1] + v[2] + v[3]);
                 let (s1, s2) = (v[0] - v[2], v[1] - v[3]);
+                if s1 * s1 + s2 * s2 < floor2 * s0 * s0 {
+                    continue;
+                }
                 out.push(JointObservation {
                     unit: i as u32,
                     frame: f as u32,
@@ -684,8 +699,9 @@ impl Calibrator {
                 };
                 for r in &mut refs {
                     r.sun.azimuth_deg = wrap_360(r.sun.azimuth_deg + fit.bearing_offset_deg);
-                    if let Some(e) = fit.elevation_deg {
-                        r.sun.elevation_deg = e;
+                    match fit.elevation_deg {
+                        Some(e) => r.sun.elevation_deg = e,
+                        None => r.sun.elevation_deg += fit.elevation_offset_deg,
                     }
                 }
                 tracing::debug!(
@@ -696,6 +712,7 @@ impl Calibrator {
                 sun_fit = Some(RelativeSunReport {
                     bearing_offset_deg: fit.bearing_offset_deg,
                     elevation_deg: fit.elevation_deg,
+                    elevation_offset_deg: fit.elevation_offset_deg,
                 });
                 let frames = fit.frames.clone();
                 sky = Some(fit);

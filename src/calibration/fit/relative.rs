@@ -30,6 +30,10 @@ pub struct SunSkyFit {
     pub bearing_offset_deg: f64,
     /// The fitted elevation, degrees (None: each frame keeps its own).
     pub elevation_deg: Option<f64>,
+    /// Without a fitted elevation: the offset added to every frame's own (SPA) elevation,
+    /// degrees (the sky model's sun may stand a little off the true one; 0 unless the joint
+    /// fit moved it).
+    pub elevation_offset_deg: f64,
     /// The atmosphere.
     pub atmos: AtmosParams,
     /// Per frame, the fit statistics at the solution.
@@ -93,7 +97,8 @@ pub fn sun_sky_at(
 ) -> SunSkyFit {
     let x = V5::new(
         fit.bearing_offset_deg.to_radians(),
-        fit.elevation_deg.map_or(0.0, f64::to_radians),
+        fit.elevation_deg
+            .map_or(fit.elevation_offset_deg.to_radians(), f64::to_radians),
         fit.atmos.a,
         fit.atmos.k1,
         fit.atmos.k2,
@@ -185,6 +190,11 @@ fn solution(
     SunSkyFit {
         bearing_offset_deg: crate::geometry::angles::wrap_360(x[0].to_degrees()),
         elevation_deg: sun.fit_elevation.then(|| x[1].to_degrees()),
+        elevation_offset_deg: if sun.fit_elevation {
+            0.0
+        } else {
+            x[1].to_degrees()
+        },
         atmos,
         frames: stats,
     }
@@ -192,10 +202,11 @@ fn solution(
 
 /// The solver's parameters of one frame: χ turns against the bearing (χ = −π/2 − δ).
 fn params(x: &V5, base: &SunPos, sun: RelativeSun) -> Params {
+    // Without a fitted elevation x[1] is an offset to each frame's own (0 unless held so).
     let elevation = if sun.fit_elevation {
         x[1]
     } else {
-        base.elevation
+        base.elevation + x[1]
     };
     Params::from_array([base.chi - x[0], elevation, x[2], x[3], x[4]])
 }

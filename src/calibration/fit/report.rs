@@ -114,6 +114,8 @@ pub struct RelativeSunReport {
     pub bearing_offset_deg: f64,
     /// The fitted elevation, degrees (None: SPA's per frame).
     pub elevation_deg: Option<f64>,
+    /// With SPA's elevation per frame: the offset fitted to all of them, degrees.
+    pub elevation_offset_deg: f64,
 }
 
 impl RelativeSunReport {
@@ -162,7 +164,7 @@ impl JointReport {
     /// The parameters of [`JointReport::standard_errors`]: the pooled sensor's seven
     /// AOP-visible combinations (as [`super::unit_fit::AopCombinations`]: degrees, gain
     /// ratios as logarithms, balance, offsets full scale) and the sky's bearing offset and
-    /// elevation (degrees), A, k1, k2.
+    /// elevation (with times: its offset from the ephemeris; degrees), A, k1, k2.
     pub const NAMES: [&'static str; 12] = [
         "mean_angle_deg",
         "pair_angle_deg",

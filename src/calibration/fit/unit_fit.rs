@@ -197,20 +197,6 @@ impl Reduced {
         t
     }
 
-    /// The coordinates of `e` in this family (exact for parameters [`Reduced::theta`] made;
-    /// otherwise those of the gains λ, the offsets δ₀, δ₄₅ and the angles α₀, α₄₅).
-    pub(super) fn coordinates(&self, e: &UnitErrors) -> V8 {
-        let mut u = V8::zeros();
-        for k in 0..4 {
-            u[k] = (e.lambda[k] - 1.0) / self.h[k];
-        }
-        u[4] = e.delta[0] / self.h[4];
-        u[5] = e.delta[1] / self.h[5];
-        u[6] = (e.alpha[0] - NOMINAL_ALPHA[0]) / self.h[6];
-        u[7] = (e.alpha[1] - NOMINAL_ALPHA[1]) / self.h[7];
-        u
-    }
-
     /// dθ/du (20×8).
     pub(super) fn jacobian(&self) -> SMatrix<f64, NPARAM, NFIT> {
         let mut t = SMatrix::<f64, NPARAM, NFIT>::zeros();
@@ -861,6 +847,7 @@ pub fn fit_unit(obs: &[UnitObservation], cfg: &UnitFitConfig) -> Option<UnitFit>
 /// `u` with its common gain put back at nominal: the common gain is invisible to the AOP (K
 /// scales with it), so the mean λ is set to 1, or as close to it as the bounds of every gain
 /// allow.
+#[allow(clippy::needless_range_loop)]
 pub(super) fn nominal_common_gain(red: &Reduced, mut u: V8) -> V8 {
     let lam: [f64; 4] = std::array::from_fn(|k| 1.0 + red.h[k] * u[k]);
     let mean = lam.iter().sum::<f64>() / 4.0;
