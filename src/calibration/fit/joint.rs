@@ -41,6 +41,7 @@
 
 use super::frame::FrameModel;
 use super::report::JointReport;
+use super::scope::MAX_POOLED;
 use super::unit_fit::{
     correction_matrix, nominal_common_gain, AopCombinations, Reduced, COMMON_GAIN_PRIOR, NFIT,
     NPARAM, V8,
@@ -673,6 +674,58 @@ impl JointFit {
             scaled_eigenvalues: order.iter().map(|&k| eig.eigenvalues[k]).collect(),
             weakest,
         }
+    }
+}
+
+impl super::Calibrator {
+    /// Every usable observation of an even subsample of the units (at most [`MAX_POOLED`] in
+    /// all, as the pooled fit takes them) polarized at least as the atmosphere fit asks
+    /// ([`CalibrateConfig::atmosphere_dop_floor`]), weights normalised to mean one.
+    pub(super) fn joint_observations(&self) -> Vec<JointObservation> {
+        let cap = self.capacity;
+        let frames = self.frames;
+        let total = self
+            .obs
+            .iter()
+            .enumerate()
+            .filter(|(k, o)| k % cap < frames && o.target.is_finite())
+            .count();
+        let stride = total.div_ceil(MAX_POOLED).max(1);
+        const SCALE: f64 = 1.0 / 65535.0;
+        // The sky is fitted here too: the atmosphere fit's floor keeps the neutral points out.
+        let floor2 = self
+            .cfg
+            .atmosphere_dop_floor
+            .max(self.cfg.dop_floor)
+            .powi(2);
+        let mut out = Vec::with_capacity(total / stride + 1);
+        for i in (0..self.geom.len()).step_by(stride) {
+            for f in 0..frames {
+                let s = self.obs[i * cap + f];
+                if !s.target.is_finite() {
+                    continue;
+                }
+                let v = s.codes.map(|c| f64::from(c) * SCALE);
+                let s0 = 0.5 * (v[0] + v[1] + v[2] + v[3]);
+                let (s1, s2) = (v[0] - v[2], v[1] - v[3]);
+                if s1 * s1 + s2 * s2 < floor2 * s0 * s0 {
+                    continue;
+                }
+                out.push(JointObservation {
+                    unit: i as u32,
+                    frame: f as u32,
+                    i: v,
+                    w: (s1 * s1 + s2 * s2) / s0.max(1e-3),
+                });
+            }
+        }
+        let mean = out.iter().map(|o| o.w).sum::<f64>() / out.len().max(1) as f64;
+        if mean.is_finite() && mean > 0.0 {
+            for o in &mut out {
+                o.w /= mean;
+            }
+        }
+        out
     }
 }
 

@@ -41,10 +41,10 @@ use crate::sensor::SensorGeometry;
 use crate::sky::{AtmosParams, ModelKind, SunPos};
 use crate::solver::{Bounds, FitData};
 use atmosphere::{fit_atmosphere, fit_atmosphere_joint, AtmosFit};
-use joint::{JointObservation, JointProblem};
+use joint::JointProblem;
 use rayon::prelude::*;
 use relative::{fit_sun_and_atmosphere, sun_sky_at, SunSkyFit};
-use scope::{aop_rms_deg, fit_pooled, fit_smooth, rotation_spread_deg, PooledUnit, MAX_POOLED};
+use scope::{aop_rms_deg, fit_pooled, fit_smooth, rotation_spread_deg, PooledUnit};
 use serde::Serialize;
 use std::collections::BTreeSet;
 use std::sync::atomic::Ordering;
@@ -567,56 +567,6 @@ impl Calibrator {
         out.report.passes = 2;
         out.report.joint = Some(fit.report(&red, obs.len()));
         Ok(out)
-    }
-
-    /// Every usable observation of an even subsample of the units (at most [`MAX_POOLED`] in
-    /// all, as the pooled fit takes them) polarized at least as the atmosphere fit asks
-    /// ([`CalibrateConfig::atmosphere_dop_floor`]), weights normalised to mean one.
-    fn joint_observations(&self) -> Vec<JointObservation> {
-        let cap = self.capacity;
-        let frames = self.frames;
-        let total = self
-            .obs
-            .iter()
-            .enumerate()
-            .filter(|(k, o)| k % cap < frames && o.target.is_finite())
-            .count();
-        let stride = total.div_ceil(MAX_POOLED).max(1);
-        const SCALE: f64 = 1.0 / 65535.0;
-        // The sky is fitted here too: the atmosphere fit's floor keeps the neutral points out.
-        let floor2 = self
-            .cfg
-            .atmosphere_dop_floor
-            .max(self.cfg.dop_floor)
-            .powi(2);
-        let mut out = Vec::with_capacity(total / stride + 1);
-        for i in (0..self.geom.len()).step_by(stride) {
-            for f in 0..frames {
-                let s = self.obs[i * cap + f];
-                if !s.target.is_finite() {
-                    continue;
-                }
-                let v = s.codes.map(|c| f64::from(c) * SCALE);
-                let s0 = 0.5 * (v[0] + v[1] + v[2] + v[3]);
-                let (s1, s2) = (v[0] - v[2], v[1] - v[3]);
-                if s1 * s1 + s2 * s2 < floor2 * s0 * s0 {
-                    continue;
-                }
-                out.push(JointObservation {
-                    unit: i as u32,
-                    frame: f as u32,
-                    i: v,
-                    w: (s1 * s1 + s2 * s2) / s0.max(1e-3),
-                });
-            }
-        }
-        let mean = out.iter().map(|o| o.w).sum::<f64>() / out.len().max(1) as f64;
-        if mean.is_finite() && mean > 0.0 {
-            for o in &mut out {
-                o.w /= mean;
-            }
-        }
-        out
     }
 
     /// Step 2 from the stored observations: the atmosphere fitted to the AOP corrected with
