@@ -223,16 +223,46 @@ impl Measurement {
         (&self.fit, &mut self.helper)
     }
 
-    /// The second half's results after the first's.
-    fn join_second(&mut self) {
-        let h = &self.second;
-        self.fit.append(&h.fit);
-        self.bright_x.extend_from_slice(&h.bright_x);
-        self.bright_y.extend_from_slice(&h.bright_y);
-        self.bright_s0.extend_from_slice(&h.bright_s0);
-        self.rejected.saturated += h.rejected.saturated;
-        self.rejected.dark += h.rejected.dark;
-        self.rejected.low_dop += h.rejected.low_dop;
+    /// The second half's results after the first's, and the intensity grid `s0` back to all
+    /// NaN. The copies are split between this thread and the helper's (each column is a
+    /// buffer of its own), and so is the grid's reset: on the frame's critical path, one
+    /// thread alone would take about twice as long over the same megabytes.
+    fn join_second(&mut self, s0: &mut [f64]) {
+        let Measurement {
+            fit,
+            bright_x,
+            bright_y,
+            bright_s0,
+            rejected,
+            second,
+            helper,
+            ..
+        } = self;
+        let h = &**second;
+        fit.mark_clusters_of(&h.fit);
+        let FitData {
+            x, y, mre, mim, w, ..
+        } = fit;
+        let (low, high) = s0.split_at_mut(s0.len() / 2);
+        helper.join(
+            || {
+                x.extend_from_slice(&h.fit.x);
+                y.extend_from_slice(&h.fit.y);
+                mre.extend_from_slice(&h.fit.mre);
+                mim.extend_from_slice(&h.fit.mim);
+                low.fill(f64::NAN);
+            },
+            || {
+                w.extend_from_slice(&h.fit.w);
+                bright_x.extend_from_slice(&h.bright_x);
+                bright_y.extend_from_slice(&h.bright_y);
+                bright_s0.extend_from_slice(&h.bright_s0);
+                high.fill(f64::NAN);
+            },
+        );
+        rejected.saturated += h.rejected.saturated;
+        rejected.dark += h.rejected.dark;
+        rejected.low_dop += h.rejected.low_dop;
     }
 }
 
@@ -337,11 +367,13 @@ impl UnitVisitor for MeasureUnits<'_> {
                     || pass.run(0..sp.unit, first_tiles, first_sink),
                     || pass.run(sp.unit..n, second_tiles, second_sink),
                 );
-                out.join_second();
+                out.join_second(s0);
             }
-            None => pass.run(0..n, &geom.tile_starts, out.sink()),
+            None => {
+                pass.run(0..n, &geom.tile_starts, out.sink());
+                s0.fill(f64::NAN);
+            }
         }
-        scratch.reset(geom);
         out.scratch = scratch;
     }
 }
@@ -459,12 +491,17 @@ fn normalise(fit: &mut FitData, first: usize) {
     let FitData { mre, mim, w, .. } = fit;
     let (mre, mim, w) = (&mut mre[first..], &mut mim[first..], &mut w[first..]);
     for ((re, im), w) in mre.iter_mut().zip(mim.iter_mut()).zip(w.iter_mut()) {
-        let p2 = *re * *re + *im * *im;
+        let (r, i, spread) = (f64::from(*re), f64::from(*im), f64::from(*w));
+        let p2 = r * r + i * i;
         let inv = 1.0 / p2.sqrt();
-        *re *= inv;
-        *im *= inv;
+        *re = (r * inv) as f32;
+        *im = (i * inv) as f32;
         // var ψ = spread / (4·P⁴) (the turn into the ζ-plane keeps P).
-        *w = if *w > 0.0 { 4.0 * p2 * p2 / *w } else { 0.0 };
+        *w = if spread > 0.0 {
+            (4.0 * p2 * p2 / spread) as f32
+        } else {
+            0.0
+        };
     }
 }
 

@@ -84,7 +84,7 @@ fn every_format_and_layout_measures_the_known_polarization() {
                 "{format:?}: {r:?}"
             );
             assert_eq!(m.fit.len() + r.total(), geom.len(), "{format:?}");
-            let used: std::collections::HashMap<(u64, u64), usize> = (0..m.fit.len())
+            let used: std::collections::HashMap<(u32, u32), usize> = (0..m.fit.len())
                 .map(|k| ((m.fit.x[k].to_bits(), m.fit.y[k].to_bits()), k))
                 .collect();
             // The used units' measured ψ_C = sign·ψ_pol at the unit's centre, away from
@@ -96,7 +96,8 @@ fn every_format_and_layout_measures_the_known_polarization() {
             };
             for i in 0..geom.len() {
                 let (r, c) = (geom.rows[i], geom.cols[i]);
-                let k = used.get(&(geom.zeta[i].re.to_bits(), geom.zeta[i].im.to_bits()));
+                let z = geom.zeta[i];
+                let k = used.get(&((z.re as f32).to_bits(), (z.im as f32).to_bits()));
                 if BLOCKS.contains(&(r, c)) {
                     assert!(k.is_none(), "{format:?}: block centre ({r}, {c}) was used");
                 }
@@ -108,7 +109,7 @@ fn every_format_and_layout_measures_the_known_polarization() {
                     continue;
                 }
                 let k = *k.unwrap_or_else(|| panic!("{format:?}: unit ({r}, {c}) unused"));
-                let got = 0.5 * m.fit.mim[k].atan2(m.fit.mre[k]);
+                let got = 0.5 * f64::from(m.fit.mim[k]).atan2(f64::from(m.fit.mre[k]));
                 let want = layout.e_vector_sign * psis[(r * 32 + c) as usize];
                 let err = crate::geometry::angles::wrap_axial(got - want).to_degrees();
                 assert!(
@@ -171,9 +172,9 @@ fn a_brightness_gradient_across_a_unit_is_not_read_as_polarization() {
             continue;
         }
         let k = (0..m.fit.len())
-            .find(|&k| m.fit.x[k] == geom.zeta[i].re && m.fit.y[k] == geom.zeta[i].im)
+            .find(|&k| m.fit.x[k] == geom.zeta[i].re as f32 && m.fit.y[k] == geom.zeta[i].im as f32)
             .unwrap();
-        let got = 0.5 * m.fit.mim[k].atan2(m.fit.mre[k]);
+        let got = 0.5 * f64::from(m.fit.mim[k]).atan2(f64::from(m.fit.mre[k]));
         worst = worst.max(
             crate::geometry::angles::wrap_axial(got - want)
                 .to_degrees()
@@ -195,13 +196,14 @@ fn a_brightness_gradient_across_a_unit_is_not_read_as_polarization() {
 /// Everything a measurement holds, to compare two bit for bit.
 fn contents(m: &Measurement) -> (Vec<Vec<u64>>, Vec<usize>, Rejections) {
     let bits = |v: &[f64]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+    let bits32 = |v: &[f32]| v.iter().map(|x| u64::from(x.to_bits())).collect::<Vec<_>>();
     (
         vec![
-            bits(&m.fit.x),
-            bits(&m.fit.y),
-            bits(&m.fit.mre),
-            bits(&m.fit.mim),
-            bits(&m.fit.w),
+            bits32(&m.fit.x),
+            bits32(&m.fit.y),
+            bits32(&m.fit.mre),
+            bits32(&m.fit.mim),
+            bits32(&m.fit.w),
             bits(&m.bright_x),
             bits(&m.bright_y),
             bits(&m.bright_s0),

@@ -13,8 +13,8 @@ pub(crate) trait Lane:
     const WIDTH: usize;
     /// All lanes `v`.
     fn splat(v: f64) -> Self;
-    /// Lanes from `s[..WIDTH]`.
-    fn load(s: &[f64]) -> Self;
+    /// Lanes from `s[..WIDTH]`, widened to f64.
+    fn load(s: &[f32]) -> Self;
     /// Lane-wise division.
     fn div(self, o: Self) -> Self;
     /// Lane-wise square root.
@@ -41,8 +41,8 @@ impl Lane for f64 {
         v
     }
     #[inline(always)]
-    fn load(s: &[f64]) -> Self {
-        s[0]
+    fn load(s: &[f32]) -> Self {
+        f64::from(s[0])
     }
     #[inline(always)]
     fn div(self, o: Self) -> Self {
@@ -142,10 +142,10 @@ mod avx {
             Self(unsafe { _mm256_set1_pd(v) })
         }
         #[inline(always)]
-        fn load(s: &[f64]) -> Self {
+        fn load(s: &[f32]) -> Self {
             let s = &s[..4];
-            // SAFETY: as above; `s` holds four f64 (checked by the slice above).
-            Self(unsafe { _mm256_loadu_pd(s.as_ptr()) })
+            // SAFETY: as above; `s` holds four f32 (checked by the slice above).
+            Self(unsafe { _mm256_cvtps_pd(_mm_loadu_ps(s.as_ptr())) })
         }
         #[inline(always)]
         fn div(self, o: Self) -> Self {

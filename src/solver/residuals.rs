@@ -23,19 +23,23 @@ pub const MAX_CLUSTERS: usize = 64;
 /// Structure-of-arrays input of the fit: the units' ζ, measured doubled angles and weights,
 /// and the clusters (contiguous runs of units that lie together on the sky) whose score sums
 /// give the cluster-robust covariance of the fit.
+///
+/// The columns are f32, read into f64 by the kernels, which compute and sum in f64: single
+/// precision holds ζ and the unit E-vector to about 6·10⁻⁸, a thousandth of the AOP noise of
+/// a whole frame's fit, and halves the bytes the measurement writes and every pass reads.
 #[derive(Debug, Clone)]
 pub struct FitData {
     /// Re ζ.
-    pub x: Vec<f64>,
+    pub x: Vec<f32>,
     /// Im ζ.
-    pub y: Vec<f64>,
+    pub y: Vec<f32>,
     /// Re e^{2iψ_m}.
-    pub mre: Vec<f64>,
+    pub mre: Vec<f32>,
     /// Im e^{2iψ_m}.
-    pub mim: Vec<f64>,
+    pub mim: Vec<f32>,
     /// Weight of each unit: 1/σ², σ the standard deviation of its measured AOP in radians
     /// (1 for unit weights).
-    pub w: Vec<f64>,
+    pub w: Vec<f32>,
     /// Start index of every cluster after the first (ascending; the first starts at 0).
     pub cluster_starts: Vec<usize>,
     /// Huber threshold of the loss on the normalised residual √w·sin Δ (∞: least squares).
@@ -49,7 +53,7 @@ impl Default for FitData {
 }
 
 /// The columns of [`FitData`] the kernels read: x, y, mre, mim, w.
-type Columns<'a> = (&'a [f64], &'a [f64], &'a [f64], &'a [f64], &'a [f64]);
+type Columns<'a> = (&'a [f32], &'a [f32], &'a [f32], &'a [f32], &'a [f32]);
 
 impl FitData {
     /// The columns x, y, mre, mim and w, each cut to [`FitData::len`] units (so that the
@@ -117,16 +121,22 @@ impl FitData {
     /// clusters after it: the same data, clusters included, as pushing its units here one by
     /// one, marking the same clusters (the measurement's two halves join this way).
     pub fn append(&mut self, other: &FitData) {
-        let offset = self.len();
-        self.mark_cluster_at(offset);
-        for &s in &other.cluster_starts {
-            self.mark_cluster_at(offset + s);
-        }
+        self.mark_clusters_of(other);
         self.x.extend_from_slice(&other.x);
         self.y.extend_from_slice(&other.y);
         self.mre.extend_from_slice(&other.mre);
         self.mim.extend_from_slice(&other.mim);
         self.w.extend_from_slice(&other.w);
+    }
+
+    /// The cluster starts [`FitData::append`] makes for `other`'s units, before the units
+    /// themselves are appended (column by column, by the caller).
+    pub fn mark_clusters_of(&mut self, other: &FitData) {
+        let offset = self.len();
+        self.mark_cluster_at(offset);
+        for &s in &other.cluster_starts {
+            self.mark_cluster_at(offset + s);
+        }
     }
 
     /// Index ranges of the clusters.
@@ -153,7 +163,7 @@ impl FitData {
                 next.next();
                 out.mark_cluster();
             }
-            out.push_weighted(self.x[i], self.y[i], self.mre[i], self.mim[i], self.w[i]);
+            out.push_f32(self.x[i], self.y[i], self.mre[i], self.mim[i], self.w[i]);
         }
         out
     }
@@ -167,6 +177,12 @@ impl FitData {
     /// Appends one unit of weight `w`.
     #[inline]
     pub fn push_weighted(&mut self, x: f64, y: f64, mre: f64, mim: f64, w: f64) {
+        self.push_f32(x as f32, y as f32, mre as f32, mim as f32, w as f32);
+    }
+
+    /// Appends one unit as stored.
+    #[inline]
+    fn push_f32(&mut self, x: f32, y: f32, mre: f32, mim: f32, w: f32) {
         self.x.push(x);
         self.y.push(y);
         self.mre.push(mre);
@@ -185,11 +201,12 @@ impl FitData {
                 self.cluster_starts[ci] = kept;
                 ci += 1;
             }
-            if let Some([x, y, mre, mim]) = keep(self.x[i], self.y[i], self.mre[i], self.mim[i]) {
-                self.x[kept] = x;
-                self.y[kept] = y;
-                self.mre[kept] = mre;
-                self.mim[kept] = mim;
+            let unit = [self.x[i], self.y[i], self.mre[i], self.mim[i]].map(f64::from);
+            if let Some([x, y, mre, mim]) = keep(unit[0], unit[1], unit[2], unit[3]) {
+                self.x[kept] = x as f32;
+                self.y[kept] = y as f32;
+                self.mre[kept] = mre as f32;
+                self.mim[kept] = mim as f32;
                 self.w[kept] = self.w[i];
                 kept += 1;
             }
@@ -373,7 +390,8 @@ fn cost_run<V: Lane>(k: &Consts, data: &FitData) -> f64 {
     }
     let mut total = acc.sum();
     for i in full..n {
-        total += cost_unit::<f64>(k, x[i], y[i], mre[i], mim[i], wt[i], c);
+        let [x, y, mre, mim, wt] = [x[i], y[i], mre[i], mim[i], wt[i]].map(f64::from);
+        total += cost_unit::<f64>(k, x, y, mre, mim, wt, c);
     }
     total
 }
@@ -669,7 +687,8 @@ fn normal_run<V: Lane>(k: &Consts, data: &FitData, groups: std::ops::Range<usize
             ));
         }
         for i in full..range.end {
-            tail.add(normal_unit::<f64>(k, x[i], y[i], mre[i], mim[i], wt[i], c));
+            let [x, y, mre, mim, wt] = [x[i], y[i], mre[i], mim[i], wt[i]].map(f64::from);
+            tail.add(normal_unit::<f64>(k, x, y, mre, mim, wt, c));
         }
         let (a, b) = (sums.take_jtr(), tail.take_jtr());
         for q in 0..NP {
@@ -723,10 +742,12 @@ mod tests {
         };
         let d = sample_data(&truth, 0.0);
         let ne = normal_equations(&d, &truth);
-        assert!(ne.cost < 1e-20, "{}", ne.cost);
+        // The columns are f32: what is left is their rounding, an RMS residual under 1e-7 rad.
+        let per_unit = |c: f64| c / d.len() as f64;
+        assert!(per_unit(ne.cost) < 1e-14, "{}", ne.cost);
         assert_eq!(ne.similar, ne.n);
         assert_eq!(ne.n, d.len());
-        assert!(cost(&d, &truth) < 1e-20);
+        assert!(per_unit(cost(&d, &truth)) < 1e-14);
     }
 
     /// The dispatched kernels (AVX2 where the CPU has it) equal the portable scalar ones.
@@ -820,7 +841,8 @@ mod tests {
                 d.mark_cluster();
             }
             let w = 1.0 + (i % 7) as f64;
-            d.push_weighted(base.x[i], base.y[i], base.mre[i], base.mim[i], w);
+            let u = [base.x[i], base.y[i], base.mre[i], base.mim[i]].map(f64::from);
+            d.push_weighted(u[0], u[1], u[2], u[3], w);
         }
         d.huber = 2.0;
         let at = Params { chi: 0.9, ..truth };
