@@ -41,9 +41,9 @@ pub struct CalibrateArgs {
     /// Worker threads (default: one per core).
     #[arg(long, value_name = "N", value_parser = clap::value_parser!(u32).range(1..=256))]
     threads: Option<u32>,
-    /// Calibration passes (the atmosphere is refitted to the corrected AOP between passes). With
-    /// --relative the least: passes go on until the fitted sun moves by less than 0.002° (at
-    /// most 20).
+    /// Calibration passes (the atmosphere is refitted to the corrected AOP between passes).
+    /// Not with --relative, which makes two: the sky fitted to the uncorrected AOP, then the
+    /// sky and the sensor-wide errors fitted jointly.
     #[arg(long, default_value_t = 2, value_parser = clap::value_parser!(u32).range(1..=5))]
     passes: u32,
     /// The atmosphere of the theoretical AOP: one for the whole sequence, or one per frame (the
@@ -233,11 +233,18 @@ pub fn run(args: CalibrateArgs) -> anyhow::Result<()> {
                 sun.bearing_offset_deg, r.rotation_spread_deg
             ),
             None => println!(
-                "sun from the frame times: the heading at rotation 0 is {:.2}° (rotation spread {:.1}°)",
+                "sun from the frame times: the heading at rotation 0 is {:.2}° (rotation spread {:.1}°); the sky model's sun {:+.2}° off the ephemeris elevation",
                 skycompass::angles::wrap_360(-sun.bearing_offset_deg),
-                r.rotation_spread_deg
+                r.rotation_spread_deg,
+                sun.elevation_offset_deg
             ),
         }
+    }
+    if let Some(j) = &r.joint {
+        println!(
+            "sensor-wide errors and sky fitted jointly: {} iterations, AOP residual {:.3}° → {:.3}°; channel noise {:.3e} per unit of full scale, floor {:.2e}",
+            j.iterations, j.rms_start_deg, j.rms_deg, j.noise[0], j.noise[1]
+        );
     }
     println!(
         "per-unit AOP residual (median): {:.2}° before, {:.2}° after; {:.1} fit iterations per unit; {} units left nominal",
@@ -346,6 +353,7 @@ mod tests {
             passes: 2,
             rotation_spread_deg: 10.0,
             relative_sun: None,
+            joint: None,
             fov_deg: 88.0,
             frames: atmospheres.len(),
             sky_states: atmospheres.len(),
