@@ -28,6 +28,12 @@ struct Lens {
     height: u32,
 }
 
+/// The renderer's sky has the sun disc saturating in it. These sets measure what the calibration
+/// does to the polarization heading: a disc in view would settle (or flag) the heading by
+/// itself, uncalibrated frames whose polarization heading it disagrees with would fail its
+/// integrity check, and the comparison would no longer be of the polarization alone.
+const NO_SUN_DISC: &str = "[sun_disc]\nenabled = false\n";
+
 fn pinhole() -> Lens {
     // 1280×720 with fx = fy = 1280, scaled down by 4.
     let (w, h) = (320u32, 180u32);
@@ -36,7 +42,7 @@ fn pinhole() -> Lens {
         name: "pinhole",
         spec: json!({"lens": {"model": "pinhole", "width": w, "height": h, "fx": f, "fy": f, "cx": cx, "cy": cy}}),
         config: format!(
-            "[sensor]\nwidth = {w}\nheight = {h}\n[lens]\nmodel = \"pinhole\"\nfx = {f}\nfy = {f}\ncx = {cx}\ncy = {cy}\n"
+            "[sensor]\nwidth = {w}\nheight = {h}\n[lens]\nmodel = \"pinhole\"\nfx = {f}\nfy = {f}\ncx = {cx}\ncy = {cy}\n{NO_SUN_DISC}"
         ),
         width: w,
         height: h,
@@ -53,7 +59,7 @@ fn fisheye() -> Lens {
         name: "fisheye",
         spec: json!({"binning": 6}),
         config: format!(
-            "[sensor]\nwidth = {w}\nheight = {h}\n[lens]\nmodel = \"equidistant\"\nf = {f}\ncx = {}\ncy = {}\n",
+            "[sensor]\nwidth = {w}\nheight = {h}\n[lens]\nmodel = \"equidistant\"\nf = {f}\ncx = {}\ncy = {}\n{NO_SUN_DISC}",
             c(1223.5),
             c(1023.5)
         ),
