@@ -460,10 +460,10 @@ fn a_turntable_is_calibrated_sensor_wide_without_time_or_place() {
 }
 
 /// The set's layout (19 frames in 10° steps), cross-validated: 10 frames calibrate.
-/// The fisheye comes within 1.2× of the true calibration (1.10× measured). A narrow pinhole
-/// sees the sky's AOP nearly uniform: the calibration keeps the noise of ten frames (the pair
-/// angle's standard error is 0.004°, and this seed's draw lies 1.4 of them off), 1.25×
-/// measured, checked against 1.3×.
+/// The fisheye is checked against 1.2× of the true calibration. A narrow pinhole sees the sky's
+/// AOP nearly uniform: the calibration keeps the noise of ten frames (the pair angle's standard
+/// error is 0.004°, and this seed's draw lies 1.4 of them off), checked against 1.3× (the
+/// measured ratios are in the README's table).
 #[test]
 fn nineteen_frames_in_ten_degree_steps_calibrate_a_pinhole_and_a_fisheye() {
     let lens = pinhole();
@@ -478,8 +478,8 @@ fn nineteen_frames_in_ten_degree_steps_calibrate_a_pinhole_and_a_fisheye() {
 
 /// Eight frames over 90°, checked on nine frames over 5°…165°, beyond the quarter turn
 /// calibrated: the joint fit of the sensor and the sky, its cost corrected for the noise's
-/// share, comes within 1.26× (pinhole) and 1.14× (fisheye) of the true calibration, checked
-/// against 1.4× (the calibration of eight frames keeps their noise: the gain ratios' and pair
+/// share, is checked against 1.4× of the true calibration (the measured ratios are in the
+/// README's table; the calibration of eight frames keeps their noise: the gain ratios' and pair
 /// angle's standard errors, in the report, are a third to a half of the true calibration's
 /// heading error). The report's noise is the renderer's: a variance of 1/10500 per unit of
 /// full scale (10,500 e⁻ of full well).

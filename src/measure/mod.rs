@@ -494,11 +494,15 @@ fn normalise(fit: &mut FitData, first: usize) {
     for ((re, im), w) in mre.iter_mut().zip(mim.iter_mut()).zip(w.iter_mut()) {
         let (r, i, spread) = (f64::from(*re), f64::from(*im), f64::from(*w));
         let p2 = r * r + i * i;
-        let inv = 1.0 / p2.sqrt();
-        *re = (r * inv) as f32;
+        // A polarization too small for single precision (the loop's test was in f64) is a
+        // unit of no weight with a finite direction; selects, not a branch, keep the loop
+        // vectorized.
+        let ok = p2 > 0.0;
+        let inv = if ok { 1.0 / p2.sqrt() } else { 0.0 };
+        *re = if ok { (r * inv) as f32 } else { 1.0 };
         *im = (i * inv) as f32;
         // var ψ = spread / (4·P⁴) (the turn into the ζ-plane keeps P).
-        *w = if spread > 0.0 {
+        *w = if ok && spread > 0.0 {
             (4.0 * p2 * p2 / spread) as f32
         } else {
             0.0
