@@ -21,6 +21,10 @@ use chrono::{DateTime, Utc};
 use serde::Serialize;
 use std::f64::consts::PI;
 
+mod sun_disc;
+
+pub use sun_disc::{SunDiscConfig, SunDiscReason, SunDiscReport, SunDiscStatus};
+
 /// Everything the engine needs to know about the sensor, the optics and the solve.
 #[derive(Debug, Clone)]
 pub struct EngineConfig {
@@ -54,6 +58,8 @@ pub struct EngineConfig {
     pub min_usable_sky_fraction: f64,
     /// The vehicle's own parts in view: pixels never used (None: none).
     pub static_mask: Option<std::sync::Arc<SensorMask>>,
+    /// The sun disc as a measurement.
+    pub sun_disc: SunDiscConfig,
 }
 
 impl Default for EngineConfig {
@@ -72,6 +78,7 @@ impl Default for EngineConfig {
             sky_mask: SkyMask::default(),
             min_usable_sky_fraction: 0.1,
             static_mask: None,
+            sun_disc: SunDiscConfig::default(),
         }
     }
 }
@@ -219,6 +226,12 @@ pub enum SolveFailure {
         /// Required.
         required: f64,
     },
+    /// The sun disc disagrees with the solution: its bearing with both half-turn candidates
+    /// beyond 3 combined σ, or its elevation with the computed one.
+    SunDisc {
+        /// The disagreement in words, with the figures.
+        detail: String,
+    },
 }
 
 impl std::fmt::Display for SolveFailure {
@@ -297,6 +310,7 @@ impl std::fmt::Display for SolveFailure {
                 100.0 * usable_sky_fraction,
                 100.0 * required
             ),
+            SolveFailure::SunDisc { detail } => write!(f, "integrity: {detail}"),
         }
     }
 }
@@ -367,6 +381,8 @@ pub struct HeadingSolution {
     pub iterations: usize,
     /// Why there is no heading, if there is none.
     pub error: Option<SolveFailure>,
+    /// The sun disc: used, not visible or rejected, and what it measured.
+    pub sun_disc: SunDiscReport,
 }
 
 impl HeadingSolution {
@@ -410,6 +426,7 @@ impl HeadingSolution {
             mode: None,
             iterations: 0,
             error: Some(error),
+            sun_disc: SunDiscReport::not_looked_for(),
         }
     }
 }
@@ -521,6 +538,8 @@ pub struct Engine {
     prior_rms_deg: f64,
     /// χ change between the last two tracked frames: the next start is extrapolated by it.
     turn: f64,
+    /// Buffers of the sun disc search.
+    disc_scratch: crate::measure::sun_disc::DiscScratch,
 }
 
 impl Engine {
@@ -547,6 +566,7 @@ impl Engine {
             prior: None,
             prior_rms_deg: 90.0,
             turn: 0.0,
+            disc_scratch: Default::default(),
         })
     }
 
@@ -631,10 +651,10 @@ impl Engine {
         if let Some(tilt) = ctx.tilt.filter(|t| !t.is_level()) {
             measure::level(&mut self.meas, self.cfg.sensor.mount_yaw_offset_deg, tilt);
         }
-        self.solve_measured(ctx)
+        self.solve_measured(frame, ctx)
     }
 
-    fn solve_measured(&mut self, ctx: &FrameContext) -> HeadingSolution {
+    fn solve_measured(&mut self, frame: &RawFrame<'_>, ctx: &FrameContext) -> HeadingSolution {
         let used = self.meas.fit.len();
         let rejected = self.meas.rejected;
         let in_fov = (self.geom.len() + self.geom.masked).max(1);
@@ -819,6 +839,7 @@ impl Engine {
             mode: Some(mode),
             iterations: best.iterations,
             error: None,
+            sun_disc: SunDiscReport::not_looked_for(),
         };
         let sun = match (ctx.sun, ctx.time, ctx.position) {
             (Some(s), _, _) => Some(s),
@@ -838,6 +859,28 @@ impl Engine {
             out.sun_elevation_expected_deg = Some(s.elevation_deg);
             out.heading_deg = Some(wrap_360(s.azimuth_deg - sun_bearing));
             out.heading_alt_deg = Some(wrap_360(s.azimuth_deg - sun_bearing_alt));
+        }
+        // The sun disc, where SPA's elevation (or the fit's) and the fit's bearing put it.
+        let tilted = ctx.tilt.is_some_and(|t| !t.is_level());
+        let pred = sun_disc::SunPrediction {
+            chis: [best.params.chi, alt_chi],
+            elevation: sun.map_or(best.params.beta, |s| s.elevation_deg.to_radians()),
+            elevation_uncertainty_deg: match sun {
+                Some(_) => {
+                    if tilted {
+                        2.0
+                    } else {
+                        0.0
+                    }
+                }
+                None => (3.0 * best.var_beta.sqrt().to_degrees()).min(20.0) + 15.0,
+            },
+            tilt: ctx.tilt,
+        };
+        let (report, disc) = self.look_for_sun_disc(frame, &pred);
+        out.sun_disc = report;
+        if let Some(d) = disc {
+            self.use_sun_disc(&mut out, &d, sun.as_ref(), &best.params, alt_chi, tilted);
         }
         if out.error.is_none() {
             out.error = self.integrity(&out, sun.as_ref());

@@ -354,3 +354,148 @@ fn the_static_mask_takes_the_vehicle_parts_out_and_a_full_one_leaves_no_sky() {
     assert_eq!(v["reason"], "obstructed", "{:?}", sol.error);
     assert_eq!(sol.usable_sky_fraction, 0.0);
 }
+
+/// One frame of `scripts/interop/render_sky.py` (binned ×4, 8-bit, improved Berry) under its
+/// own cloud layer.
+fn independent_cloudy_frame(name: &str, k: usize, clouds: serde_json::Value) -> serde_json::Value {
+    let elevation = [30.0, 42.0, 36.0, 48.0, 26.0, 38.0][k % 6];
+    serde_json::json!({
+        "name": name,
+        "model": "improved-berry",
+        "sun_azimuth_deg": 120.0 + 47.0 * k as f64,
+        "sun_elevation_deg": elevation,
+        "heading_deg": (15.0 + 83.0 * k as f64) % 360.0,
+        "A": 0.2, "k1": 1.2, "k2": 0.9, "dop_max": 0.7,
+        "binning": BIN, "exposure": 0.4, "bits": 8,
+        "seed": 100 + k,
+        "clouds": clouds,
+    })
+}
+
+/// Broken cloud and overcast from a renderer the project did not build into the engine: its
+/// own cloud field (a thresholded random field of a cloud-like spectrum on a layer fixed in the
+/// world), its own radiative mix (the sky behind seen through e^(−τ/cos θ), the cloud's own
+/// unpolarized light added) and its own noise, solved by the real `solve` binary, each frame
+/// cold. Targets as the simulator's rows (4× issue 12's for the reduced size), and integrity:
+/// no valid heading more than 3σ off, overcast invalid with `clouds` on every frame.
+#[test]
+fn cloud_from_the_independent_renderer() {
+    let Some(py) = python() else { return };
+    let dir = tempfile::tempdir().unwrap();
+    let mut frames = Vec::new();
+    let rows: [(&str, f64, usize); 3] = [("25 %", 0.25, 6), ("50 %", 0.5, 6), ("overcast", 1.0, 3)];
+    for (label, cover, n) in rows {
+        for k in 0..n {
+            frames.push(independent_cloudy_frame(
+                &format!("{}-{k}", label.replace(' ', "").replace('%', "pc")),
+                k,
+                serde_json::json!({"cover": cover, "scale_deg": 12.0, "tau": 5.0, "seed": 7 + k}),
+            ));
+        }
+    }
+    render_sky(&py, dir.path(), "clouds.json", &frames);
+    let truth: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.path().join("truth.json")).unwrap())
+            .unwrap();
+    let cfg = dir.path().join("binned.toml");
+    let f = 1.8e-3 / 3.45e-6 / f64::from(BIN);
+    let c = |x: f64| (x + 0.5) / f64::from(BIN) - 0.5;
+    std::fs::write(
+        &cfg,
+        format!(
+            "[sensor]\nwidth = {}\nheight = {}\n[lens]\nmodel = \"equidistant\"\nf = {f}\ncx = {}\ncy = {}\n",
+            2448 / BIN / 2 * 2,
+            2048 / BIN / 2 * 2,
+            c(1223.5),
+            c(1023.5)
+        ),
+    )
+    .unwrap();
+    let names: Vec<String> = frames
+        .iter()
+        .map(|f| f["name"].as_str().unwrap().to_string())
+        .collect();
+    println!("| independent renderer, binned ×4 | heading RMS | availability | usable sky | cloud in the FOV | worst \\|error\\|/σ | invalid reasons |");
+    println!("| --- | --- | --- | --- | --- | --- | --- |");
+    for (label, _, n) in rows {
+        let mine: Vec<&String> = names
+            .iter()
+            .filter(|n| n.starts_with(&label.replace(' ', "").replace('%', "pc")))
+            .collect();
+        assert_eq!(mine.len(), n);
+        // One `solve` per frame: every frame cold, its own sky.
+        let (mut errors, mut worst, mut reasons, mut usable, mut cover) =
+            (Vec::new(), 0.0f64, Vec::new(), 0.0, 0.0);
+        for name in &mine {
+            let run = skycompass([
+                "solve".to_string(),
+                "--config".into(),
+                s(&cfg),
+                s(&dir.path().join(format!("{name}.pgm"))),
+            ]);
+            let lines = run.lines();
+            assert_eq!(lines.len(), 1, "{}", run.stderr);
+            let line = &lines[0];
+            let t = &truth[name.as_str()];
+            usable += line["usable_sky_fraction"].as_f64().unwrap() / n as f64;
+            cover += t["cloud_fov_fraction"].as_f64().unwrap() / n as f64;
+            if line["error"].is_null() {
+                let err = heading_diff_deg(
+                    line["sun_bearing_deg"].as_f64().unwrap(),
+                    t["sun_bearing_deg"].as_f64().unwrap(),
+                );
+                worst = worst.max(err.abs() / line["heading_std_deg"].as_f64().unwrap());
+                errors.push(err);
+            } else {
+                let reason = line["failure"]["reason"]
+                    .as_str()
+                    .unwrap_or("?")
+                    .to_string();
+                if !reasons.contains(&reason) {
+                    reasons.push(reason);
+                }
+            }
+        }
+        let row = Row {
+            name: "",
+            frames: n,
+            valid: errors.len(),
+            rms_deg: rms(&errors),
+            worst_sigmas: worst,
+            usable,
+            reasons,
+        };
+        println!(
+            "| {label} | {} | {:.0} % | {:.0} % | {:.0} % | {:.1} | {} |",
+            if row.valid > 0 {
+                format!("{:.3}°", row.rms_deg)
+            } else {
+                "none".into()
+            },
+            100.0 * row.availability(),
+            100.0 * row.usable,
+            100.0 * cover,
+            row.worst_sigmas,
+            row.reasons.join(", ")
+        );
+        assert!(
+            row.worst_sigmas <= 3.0,
+            "{label}: a valid heading {:.1}σ off: {row:?}",
+            row.worst_sigmas
+        );
+        match label {
+            "25 %" => {
+                assert_eq!(row.valid, n, "{label}: {row:?}");
+                assert!(row.rms_deg <= 0.48, "{label}: {row:?}");
+            }
+            "50 %" => {
+                assert!(row.valid + 1 >= n, "{label}: {row:?}");
+                assert!(row.rms_deg <= 1.0, "{label}: {row:?}");
+            }
+            _ => {
+                assert_eq!(row.valid, 0, "{label}: {row:?}");
+                assert_eq!(row.reasons, ["clouds"], "{label}: {row:?}");
+            }
+        }
+    }
+}

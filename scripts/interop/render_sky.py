@@ -15,13 +15,29 @@ the frame's quantisation. Sky models:
   (``twist_deg``: an asymmetric aerosol layer);
 - ``pan`` and ``queen``: pyskylumos's Pan et al. (2023) and QuEEN models, with its CIE radiance.
 
-Radiance is the CIE standard clear sky (type 12) with the sun disc saturating.
+Radiance is the CIE standard clear sky (type 12) with the sun disc saturating, or, with
+``"sun_disc": {...}``, the disc as a lens shows it: glare, a capped aureole and blooming.
+
+Clouds (``"clouds": {"cover", "scale_deg", "tau", "albedo", "seed"}``): a layer at height H,
+fixed in the world, whose vertical optical depth is a random field with a cloud-like power
+spectrum (spectral amplitude e^(−(k/3k0)²)/(k² + k0²), k0 = 1/(2H·tan scale_deg): clouds
+and gaps about ``scale_deg`` across at the zenith), thresholded so that
+``cover`` of the layer within 45° of the zenith is cloud, with soft edges up to ``tau``. Along a
+line of sight at zenith angle θ the clear sky behind is seen through e^(−τ/cos θ) with its
+polarization; the cloud adds its own unpolarized light, ``albedo`` times the clear zenith's
+radiance times (1 − e^(−τ/cos θ)), brighter toward the sun (a forward-scattering lobe); the
+sun's disc dims by its own line of sight's transmittance. ``cover`` 1 is an overcast layer of
+depth ``tau``. The truth gains ``cloud_fov_fraction``: the share of the 88° FOV's pixels behind
+cloud of optical depth above 0.1.
 
 Lenses: the PHX050S-P fisheye binned by ``binning`` (equidistant), or, with ``"lens":
 {"model": "pinhole", "width", "height", "fx", "fy", "cx", "cy"}``, an ideal pinhole camera of
 any size. A polarizer error common to the sensor (``"polarizer": {"gain": [g0, g45, g90, g135],
 "angle_offset_deg": [...]}``) is applied from the physics: each micro-polarizer passes, by
-Malus's law, g·(I/2)·(1 + p·cos 2(ψ − α − Δα)) for its own gain g and true angle α + Δα.
+Malus's law, g·(I/2)·(1 + p·cos 2(ψ − α − Δα)) for its own gain g and true angle α + Δα; with
+``"gain_radial"`` and ``"angle_radial_deg"`` (per channel) the gain and angle vary smoothly over
+the sensor as g·(1 + c·r²) and α + Δα + c·r², r the unit centre's distance from the image
+centre over half the diagonal (vignetting-like).
 
 For the Berry family the script also computes the Cramér–Rao bound of the sun bearing from the
 per-pixel Fisher information of its own noise model, with each unit's intensity and DOP as
@@ -107,6 +123,57 @@ def berry(d, s, a, k1, k2, dop_max, twist_deg=0.0, a_below=None):
     num = (z - z1) * (z - z2) * (z - z3) * (z - z4)
     wf = -4 * np.exp(-2j * chi) * num / ((1 + abs(z) ** 2) ** 2 * abs(z1 - z3) * abs(z2 - z4))
     return 0.5 * np.angle(wf), dop_max * np.clip(abs(wf), 0, 1)
+
+
+def cloud_depth(c, dirs, heading_deg):
+    """Vertical optical depth of the cloud layer `c` (see the module's doc) along camera-frame
+    directions `dirs` of a camera at `heading_deg`; 0 below the horizon."""
+    rng = np.random.default_rng(int(c.get("seed", 1)))
+    cover = float(c.get("cover", 0.5))
+    tau = float(c.get("tau", 5.0))
+    n, extent = 1024, 12.0  # grid cells, and the half-width of the layer in units of H
+    if cover >= 1.0:
+        return np.where(dirs[..., 2] > 0.0, tau, 0.0)
+    k = np.fft.fftfreq(n, d=2.0 * extent / n)
+    kk = np.hypot(k[:, None], k[None, :])
+    # A cloud and a gap of `scale_deg` each at the zenith: one cycle.
+    k0 = 1.0 / (2.0 * math.tan(math.radians(float(c.get("scale_deg", 15.0)))))
+    # Power ∝ k^−4 above k0, cut off smoothly at 3·k0: ragged, not grainy, edges.
+    amp = np.exp(-((kk / (3.0 * k0)) ** 2)) / (kk**2 + k0**2)
+    noise = rng.normal(size=(n, n)) + 1j * rng.normal(size=(n, n))
+    field = np.real(np.fft.ifft2(amp * noise))
+    xs = (np.arange(n) + 0.5) / n * 2.0 * extent - extent
+    near = np.hypot(xs[:, None], xs[None, :]) <= 1.0  # within 45° of the zenith
+    thr = np.quantile(field[near], 1.0 - cover) if cover > 0.0 else np.inf
+    depth = tau * np.clip((field - thr) / (0.3 * field[near].std()), 0.0, 1.0)
+    # Where each line of sight meets the layer (east, north, in units of H).
+    az, alt = world_az_alt(dirs, heading_deg)
+    up = np.clip(np.sin(np.radians(alt)), 1e-6, 1.0)
+    t = np.cos(np.radians(alt)) / up
+    east = t * np.sin(np.radians(az))
+    north = t * np.cos(np.radians(az))
+    # Bilinear in the grid (rows north, columns east).
+    fi = np.clip((north + extent) / (2.0 * extent) * n - 0.5, 0.0, n - 1.001)
+    fj = np.clip((east + extent) / (2.0 * extent) * n - 0.5, 0.0, n - 1.001)
+    i0, j0 = fi.astype(int), fj.astype(int)
+    a, b = fi - i0, fj - j0
+    d = (
+        depth[i0, j0] * (1 - a) * (1 - b)
+        + depth[i0 + 1, j0] * a * (1 - b)
+        + depth[i0, j0 + 1] * (1 - a) * b
+        + depth[i0 + 1, j0 + 1] * a * b
+    )
+    return np.where(dirs[..., 2] > 0.0, d, 0.0)
+
+
+def cloud_light(c, dirs, s, tau_v):
+    """The cloud's transmittance of the sky behind and its own radiance (relative to the clear
+    zenith) along `dirs`, for vertical optical depth `tau_v` and the sun at `s`."""
+    mu = np.clip(dirs[..., 2], 0.05, 1.0)
+    trans = np.exp(-tau_v / mu)
+    gamma = np.arccos(np.clip((dirs * s).sum(-1), -1.0, 1.0))
+    lobe = 1.0 + 3.0 * np.exp(-gamma / math.radians(15.0))
+    return trans, float(c.get("albedo", 1.6)) * (1.0 - trans) * lobe
 
 
 def cie_clear(d, s):
@@ -259,12 +326,45 @@ def render(spec):
     return codes, max_code, dict(out)
 
 
+def radial2(w, h):
+    """Per raw pixel, the squared distance of its polarization unit's centre from the image
+    centre over half the image diagonal (the smooth polarizer maps' coordinate)."""
+    v, u = np.mgrid[0:h, 0:w].astype(np.float64)
+    uc, vc = u // 2 * 2 + 0.5, v // 2 * 2 + 0.5
+    half = 0.5 * math.hypot(w, h)
+    return ((uc - 0.5 * (w - 1)) ** 2 + (vc - 0.5 * (h - 1)) ** 2) / (half * half)
+
+
 def pinhole_directions(w, h, fx, fy, cx, cy):
     """Unit view directions of every raw pixel of an ideal pinhole camera (z the optical axis)."""
     v, u = np.mgrid[0:h, 0:w].astype(np.float64)
     d = np.stack([(u - cx) / fx, (v - cy) / fy, np.ones_like(u)], axis=-1)
     d /= np.linalg.norm(d, axis=-1, keepdims=True)
     return d, np.arccos(np.clip(d[..., 2], -1, 1))
+
+
+def bloom(mean, fraction, up_share):
+    """Charge above full scale overflows along each column past its saturated run: `fraction`
+    saturated pixels per full well of excess, `up_share` of them toward row 0."""
+    mean = mean.copy()
+    h = mean.shape[0]
+    for x in np.nonzero((mean > 1.0).any(axis=0))[0]:
+        col = mean[:, x]
+        over = np.nonzero(col > 1.0)[0]
+        spill = fraction * (col[over] - 1.0).sum()
+        for amount, start, step in ((spill * up_share, over.min() - 1, -1),
+                                    (spill * (1.0 - up_share), over.max() + 1, 1)):
+            y = start
+            while amount > 0.0 and 0 <= y < h and col[y] > 0.0:
+                if amount >= 1.0:
+                    col[y] = max(col[y], 1.01)
+                    amount -= 1.0
+                else:
+                    col[y] += amount
+                    amount = 0.0
+                y += step
+        mean[:, x] = col
+    return mean
 
 
 def render_mean(spec):
@@ -310,7 +410,39 @@ def render_mean(spec):
     exposure = float(spec.get("exposure", 0.4))
     intensity = exposure * rad
     sun_cos = math.cos(math.radians(SUN_RADIUS_DEG))
-    intensity = np.where((dirs * s).sum(-1) >= sun_cos, 1e3, intensity)
+    clouds = spec.get("clouds")
+    sun_trans = 1.0
+    cloud_fov = 0.0
+    if clouds is not None:
+        tau_v = cloud_depth(clouds, dirs, heading)
+        trans, own = cloud_light(clouds, dirs, s, tau_v)
+        tau_sun = cloud_depth(clouds, s.reshape(1, 1, 3), heading)[0, 0]
+        sun_trans = math.exp(-tau_sun / max(s[2], 0.05))
+        # Stokes of the sky behind, attenuated, plus the cloud's unpolarized light.
+        pol = trans * intensity * dop * np.exp(2j * psi)
+        intensity = trans * intensity + exposure * own
+        dop = np.abs(pol) / np.maximum(intensity, 1e-300)
+        psi = 0.5 * np.angle(pol)
+        in_fov = theta <= math.radians(float(spec.get("fov_deg", 88.0)) / 2.0)
+        cloud_fov = float((tau_v[in_fov] > 0.1).mean())
+    disc = spec.get("sun_disc")
+    if disc is None:
+        if sun_trans > 0.05:
+            intensity = np.where((dirs * s).sum(-1) >= sun_cos, 1e3 * sun_trans, intensity)
+    else:
+        # The disc as a lens shows it, written from its description (README, The sun disc):
+        # the 0.53° disc, unpolarized glare falling off as (rho/gamma)^n, the circumsolar sky
+        # capped at `aureole_cap`; blooming is applied to the pixel means below.
+        rho = math.radians(0.2665)
+        gamma = np.arccos(np.clip((dirs * s).sum(-1), -1.0, 1.0))
+        sky = np.minimum(intensity, float(disc.get("aureole_cap", 1.0)))
+        glare = float(disc.get("glare_peak", 20.0)) * (rho / np.maximum(gamma, rho)) ** float(
+            disc.get("glare_exponent", 2.0)
+        )
+        disc_light = np.where(gamma <= rho, float(disc.get("disc_intensity", 1e3)), 0.0)
+        total = sky + sun_trans * (glare + disc_light)
+        dop = dop * sky / np.maximum(total, 1e-300)
+        intensity = total
     intensity = np.where(theta <= math.radians(LENS_LIMIT_DEG), intensity, 0.0)
     intensity = np.where(dirs[..., 2] > 0.0, intensity, 0.0)  # the ground is dark
     # The mosaic (DESIGN.md §4): row 0 = [90°, 45°], row 1 = [135°, 0°]; the camera reports
@@ -326,10 +458,18 @@ def render_mean(spec):
         g = [float(x) for x in pol.get("gain", [1, 1, 1, 1])]
         da = [float(x) for x in pol.get("angle_offset_deg", [0, 0, 0, 0])]
         nominal = alpha.copy()
+        # Smooth maps over the sensor (vignetting-like): each channel's gain times
+        # (1 + gain_radial·r²) and its angle plus angle_radial_deg·r², r the distance of the
+        # pixel's unit centre from the image centre over half the image diagonal.
+        gr = [float(x) for x in pol.get("gain_radial", [0, 0, 0, 0])]
+        ar = [float(x) for x in pol.get("angle_radial_deg", [0, 0, 0, 0])]
+        r2 = radial2(w, h)
         for k, a in enumerate((0.0, 45.0, 90.0, 135.0)):
-            gain = np.where(nominal == a, g[k], gain)
-            alpha = np.where(nominal == a, a + da[k], alpha)
+            gain = np.where(nominal == a, g[k] * (1.0 + gr[k] * r2), gain)
+            alpha = np.where(nominal == a, a + da[k] + ar[k] * r2, alpha)
     mean = 0.5 * gain * intensity * (1 + dop * np.cos(2 * psi_pol - 2 * np.radians(alpha)))
+    if disc is not None:
+        mean = bloom(mean, float(disc.get("bloom_fraction", 0.01)), float(disc.get("bloom_up", 0.67)))
     bits = int(spec.get("bits", 8))
     max_code = (1 << bits) - 1
     fw = float(spec.get("full_well_e", 10500.0))
@@ -337,8 +477,11 @@ def render_mean(spec):
     del cam_dirs
     out = {"heading_deg": heading, "sun_azimuth_deg": sun_az, "sun_elevation_deg": sun_el}
     out["sun_bearing_deg"] = (sun_az - heading) % 360.0
+    if clouds is not None:
+        out["cloud_fov_fraction"] = cloud_fov
+        out["sun_transmittance"] = sun_trans
     out["spec"] = {"A": a, "k1": k1, "k2": k2, "model": model}
-    if model == "improved-berry" and not tilted and not pinhole and spec.get("crb", True):
+    if model == "improved-berry" and not tilted and not pinhole and clouds is None and spec.get("crb", True):
         spec = dict(spec, sun_azimuth_deg=sun_az, sun_elevation_deg=sun_el)
         out["crb_bearing_deg"] = crb(spec, w, h, f, cx, cy, s, (a, k1, k2), exposure, fw, read, max_code)
     return mean, max_code, out

@@ -66,6 +66,10 @@ pub(super) struct Scratch {
     ratio: Vec<f64>,
 }
 
+/// How many of its σ a unit's DOP must fall below the clear sky's limit to count as cloud
+/// (one-sided: about 1 clear unit in 740 by noise alone).
+const DOP_NOISE_MARGIN: f64 = 3.0;
+
 /// Every how many brightness samples the open-sky percentile reads.
 const PERCENTILE_SAMPLES: usize = 4096;
 
@@ -100,7 +104,7 @@ pub fn apply_sky_mask(m: &mut Measurement, geom: &UnitGeometry, cfg: &SkyMask) {
     let cell_of = &geom.grid.cell;
     for k in 0..n {
         let c = cell_of[m.used_unit[k] as usize];
-        sc.grid[c] = [m.fit.mre[k] as f32, m.fit.mim[k] as f32];
+        sc.grid[c] = [m.fit.mre[k], m.fit.mim[k]];
     }
     let stride = geom.grid.stride;
     let offsets = [
@@ -190,7 +194,7 @@ fn drop_units(m: &mut Measurement, sc: &mut Scratch) {
 }
 
 /// Takes the units whose DOP is below `cfg.cloud_dop_fraction` of what the fitted model
-/// expects out of `m`: `shape(x, y)` is the model's unscaled DOP |w| at the fit coordinate
+/// expects, by more than three times the DOP's noise, out of `m`: `shape(x, y)` is the model's unscaled DOP |w| at the fit coordinate
 /// (x, y); the sky's scale is the 80th percentile of the ratio of measured DOP to |w| over the
 /// well-polarized units (the clear part of the sky), at least [`CLEAR_SKY_MIN_DOP`]. Units
 /// where |w| < 0.15 (next to the sun and the neutral points) are left alone, unless the scale
@@ -214,7 +218,8 @@ pub fn apply_polarization_mask(
     // The model's shape at every unit.
     sc.sample.clear();
     for k in 0..n {
-        sc.sample.push(shape(m.fit.x[k], m.fit.y[k]));
+        sc.sample
+            .push(shape(f64::from(m.fit.x[k]), f64::from(m.fit.y[k])));
     }
     let mut r = std::mem::take(&mut sc.ratio);
     r.clear();
@@ -239,7 +244,18 @@ pub fn apply_polarization_mask(
     let mut cloud = 0;
     for k in 0..n {
         let w = sc.sample[k];
-        let thin = !overcast && (w < 0.15 || f64::from(m.used_dop[k]) >= limit * w);
+        // Below the limit by more than the noise allows: the measured DOP's σ is about
+        // 2·DOP·σψ (the polarization's noise across it equals its noise along it), and the
+        // fit's weight is 1/σψ². Without the margin, a dim frame's noise alone would call
+        // much of a clear sky cloud.
+        let dop = f64::from(m.used_dop[k]);
+        let weight = f64::from(m.fit.w[k]);
+        let sigma = if weight > 0.0 {
+            2.0 * dop / weight.sqrt()
+        } else {
+            f64::INFINITY
+        };
+        let thin = !overcast && (w < 0.15 || dop + DOP_NOISE_MARGIN * sigma >= limit * w);
         sc.keep.push(thin);
         cloud += usize::from(!thin);
     }

@@ -224,6 +224,19 @@ pub struct HeadingMsg {
     pub error_reason: String,
     /// The failure in words.
     pub error_message: String,
+    /// What became of the sun disc: `used`, `not_visible`, `rejected`, `disabled`; empty in
+    /// recordings written before the field existed.
+    pub sun_disc: String,
+    /// Why the disc is not visible or was rejected.
+    pub sun_disc_reason: String,
+    /// Sun bearing from the disc, degrees.
+    pub sun_disc_bearing_deg: f64,
+    /// Its 1-σ.
+    pub sun_disc_bearing_std_deg: f64,
+    /// Sun elevation from the disc, degrees.
+    pub sun_disc_elevation_deg: f64,
+    /// Degrees of heading per pixel of lens error at the disc.
+    pub sun_disc_heading_deg_per_px: f64,
     /// Share of the FOV's units that entered the fit, 0..1 (NaN in recordings from before
     /// the field).
     pub usable_sky_fraction: f64,
@@ -279,6 +292,12 @@ impl HeadingMsg {
                 .as_ref()
                 .map(ToString::to_string)
                 .unwrap_or_default(),
+            sun_disc: s.sun_disc.status.name().into(),
+            sun_disc_reason: s.sun_disc.reason.map(|r| r.to_string()).unwrap_or_default(),
+            sun_disc_bearing_deg: nan_for(s.sun_disc.bearing_deg),
+            sun_disc_bearing_std_deg: nan_for(s.sun_disc.bearing_std_deg),
+            sun_disc_elevation_deg: nan_for(s.sun_disc.elevation_deg),
+            sun_disc_heading_deg_per_px: nan_for(s.sun_disc.heading_deg_per_px),
             usable_sky_fraction: s.usable_sky_fraction,
         }
     }
@@ -325,6 +344,22 @@ impl HeadingMsg {
             "iterations": self.iterations,
             "usable_sky_fraction": f(self.usable_sky_fraction),
             "error": error,
+            "sun_disc": if self.sun_disc.is_empty() {
+                serde_json::Value::Null
+            } else {
+                serde_json::json!({
+                    "status": self.sun_disc,
+                    "reason": if self.sun_disc_reason.is_empty() {
+                        serde_json::Value::Null
+                    } else {
+                        self.sun_disc_reason.clone().into()
+                    },
+                    "bearing_deg": f(self.sun_disc_bearing_deg),
+                    "bearing_std_deg": f(self.sun_disc_bearing_std_deg),
+                    "elevation_deg": f(self.sun_disc_elevation_deg),
+                    "heading_deg_per_px": f(self.sun_disc_heading_deg_per_px),
+                })
+            },
         })
     }
 }
@@ -332,7 +367,12 @@ impl HeadingMsg {
 /// Encodes a heading solution as little-endian CDR with its encapsulation header.
 pub fn encode_heading(m: &HeadingMsg) -> Vec<u8> {
     let mut e = Encoder::with_capacity(
-        m.header.frame_id.len() + m.mode.len() + m.error_reason.len() + m.error_message.len() + 256,
+        m.header.frame_id.len()
+            + m.mode.len()
+            + m.error_reason.len()
+            + m.error_message.len()
+            + m.sun_disc_reason.len()
+            + 320,
     );
     e.header(&m.header);
     e.bool(m.valid);
@@ -368,14 +408,24 @@ pub fn encode_heading(m: &HeadingMsg) -> Vec<u8> {
     e.u32(m.iterations);
     e.string(&m.error_reason);
     e.string(&m.error_message);
+    e.string(&m.sun_disc);
+    e.string(&m.sun_disc_reason);
+    e.f64_array(&[
+        m.sun_disc_bearing_deg,
+        m.sun_disc_bearing_std_deg,
+        m.sun_disc_elevation_deg,
+        m.sun_disc_heading_deg_per_px,
+    ]);
     e.f64(m.usable_sky_fraction);
     e.buf
 }
 
-/// Decodes a CDR `skycompass_msgs/msg/HeadingSolution`, checking every length.
+/// Decodes a CDR `skycompass_msgs/msg/HeadingSolution`, checking every length. A message
+/// that ends after `error_message` (written before the sun disc fields were appended) reads
+/// with `sun_disc` empty and its figures NaN.
 pub fn decode_heading(data: &[u8]) -> Result<HeadingMsg, CdrError> {
     let mut d = Decoder::new(data)?;
-    Ok(HeadingMsg {
+    let mut m = HeadingMsg {
         header: d.header()?,
         valid: d.bool("valid")?,
         heading_deg: d.f64("heading_deg")?,
@@ -404,8 +454,26 @@ pub fn decode_heading(data: &[u8]) -> Result<HeadingMsg, CdrError> {
         iterations: d.u32("iterations")?,
         error_reason: d.string("error_reason")?,
         error_message: d.string("error_message")?,
-        usable_sky_fraction: d.f64_if_present("usable_sky_fraction")?,
-    })
+        sun_disc: String::new(),
+        sun_disc_reason: String::new(),
+        sun_disc_bearing_deg: f64::NAN,
+        sun_disc_bearing_std_deg: f64::NAN,
+        sun_disc_elevation_deg: f64::NAN,
+        sun_disc_heading_deg_per_px: f64::NAN,
+        usable_sky_fraction: f64::NAN,
+    };
+    // Fewer bytes than the shortest string (length and NUL) left: at most the padding a
+    // writer may add, no appended field.
+    if d.remaining() >= 5 {
+        m.sun_disc = d.string("sun_disc")?;
+        m.sun_disc_reason = d.string("sun_disc_reason")?;
+        m.sun_disc_bearing_deg = d.f64("sun_disc_bearing_deg")?;
+        m.sun_disc_bearing_std_deg = d.f64("sun_disc_bearing_std_deg")?;
+        m.sun_disc_elevation_deg = d.f64("sun_disc_elevation_deg")?;
+        m.sun_disc_heading_deg_per_px = d.f64("sun_disc_heading_deg_per_px")?;
+        m.usable_sky_fraction = d.f64_if_present("usable_sky_fraction")?;
+    }
+    Ok(m)
 }
 
 #[cfg(test)]
@@ -518,6 +586,11 @@ mod tests {
             rejected_low_dop: 18,
             mode: "cold".into(),
             iterations: 3,
+            sun_disc: "used".into(),
+            sun_disc_bearing_deg: 41.25,
+            sun_disc_bearing_std_deg: 0.12,
+            sun_disc_elevation_deg: 35.5,
+            sun_disc_heading_deg_per_px: 0.12,
             usable_sky_fraction: 0.625,
             ..HeadingMsg::default()
         };
@@ -532,6 +605,9 @@ mod tests {
         assert_eq!(v["mode"], "cold");
         assert_eq!(v["usable_sky_fraction"], 0.625);
         assert!(v["error"].is_null());
+        assert_eq!(v["sun_disc"]["status"], "used");
+        assert_eq!(v["sun_disc"]["bearing_deg"], 41.25);
+        assert!(v["sun_disc"]["reason"].is_null());
         m.valid = false;
         m.mode.clear();
         m.error_reason = "residual_too_large".into();
@@ -539,26 +615,32 @@ mod tests {
         let v = decode_heading(&encode_heading(&m)).unwrap().to_json();
         assert_eq!(v["error"]["reason"], "residual_too_large");
         assert!(v["mode"].is_null());
-        for cut in 0..b.len() {
-            match decode_heading(&b[..cut]) {
-                Err(_) => {}
-                // Ending before the appended usable_sky_fraction (its padding and 8 bytes): a
-                // message from before the field, read with NaN for it.
-                Ok(old) => {
-                    assert!(cut + 15 >= b.len(), "{cut}");
-                    assert!(old.usable_sky_fraction.is_nan(), "{cut}");
-                    assert_eq!(old.iterations, 3);
-                }
-            }
-        }
-        // The message without the field at all.
-        let old_len = (0..b.len())
-            .find(|&c| decode_heading(&b[..c]).is_ok())
-            .unwrap();
-        assert!(
-            old_len + 8 <= b.len() && old_len + 15 >= b.len(),
-            "{old_len}"
-        );
+        // Two older layouts read, every other cut is an error: a message that ends at
+        // error_message (written before the sun disc fields), with up to 4 bytes of padding,
+        // reads with the disc unreported and no usable sky fraction; one that ends after the
+        // disc's fields (written before usable_sky_fraction), with up to 3 bytes of padding,
+        // reads with the disc and the fraction NaN.
+        let ok: Vec<usize> = (0..b.len())
+            .filter(|&c| decode_heading(&b[..c]).is_ok())
+            .collect();
+        assert_eq!(ok.len(), 5 + 4, "{ok:?}");
+        let (v1, v2) = ok.split_at(5);
+        assert!(v1.windows(2).all(|w| w[1] == w[0] + 1), "{ok:?}");
+        assert!(v2.windows(2).all(|w| w[1] == w[0] + 1), "{ok:?}");
+        let old = decode_heading(&b[..v1[0]]).unwrap();
+        assert_eq!(old.iterations, 3);
+        assert!(old.sun_disc.is_empty() && old.sun_disc_bearing_deg.is_nan());
+        assert!(old.usable_sky_fraction.is_nan());
+        assert!(old.to_json()["sun_disc"].is_null());
+        assert!(old.to_json()["usable_sky_fraction"].is_null());
+        // The first layout ends exactly there: the appended strings are empty here (5 bytes
+        // each), then the disc's four floats at 8-byte alignment, then the fraction.
+        assert!(b.len() - v1[0] >= 10 + 32 + 8);
+        let disc_only = decode_heading(&b[..v2[0]]).unwrap();
+        assert_eq!(disc_only.sun_disc, "used");
+        assert_eq!(disc_only.sun_disc_heading_deg_per_px, 0.12);
+        assert!(disc_only.usable_sky_fraction.is_nan());
+        assert_eq!(b.len() - v2[0], 8);
     }
 
     #[test]
