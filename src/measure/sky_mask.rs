@@ -64,10 +64,13 @@ pub(super) struct Scratch {
     new_index: Vec<u32>,
     /// Ratios of measured to modelled DOP.
     ratio: Vec<f64>,
+    /// Every fit unit's neighbourhood mean of that ratio and its σ (NaN: not tested).
+    means: Vec<[f64; 2]>,
 }
 
-/// How many of its σ a unit's DOP must fall below the clear sky's limit to count as cloud
-/// (one-sided: about 1 clear unit in 740 by noise alone).
+/// How many of its σ the mean DOP ratio of a unit's neighbourhood must fall below the clear
+/// sky's limit for the unit to count as cloud (one-sided: about 1 clear unit in 740 by noise
+/// alone).
 const DOP_NOISE_MARGIN: f64 = 3.0;
 
 /// Every how many brightness samples the open-sky percentile reads.
@@ -193,8 +196,9 @@ fn drop_units(m: &mut Measurement, sc: &mut Scratch) {
     }
 }
 
-/// Takes the units whose DOP is below `cfg.cloud_dop_fraction` of what the fitted model
-/// expects, by more than three times the DOP's noise, out of `m`: `shape(x, y)` is the model's unscaled DOP |w| at the fit coordinate
+/// Takes the units whose 3 × 3 neighbourhood is polarized less than `cfg.cloud_dop_fraction`
+/// of what the fitted model expects, by more than three times the noise of its mean, out of
+/// `m`: `shape(x, y)` is the model's unscaled DOP |w| at the fit coordinate
 /// (x, y); the sky's scale is the 80th percentile of the ratio of measured DOP to |w| over the
 /// well-polarized units (the clear part of the sky), at least [`CLEAR_SKY_MIN_DOP`]. Units
 /// where |w| < 0.15 (next to the sun and the neutral points) are left alone, unless the scale
@@ -221,14 +225,72 @@ pub fn apply_polarization_mask(
         sc.sample
             .push(shape(f64::from(m.fit.x[k]), f64::from(m.fit.y[k])));
     }
-    let mut r = std::mem::take(&mut sc.ratio);
-    r.clear();
+    let cells = geom.grid.cells;
+    let cell_of = &geom.grid.cell;
+    if cells == 0 || cell_of.len() != geom.len() {
+        m.mask_scratch = sc;
+        return 0;
+    }
+    let stride = geom.grid.stride;
+    let offsets = [
+        0,
+        1,
+        usize::MAX,
+        stride,
+        stride.wrapping_neg(),
+        stride + 1,
+        stride - 1,
+        (stride + 1).wrapping_neg(),
+        (stride - 1).wrapping_neg(),
+    ];
+    if sc.grid.len() != cells {
+        sc.grid = vec![[0.0; 2]; cells];
+    }
+    // Every unit's ratio of measured DOP to the model's shape, on the grid with its inverse
+    // variance: the measured DOP's σ is about 2·DOP·σψ (the polarization's noise across it
+    // equals its noise along it), and the fit's weight is 1/σψ². Units next to the sun and the
+    // neutral points (|w| < 0.15), where the model's DOP says little, stay off the grid.
     for k in 0..n {
-        if sc.sample[k] > 0.3 {
-            r.push(f64::from(m.used_dop[k]) / sc.sample[k]);
+        let w = sc.sample[k];
+        let dop = f64::from(m.used_dop[k]);
+        let weight = f64::from(m.fit.w[k]);
+        if w >= 0.15 && weight > 0.0 && dop > 0.0 {
+            let sigma = 2.0 * dop / weight.sqrt() / w;
+            let ivar = 1.0 / (sigma * sigma);
+            sc.grid[cell_of[m.used_unit[k] as usize]] = [(dop / w * ivar) as f32, ivar as f32];
         }
     }
-    // The clear part of the sky sets the scale, also when cloud covers most of it.
+    // Cloud is a patch of sky, not a unit: every unit's mean ratio over the 3 × 3 units
+    // around it and that mean's σ. One unit's noise, or its own polarizer error uncalibrated,
+    // does not make cloud.
+    sc.means.clear();
+    for k in 0..n {
+        let c = cell_of[m.used_unit[k] as usize];
+        let (mut sum, mut ivar) = (0f64, 0f64);
+        for &o in &offsets {
+            // The grid's two-cell margin keeps every neighbour inside it.
+            let [r, iv] = sc.grid[c.wrapping_add(o)];
+            sum += f64::from(r);
+            ivar += f64::from(iv);
+        }
+        sc.means.push(if sc.sample[k] >= 0.15 && ivar > 0.0 {
+            [sum / ivar, 1.0 / ivar.sqrt()]
+        } else {
+            [f64::NAN; 2]
+        });
+    }
+    for k in 0..n {
+        sc.grid[cell_of[m.used_unit[k] as usize]] = [0.0; 2];
+    }
+    // The sky's DOP scale from the clear part of the sky, also when cloud covers most of it:
+    // the 80th percentile of the well-polarized units' neighbourhood means.
+    let mut r = std::mem::take(&mut sc.ratio);
+    r.clear();
+    r.extend(
+        (0..n)
+            .filter(|&k| sc.sample[k] > 0.3 && sc.means[k][0].is_finite())
+            .map(|k| sc.means[k][0]),
+    );
     let raw = if r.is_empty() {
         0.0
     } else {
@@ -243,19 +305,10 @@ pub fn apply_polarization_mask(
     sc.keep.clear();
     let mut cloud = 0;
     for k in 0..n {
-        let w = sc.sample[k];
-        // Below the limit by more than the noise allows: the measured DOP's σ is about
-        // 2·DOP·σψ (the polarization's noise across it equals its noise along it), and the
-        // fit's weight is 1/σψ². Without the margin, a dim frame's noise alone would call
-        // much of a clear sky cloud.
-        let dop = f64::from(m.used_dop[k]);
-        let weight = f64::from(m.fit.w[k]);
-        let sigma = if weight > 0.0 {
-            2.0 * dop / weight.sqrt()
-        } else {
-            f64::INFINITY
-        };
-        let thin = !overcast && (w < 0.15 || dop + DOP_NOISE_MARGIN * sigma >= limit * w);
+        let [mean, sigma] = sc.means[k];
+        // Below the limit by more than the mean's noise (NaN: not tested).
+        let below = mean.is_finite() && mean + DOP_NOISE_MARGIN * sigma < limit;
+        let thin = !overcast && !below;
         sc.keep.push(thin);
         cloud += usize::from(!thin);
     }
@@ -267,28 +320,16 @@ pub fn apply_polarization_mask(
     }
     // The ragged edges of the clouds go with them: a unit next to a cloud unit sees some of
     // the cloud's light, with its own AOP.
-    if cloud > 0 && !overcast && sc.grid.len() == geom.grid.cells {
-        let cell_of = &geom.grid.cell;
-        let stride = geom.grid.stride;
+    if cloud > 0 && !overcast {
         for k in 0..n {
             if !sc.keep[k] {
                 sc.grid[cell_of[m.used_unit[k] as usize]] = [1.0, 0.0];
             }
         }
-        let offsets = [
-            1,
-            usize::MAX,
-            stride,
-            stride.wrapping_neg(),
-            stride + 1,
-            stride - 1,
-            (stride + 1).wrapping_neg(),
-            (stride - 1).wrapping_neg(),
-        ];
         for k in 0..n {
             if sc.keep[k] {
                 let c = cell_of[m.used_unit[k] as usize];
-                if offsets
+                if offsets[1..]
                     .iter()
                     .any(|&o| sc.grid[c.wrapping_add(o)][0] != 0.0)
                 {

@@ -118,6 +118,21 @@ pub enum DiscRejection {
         /// Its area over its circle's.
         fill: f64,
     },
+    /// Saturated in some polarizer channels only: bright, polarized sky, not the disc, which
+    /// saturates every channel of its units.
+    Partial {
+        /// Share of its pixels (the streaks left out) whose whole 2 × 2 unit is saturated.
+        share: f64,
+    },
+    /// Lopsided: the centroid of its non-streak pixels lies off the middle of their extent,
+    /// as where a bright cloud or a reflection touches the disc (the disc alone, even drawn
+    /// out by the lens, is symmetric).
+    Lopsided {
+        /// The centroid's distance from the middle, pixels.
+        offset_px: f64,
+        /// The largest allowed.
+        max_px: f64,
+    },
     /// No sky around it to measure the glare against.
     NoSky,
     /// The glare around it is cut off by the lens's image circle.
@@ -156,6 +171,15 @@ impl std::fmt::Display for DiscRejection {
                 f,
                 "the saturated region is not round ({width}×{height} pixels, {:.0} % of its circle)",
                 100.0 * fill
+            ),
+            DiscRejection::Partial { share } => write!(
+                f,
+                "only some polarizer channels saturate there ({:.0} % of the pixels in fully saturated units): bright polarized sky, not the disc",
+                100.0 * share
+            ),
+            DiscRejection::Lopsided { offset_px, max_px } => write!(
+                f,
+                "the saturated region is lopsided (its centroid {offset_px:.1} pixels from its middle, at most {max_px:.1}): a bright cloud or a reflection against the disc"
             ),
             DiscRejection::NoSky => write!(f, "no sky around the saturated region"),
             DiscRejection::ImageCircle => write!(
@@ -407,6 +431,54 @@ fn judge(frame: &RawFrame<'_>, bx: Box2, limits: &DiscLimits, s: &mut DiscScratc
             height: hmax,
             fill,
         });
+    }
+    // Every channel saturated: the disc clips all four polarizers of its units, bright
+    // polarized sky only the ones facing its E-vector.
+    {
+        let max = frame.format().max_value();
+        // The streaks' pixels are charge overflowing along a column, not light: left out.
+        let core = s.members.iter().filter(|&&i| !s.streak[(i as usize) % w]);
+        let full = core
+            .clone()
+            .filter(|&&i| {
+                let (ax, ay) = abs(i);
+                let (ux, uy) = (ax & !1, ay & !1);
+                ux + 1 < fw
+                    && uy + 1 < fh
+                    && [(0, 0), (1, 0), (0, 1), (1, 1)]
+                        .iter()
+                        .all(|&(dx, dy)| frame.pixel(ux + dx, uy + dy) >= max)
+            })
+            .count();
+        // A small disc's edge pixels share their units with the sky: a fifth is the least a
+        // core of three pixels across keeps (one whole unit of its nine pixels, and more).
+        let share = full as f64 / core.count().max(1) as f64;
+        if full == 0 || share < 0.2 {
+            return Verdict::Fail(DiscRejection::Partial { share });
+        }
+    }
+    // Symmetry: the non-streak pixels' centroid in the middle of their extent.
+    {
+        let (mut n, mut sx, mut sy) = (0usize, 0.0, 0.0);
+        let (mut x0, mut x1, mut y0, mut y1) = (usize::MAX, 0, usize::MAX, 0);
+        for &i in &s.members {
+            let (x, y) = ((i as usize) % w, (i as usize) / w);
+            if !s.streak[x] {
+                n += 1;
+                sx += x as f64;
+                sy += y as f64;
+                (x0, x1, y0, y1) = (x0.min(x), x1.max(x), y0.min(y), y1.max(y));
+            }
+        }
+        if n > 0 {
+            let du = sx / n as f64 - 0.5 * (x0 + x1) as f64;
+            let dv = sy / n as f64 - 0.5 * (y0 + y1) as f64;
+            let offset_px = du.hypot(dv);
+            let max_px = (0.15 * f64::from(wmax)).max(1.5);
+            if offset_px > max_px {
+                return Verdict::Fail(DiscRejection::Lopsided { offset_px, max_px });
+            }
+        }
     }
     // A first centre: columns from every pixel, rows from the non-streak columns (every
     // pixel when all columns bloom).
@@ -774,6 +846,39 @@ mod tests {
             DiscSearch::Rejected(why) => {
                 assert!(matches!(why, DiscRejection::TooWide { .. }), "{why}")
             }
+            other => panic!("{other:?}"),
+        }
+    }
+
+    #[test]
+    fn bright_polarized_sky_that_clips_some_channels_is_not_the_disc() {
+        // No disc: a bright patch of polarized sky with a glare-like rise toward its centre,
+        // where three of the four channels clip and the one across its E-vector (each unit's
+        // lower right) stays below full scale, as in the circumsolar sky of an overexposed
+        // frame: one round, connected saturated region with a hole in every unit.
+        let sc = Scene {
+            r_sat: 0.0,
+            ..Scene::at(100.0, 100.0)
+        };
+        let img = sc.render(200, 200);
+        let mut px: Vec<u16> = (0..200 * 200)
+            .map(|i| img.as_frame().unwrap().pixel(i % 200, i / 200))
+            .collect();
+        for y in 0..200u32 {
+            for x in 0..200u32 {
+                let r = (f64::from(x) - 100.0).hypot(f64::from(y) - 100.0);
+                let glare = (200.0 * (4.0 / r.max(4.0)).powi(2)) as u16;
+                let i = (y * 200 + x) as usize;
+                px[i] = if r <= 6.0 && (x % 2 == 0 || y % 2 == 0) {
+                    255
+                } else {
+                    (px[i] + glare).min(250)
+                };
+            }
+        }
+        let img = RawImage::from_u16(200, 200, PixelFormat::Mono8, &px).unwrap();
+        match search(&img, 100.0, 100.0, 60.0) {
+            DiscSearch::Rejected(DiscRejection::Partial { share }) => assert_eq!(share, 0.0),
             other => panic!("{other:?}"),
         }
     }

@@ -163,8 +163,9 @@ fn a_bad_cdr_message_on_any_channel_costs_only_itself() {
     let mut info_bytes = cdr::encode_camera_info(&info);
     // The distortion count (at body offset 44) claims a billion coefficients.
     info_bytes[4 + 44..4 + 48].copy_from_slice(&1_000_000_000u32.to_le_bytes());
-    // The message as it was before `usable_sky_fraction` was appended: the shortest prefix
-    // that reads.
+    // The message as it was before the sun disc's fields and `usable_sky_fraction` were
+    // appended: the shortest prefix that reads (cut 3 bytes short of it below, inside
+    // `error_message`).
     let old_len = (0..heading.len())
         .find(|&c| cdr::decode_heading(&heading[..c]).is_ok())
         .unwrap();
@@ -209,7 +210,7 @@ fn a_bad_cdr_message_on_any_channel_costs_only_itself() {
     assert_eq!(
         reasons,
         [
-            "/skycompass/heading @10: CDR field `sun_disc_heading_deg_per_px` needs 8 bytes at offset 304, but the message body has only 5".to_owned(),
+            "/skycompass/heading @10: CDR field `error_message` needs 7 bytes at offset 205, but the message body has only 5".to_owned(),
             "/skycompass/heading @20: message type \"std_msgs/msg/String\" is not supported (expected \"skycompass_msgs/msg/HeadingSolution\")".to_owned(),
             "/camera/camera_info @30: CDR field `d` needs 8000000000 bytes at offset 48, but the message body has only 297".to_owned(),
             "/skycompass/heading @40: CDR bool `valid` is 7, neither 0 nor 1".to_owned(),
