@@ -68,107 +68,97 @@ fn fisheye() -> Lens {
     }
 }
 
-/// Renders frames `name` at `rotations` (the sun at azimuth 135°, elevation 35° in the frame of
-/// rotation 0; improved Berry A 0.2, k1 1.2, k2 0.9), with the sensor-wide polarizer error.
-fn render(py: &str, dir: &Path, lens: &Lens, prefix: &str, rotations: &[f64], seed: u64) {
-    render_sky(py, dir, lens, prefix, rotations, seed, None);
+/// What the renderer draws besides the rotation: the sun at azimuth 135°, elevation 35° in the
+/// frame of rotation 0 (improved Berry A 0.2, k1 1.2, k2 0.9) with the sensor-wide polarizer
+/// error, each frame's noise seeded from `seed`; optionally smooth maps of the polarizer over
+/// the sensor on top (see [`calibration_npy`]), or a time per frame.
+struct Sky<'a> {
+    lens: &'a Lens,
+    seed: u64,
+    /// The channels' `gain_radial` and `angle_radial_deg`.
+    maps: Option<([f64; 4], [f64; 4])>,
+    /// The heading at rotation 0 and each frame's time: the sun of that time at 48.1° N,
+    /// 11.6° E from astropy's ephemeris.
+    timed: Option<(f64, &'a [String])>,
 }
 
-/// As [`render`], with the polarizer's smooth maps over the sensor on top of the sensor-wide
-/// error (see [`true_calibration_maps`]).
-fn render_maps(
-    py: &str,
-    dir: &Path,
-    lens: &Lens,
-    prefix: &str,
-    rotations: &[f64],
-    seed: u64,
-    maps: ([f64; 4], [f64; 4]),
-) {
-    let frames: Vec<Value> = rotations
-        .iter()
-        .enumerate()
-        .map(|(k, r)| {
-            let mut f = json!({
-                "name": format!("{prefix}{k:02}"),
-                "heading_deg": r,
-                "sun_azimuth_deg": 135.0,
-                "sun_elevation_deg": 35.0,
-                "model": "improved-berry",
-                "A": 0.2, "k1": 1.2, "k2": 0.9,
-                "seed": seed + k as u64,
-                "crb": false,
-                "polarizer": {
-                    "gain": GAIN,
-                    "angle_offset_deg": ANGLE_OFFSET_DEG,
-                    "gain_radial": maps.0,
-                    "angle_radial_deg": maps.1,
-                },
-            });
-            if let (Some(m), Some(l)) = (f.as_object_mut(), lens.spec.as_object()) {
-                m.extend(l.clone());
+impl<'a> Sky<'a> {
+    fn new(lens: &'a Lens, seed: u64) -> Self {
+        Self {
+            lens,
+            seed,
+            maps: None,
+            timed: None,
+        }
+    }
+
+    /// The renderer's spec of frame `k`, named `name`, at `rotation`.
+    fn frame(&self, name: &str, k: usize, rotation: f64) -> Value {
+        let mut polarizer = json!({"gain": GAIN, "angle_offset_deg": ANGLE_OFFSET_DEG});
+        if let Some((gain, angle)) = self.maps {
+            polarizer["gain_radial"] = json!(gain);
+            polarizer["angle_radial_deg"] = json!(angle);
+        }
+        let mut f = json!({
+            "name": name,
+            "heading_deg": rotation,
+            "sun_azimuth_deg": 135.0,
+            "sun_elevation_deg": 35.0,
+            "model": "improved-berry",
+            "A": 0.2, "k1": 1.2, "k2": 0.9,
+            "seed": self.seed + k as u64,
+            "crb": false,
+            "polarizer": polarizer,
+        });
+        if let (Some(m), Some(l)) = (f.as_object_mut(), self.lens.spec.as_object()) {
+            m.extend(l.clone());
+            if let Some((h0, times)) = self.timed {
+                m.remove("sun_azimuth_deg");
+                m.remove("sun_elevation_deg");
+                m.insert("heading_deg".into(), json!(h0 + rotation));
+                m.insert("time".into(), json!(times[k]));
+                m.insert("lat".into(), json!(48.1));
+                m.insert("lon".into(), json!(11.6));
             }
-            f
-        })
-        .collect();
-    common::render_sky(py, dir, &format!("spec_{prefix}.json"), &frames);
+        }
+        f
+    }
+
+    /// Renders the frames `prefix`00, `prefix`01, … at `rotations` into `dir`.
+    fn render(&self, py: &str, dir: &Path, prefix: &str, rotations: &[f64]) {
+        let frames: Vec<Value> = rotations
+            .iter()
+            .enumerate()
+            .map(|(k, r)| self.frame(&format!("{prefix}{k:02}"), k, *r))
+            .collect();
+        common::render_sky(py, dir, &format!("spec_{prefix}.json"), &frames);
+    }
 }
 
-/// As [`render`], or with `timed` = (heading at rotation 0, the frames' times) the sun of each
-/// frame's time at 48.1° N, 11.6° E from astropy's ephemeris.
-fn render_sky(
-    py: &str,
-    dir: &Path,
-    lens: &Lens,
-    prefix: &str,
-    rotations: &[f64],
-    seed: u64,
-    timed: Option<(f64, &[String])>,
-) {
-    let frames: Vec<Value> = rotations
+/// The reference rows (file, rotation) of the frames `prefix`00, `prefix`01, … at `rotations`.
+fn rows(prefix: &str, rotations: &[f64]) -> Vec<(String, f64)> {
+    rotations
         .iter()
         .enumerate()
-        .map(|(k, r)| {
-            let mut f = json!({
-                "name": format!("{prefix}{k:02}"),
-                "heading_deg": r,
-                "sun_azimuth_deg": 135.0,
-                "sun_elevation_deg": 35.0,
-                "model": "improved-berry",
-                "A": 0.2, "k1": 1.2, "k2": 0.9,
-                "seed": seed + k as u64,
-                "crb": false,
-                "polarizer": {"gain": GAIN, "angle_offset_deg": ANGLE_OFFSET_DEG},
-            });
-            if let (Some(m), Some(l)) = (f.as_object_mut(), lens.spec.as_object()) {
-                m.extend(l.clone());
-                if let Some((h0, times)) = timed {
-                    m.remove("sun_azimuth_deg");
-                    m.remove("sun_elevation_deg");
-                    m.insert("heading_deg".into(), json!(h0 + r));
-                    m.insert("time".into(), json!(times[k]));
-                    m.insert("lat".into(), json!(48.1));
-                    m.insert("lon".into(), json!(11.6));
-                }
-            }
-            f
-        })
-        .collect();
-    common::render_sky(py, dir, &format!("spec_{prefix}.json"), &frames);
+        .map(|(k, r)| (format!("{prefix}{k:02}.pgm"), *r))
+        .collect()
 }
 
 /// The true calibration of every unit, written by numpy (`np.save`, N × 22).
 fn true_calibration(py: &str, path: &Path, lens: &Lens) {
-    true_calibration_maps(py, path, lens, [0.0; 4], [0.0; 4]);
+    calibration_npy(py, path, lens, GAIN, ANGLE_OFFSET_DEG, [0.0; 4], [0.0; 4]);
 }
 
-/// As [`true_calibration`], with the renderer's smooth maps: channel k's gain times
-/// (1 + `gain_radial`[k]·r²) and its angle plus `angle_radial_deg`[k]·r², r the unit centre's
-/// distance from the image centre over half the diagonal.
-fn true_calibration_maps(
+/// A calibration of every unit written by numpy (`np.save`, N × 22): channel k's gain
+/// `gain`[k]·(1 + `gain_radial`[k]·r²) and its angle 45°·k + `angle_offset_deg`[k] +
+/// `angle_radial_deg`[k]·r², r the unit centre's distance from the image centre over half the
+/// diagonal; the renderer's truth with its constants.
+fn calibration_npy(
     py: &str,
     path: &Path,
     lens: &Lens,
+    gain: [f64; 4],
+    angle_offset_deg: [f64; 4],
     gain_radial: [f64; 4],
     angle_radial_deg: [f64; 4],
 ) {
@@ -192,8 +182,7 @@ fn true_calibration_maps(
          np.save({p:?}, a)\n",
         h = lens.height,
         w = lens.width,
-        gain = GAIN,
-        off = ANGLE_OFFSET_DEG,
+        off = angle_offset_deg,
         gr = gain_radial,
         ar = angle_radial_deg,
         p = path.display().to_string(),
@@ -328,14 +317,10 @@ fn turntable(lens: &Lens, n: u32) -> Option<Figures> {
         .map(|k| 180.0 * f64::from(k) / f64::from(n - 1))
         .collect();
     let (even_n, odd_n) = (n.div_ceil(2), n / 2);
-    render(&py, &frames, lens, "f", &rotations, 100);
+    Sky::new(lens, 100).render(&py, &frames, "f", &rotations);
     let cfg = dir.path().join("skycompass.toml");
     std::fs::write(&cfg, &lens.config).unwrap();
-    let rows: Vec<(String, f64)> = rotations
-        .iter()
-        .enumerate()
-        .map(|(k, r)| (format!("f{k:02}.pgm"), *r))
-        .collect();
+    let rows = rows("f", &rotations);
     let (all, even, odd) = (
         dir.path().join("refs.csv"),
         dir.path().join("even.csv"),
@@ -497,19 +482,13 @@ fn eight_frames(py: &str, lens: &Lens) {
     // Eight frames over 90°, and nine others between 5° and 165° to check on.
     let rot8: Vec<f64> = (0..8).map(|k| 90.0 * f64::from(k) / 7.0).collect();
     let check_rot: Vec<f64> = (0..9).map(|k| 5.0 + 20.0 * f64::from(k)).collect();
-    render(py, &frames, lens, "g", &rot8, 300);
-    render(py, &frames, lens, "h", &check_rot, 400);
+    Sky::new(lens, 300).render(py, &frames, "g", &rot8);
+    Sky::new(lens, 400).render(py, &frames, "h", &check_rot);
     let cfg = dir.path().join("skycompass.toml");
     std::fs::write(&cfg, &lens.config).unwrap();
-    let names = |p: &str, r: &[f64]| -> Vec<(String, f64)> {
-        r.iter()
-            .enumerate()
-            .map(|(k, r)| (format!("{p}{k:02}.pgm"), *r))
-            .collect()
-    };
     let (c8, cc) = (dir.path().join("eight.csv"), dir.path().join("check.csv"));
-    csv(&c8, &names("g", &rot8));
-    csv(&cc, &names("h", &check_rot));
+    csv(&c8, &rows("g", &rot8));
+    csv(&cc, &rows("h", &check_rot));
     let truth = dir.path().join("truth.npy");
     true_calibration(py, &truth, lens);
     let cal = dir.path().join("cal.npy");
@@ -576,15 +555,11 @@ fn a_turntable_with_times_and_a_place_fits_only_the_first_heading() {
     let times: Vec<String> = (0..19)
         .map(|k| format!("2026-06-21T08:{:02}:00Z", 2 * k))
         .collect();
-    render_sky(
-        &py,
-        &frames,
-        &lens,
-        "f",
-        &rotations,
-        700,
-        Some((40.0, &times)),
-    );
+    Sky {
+        timed: Some((40.0, &times)),
+        ..Sky::new(&lens, 700)
+    }
+    .render(&py, &frames, "f", &rotations);
     let cfg = dir.path().join("skycompass.toml");
     std::fs::write(&cfg, &lens.config).unwrap();
     let write = |path: &Path, keep: usize| {
@@ -642,21 +617,19 @@ fn a_smooth_polarizer_map_is_calibrated_with_the_smooth_scope() {
     let maps = ([-0.03, 0.0, 0.0, 0.0], [0.0, 0.6, 0.0, 0.0]);
     let rot: Vec<f64> = (0..19).map(|k| 10.0 * f64::from(k)).collect();
     let check_rot: Vec<f64> = (0..9).map(|k| 5.0 + 20.0 * f64::from(k)).collect();
-    render_maps(&py, &frames, &lens, "s", &rot, 800, maps);
-    render_maps(&py, &frames, &lens, "c", &check_rot, 900, maps);
+    let sky = |seed| Sky {
+        maps: Some(maps),
+        ..Sky::new(&lens, seed)
+    };
+    sky(800).render(&py, &frames, "s", &rot);
+    sky(900).render(&py, &frames, "c", &check_rot);
     let cfg = dir.path().join("skycompass.toml");
     std::fs::write(&cfg, &lens.config).unwrap();
-    let names = |p: &str, r: &[f64]| -> Vec<(String, f64)> {
-        r.iter()
-            .enumerate()
-            .map(|(k, r)| (format!("{p}{k:02}.pgm"), *r))
-            .collect()
-    };
     let (cs, cc) = (dir.path().join("cal.csv"), dir.path().join("check.csv"));
-    csv(&cs, &names("s", &rot));
-    csv(&cc, &names("c", &check_rot));
+    csv(&cs, &rows("s", &rot));
+    csv(&cc, &rows("c", &check_rot));
     let truth = dir.path().join("truth.npy");
-    true_calibration_maps(&py, &truth, &lens, maps.0, maps.1);
+    calibration_npy(&py, &truth, &lens, GAIN, ANGLE_OFFSET_DEG, maps.0, maps.1);
     let mut fig = Vec::new();
     for scope in ["smooth", "sensor"] {
         let cal = dir.path().join(format!("{scope}.npy"));
@@ -701,7 +674,7 @@ fn bad_relative_csvs_are_refused_naming_the_file_line_and_reason() {
     let dir = tempfile::tempdir().unwrap();
     let frames = dir.path().join("frames");
     let rot: Vec<f64> = (0..9).map(|k| 10.0 * f64::from(k)).collect();
-    render(&py, &frames, &lens, "f", &rot, 500);
+    Sky::new(&lens, 500).render(&py, &frames, "f", &rot);
     let cfg = dir.path().join("skycompass.toml");
     std::fs::write(&cfg, &lens.config).unwrap();
     let refs = dir.path().join("refs.csv");

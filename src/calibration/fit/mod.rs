@@ -479,14 +479,14 @@ impl Calibrator {
         if let Some(rel) = self.cfg.relative {
             return self.solve_relative(control, rel);
         }
-        let mut modelled = self.model_targets(None, None, None);
+        let mut modelled = self.model_targets(None, None);
         let mut out = self.solve_pass(control, &modelled, None)?;
         let mut pass = 1;
         while pass < self.cfg.passes.max(1) {
             if control.cancelled() {
                 return Err(CalibrateError::Interrupted);
             }
-            modelled = self.model_targets(Some(&out.calibration), None, None);
+            modelled = self.model_targets(Some(&out.calibration), None);
             out = self.solve_pass(control, &modelled, None)?;
             pass += 1;
         }
@@ -504,7 +504,7 @@ impl Calibrator {
         control: &Control<'_>,
         rel: RelativeSun,
     ) -> Result<CalibrationOutcome, CalibrateError> {
-        let first = self.model_targets(None, None, None);
+        let first = self.model_targets(None, None);
         let Some(sky0) = first.sky.as_ref() else {
             return self.solve_pass(control, &first, None);
         };
@@ -560,7 +560,7 @@ impl Calibrator {
             k2 = hold.atmos.k2,
             "joint fit of the sensor-wide errors and the sky"
         );
-        let modelled = self.model_targets(Some(&calibration), None, Some(&hold));
+        let modelled = self.model_targets(Some(&calibration), Some(&hold));
         // The sensor-wide errors are the joint fit's (its cost corrected for the noise's
         // share); the other scopes fit their maps or units to the sky found.
         let mut out = self.solve_pass(control, &modelled, Some(&errors))?;
@@ -572,11 +572,11 @@ impl Calibrator {
     /// Step 2 from the stored observations: the atmosphere fitted to the AOP corrected with
     /// `calibration` (nominal when None) with the sun held at each frame's reference, and the
     /// theoretical doubled polarizer-frame AOP of every stored observation (unit-major like the
-    /// observations; NaN: unusable), with the frame reports.
+    /// observations; NaN: unusable), with the frame reports. A relative sequence fits its sun
+    /// and atmosphere (from a coarse grid), or with `hold` takes that sky as it is.
     fn model_targets(
         &self,
         calibration: Option<&Calibration>,
-        warm: Option<&SunSkyFit>,
         hold: Option<&SunSkyFit>,
     ) -> Modelled {
         let n = self.geom.len();
@@ -644,7 +644,6 @@ impl Calibrator {
                         &c.atmos_bounds,
                         c.start_atmos,
                         c.k_prior_weight,
-                        warm,
                     ),
                 };
                 for r in &mut refs {
@@ -968,6 +967,6 @@ struct Modelled {
     targets: Vec<f32>,
     reports: Vec<FrameReport>,
     sun: Option<RelativeSunReport>,
-    /// The fitted sun and atmosphere of a relative sequence, the start of the next pass.
+    /// The fitted sun and atmosphere of a relative sequence, the start of the joint fit.
     sky: Option<SunSkyFit>,
 }

@@ -53,9 +53,9 @@ const GRID_UNITS: usize = 1500;
 const STARTS: usize = 3;
 
 /// Fits the bearing offset, the elevation (when `sun.fit_elevation`) and the atmosphere of
-/// `model` to the frames (each its levelled data and its base sun): from `warm` (a previous
-/// fit) when given, else after a coarse grid over the offset and elevation. `k_prior_weight`
-/// pulls k1, k2 toward 1 per unit, as in [`super::atmosphere::fit_atmosphere_joint`].
+/// `model` to the frames (each its levelled data and its base sun), after a coarse grid over
+/// the offset and elevation. `k_prior_weight` pulls k1, k2 toward 1 per unit, as in
+/// [`super::atmosphere::fit_atmosphere_joint`].
 pub fn fit_sun_and_atmosphere(
     frames: &[(&FitData, SunPos)],
     sun: RelativeSun,
@@ -63,7 +63,6 @@ pub fn fit_sun_and_atmosphere(
     bounds: &Bounds,
     start: AtmosParams,
     k_prior_weight: f64,
-    warm: Option<&SunSkyFit>,
 ) -> SunSkyFit {
     let lm = Lm {
         sun,
@@ -71,19 +70,7 @@ pub fn fit_sun_and_atmosphere(
         bounds,
         prior: k_prior_weight,
     };
-    let x = match warm {
-        Some(w) => {
-            let x0 = V5::new(
-                w.bearing_offset_deg.to_radians(),
-                w.elevation_deg.map_or(0.0, f64::to_radians),
-                w.atmos.a,
-                w.atmos.k1,
-                w.atmos.k2,
-            );
-            lm.run(frames, x0, 30)
-        }
-        None => grid_start(frames, &lm, start),
-    };
+    let x = grid_start(frames, &lm, start);
     solution(frames, &x, sun, model)
 }
 
@@ -413,7 +400,6 @@ mod tests {
                 k2: 1.0,
             },
             0.0,
-            None,
         );
         assert!(
             (fit.bearing_offset_deg - 135.0).abs() < 1e-4,

@@ -1,7 +1,7 @@
 //! What a calibration reports: per frame, per parameter, the sun of a relative sequence, and
 //! the outcome; and the solve's cancellation and progress.
 
-use super::unit_fit::UnitFit;
+use super::unit_fit::{AopCombinations, UnitFit};
 use super::Scope;
 use crate::calibration::Calibration;
 use crate::sky::ModelKind;
@@ -118,20 +118,6 @@ pub struct RelativeSunReport {
     pub elevation_offset_deg: f64,
 }
 
-impl RelativeSunReport {
-    /// How far this sun stands from `other`: the larger of the bearing and elevation
-    /// differences, degrees.
-    pub fn moved_from(&self, other: &RelativeSunReport) -> f64 {
-        let b =
-            crate::geometry::angles::wrap_180(self.bearing_offset_deg - other.bearing_offset_deg);
-        let e = match (self.elevation_deg, other.elevation_deg) {
-            (Some(a), Some(b)) => a - b,
-            _ => 0.0,
-        };
-        b.abs().max(e.abs())
-    }
-}
-
 /// The joint fit of a relative sequence (see [`super::joint`]): its convergence and what the
 /// data determine.
 #[derive(Debug, Clone, PartialEq, Serialize)]
@@ -165,20 +151,20 @@ impl JointReport {
     /// AOP-visible combinations (as [`super::unit_fit::AopCombinations`]: degrees, gain
     /// ratios as logarithms, balance, offsets full scale) and the sky's bearing offset and
     /// elevation (with times: its offset from the ephemeris; degrees), A, k1, k2.
-    pub const NAMES: [&'static str; 12] = [
-        "mean_angle_deg",
-        "pair_angle_deg",
-        "gain_ratio_0_90",
-        "gain_ratio_45_135",
-        "polarized_gain_balance",
-        "offset_0_90",
-        "offset_45_135",
-        "bearing_offset_deg",
-        "elevation_deg",
-        "A",
-        "k1",
-        "k2",
-    ];
+    pub const NAMES: [&'static str; 12] = {
+        const SKY: [&str; 5] = ["bearing_offset_deg", "elevation_deg", "A", "k1", "k2"];
+        let mut out = [""; 12];
+        let mut i = 0;
+        while i < 7 {
+            out[i] = AopCombinations::NAMES[i];
+            i += 1;
+        }
+        while i < 12 {
+            out[i] = SKY[i - 7];
+            i += 1;
+        }
+        out
+    };
 
     /// The fitted parameters (those of [`JointReport::weakest`]): the reduced family's channel
     /// gains, offset differences and pair angles (see [`super::unit_fit`]), then the sky's.
