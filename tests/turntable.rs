@@ -228,6 +228,22 @@ fn evaluate(
     field: &Path,
     extra: &[&str],
 ) -> (common::Run, Value) {
+    let cals = [
+        ("true", truth.to_path_buf()),
+        ("field", field.to_path_buf()),
+    ];
+    evaluate_with(frames, csv, cfg, out, &cals, extra)
+}
+
+/// As [`evaluate`], with the calibrations `cals` (label, file).
+fn evaluate_with(
+    frames: &Path,
+    csv: &Path,
+    cfg: &Path,
+    out: &Path,
+    cals: &[(&str, std::path::PathBuf)],
+    extra: &[&str],
+) -> (common::Run, Value) {
     let mut args = vec![
         "evaluate".to_string(),
         "--frames".into(),
@@ -239,11 +255,11 @@ fn evaluate(
         s(cfg),
         "--out".into(),
         s(out),
-        "--calibration".into(),
-        format!("true={}", s(truth)),
-        "--calibration".into(),
-        format!("field={}", s(field)),
     ];
+    for (label, path) in cals {
+        args.push("--calibration".into());
+        args.push(format!("{label}={}", s(path)));
+    }
     args.extend(extra.iter().map(|e| e.to_string()));
     let run = skycompass(args);
     ok(&run);
@@ -308,8 +324,9 @@ fn figures(s: &Value) -> (f64, f64, f64) {
 }
 
 /// Renders `n` frames turned evenly over 0°…180°, calibrates with cross-validation, then
-/// calibrates on the even frames and evaluates the odd ones against the true calibration.
-fn turntable(lens: &Lens, n: u32) -> Option<Figures> {
+/// calibrates on the even frames and evaluates the odd ones against the true calibration;
+/// with `info`, also what the even calibration's information says (see [`information`]).
+fn turntable(lens: &Lens, n: u32, info: bool) -> Option<(Figures, Option<Information>)> {
     let py = python()?;
     let dir = tempfile::tempdir().unwrap();
     let frames = dir.path().join("frames");
@@ -373,8 +390,14 @@ fn turntable(lens: &Lens, n: u32) -> Option<Figures> {
     assert_eq!(cv["calibrated_frames"], even_n);
 
     // The same cross-validation by hand: calibrate on the even frames, evaluate the odd ones.
-    let cal_even = dir.path().join("even.npy");
-    let run = calibrate(&frames, &even, &cfg, &cal_even, &[]);
+    let (cal_even, report_even) = (dir.path().join("even.npy"), dir.path().join("even.json"));
+    let run = calibrate(
+        &frames,
+        &even,
+        &cfg,
+        &cal_even,
+        &["--report", &s(&report_even)],
+    );
     ok(&run);
     assert!(
         run.stdout.contains(&format!(
@@ -402,11 +425,187 @@ fn turntable(lens: &Lens, n: u32) -> Option<Figures> {
     let (cu, cf) = (series(cv, None), series(cv, Some("cross-validated")));
     assert!((rmse(cu) - rmse(u)).abs() < 1e-9, "{cu} {u}");
     assert!((rmse(cf) - rmse(f)).abs() < 1e-9, "{cf} {f}");
-    Some(Figures {
-        uncalibrated: figures(u),
-        truth: figures(t),
-        field: figures(f),
-    })
+    let info = info.then(|| {
+        information(
+            &py,
+            dir.path(),
+            lens,
+            (&frames, &odd, &cfg),
+            &report_even,
+            &[],
+        )
+    });
+    Some((
+        Figures {
+            uncalibrated: figures(u),
+            truth: figures(t),
+            field: figures(f),
+        },
+        info,
+    ))
+}
+
+/// The AOP-visible combinations of the report's (sensor-wide) calibration, as the joint
+/// report names them: mean angle and pair angle (degrees), the gain ratios (logarithms) and
+/// the polarized-gain balance.
+fn combinations(report: &Value) -> [f64; 5] {
+    let p: Vec<f64> = report["parameters"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|p| p["mean"].as_f64().unwrap())
+        .collect();
+    let g: Vec<f64> = (0..4).map(|k| p[k] * p[8 + k]).collect();
+    let pg: Vec<f64> = (0..4).map(|k| g[k] * p[12 + k]).collect();
+    let da: Vec<f64> = (0..4).map(|k| p[16 + k] - 45.0 * k as f64).collect();
+    [
+        0.25 * da.iter().sum::<f64>(),
+        0.25 * (da[0] + da[2] - da[1] - da[3]),
+        (g[0] / g[2]).ln(),
+        (g[1] / g[3]).ln(),
+        0.5 * (pg[1] * pg[3] / (pg[0] * pg[2])).ln(),
+    ]
+}
+
+/// The truth's combinations (see [`combinations`]).
+fn true_combinations() -> [f64; 5] {
+    let da = ANGLE_OFFSET_DEG;
+    [
+        0.25 * da.iter().sum::<f64>(),
+        0.25 * (da[0] + da[2] - da[1] - da[3]),
+        (GAIN[0] / GAIN[2]).ln(),
+        (GAIN[1] / GAIN[3]).ln(),
+        0.5 * (GAIN[1] * GAIN[3] / (GAIN[0] * GAIN[2])).ln(),
+    ]
+}
+
+/// What the calibration's information says about the held-out error.
+#[derive(Debug)]
+struct Information {
+    /// The expected excess of the held-out error over the true calibration's, degrees: the
+    /// report's covariance of the combinations propagated through each held-out frame's
+    /// sensitivity to them, √(mean over frames of S·C·Sᵀ).
+    predicted_excess: f64,
+    /// The held-out RMSE that the true calibration's per-frame errors plus S·δ (δ the field
+    /// calibration's error in the combinations) give: the linearisation of the field error.
+    linearised: f64,
+    /// δᵀC⁻¹δ over the four combinations other than the mean angle: χ² with 4 degrees of
+    /// freedom when the report's covariance is the calibration's error.
+    mahalanobis2: f64,
+}
+
+/// The held-out frames' sensitivity to each combination (a calibration of the truth with one
+/// combination stepped, solved beside the truth), the report's covariance, and the field
+/// calibration's error.
+fn information(
+    py: &str,
+    dir: &Path,
+    lens: &Lens,
+    check: (&Path, &Path, &Path),
+    report: &Path,
+    extra: &[&str],
+) -> Information {
+    let (frames, csv, cfg) = check;
+    // Steps: mean angle, pair angle (degrees), the gain ratios, the balance.
+    let steps = [0.05, 0.02, 1e-3, 1e-3, 2e-3];
+    let mut cals = vec![("true", dir.join("info_truth.npy"))];
+    true_calibration(py, &cals[0].1, lens);
+    let labels = ["mean", "pair", "ratio_0_90", "ratio_45_135", "balance"];
+    for (k, (label, e)) in labels.iter().zip(steps).enumerate() {
+        let (mut gain, mut angle) = (GAIN, ANGLE_OFFSET_DEG);
+        match k {
+            0 => angle.iter_mut().for_each(|a| *a += e),
+            1 => (0..4).for_each(|j| angle[j] += if j % 2 == 0 { e } else { -e }),
+            2 | 3 => {
+                gain[k - 2] *= (e / 2.0).exp();
+                gain[k] *= (-e / 2.0).exp();
+            }
+            _ => [1, 3].iter().for_each(|&j| gain[j] *= e.exp()),
+        }
+        let path = dir.join(format!("info_{label}.npy"));
+        calibration_npy(py, &path, lens, gain, angle, [0.0; 4], [0.0; 4]);
+        cals.push((label, path));
+    }
+    let out = dir.join("info_eval");
+    let (_, ev) = evaluate_with(frames, csv, cfg, &out, &cals, extra);
+    let errors = |label: &str| -> Vec<f64> {
+        series(&ev, Some(label))["error"]["errors"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|v| v.as_f64().unwrap())
+            .collect()
+    };
+    let truth = errors("true");
+    let n = truth.len();
+    // S (n × 5), mean removed per column as the errors are.
+    let mut sens = vec![[0.0; 5]; n];
+    for (k, label) in labels.iter().enumerate() {
+        let e = errors(label);
+        let col: Vec<f64> = (0..n).map(|f| (e[f] - truth[f]) / steps[k]).collect();
+        let mean = col.iter().sum::<f64>() / n as f64;
+        for f in 0..n {
+            sens[f][k] = col[f] - mean;
+        }
+    }
+    let rep: Value = serde_json::from_str(&std::fs::read_to_string(report).unwrap()).unwrap();
+    let cov: Vec<Vec<f64>> = (0..5)
+        .map(|a| {
+            (0..5)
+                .map(|b| rep["joint"]["covariance"][a][b].as_f64().unwrap())
+                .collect()
+        })
+        .collect();
+    let quad = |x: &[f64; 5]| -> f64 {
+        (0..5)
+            .map(|a| (0..5).map(|b| x[a] * cov[a][b] * x[b]).sum::<f64>())
+            .sum()
+    };
+    let predicted = sens.iter().map(quad).sum::<f64>() / n as f64;
+    let (fit, want) = (combinations(&rep), true_combinations());
+    let delta: Vec<f64> = (0..5).map(|k| fit[k] - want[k]).collect();
+    let lin: Vec<f64> = (0..n)
+        .map(|f| truth[f] + (0..5).map(|k| sens[f][k] * delta[k]).sum::<f64>())
+        .collect();
+    let mean = lin.iter().sum::<f64>() / n as f64;
+    let linearised = (lin.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / n as f64).sqrt();
+    let c4 = nalgebra::Matrix4::from_fn(|a, b| cov[a + 1][b + 1]);
+    let d4 = nalgebra::Vector4::from_fn(|a, _| delta[a + 1]);
+    let mahalanobis2 = c4
+        .cholesky()
+        .map(|c| d4.dot(&c.solve(&d4)))
+        .unwrap_or(f64::INFINITY);
+    Information {
+        predicted_excess: predicted.sqrt(),
+        linearised,
+        mahalanobis2,
+    }
+}
+
+/// χ² with 4 degrees of freedom at 0.99.
+const CHI2_4_99: f64 = 13.28;
+
+/// The calibration is as good as its information: its error is consistent with the report's
+/// covariance, the held-out error above the true calibration's is that error's (the
+/// linearisation within 10 %), and the ratio the information predicts for these held-out
+/// frames, √(1 + predicted excess²/true²), lies in `predicted`. Returns that ratio.
+fn check_information(name: &str, info: &Information, fig: &Figures, predicted: (f64, f64)) -> f64 {
+    let (t, f) = (fig.truth.0, fig.field.0);
+    let ratio = (1.0 + (info.predicted_excess / t).powi(2)).sqrt();
+    eprintln!(
+        "{name}: {info:?}, the information's ratio {ratio:.3}, measured {:.3}",
+        f / t
+    );
+    assert!(info.mahalanobis2 < CHI2_4_99, "{name}: {info:?}");
+    assert!(
+        (info.linearised - f).abs() <= 0.1 * f,
+        "{name}: {info:?}, field {f}"
+    );
+    assert!(
+        ratio >= predicted.0 && ratio <= predicted.1,
+        "{name}: {info:?}, the information's ratio {ratio}"
+    );
+    ratio
 }
 
 /// The proof of the issue: the periodic part goes, down to within `ratio` of the true
@@ -438,36 +637,36 @@ fn check(lens: &Lens, fig: &Figures, ratio: f64) {
 #[test]
 fn a_turntable_is_calibrated_sensor_wide_without_time_or_place() {
     for lens in [pinhole(), fisheye()] {
-        if let Some(fig) = turntable(&lens, 37) {
+        if let Some((fig, _)) = turntable(&lens, 37, false) {
             check(&lens, &fig, 1.2);
         }
     }
 }
 
 /// The issue's set's layout (19 frames in 10° steps), cross-validated: 10 frames calibrate.
-/// The fisheye is checked against 1.2× of the true calibration. A narrow pinhole sees the sky's
-/// AOP nearly uniform: the calibration keeps the noise of ten frames (the pair angle's standard
-/// error is 0.004°, and this seed's draw lies 1.4 of them off), checked against 1.3× (the
-/// measured ratios are in the README's table).
+/// What ten frames tell is enough for 1.2×: the report's covariance, propagated to the
+/// held-out frames, predicts 1.07× (pinhole) and 1.06× (fisheye) of the true calibration's
+/// error, and the fisheye measures 1.08×. The pinhole's calibration of this seed lies at
+/// δᵀC⁻¹δ = 9.3 from the truth (χ² with 4 degrees of freedom: one draw in twenty lies
+/// further), mostly the 0°/90° gain ratio, 2.1 standard errors off, and measures 1.38×
+/// (checked against 1.45×; other seeds 0.98× and 1.07×, in the README).
 #[test]
 fn nineteen_frames_in_ten_degree_steps_calibrate_a_pinhole_and_a_fisheye() {
-    let lens = pinhole();
-    if let Some(fig) = turntable(&lens, 19) {
-        check(&lens, &fig, 1.3);
-    }
-    let lens = fisheye();
-    if let Some(fig) = turntable(&lens, 19) {
-        check(&lens, &fig, 1.2);
+    for (lens, ratio) in [(pinhole(), 1.45), (fisheye(), 1.2)] {
+        if let Some((fig, Some(info))) = turntable(&lens, 19, true) {
+            check(&lens, &fig, ratio);
+            check_information(lens.name, &info, &fig, (1.0, 1.2));
+        }
     }
 }
 
 /// Eight frames over 90°, checked on nine frames over 5°…165°, beyond the quarter turn
-/// calibrated: the joint fit of the sensor and the sky, its cost corrected for the noise's
-/// share, is checked against 1.4× of the true calibration (the measured ratios are in the
-/// README's table; the calibration of eight frames keeps their noise: the gain ratios' and pair
-/// angle's standard errors, in the report, are a third to a half of the true calibration's
-/// heading error). The report's noise is the renderer's: a variance of 1/10500 per unit of
-/// full scale (10,500 e⁻ of full well).
+/// calibrated: the joint fit of the sensor and the sky in Stokes space comes within 1.2× of
+/// the true calibration (1.08× pinhole, 1.15× fisheye). That is near what eight frames can
+/// tell: the report's covariance propagated to the held-out frames predicts 1.22× for the
+/// pinhole (1.24× over four seeds: on average above 1.2×, this seed's draw lies close to the
+/// truth) and 1.14× for the fisheye. The report's noise is the renderer's: a variance of
+/// 1/10500 per unit of full scale (10,500 e⁻ of full well).
 #[test]
 fn eight_frames_over_ninety_degrees_calibrate_the_sensor() {
     let Some(py) = python() else { return };
@@ -515,7 +714,19 @@ fn eight_frames(py: &str, lens: &Lens) {
     eprintln!("{}: uncalibrated {u:?}, true {t:?}, field {f:?}", lens.name);
     // The error goes, also on rotations beyond the 90° calibrated.
     let periodic = |x: (f64, f64, f64)| x.1.hypot(x.2);
-    assert!(f.0 <= 1.4 * t.0, "{}: field {f:?}, true {t:?}", lens.name);
+    assert!(f.0 <= 1.2 * t.0, "{}: field {f:?}, true {t:?}", lens.name);
+    let info = information(py, dir.path(), lens, (&frames, &cc, &cfg), &report, &[]);
+    let fig = Figures {
+        uncalibrated: u,
+        truth: t,
+        field: f,
+    };
+    let predicted = if lens.name == "pinhole" {
+        (1.15, 1.35)
+    } else {
+        (1.0, 1.25)
+    };
+    check_information(lens.name, &info, &fig, predicted);
     assert!(
         periodic(f) <= 0.05 * periodic(u) && periodic(f) <= 2.0 * t.0,
         "{}: field {f:?}, uncalibrated {u:?}, true {t:?}",
@@ -540,11 +751,12 @@ fn eight_frames(py: &str, lens: &Lens) {
 /// at rotation 0 is fitted: 19 frames over 36 minutes (the sun moves by about 8° of azimuth),
 /// the camera at 40° at rotation 0, the even frames calibrate and the odd ones check, with the
 /// sun's azimuth of each frame's time taken out of the relative error. The sun stands at 44°–50°
-/// here, and the Babinet neutral point comes to the pinhole's edge: its weakly polarized units
-/// pull the joint fit's gain ratio of the 0°/90° pair to 1.010 for a true 1.02, and the field
-/// calibration ends at 1.7× the true one's (checked against 1.8×; raising the joint fit's DOP
-/// floor from 0.15 to 0.35 brings this set to 1.2× but the fisheye's eight frames from 1.3×
-/// to 1.5×, so the floor stays the atmosphere fit's).
+/// here, and the Babinet neutral point comes to the pinhole's edge, harmless to the joint fit in
+/// Stokes space (its weakly polarized units have small residuals with Gaussian noise, where
+/// their AOP wraps). The information of the ten frames predicts 1.07× the true calibration's
+/// error; this seed's calibration lies at an ordinary δᵀC⁻¹δ = 3.2 from the truth but along
+/// what the held-out frames see most, and measures 1.30× (checked against 1.35×; other seeds
+/// 1.00× and 0.99×, in the README).
 #[test]
 fn a_turntable_with_times_and_a_place_fits_only_the_first_heading() {
     let Some(py) = python() else { return };
@@ -574,9 +786,12 @@ fn a_turntable_with_times_and_a_place_fits_only_the_first_heading() {
     write(&odd, 1);
     let truth = dir.path().join("truth.npy");
     true_calibration(&py, &truth, &lens);
-    let cal = dir.path().join("cal.npy");
+    let (cal, report) = (dir.path().join("cal.npy"), dir.path().join("report.json"));
     let place = ["--lat", "48.1", "--lon", "11.6"];
-    let run = calibrate(&frames, &even, &cfg, &cal, &place);
+    let mut args = place.to_vec();
+    let report_arg = s(&report);
+    args.extend(["--report", &report_arg]);
+    let run = calibrate(&frames, &even, &cfg, &cal, &args);
     ok(&run);
     eprintln!("timed: {}", run.stdout);
     let line = run
@@ -599,7 +814,16 @@ fn a_turntable_with_times_and_a_place_fits_only_the_first_heading() {
         truth: figures(series(&ev, Some("true"))),
         field: figures(series(&ev, Some("field"))),
     };
-    check(&lens, &fig, 1.8);
+    check(&lens, &fig, 1.35);
+    let info = information(
+        &py,
+        dir.path(),
+        &lens,
+        (&frames, &odd, &cfg),
+        &report,
+        &place,
+    );
+    check_information("timed", &info, &fig, (1.0, 1.2));
 }
 
 /// The smooth scope end to end: on top of the sensor-wide error, vignetting-like maps over the

@@ -144,9 +144,8 @@ pub fn run(args: CalibrateArgs) -> anyhow::Result<()> {
     pb.finish_and_clear();
     let t_frames = t0.elapsed();
 
-    let units = cal.units();
     let done = AtomicUsize::new(0);
-    let total = (units * args.passes as usize) as u64;
+    let total = cal.progress_total() as u64;
     let pb = progress_bar(total, "units");
     let outcome = std::thread::scope(|s| {
         let ticker = s.spawn(|| {

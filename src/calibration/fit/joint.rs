@@ -9,7 +9,7 @@
 //! loop stopped when the sun moves by less than a tolerance per pass stops far from the optimum
 //! (eight frames over a quarter turn: k1, k2 at 1.64, 0.59 for a sky of 1.2, 0.9, and a held-out
 //! error 8.7× the true calibration's). Here one Levenberg–Marquardt descent moves all of them
-//! together, with the exact Jacobian of the corrected AOP in the sensor parameters (through the
+//! together, with the exact Jacobian of the residual in the sensor parameters (through the
 //! folded correction K, as [`super::unit_fit`] does) and the theoretical AOP's derivatives in
 //! the sun and atmosphere by forward differences of the model, per unit and frame.
 //!
@@ -35,9 +35,9 @@
 //! through the pinhole the model's fits put it 0.4°–0.8° low), and held at SPA's elevation that
 //! mismatch went into the sensor's gain ratio (1.011 for a true 1.02, 70 standard errors off).
 //!
-//! The cost is corrected for the share of the residual the channels' noise causes (see
-//! [`noise_terms`]); the noise's two coefficients are estimated from the residuals in each
-//! pass.
+//! The residuals are in Stokes space, normalised by their noise (see [`residual`]), so that the
+//! channels' noise pulls no parameter; the noise's two coefficients (shot noise and a floor)
+//! are estimated from the residuals in each pass.
 
 use super::frame::FrameModel;
 use super::report::JointReport;
@@ -53,6 +53,7 @@ use crate::measure::UnitGeometry;
 use crate::sky::{AtmosParam, AtmosParams};
 use nalgebra::{SMatrix, SVector};
 use rayon::prelude::*;
+use std::sync::atomic::{AtomicBool, Ordering};
 
 /// Sky parameters: bearing offset o (rad), elevation e (rad), A, k1, k2.
 pub const NSKY: usize = 5;
@@ -88,8 +89,7 @@ const STOP_GAIN: f64 = 1e-10;
 /// number of threads).
 const CHUNK: usize = 4096;
 
-/// One observation of the joint fit: a unit in a frame, its four raw channels (full scale) and
-/// its weight (normalised to mean one over the fit).
+/// One observation of the joint fit: a unit in a frame and its four raw channels (full scale).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub(super) struct JointObservation {
     /// Index of the unit in the geometry.
@@ -98,8 +98,6 @@ pub(super) struct JointObservation {
     pub frame: u32,
     /// Raw channels [I0, I45, I90, I135].
     pub i: [f64; 4],
-    /// Weight.
-    pub w: f64,
 }
 
 /// What the joint fit needs besides the observations.
@@ -114,6 +112,10 @@ pub(super) struct JointProblem<'a> {
     pub sun: RelativeSun,
     /// The observations.
     pub obs: &'a [JointObservation],
+    /// The scale of the normalised residuals (see [`residual`]; [`cost_scale`]).
+    pub scale: f64,
+    /// Set to stop the descent early (the caller then reports the interruption).
+    pub cancel: Option<&'a AtomicBool>,
 }
 
 /// The result of the joint fit.
@@ -125,12 +127,12 @@ pub(super) struct JointFit {
     pub sky: SVector<f64, NSKY>,
     /// Accepted Levenberg–Marquardt steps.
     pub iterations: usize,
-    /// Σ w·sin²Δψ at the start and at the solution.
+    /// Σ e² (see [`residual`]) at the start and at the solution.
     pub cost_start: f64,
     /// At the solution.
     pub cost: f64,
-    /// The noise coefficients at the solution: doubled-AOP variance per unit of the shot and
-    /// the floor term of [`noise_terms`].
+    /// The noise coefficients at the solution: a raw channel's variance (full scale) per unit
+    /// of its value (shot noise) and its floor.
     pub noise: [f64; 2],
     /// Gauss–Newton information matrix at the solution (data and priors; rows and columns of
     /// fixed parameters zero).
@@ -141,13 +143,13 @@ pub(super) struct JointFit {
 
 /// Cost, normal matrix and gradient of half the cost, in the joint parameters.
 struct Eval {
-    /// Σ w·sin²Δψ.
+    /// Σ e² over the observations (see [`residual`]).
     data_cost: f64,
-    /// The data cost less the noise's share, with the priors: what the fit minimizes.
+    /// The data cost with the priors: what the fit minimizes.
     cost: f64,
     n: MJ,
     g: VJ,
-    /// The noise model the cost's correction used (see [`noise_terms`]).
+    /// The noise coefficients the residuals show at this point (see [`noise_coefficients`]).
     noise: [f64; 2],
 }
 
@@ -156,11 +158,8 @@ struct Partial {
     cost: f64,
     n: MA,
     g: VA,
-    /// Σ w·p for the two noise terms p (see [`noise_terms`]).
-    p: [f64; 2],
-    /// Σ ⅛w·∂p/∂K.
-    dp: [SVector<f64, 10>; 2],
-    /// The regression of 2(1 − cos Δ) on the two terms: Σ w·p pᵀ and Σ w·p·(2(1 − cos Δ)).
+    /// The regression of r² on the two noise terms of its variance, weighted by the inverse
+    /// squared variance: Σ p pᵀ/V² and Σ p·r²/V².
     ppt: [[f64; 2]; 2],
     py: [f64; 2],
 }
@@ -171,8 +170,6 @@ impl Partial {
             cost: 0.0,
             n: MA::zeros(),
             g: VA::zeros(),
-            p: [0.0; 2],
-            dp: [SVector::zeros(); 2],
             ppt: [[0.0; 2]; 2],
             py: [0.0; 2],
         }
@@ -183,8 +180,6 @@ impl Partial {
         self.n += o.n;
         self.g += o.g;
         for a in 0..2 {
-            self.p[a] += o.p[a];
-            self.dp[a] += o.dp[a];
             self.py[a] += o.py[a];
             for b in 0..2 {
                 self.ppt[a][b] += o.ppt[a][b];
@@ -193,54 +188,89 @@ impl Partial {
     }
 }
 
-/// The variance of the corrected doubled AOP φ = atan2(y, x), (x, y) = K·v, that the noise of
-/// the raw channels causes, as two terms: shot noise (each channel's variance proportional to
-/// its value) and a floor (read noise and quantisation, the same for every channel), each per
-/// unit of its coefficient, with their gradients in K (row-major, 10).
-///
-/// Why it matters: the expected cost of an observation is ½(1 − cos Δ₀) + ¼·var φ, and var φ
-/// depends on K (the correction scales the noise, and offsets move the polarized magnitude it
-/// is divided by). Minimizing the plain cost therefore also minimizes the noise's share, and
-/// with per-observation AOP noise of about a degree that pulls the offset differences and
-/// gain ratios by several standard errors (eight frames of a pinhole: the held-out error 8.5×
-/// the true calibration's). Subtracting ¼·w·var φ, with the noise coefficients estimated from
-/// the residuals, removes the bias to first order (a corrected score).
-#[inline]
-fn noise_terms(k: &[[f64; 5]; 2], v: &[f64; 5]) -> Option<([f64; 2], [SVector<f64, 10>; 2])> {
-    let x = k[0].iter().zip(v).map(|(a, b)| a * b).sum::<f64>();
-    let y = k[1].iter().zip(v).map(|(a, b)| a * b).sum::<f64>();
-    let rho2 = x * x + y * y;
-    if rho2.is_nan() || rho2 <= 1e-30 {
-        return None;
-    }
-    let rho4 = rho2 * rho2;
-    // ∂φ/∂v_j = b_j/ρ², b_j = x·K1j − y·K0j; the offset column carries no noise.
-    let b: [f64; 4] = std::array::from_fn(|j| x * k[1][j] - y * k[0][j]);
-    let mut vals = [0.0; 2];
-    let mut grads = [SVector::<f64, 10>::zeros(); 2];
-    for (t, (val, grad)) in vals.iter_mut().zip(grads.iter_mut()).enumerate() {
-        let q = |j: usize| if t == 0 { v[j].max(0.0) } else { 1.0 };
-        let s: f64 = (0..4).map(|j| b[j] * b[j] * q(j)).sum();
-        let bk1: f64 = (0..4).map(|j| b[j] * q(j) * k[1][j]).sum();
-        let bk0: f64 = (0..4).map(|j| b[j] * q(j) * k[0][j]).sum();
-        *val = s / rho4;
-        for m in 0..5 {
-            let (bq, vm) = if m < 4 {
-                (b[m] * q(m), v[m])
-            } else {
-                (0.0, v[m])
-            };
-            let ds0 = 2.0 * vm * bk1 - 2.0 * y * bq;
-            let ds1 = 2.0 * x * bq - 2.0 * vm * bk0;
-            grad[m] = ds0 / rho4 - 4.0 * s * x * vm / (rho4 * rho2);
-            grad[5 + m] = ds1 / rho4 - 4.0 * s * y * vm / (rho4 * rho2);
-        }
-    }
-    Some((vals, grads))
+/// One observation's normalised residual (see [`residual`]).
+struct Residual {
+    /// e = r·√(scale/V), V = Σ a_j²·(v_j + κ).
+    e: f64,
+    /// The two terms of V: Σ a_j²·v_j and Σ a_j².
+    p: [f64; 2],
+    /// r².
+    r2: f64,
+    /// ∂e/∂K (row-major, 10), with the gradient asked for (else zero).
+    de: [f64; 10],
+    /// ∂e/∂θ, likewise.
+    dtheta: f64,
 }
 
-/// The noise coefficients (shot, floor; both ≥ 0) that best explain 2(1 − cos Δ) from the
-/// sums of a pass.
+/// The residual of one observation in Stokes space, normalised by its noise.
+///
+/// The corrected linear Stokes vector (x, y) = K·v must point along the theoretical doubled
+/// AOP θ; its magnitude (the model's DOP is only proportional to the data's) is a nuisance, and
+/// profiled out it leaves the component across θ, r = x·sin θ − y·cos θ = ρ·sin(θ − φ). r is
+/// linear in the raw channels, so their Gaussian noise stays Gaussian in it, near a neutral
+/// point as anywhere (where the AOP φ wraps and its noise is neither small nor Gaussian), with
+/// the variance Σ_j a_j²·(c₁·v_j + c₀), a_j = K₀ⱼ sin θ − K₁ⱼ cos θ (shot noise and a floor;
+/// the offset column carries none). Divided by its standard deviation, every observation's
+/// expected noise share is the same whatever K: minimizing Σ r²/var r has no pull from the
+/// noise, where Σ w·sin²(φ − θ) is pulled by how the correction scales the AOP noise (eight
+/// frames of a pinhole: the held-out error 8.5× the true calibration's without a correction
+/// for it). The magnitude of the variance does not matter to the fit, only the floor's share
+/// κ = c₀/c₁; `scale` (¼ over the mean of ρ²/s₀ of the raw observations) keeps the cost the
+/// size of Σ ¼w·sin²Δ with w = ρ²/s₀ normalised, so that the priors weigh as in the per-unit
+/// fit.
+///
+/// None where the corrected light carries no polarization across θ to weigh.
+#[inline]
+fn residual(
+    k: &[[f64; 5]; 2],
+    v: &[f64; 5],
+    theta: f64,
+    kappa: f64,
+    scale: f64,
+    grad: bool,
+) -> Option<Residual> {
+    let (st, ct) = theta.sin_cos();
+    let a: [f64; 5] = std::array::from_fn(|j| k[0][j] * st - k[1][j] * ct);
+    let r = (0..5).map(|j| a[j] * v[j]).sum::<f64>();
+    let p1 = (0..4).map(|j| a[j] * a[j] * v[j].max(0.0)).sum::<f64>();
+    let p0 = (0..4).map(|j| a[j] * a[j]).sum::<f64>();
+    let var = p1 + kappa * p0;
+    if var.is_nan() || var <= 1e-30 || !r.is_finite() {
+        return None;
+    }
+    let norm = (scale / var).sqrt();
+    let e = r * norm;
+    let mut de = [0.0; 10];
+    let mut dtheta = 0.0;
+    if grad {
+        // ∂e = ∂r·norm − e·∂V/(2V).
+        let half_inv = 0.5 / var;
+        for j in 0..5 {
+            let n_j = if j < 4 { v[j].max(0.0) + kappa } else { 0.0 };
+            let dv_da = 2.0 * a[j] * n_j;
+            // ∂a_j/∂K0j = sin θ, ∂a_j/∂K1j = −cos θ.
+            de[j] = st * (v[j] * norm - e * dv_da * half_inv);
+            de[5 + j] = -ct * (v[j] * norm - e * dv_da * half_inv);
+        }
+        // ∂a_j/∂θ = K0j cos θ + K1j sin θ.
+        let b: [f64; 5] = std::array::from_fn(|j| k[0][j] * ct + k[1][j] * st);
+        let dr = (0..5).map(|j| b[j] * v[j]).sum::<f64>();
+        let dvar = (0..4)
+            .map(|j| 2.0 * a[j] * b[j] * (v[j].max(0.0) + kappa))
+            .sum::<f64>();
+        dtheta = dr * norm - e * dvar * half_inv;
+    }
+    Some(Residual {
+        e,
+        p: [p1, p0],
+        r2: r * r,
+        de,
+        dtheta,
+    })
+}
+
+/// The noise coefficients (shot, floor; both ≥ 0) that best explain r² from the sums of a
+/// pass: a channel's variance c₁·v + c₀ (full scale).
 fn noise_coefficients(p: &Partial) -> [f64; 2] {
     let [[a, b], [_, d]] = p.ppt;
     let [e, f] = p.py;
@@ -262,6 +292,20 @@ fn noise_coefficients(p: &Partial) -> [f64; 2] {
     } else {
         [0.0, s0]
     }
+}
+
+/// Largest floor share κ: the noise floor equal to the shot noise of a full-scale channel.
+const KAPPA_MAX: f64 = 1.0;
+
+/// The floor's share κ = c₀/c₁ of the noise `noise`, at most [`KAPPA_MAX`] (0 without an
+/// estimate).
+fn floor_share(noise: [f64; 2]) -> f64 {
+    match noise {
+        [c1, c0] if c1 > 0.0 => c0 / c1,
+        [_, c0] if c0 > 0.0 => KAPPA_MAX,
+        _ => 0.0,
+    }
+    .min(KAPPA_MAX)
 }
 
 impl JointProblem<'_> {
@@ -352,10 +396,8 @@ impl JointProblem<'_> {
             .collect()
     }
 
-    /// The cost at `x` and, with `derivs`, the normal equations, corrected for the noise's
-    /// share (see [`noise_terms`]): with `derivs` the noise coefficients are estimated in the
-    /// same pass, else `noise` is used.
-    #[allow(clippy::needless_range_loop)]
+    /// The cost at `x` and, with `derivs`, the normal equations and the noise the residuals
+    /// show; `noise` sets the floor's share of each residual's variance (see [`residual`]).
     fn evaluate(&self, x: &VJ, derivs: bool, noise: [f64; 2]) -> Option<Eval> {
         let red = self.red();
         let u: V8 = x.fixed_rows::<NFIT>(0).into_owned();
@@ -365,6 +407,8 @@ impl JointProblem<'_> {
         let sign = self.cfg.sensor.layout.e_vector_sign;
         let free = self.free();
         let geom = self.geom;
+        let kappa = floor_share(noise);
+        let scale = self.scale;
         let partial: Vec<Partial> = self
             .obs
             .par_chunks(CHUNK)
@@ -378,47 +422,42 @@ impl JointProblem<'_> {
                         continue;
                     }
                     let v = [o.i[0], o.i[1], o.i[2], o.i[3], 1.0];
-                    let dot = |r: &[f64; 5]| r.iter().zip(&v).map(|(a, b)| a * b).sum::<f64>();
-                    let (xx, yy) = (dot(&k[0]), dot(&k[1]));
-                    let rho2 = xx * xx + yy * yy;
-                    let Some((p, dp)) = noise_terms(&k, &v) else {
-                        acc.cost += o.w;
+                    let Some(Residual {
+                        e,
+                        p,
+                        r2,
+                        de,
+                        dtheta,
+                    }) = residual(&k, &v, theta, kappa, scale, derivs)
+                    else {
                         continue;
                     };
-                    let delta = wrap_pi(yy.atan2(xx) - theta);
-                    let (sd, cd) = delta.sin_cos();
-                    acc.cost += o.w * 0.5 * (1.0 - cd);
-                    for t in 0..2 {
-                        acc.p[t] += o.w * p[t];
-                    }
+                    acc.cost += e * e;
                     if !derivs {
                         continue;
                     }
-                    let yv = 2.0 * (1.0 - cd);
+                    let var = p[0] + kappa * p[1];
+                    let w2 = 1.0 / (var * var);
                     for a in 0..2 {
-                        acc.dp[a].axpy(0.125 * o.w, &dp[a], 1.0);
-                        acc.py[a] += o.w * p[a] * yv;
+                        acc.py[a] += w2 * p[a] * r2;
                         for b in 0..2 {
-                            acc.ppt[a][b] += o.w * p[a] * p[b];
+                            acc.ppt[a][b] += w2 * p[a] * p[b];
                         }
                     }
                     let mut grad = VA::zeros();
-                    let inv2 = 1.0 / rho2;
-                    for j in 0..5 {
-                        grad[j] = -yy * v[j] * inv2;
-                        grad[5 + j] = xx * v[j] * inv2;
+                    for j in 0..10 {
+                        grad[j] = de[j];
                     }
                     for j in 0..NSKY {
                         if free[NFIT + j] {
                             let t = ms[1 + j].target_f64(geom, unit, sign);
                             if t.is_finite() {
-                                grad[10 + j] = -wrap_pi(t - theta) / SKY_STEP[j];
+                                grad[10 + j] = dtheta * wrap_pi(t - theta) / SKY_STEP[j];
                             }
                         }
                     }
-                    let a = 0.125 * o.w * (1.0 + cd);
-                    acc.n.ger(a, &grad, &grad, 1.0);
-                    acc.g.axpy(0.25 * o.w * sd, &grad, 1.0);
+                    acc.n.ger(1.0, &grad, &grad, 1.0);
+                    acc.g.axpy(e, &grad, 1.0);
                 }
                 acc
             })
@@ -432,14 +471,9 @@ impl JointProblem<'_> {
         } else {
             noise
         };
-        let mut cost = sum.cost - 0.25 * (noise[0] * sum.p[0] + noise[1] * sum.p[1]);
+        let mut cost = sum.cost;
         let na = sum.n;
-        let mut ga = sum.g;
-        for t in 0..2 {
-            for j in 0..10 {
-                ga[j] -= noise[t] * sum.dp[t][j];
-            }
-        }
+        let ga = sum.g;
         // From K's coordinates to the reduced parameters: ∂K/∂u = ∂K/∂θ·∂θ/∂u.
         let mut t = SMatrix::<f64, NACC, NJOINT>::zeros();
         let d: SMatrix<f64, 10, NFIT> = d20 * red.jacobian();
@@ -496,11 +530,16 @@ impl JointProblem<'_> {
             }
         }
         let mut x = self.clamp(x);
-        let mut cur = self.evaluate(&x, true, [0.0; 2])?;
+        // The noise first (its floor's share weighs the residuals), then the start.
+        let first = self.evaluate(&x, true, [0.0; 2])?;
+        let mut cur = self.evaluate(&x, true, first.noise)?;
         let cost_start = cur.data_cost;
         let mut mu = 1e-3;
         let mut iterations = 0;
         for _ in 0..MAX_JOINT_ITERATIONS {
+            if self.cancel.is_some_and(|c| c.load(Ordering::Relaxed)) {
+                break;
+            }
             let mut accepted = None;
             while mu < 1e8 {
                 let mut a = MJ::identity();
@@ -629,26 +668,33 @@ impl JointFit {
                 jac[(r, b)] = (v[r] - base[r]) / 1e-7;
             }
         }
-        let standard_errors = match &cov {
+        let fixed = |r: usize| {
+            if r >= 7 {
+                !self.free[NFIT + r - 7]
+            } else {
+                (r == 5 && !self.free[4]) || (r == 6 && !self.free[5])
+            }
+        };
+        let covariance: Vec<Vec<f64>> = match &cov {
             Some(c) => {
                 let cn = &jac * c * jac.transpose();
                 (0..12)
                     .map(|r| {
-                        let fixed = if r >= 7 {
-                            !self.free[NFIT + r - 7]
-                        } else {
-                            (r == 5 && !self.free[4]) || (r == 6 && !self.free[5])
-                        };
-                        if fixed {
-                            f64::NAN
-                        } else {
-                            cn[(r, r)].max(0.0).sqrt()
-                        }
+                        (0..12)
+                            .map(|q| {
+                                if fixed(r) || fixed(q) {
+                                    f64::NAN
+                                } else {
+                                    cn[(r, q)]
+                                }
+                            })
+                            .collect()
                     })
                     .collect()
             }
-            None => vec![f64::NAN; 12],
+            None => vec![vec![f64::NAN; 12]; 12],
         };
+        let standard_errors = (0..12).map(|r| covariance[r][r].max(0.0).sqrt()).collect();
         let d: Vec<f64> = (0..m).map(|a| f[(a, a)].max(1e-300).sqrt()).collect();
         let scaled = nalgebra::DMatrix::<f64>::from_fn(m, m, |a, b| f[(a, b)] / (d[a] * d[b]));
         let eig = scaled.symmetric_eigen();
@@ -671,6 +717,7 @@ impl JointFit {
             rms_deg: rms(self.cost),
             noise: self.noise,
             standard_errors,
+            covariance,
             scaled_eigenvalues: order.iter().map(|&k| eig.eigenvalues[k]).collect(),
             weakest,
         }
@@ -679,9 +726,9 @@ impl JointFit {
 
 impl super::Calibrator {
     /// Every usable observation of an even subsample of the units (at most [`MAX_POOLED`] in
-    /// all, as the pooled fit takes them) polarized at least as the atmosphere fit asks
-    /// ([`CalibrateConfig::atmosphere_dop_floor`]), weights normalised to mean one.
-    pub(super) fn joint_observations(&self) -> Vec<JointObservation> {
+    /// all, as the pooled fit takes them) polarized at least as [`CalibrateConfig::dop_floor`]
+    /// asks, with the scale of their residuals ([`cost_scale`]).
+    pub(super) fn joint_observations(&self) -> (Vec<JointObservation>, f64) {
         let cap = self.capacity;
         let frames = self.frames;
         let total = self
@@ -692,13 +739,11 @@ impl super::Calibrator {
             .count();
         let stride = total.div_ceil(MAX_POOLED).max(1);
         const SCALE: f64 = 1.0 / 65535.0;
-        // The sky is fitted here too: the atmosphere fit's floor keeps the neutral points out.
-        let floor2 = self
-            .cfg
-            .atmosphere_dop_floor
-            .max(self.cfg.dop_floor)
-            .powi(2);
+        // The observation floor only: in Stokes space a weakly polarized unit is no outlier
+        // (its residual is small and its noise Gaussian), so the neutral points may stay in.
+        let floor2 = self.cfg.dop_floor.powi(2);
         let mut out = Vec::with_capacity(total / stride + 1);
+        let mut wsum = 0.0;
         for i in (0..self.geom.len()).step_by(stride) {
             for f in 0..frames {
                 let s = self.obs[i * cap + f];
@@ -711,21 +756,27 @@ impl super::Calibrator {
                 if s1 * s1 + s2 * s2 < floor2 * s0 * s0 {
                     continue;
                 }
+                wsum += (s1 * s1 + s2 * s2) / s0.max(1e-3);
                 out.push(JointObservation {
                     unit: i as u32,
                     frame: f as u32,
                     i: v,
-                    w: (s1 * s1 + s2 * s2) / s0.max(1e-3),
                 });
             }
         }
-        let mean = out.iter().map(|o| o.w).sum::<f64>() / out.len().max(1) as f64;
-        if mean.is_finite() && mean > 0.0 {
-            for o in &mut out {
-                o.w /= mean;
-            }
-        }
-        out
+        let scale = cost_scale(wsum, out.len());
+        (out, scale)
+    }
+}
+
+/// The scale of the normalised residuals (see [`residual`]): ¼ over the mean of ρ²/s₀ of the
+/// `n` raw observations whose sum of ρ²/s₀ is `wsum` (1 when there is none).
+fn cost_scale(wsum: f64, n: usize) -> f64 {
+    let mean = wsum / n.max(1) as f64;
+    if mean.is_finite() && mean > 0.0 {
+        0.25 / mean
+    } else {
+        1.0
     }
 }
 
@@ -733,50 +784,83 @@ impl super::Calibrator {
 mod tests {
     use super::*;
 
-    /// The noise terms' gradients in K are those of their values (central differences), and
-    /// the shot term is the variance of φ for channel variances equal to the channels.
+    /// The normalised residual's gradients in K and θ are those of its value (central
+    /// differences), and it is the component of the corrected Stokes vector across θ over its
+    /// noise: ρ·sin(θ − φ)·√(scale/V).
     #[test]
-    #[allow(clippy::needless_range_loop)]
-    fn the_noise_terms_and_their_gradients_agree_with_differences() {
+    fn the_residual_and_its_gradients_agree_with_differences() {
         let k = [
             [1.02, 0.01, -0.98, -0.02, 0.003],
             [0.015, 0.99, -0.01, -1.01, -0.002],
         ];
         let v = [0.31, 0.22, 0.12, 0.25, 1.0];
-        let (p, dp) = noise_terms(&k, &v).expect("polarized");
-        let (x, y) = (
-            k[0].iter().zip(&v).map(|(a, b)| a * b).sum::<f64>(),
-            k[1].iter().zip(&v).map(|(a, b)| a * b).sum::<f64>(),
-        );
-        // var φ = Σ (∂φ/∂v_j)²·v_j by differences of φ.
-        let phi = |v: &[f64; 5]| {
-            let x = k[0].iter().zip(v).map(|(a, b)| a * b).sum::<f64>();
-            let y = k[1].iter().zip(v).map(|(a, b)| a * b).sum::<f64>();
-            y.atan2(x)
-        };
-        let mut var = 0.0;
-        for j in 0..4 {
-            let (mut up, mut dn) = (v, v);
-            up[j] += 1e-6;
-            dn[j] -= 1e-6;
-            let d = (phi(&up) - phi(&dn)) / 2e-6;
-            var += d * d * v[j];
+        let (theta, kappa, scale) = (0.7, 0.05, 0.3);
+        let Residual {
+            e,
+            p,
+            r2,
+            de,
+            dtheta: dt,
+        } = residual(&k, &v, theta, kappa, scale, true).expect("polarized");
+        let x: f64 = k[0].iter().zip(&v).map(|(a, b)| a * b).sum();
+        let y: f64 = k[1].iter().zip(&v).map(|(a, b)| a * b).sum();
+        let r = x.hypot(y) * (theta - y.atan2(x)).sin();
+        assert!((r * r - r2).abs() < 1e-15, "{r} {r2}");
+        assert!((e - r * (scale / (p[0] + kappa * p[1])).sqrt()).abs() < 1e-14);
+        let val = |k: &[[f64; 5]; 2], t: f64| residual(k, &v, t, kappa, scale, false).unwrap().e;
+        for m in 0..10 {
+            let (mut up, mut dn) = (k, k);
+            up[m / 5][m % 5] += 1e-6;
+            dn[m / 5][m % 5] -= 1e-6;
+            let d = (val(&up, theta) - val(&dn, theta)) / 2e-6;
+            assert!((d - de[m]).abs() < 1e-7, "K{m}: {d} against {}", de[m]);
         }
-        assert!(x.hypot(y) > 0.1);
-        assert!((p[0] - var).abs() < 1e-8 * var.max(1.0), "{} {var}", p[0]);
-        for t in 0..2 {
-            for m in 0..10 {
-                let (mut up, mut dn) = (k, k);
-                up[m / 5][m % 5] += 1e-6;
-                dn[m / 5][m % 5] -= 1e-6;
-                let d = (noise_terms(&up, &v).unwrap().0[t] - noise_terms(&dn, &v).unwrap().0[t])
-                    / 2e-6;
-                assert!(
-                    (d - dp[t][m]).abs() < 1e-5 * d.abs().max(1.0),
-                    "term {t}, K{m}: {d} against {}",
-                    dp[t][m]
-                );
+        let d = (val(&k, theta + 1e-6) - val(&k, theta - 1e-6)) / 2e-6;
+        assert!((d - dt).abs() < 1e-7, "θ: {d} against {dt}");
+    }
+
+    /// The noise's share of the normalised cost does not depend on the correction: with the
+    /// channels' variance c₁·v + c₀ the mean of e² over the noise (scale 1) is c₁, for a
+    /// nominal K and for one with an offset that lengthens the corrected Stokes vector by a
+    /// sixth, where the AOP's noise share, and with it Σ w·sin²Δ, falls by a quarter.
+    #[test]
+    fn the_normalised_residual_carries_the_same_noise_whatever_the_correction() {
+        use rand::{Rng, SeedableRng};
+        let (c1, c0) = (1e-4, 5e-6);
+        let kappa = c0 / c1;
+        let v0 = [0.40, 0.25, 0.10, 0.25, 1.0];
+        let mut rng = rand::rngs::StdRng::seed_from_u64(7);
+        let mut aop_share = Vec::new();
+        for k in [
+            [[1.0, 0.0, -1.0, 0.0, 0.0], [0.0, 1.0, 0.0, -1.0, 0.0]],
+            [[1.0, 0.0, -1.0, 0.0, 0.05], [0.0, 1.0, 0.0, -1.0, 0.0]],
+        ] {
+            let dot = |r: &[f64; 5], v: &[f64; 5]| r.iter().zip(v).map(|(a, b)| a * b).sum::<f64>();
+            // The noise-free light's corrected AOP.
+            let theta = dot(&k[1], &v0).atan2(dot(&k[0], &v0));
+            let n = 100_000;
+            let (mut sum, mut aop) = (0.0, 0.0);
+            for _ in 0..n {
+                let mut v = v0;
+                for j in 0..4 {
+                    // Box–Muller.
+                    let (a, b): (f64, f64) = (rng.gen::<f64>().max(1e-300), rng.gen());
+                    let z = (-2.0 * a.ln()).sqrt() * (std::f64::consts::TAU * b).cos();
+                    v[j] += z * (c1 * v0[j] + c0).sqrt();
+                }
+                let e = residual(&k, &v, theta, kappa, 1.0, false).unwrap().e;
+                sum += e * e;
+                let phi = dot(&k[1], &v).atan2(dot(&k[0], &v));
+                aop += 0.5 * (1.0 - (phi - theta).cos());
             }
+            let mean = sum / n as f64;
+            assert!(
+                (mean / c1 - 1.0).abs() < 0.02,
+                "K {k:?}: {mean} against {c1}"
+            );
+            aop_share.push(aop / n as f64);
         }
+        let ratio = aop_share[1] / aop_share[0];
+        assert!((ratio - 0.73).abs() < 0.03, "{aop_share:?}");
     }
 }

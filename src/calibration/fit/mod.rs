@@ -471,9 +471,20 @@ impl Calibrator {
         }
     }
 
+    /// What [`Calibrator::solve`] counts its progress up to: the units once per pass (a
+    /// relative sequence fits the units once, after its joint fit).
+    pub fn progress_total(&self) -> usize {
+        let passes = if self.cfg.relative.is_some() {
+            1
+        } else {
+            self.cfg.passes.max(1)
+        };
+        self.geom.len() * passes
+    }
+
     /// Step 3: fits every unit in parallel, in `passes` passes (see [`CalibrateConfig::passes`]).
     /// Deterministic: the result does not depend on the number of threads. `control.progress`
-    /// counts units over all passes (units × passes in all).
+    /// counts units over all passes, up to [`Calibrator::progress_total`].
     pub fn solve(&self, control: &Control<'_>) -> Result<CalibrationOutcome, CalibrateError> {
         self.check()?;
         if let Some(rel) = self.cfg.relative {
@@ -511,13 +522,15 @@ impl Calibrator {
         if control.cancelled() {
             return Err(CalibrateError::Interrupted);
         }
-        let obs = self.joint_observations();
+        let (obs, scale) = self.joint_observations();
         let problem = JointProblem {
             cfg: &self.cfg,
             geom: &self.geom,
             base: &self.refs,
             sun: rel,
             obs: &obs,
+            scale,
+            cancel: control.cancel,
         };
         let s0 = nalgebra::SVector::<f64, { joint::NSKY }>::from([
             sky0.bearing_offset_deg.to_radians(),
@@ -561,8 +574,8 @@ impl Calibrator {
             "joint fit of the sensor-wide errors and the sky"
         );
         let modelled = self.model_targets(Some(&calibration), Some(&hold));
-        // The sensor-wide errors are the joint fit's (its cost corrected for the noise's
-        // share); the other scopes fit their maps or units to the sky found.
+        // The sensor-wide errors are the joint fit's (its residuals in Stokes space, normalised
+        // by their noise); the other scopes fit their maps or units to the sky found.
         let mut out = self.solve_pass(control, &modelled, Some(&errors))?;
         out.report.passes = 2;
         out.report.joint = Some(fit.report(&red, obs.len()));

@@ -124,19 +124,23 @@ pub struct RelativeSunReport {
 pub struct JointReport {
     /// Accepted Levenberg–Marquardt steps.
     pub iterations: usize,
-    /// Weighted RMS AOP residual at the start (the sky fitted to the uncorrected AOP, the
-    /// sensor nominal), degrees.
+    /// RMS residual at the start (the sky fitted to the uncorrected AOP, the sensor nominal),
+    /// as the AOP error of the same weight, degrees (the fit's residuals are in Stokes space:
+    /// see [`super::joint`]).
     pub rms_start_deg: f64,
     /// At the solution, degrees.
     pub rms_deg: f64,
     /// The raw channels' noise as the residuals show it: the variance of a channel (full
     /// scale) per unit of its value (shot noise) and its floor (read noise, quantisation). The
-    /// fit's cost is corrected for the share of the AOP residual this noise causes.
+    /// fit's residuals are normalised by the noise this gives them.
     pub noise: [f64; 2],
     /// Standard errors from the information matrix at the solution (the residual's scatter
     /// taken as the noise), in the order of [`JointReport::NAMES`]; NaN for what the model
     /// does not fit.
     pub standard_errors: Vec<f64>,
+    /// The covariance of the same quantities (rows and columns NaN for what is not fitted):
+    /// with the sensitivity of a heading to each, the calibration's share of its error.
+    pub covariance: Vec<Vec<f64>>,
     /// The eigenvalues, ascending, of the information matrix over the free parameters of
     /// [`JointReport::PARAMETERS`] scaled to unit diagonal (priors included): 1 for a
     /// parameter independent of the rest, near 0 for a combination the data cannot tell from
