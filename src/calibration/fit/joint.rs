@@ -189,17 +189,17 @@ impl Partial {
 }
 
 /// One observation's normalised residual (see [`residual`]).
-struct Residual {
+pub(super) struct Residual {
     /// e = r·√(scale/V), V = Σ a_j²·(v_j + κ).
-    e: f64,
+    pub e: f64,
     /// The two terms of V: Σ a_j²·v_j and Σ a_j².
-    p: [f64; 2],
+    pub p: [f64; 2],
     /// r².
-    r2: f64,
+    pub r2: f64,
     /// ∂e/∂K (row-major, 10), with the gradient asked for (else zero).
-    de: [f64; 10],
+    pub de: [f64; 10],
     /// ∂e/∂θ, likewise.
-    dtheta: f64,
+    pub dtheta: f64,
 }
 
 /// The residual of one observation in Stokes space, normalised by its noise.
@@ -221,7 +221,7 @@ struct Residual {
 ///
 /// None where the corrected light carries no polarization across θ to weigh.
 #[inline]
-fn residual(
+pub(super) fn residual(
     k: &[[f64; 5]; 2],
     v: &[f64; 5],
     theta: f64,
@@ -299,7 +299,7 @@ const KAPPA_MAX: f64 = 1.0;
 
 /// The floor's share κ = c₀/c₁ of the noise `noise`, at most [`KAPPA_MAX`] (0 without an
 /// estimate).
-fn floor_share(noise: [f64; 2]) -> f64 {
+pub(super) fn floor_share(noise: [f64; 2]) -> f64 {
     match noise {
         [c1, c0] if c1 > 0.0 => c0 / c1,
         [_, c0] if c0 > 0.0 => KAPPA_MAX,

@@ -48,7 +48,7 @@ use scope::{aop_rms_deg, fit_pooled, fit_smooth, rotation_spread_deg, PooledUnit
 use serde::Serialize;
 use std::collections::BTreeSet;
 use std::sync::atomic::Ordering;
-use unit_fit::{fit_unit, Reduced, UnitFit, UnitFitConfig, UnitObservation, NPARAM, V8};
+use unit_fit::{fit_unit, Reduced, UnitCost, UnitFit, UnitFitConfig, UnitObservation, NPARAM, V8};
 
 /// Fewest frames, and fewest distinct sky states (sun bearing, elevation, tilt), for the 20
 /// parameters of a unit: the paper asks for more than 20 AOP images of different positions.
@@ -491,14 +491,14 @@ impl Calibrator {
             return self.solve_relative(control, rel);
         }
         let mut modelled = self.model_targets(None, None);
-        let mut out = self.solve_pass(control, &modelled, None)?;
+        let mut out = self.solve_pass(control, &modelled, None, self.cfg.unit.cost)?;
         let mut pass = 1;
         while pass < self.cfg.passes.max(1) {
             if control.cancelled() {
                 return Err(CalibrateError::Interrupted);
             }
             modelled = self.model_targets(Some(&out.calibration), None);
-            out = self.solve_pass(control, &modelled, None)?;
+            out = self.solve_pass(control, &modelled, None, self.cfg.unit.cost)?;
             pass += 1;
         }
         out.report.passes = pass;
@@ -517,7 +517,7 @@ impl Calibrator {
     ) -> Result<CalibrationOutcome, CalibrateError> {
         let first = self.model_targets(None, None);
         let Some(sky0) = first.sky.as_ref() else {
-            return self.solve_pass(control, &first, None);
+            return self.solve_pass(control, &first, None, self.cfg.unit.cost);
         };
         if control.cancelled() {
             return Err(CalibrateError::Interrupted);
@@ -540,7 +540,7 @@ impl Calibrator {
             sky0.atmos.k2,
         ]);
         let Some(fit) = problem.fit(&V8::zeros(), &s0) else {
-            return self.solve_pass(control, &first, None);
+            return self.solve_pass(control, &first, None, self.cfg.unit.cost);
         };
         if control.cancelled() {
             return Err(CalibrateError::Interrupted);
@@ -575,8 +575,14 @@ impl Calibrator {
         );
         let modelled = self.model_targets(Some(&calibration), Some(&hold));
         // The sensor-wide errors are the joint fit's (its residuals in Stokes space, normalised
-        // by their noise); the other scopes fit their maps or units to the sky found.
-        let mut out = self.solve_pass(control, &modelled, Some(&errors))?;
+        // by their noise); the other scopes fit their maps or units to the sky found, the
+        // smooth maps with the same residuals and the joint fit's noise.
+        let stokes = UnitCost::Stokes {
+            kappa: joint::floor_share(fit.noise),
+            // Each pooled fit sets the scale from its pool.
+            scale: 1.0,
+        };
+        let mut out = self.solve_pass(control, &modelled, Some(&errors), stokes)?;
         out.report.passes = 2;
         out.report.joint = Some(fit.report(&red, obs.len()));
         Ok(out)
@@ -744,12 +750,14 @@ impl Calibrator {
     }
 
     /// The scope's fit to the theoretical AOP of `modelled`; with `sensor`, a sensor-wide
-    /// scope takes those errors instead of fitting them.
+    /// scope takes those errors instead of fitting them. The pooled fits (`sensor`, `smooth`)
+    /// minimize `pooled_cost`, the per-unit fit the configured cost.
     fn solve_pass(
         &self,
         control: &Control<'_>,
         modelled: &Modelled,
         sensor: Option<&UnitErrors>,
+        pooled_cost: UnitCost,
     ) -> Result<CalibrationOutcome, CalibrateError> {
         let (states, spread) = self.check()?;
         let targets = &modelled.targets;
@@ -785,13 +793,17 @@ impl Calibrator {
                         obs: &obs[i],
                     })
                     .collect();
+                let pcfg = UnitFitConfig {
+                    cost: pooled_cost,
+                    ..ucfg
+                };
                 let errors: Option<Vec<UnitErrors>> = if scope == Scope::Sensor {
                     match sensor {
                         Some(e) => Some(vec![*e; n]),
-                        None => fit_pooled(&units, &ucfg).map(|f| vec![f.errors; n]),
+                        None => fit_pooled(&units, &pcfg).map(|f| vec![f.errors; n]),
                     }
                 } else {
-                    fit_smooth(&units, &ucfg)
+                    fit_smooth(&units, &pcfg)
                 };
                 if let Some(p) = control.progress {
                     p.fetch_add(n, Ordering::Relaxed);

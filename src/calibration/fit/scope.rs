@@ -9,7 +9,7 @@
 //! parameters across the tiles with a quadratic surface in the unit's position (a plane where
 //! too few tiles hold data), for variation that follows the optics (vignetting, a tilted mask).
 
-use super::unit_fit::{fit_unit, UnitFit, UnitFitConfig, UnitObservation, NPARAM};
+use super::unit_fit::{fit_unit, UnitCost, UnitFit, UnitFitConfig, UnitObservation, NPARAM};
 use crate::calibration::{ErrorBounds, UnitErrors, NOMINAL_ALPHA};
 use serde::Serialize;
 
@@ -160,7 +160,8 @@ pub struct PooledUnit<'a> {
 }
 
 /// Fits one set of parameters to the pooled observations of `units` (weights normalised to
-/// mean one over the pool). None without observations.
+/// mean one over the pool; with [`UnitCost::Stokes`] its scale set from the pool's). None
+/// without observations.
 pub fn fit_pooled(units: &[PooledUnit<'_>], cfg: &UnitFitConfig) -> Option<UnitFit> {
     let total: usize = units.iter().map(|u| u.obs.len()).sum();
     let stride = total.div_ceil(MAX_POOLED).max(1);
@@ -175,7 +176,18 @@ pub fn fit_pooled(units: &[PooledUnit<'_>], cfg: &UnitFitConfig) -> Option<UnitF
     for o in &mut pool {
         o.w /= mean;
     }
-    fit_unit(&pool, cfg)
+    // The Stokes residuals' scale is the pool's (see [`UnitCost::Stokes`]).
+    let cfg = match cfg.cost {
+        UnitCost::Stokes { kappa, .. } => UnitFitConfig {
+            cost: UnitCost::Stokes {
+                kappa,
+                scale: 0.25 / mean,
+            },
+            ..*cfg
+        },
+        UnitCost::Aop => *cfg,
+    };
+    fit_unit(&pool, &cfg)
 }
 
 /// The smooth fit: per tile of a [`TILES`]×[`TILES`] grid over the units' extent a pooled fit,

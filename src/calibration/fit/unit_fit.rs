@@ -92,6 +92,8 @@ pub struct UnitFitConfig {
     pub prior_weight: f64,
     /// Iteration limit of the Levenberg–Marquardt descent (Newton's method follows it).
     pub max_iterations: usize,
+    /// The residual minimized.
+    pub cost: UnitCost,
 }
 
 impl Default for UnitFitConfig {
@@ -100,8 +102,28 @@ impl Default for UnitFitConfig {
             bounds: ErrorBounds::PAPER,
             prior_weight: 1e-6,
             max_iterations: 30,
+            cost: UnitCost::Aop,
         }
     }
+}
+
+/// The residual a fit minimizes.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum UnitCost {
+    /// Σ w·sin²Δψ, the paper's eq. (25). The AOP noise's share of it depends on the
+    /// correction, which pulls the fit a little (see [`super::joint`]).
+    Aop,
+    /// The corrected Stokes vector's component across the target, normalised by its noise
+    /// (the joint fit's residual, see [`super::joint`]): no pull from the noise. `kappa` is the
+    /// noise floor's share (floor over shot coefficient, full scale), `scale` ¼ over the mean
+    /// of ρ²/s₀ of the raw observations (so that the cost is the size of the AOP cost's with
+    /// its weights normalised).
+    Stokes {
+        /// Floor over shot noise coefficient.
+        kappa: f64,
+        /// The residuals' scale.
+        scale: f64,
+    },
 }
 
 /// Result of one unit's fit.
@@ -346,7 +368,10 @@ fn k_blocks(xx: &[f64; 15], xy: &[f64; 15], yy: &[f64; 15]) -> M10 {
 /// half the cost of a frame is ¼w·(1 − cos(φ − θ)): its Gauss–Newton matrix is
 /// ⅛w·(1 + cos)·∇φ∇φᵀ and its Hessian ¼w·(cos·∇φ∇φᵀ + sin·∇²φ), both times vvᵀ.
 #[inline]
-fn accumulate(k: &[[f64; 5]; 2], obs: &[UnitObservation], exact: bool) -> KSums {
+fn accumulate(k: &[[f64; 5]; 2], obs: &[UnitObservation], exact: bool, cost: UnitCost) -> KSums {
+    if let UnitCost::Stokes { kappa, scale } = cost {
+        return accumulate_stokes(k, obs, exact, kappa, scale);
+    }
     let mut cost = 0.0;
     // Upper triangles of the per-frame weights times vvᵀ over v = (I0..I135, 1): the
     // Gauss–Newton blocks (xx, xy, yy) and the exact ones.
@@ -419,6 +444,39 @@ fn accumulate(k: &[[f64; 5]; 2], obs: &[UnitObservation], exact: bool) -> KSums 
     }
 }
 
+/// As [`accumulate`] for the Stokes residual (see [`UnitCost::Stokes`]): Σ e², its
+/// Gauss–Newton matrix and gradient of half the cost in K-space, and as the "exact" Hessian the
+/// Gauss–Newton matrix again (the residual is nearly linear in K: its own curvature is left
+/// out, K's in the parameters is not, see [`evaluate`]).
+fn accumulate_stokes(
+    k: &[[f64; 5]; 2],
+    obs: &[UnitObservation],
+    exact: bool,
+    kappa: f64,
+    scale: f64,
+) -> KSums {
+    let mut cost = 0.0;
+    let mut n = M10::zeros();
+    let mut g = SVector::<f64, 10>::zeros();
+    for o in obs {
+        let v = [o.i[0], o.i[1], o.i[2], o.i[3], 1.0];
+        let theta = o.s.atan2(o.c);
+        let Some(r) = super::joint::residual(k, &v, theta, kappa, scale, true) else {
+            continue;
+        };
+        cost += r.e * r.e;
+        let d = SVector::<f64, 10>::from(r.de);
+        n.ger(1.0, &d, &d, 1.0);
+        g.axpy(r.e, &d, 1.0);
+    }
+    KSums {
+        cost,
+        n,
+        g,
+        h: exact.then_some(n),
+    }
+}
+
 /// Data cost, normal matrix and gradient in the fitted parameters, prior included.
 #[derive(Clone, Copy)]
 struct Eval {
@@ -449,10 +507,11 @@ fn evaluate(
     obs: &[UnitObservation],
     prior: &M8,
     exact: bool,
+    cost: UnitCost,
 ) -> Option<Eval> {
     let theta = red.theta(u);
     let (k, d20) = correction_matrix(&theta, &[1.0; NPARAM], true)?;
-    let sums = accumulate(&k, obs, exact);
+    let sums = accumulate(&k, obs, exact, cost);
     let data_cost = sums.cost;
     // The common gain (mean of u₀…u₃) is invisible to the AOP: a firm prior holds it at
     // nominal, so that the iteration does not crawl along it.
@@ -545,11 +604,20 @@ struct Problem<'a> {
     t: SMatrix<f64, NPARAM, NFIT>,
     obs: &'a [UnitObservation],
     prior: M8,
+    cost: UnitCost,
 }
 
 impl Problem<'_> {
     fn evaluate(&self, u: &V8, exact: bool) -> Option<Eval> {
-        evaluate(&self.red, &self.t, u, self.obs, &self.prior, exact)
+        evaluate(
+            &self.red,
+            &self.t,
+            u,
+            self.obs,
+            &self.prior,
+            exact,
+            self.cost,
+        )
     }
 
     /// The active set: a parameter on a bound whose gradient points outward is held there.
@@ -772,6 +840,7 @@ pub fn fit_unit(obs: &[UnitObservation], cfg: &UnitFitConfig) -> Option<UnitFit>
         t: red.jacobian(),
         obs,
         prior: M8::identity() * (cfg.prior_weight * wsum),
+        cost: cfg.cost,
     };
     let start = p.evaluate(&V8::zeros(), false)?;
     let start_cost = start.data_cost;

@@ -29,7 +29,7 @@ fn the_normal_matrix_in_k_space_is_the_gauss_newton_matrix_of_the_residuals() {
         [1.02, 0.03, -0.97, -0.02, 0.004],
         [0.01, 0.99, -0.03, -1.01, -0.003],
     ];
-    let n = accumulate(&k, &obs, false).n;
+    let n = accumulate(&k, &obs, false, UnitCost::Aop).n;
     let theta = |k: &[[f64; 5]; 2], o: &UnitObservation| {
         let v = [o.i[0], o.i[1], o.i[2], o.i[3], 1.0];
         let dot = |r: &[f64; 5]| r.iter().zip(&v).map(|(a, b)| a * b).sum::<f64>();
@@ -123,7 +123,7 @@ fn exact_hessian_matches_finite_differences_of_the_gradient() {
     let t = red.jacobian();
     let prior = M8::identity() * 1e-3;
     let u = V8::from_column_slice(&[0.3, -0.2, 0.1, 0.25, 0.4, -0.3, 0.5, -0.2]);
-    let e = evaluate(&red, &t, &u, &obs, &prior, true).unwrap();
+    let e = evaluate(&red, &t, &u, &obs, &prior, true, UnitCost::Aop).unwrap();
     let h = e.h.unwrap();
     let mut worst_gn: f64 = 0.0;
     for j in 0..NFIT {
@@ -131,8 +131,12 @@ fn exact_hessian_matches_finite_differences_of_the_gradient() {
         let (mut up, mut dn) = (u, u);
         up[j] += eps;
         dn[j] -= eps;
-        let gu = evaluate(&red, &t, &up, &obs, &prior, false).unwrap().g;
-        let gd = evaluate(&red, &t, &dn, &obs, &prior, false).unwrap().g;
+        let gu = evaluate(&red, &t, &up, &obs, &prior, false, UnitCost::Aop)
+            .unwrap()
+            .g;
+        let gd = evaluate(&red, &t, &dn, &obs, &prior, false, UnitCost::Aop)
+            .unwrap()
+            .g;
         let fd = (gu - gd) / (2.0 * eps);
         for i in 0..NFIT {
             let scale = (h[(i, i)] * h[(j, j)]).abs().sqrt();
@@ -153,8 +157,12 @@ fn exact_hessian_matches_finite_differences_of_the_gradient() {
         let (mut up, mut dn) = (u, u);
         up[j] += eps;
         dn[j] -= eps;
-        let cu = evaluate(&red, &t, &up, &obs, &prior, false).unwrap().cost;
-        let cd = evaluate(&red, &t, &dn, &obs, &prior, false).unwrap().cost;
+        let cu = evaluate(&red, &t, &up, &obs, &prior, false, UnitCost::Aop)
+            .unwrap()
+            .cost;
+        let cd = evaluate(&red, &t, &dn, &obs, &prior, false, UnitCost::Aop)
+            .unwrap()
+            .cost;
         let fd = 0.5 * (cu - cd) / (2.0 * eps);
         assert!(
             (fd - e.g[j]).abs() < 1e-6 * (1.0 + e.g[j].abs()),
@@ -189,6 +197,30 @@ fn exact_data_recovers_the_aop_relevant_part() {
         let mean_b = fit.errors.beta.iter().sum::<f64>() / 4.0;
         assert!((mean_l - 1.0).abs() < 0.02, "{mean_l}");
         assert!((mean_b - 0.5).abs() < 0.01, "{mean_b}");
+    }
+}
+
+/// The Stokes residual (the pooled fits of a relative sequence) recovers exact data as the AOP
+/// cost does.
+#[test]
+fn exact_data_recovers_the_aop_relevant_part_with_the_stokes_residual() {
+    let cfg = UnitFitConfig {
+        cost: UnitCost::Stokes {
+            kappa: 0.01,
+            scale: 1.0,
+        },
+        ..UnitFitConfig::default()
+    };
+    for unit in 0..10 {
+        let truth = random_unit_errors(11, unit, 2 * unit, &ErrorBounds::PAPER);
+        let obs = synthetic(&truth, 360);
+        let fit = fit_unit(&obs, &cfg).unwrap();
+        let before = aop_error_deg(&UnitErrors::NOMINAL, &truth).unwrap();
+        let after = aop_error_deg(&fit.errors, &truth).unwrap();
+        assert!(
+            after < 0.05 && after < before / 20.0,
+            "unit {unit}: AOP error {before:.3}° before, {after:.4}° after"
+        );
     }
 }
 
