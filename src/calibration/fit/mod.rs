@@ -48,7 +48,7 @@ use scope::{aop_rms_deg, fit_pooled, fit_smooth, rotation_spread_deg, PooledUnit
 use serde::Serialize;
 use std::collections::BTreeSet;
 use std::sync::atomic::Ordering;
-use unit_fit::{fit_unit, Reduced, UnitFit, UnitFitConfig, UnitObservation, NPARAM, V8};
+use unit_fit::{fit_unit, Reduced, UnitCost, UnitFit, UnitFitConfig, UnitObservation, NPARAM, V8};
 
 /// Fewest frames, and fewest distinct sky states (sun bearing, elevation, tilt), for the 20
 /// parameters of a unit: the paper asks for more than 20 AOP images of different positions.
@@ -471,23 +471,34 @@ impl Calibrator {
         }
     }
 
+    /// What [`Calibrator::solve`] counts its progress up to: the units once per pass (a
+    /// relative sequence fits the units once, after its joint fit).
+    pub fn progress_total(&self) -> usize {
+        let passes = if self.cfg.relative.is_some() {
+            1
+        } else {
+            self.cfg.passes.max(1)
+        };
+        self.geom.len() * passes
+    }
+
     /// Step 3: fits every unit in parallel, in `passes` passes (see [`CalibrateConfig::passes`]).
     /// Deterministic: the result does not depend on the number of threads. `control.progress`
-    /// counts units over all passes (units × passes in all).
+    /// counts units over all passes, up to [`Calibrator::progress_total`].
     pub fn solve(&self, control: &Control<'_>) -> Result<CalibrationOutcome, CalibrateError> {
         self.check()?;
         if let Some(rel) = self.cfg.relative {
             return self.solve_relative(control, rel);
         }
-        let mut modelled = self.model_targets(None, None, None);
-        let mut out = self.solve_pass(control, &modelled, None)?;
+        let mut modelled = self.model_targets(None, None);
+        let mut out = self.solve_pass(control, &modelled, None, self.cfg.unit.cost)?;
         let mut pass = 1;
         while pass < self.cfg.passes.max(1) {
             if control.cancelled() {
                 return Err(CalibrateError::Interrupted);
             }
-            modelled = self.model_targets(Some(&out.calibration), None, None);
-            out = self.solve_pass(control, &modelled, None)?;
+            modelled = self.model_targets(Some(&out.calibration), None);
+            out = self.solve_pass(control, &modelled, None, self.cfg.unit.cost)?;
             pass += 1;
         }
         out.report.passes = pass;
@@ -504,20 +515,22 @@ impl Calibrator {
         control: &Control<'_>,
         rel: RelativeSun,
     ) -> Result<CalibrationOutcome, CalibrateError> {
-        let first = self.model_targets(None, None, None);
+        let first = self.model_targets(None, None);
         let Some(sky0) = first.sky.as_ref() else {
-            return self.solve_pass(control, &first, None);
+            return self.solve_pass(control, &first, None, self.cfg.unit.cost);
         };
         if control.cancelled() {
             return Err(CalibrateError::Interrupted);
         }
-        let obs = self.joint_observations();
+        let (obs, scale) = self.joint_observations();
         let problem = JointProblem {
             cfg: &self.cfg,
             geom: &self.geom,
             base: &self.refs,
             sun: rel,
             obs: &obs,
+            scale,
+            cancel: control.cancel,
         };
         let s0 = nalgebra::SVector::<f64, { joint::NSKY }>::from([
             sky0.bearing_offset_deg.to_radians(),
@@ -527,7 +540,7 @@ impl Calibrator {
             sky0.atmos.k2,
         ]);
         let Some(fit) = problem.fit(&V8::zeros(), &s0) else {
-            return self.solve_pass(control, &first, None);
+            return self.solve_pass(control, &first, None, self.cfg.unit.cost);
         };
         if control.cancelled() {
             return Err(CalibrateError::Interrupted);
@@ -560,10 +573,16 @@ impl Calibrator {
             k2 = hold.atmos.k2,
             "joint fit of the sensor-wide errors and the sky"
         );
-        let modelled = self.model_targets(Some(&calibration), None, Some(&hold));
-        // The sensor-wide errors are the joint fit's (its cost corrected for the noise's
-        // share); the other scopes fit their maps or units to the sky found.
-        let mut out = self.solve_pass(control, &modelled, Some(&errors))?;
+        let modelled = self.model_targets(Some(&calibration), Some(&hold));
+        // The sensor-wide errors are the joint fit's (its residuals in Stokes space, normalised
+        // by their noise); the other scopes fit their maps or units to the sky found, the
+        // smooth maps with the same residuals and the joint fit's noise.
+        let stokes = UnitCost::Stokes {
+            kappa: joint::floor_share(fit.noise),
+            // Each pooled fit sets the scale from its pool.
+            scale: 1.0,
+        };
+        let mut out = self.solve_pass(control, &modelled, Some(&errors), stokes)?;
         out.report.passes = 2;
         out.report.joint = Some(fit.report(&red, obs.len()));
         Ok(out)
@@ -572,11 +591,11 @@ impl Calibrator {
     /// Step 2 from the stored observations: the atmosphere fitted to the AOP corrected with
     /// `calibration` (nominal when None) with the sun held at each frame's reference, and the
     /// theoretical doubled polarizer-frame AOP of every stored observation (unit-major like the
-    /// observations; NaN: unusable), with the frame reports.
+    /// observations; NaN: unusable), with the frame reports. A relative sequence fits its sun
+    /// and atmosphere (from a coarse grid), or with `hold` takes that sky as it is.
     fn model_targets(
         &self,
         calibration: Option<&Calibration>,
-        warm: Option<&SunSkyFit>,
         hold: Option<&SunSkyFit>,
     ) -> Modelled {
         let n = self.geom.len();
@@ -644,7 +663,6 @@ impl Calibrator {
                         &c.atmos_bounds,
                         c.start_atmos,
                         c.k_prior_weight,
-                        warm,
                     ),
                 };
                 for r in &mut refs {
@@ -732,12 +750,14 @@ impl Calibrator {
     }
 
     /// The scope's fit to the theoretical AOP of `modelled`; with `sensor`, a sensor-wide
-    /// scope takes those errors instead of fitting them.
+    /// scope takes those errors instead of fitting them. The pooled fits (`sensor`, `smooth`)
+    /// minimize `pooled_cost`, the per-unit fit the configured cost.
     fn solve_pass(
         &self,
         control: &Control<'_>,
         modelled: &Modelled,
         sensor: Option<&UnitErrors>,
+        pooled_cost: UnitCost,
     ) -> Result<CalibrationOutcome, CalibrateError> {
         let (states, spread) = self.check()?;
         let targets = &modelled.targets;
@@ -773,13 +793,17 @@ impl Calibrator {
                         obs: &obs[i],
                     })
                     .collect();
+                let pcfg = UnitFitConfig {
+                    cost: pooled_cost,
+                    ..ucfg
+                };
                 let errors: Option<Vec<UnitErrors>> = if scope == Scope::Sensor {
                     match sensor {
                         Some(e) => Some(vec![*e; n]),
-                        None => fit_pooled(&units, &ucfg).map(|f| vec![f.errors; n]),
+                        None => fit_pooled(&units, &pcfg).map(|f| vec![f.errors; n]),
                     }
                 } else {
-                    fit_smooth(&units, &ucfg)
+                    fit_smooth(&units, &pcfg)
                 };
                 if let Some(p) = control.progress {
                     p.fetch_add(n, Ordering::Relaxed);
@@ -968,6 +992,6 @@ struct Modelled {
     targets: Vec<f32>,
     reports: Vec<FrameReport>,
     sun: Option<RelativeSunReport>,
-    /// The fitted sun and atmosphere of a relative sequence, the start of the next pass.
+    /// The fitted sun and atmosphere of a relative sequence, the start of the joint fit.
     sky: Option<SunSkyFit>,
 }

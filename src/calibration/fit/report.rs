@@ -1,7 +1,7 @@
 //! What a calibration reports: per frame, per parameter, the sun of a relative sequence, and
 //! the outcome; and the solve's cancellation and progress.
 
-use super::unit_fit::UnitFit;
+use super::unit_fit::{AopCombinations, UnitFit};
 use super::Scope;
 use crate::calibration::Calibration;
 use crate::sky::ModelKind;
@@ -118,39 +118,29 @@ pub struct RelativeSunReport {
     pub elevation_offset_deg: f64,
 }
 
-impl RelativeSunReport {
-    /// How far this sun stands from `other`: the larger of the bearing and elevation
-    /// differences, degrees.
-    pub fn moved_from(&self, other: &RelativeSunReport) -> f64 {
-        let b =
-            crate::geometry::angles::wrap_180(self.bearing_offset_deg - other.bearing_offset_deg);
-        let e = match (self.elevation_deg, other.elevation_deg) {
-            (Some(a), Some(b)) => a - b,
-            _ => 0.0,
-        };
-        b.abs().max(e.abs())
-    }
-}
-
 /// The joint fit of a relative sequence (see [`super::joint`]): its convergence and what the
 /// data determine.
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct JointReport {
     /// Accepted Levenberg–Marquardt steps.
     pub iterations: usize,
-    /// Weighted RMS AOP residual at the start (the sky fitted to the uncorrected AOP, the
-    /// sensor nominal), degrees.
+    /// RMS residual at the start (the sky fitted to the uncorrected AOP, the sensor nominal),
+    /// as the AOP error of the same weight, degrees (the fit's residuals are in Stokes space:
+    /// see [`super::joint`]).
     pub rms_start_deg: f64,
     /// At the solution, degrees.
     pub rms_deg: f64,
     /// The raw channels' noise as the residuals show it: the variance of a channel (full
     /// scale) per unit of its value (shot noise) and its floor (read noise, quantisation). The
-    /// fit's cost is corrected for the share of the AOP residual this noise causes.
+    /// fit's residuals are normalised by the noise this gives them.
     pub noise: [f64; 2],
     /// Standard errors from the information matrix at the solution (the residual's scatter
     /// taken as the noise), in the order of [`JointReport::NAMES`]; NaN for what the model
     /// does not fit.
     pub standard_errors: Vec<f64>,
+    /// The covariance of the same quantities (rows and columns NaN for what is not fitted):
+    /// with the sensitivity of a heading to each, the calibration's share of its error.
+    pub covariance: Vec<Vec<f64>>,
     /// The eigenvalues, ascending, of the information matrix over the free parameters of
     /// [`JointReport::PARAMETERS`] scaled to unit diagonal (priors included): 1 for a
     /// parameter independent of the rest, near 0 for a combination the data cannot tell from
@@ -165,20 +155,20 @@ impl JointReport {
     /// AOP-visible combinations (as [`super::unit_fit::AopCombinations`]: degrees, gain
     /// ratios as logarithms, balance, offsets full scale) and the sky's bearing offset and
     /// elevation (with times: its offset from the ephemeris; degrees), A, k1, k2.
-    pub const NAMES: [&'static str; 12] = [
-        "mean_angle_deg",
-        "pair_angle_deg",
-        "gain_ratio_0_90",
-        "gain_ratio_45_135",
-        "polarized_gain_balance",
-        "offset_0_90",
-        "offset_45_135",
-        "bearing_offset_deg",
-        "elevation_deg",
-        "A",
-        "k1",
-        "k2",
-    ];
+    pub const NAMES: [&'static str; 12] = {
+        const SKY: [&str; 5] = ["bearing_offset_deg", "elevation_deg", "A", "k1", "k2"];
+        let mut out = [""; 12];
+        let mut i = 0;
+        while i < 7 {
+            out[i] = AopCombinations::NAMES[i];
+            i += 1;
+        }
+        while i < 12 {
+            out[i] = SKY[i - 7];
+            i += 1;
+        }
+        out
+    };
 
     /// The fitted parameters (those of [`JointReport::weakest`]): the reduced family's channel
     /// gains, offset differences and pair angles (see [`super::unit_fit`]), then the sky's.

@@ -60,8 +60,11 @@
 //! limit jumps with tiny changes of the data. Bounds (Sec. IV-C) by
 //! projection with an active set. Nothing is allocated.
 
-use crate::calibration::{ErrorBounds, UnitErrors, NOMINAL_ALPHA};
+use crate::calibration::{ErrorBounds, UnitErrors};
 use nalgebra::{Matrix3, Matrix3x4, Matrix4, Matrix4x3, SMatrix, SVector};
+
+mod combinations;
+pub use combinations::{aop_error_deg, AopCombinations};
 
 /// Number of error parameters of a unit.
 pub const NPARAM: usize = 20;
@@ -92,6 +95,8 @@ pub struct UnitFitConfig {
     pub prior_weight: f64,
     /// Iteration limit of the Levenberg–Marquardt descent (Newton's method follows it).
     pub max_iterations: usize,
+    /// The residual minimized.
+    pub cost: UnitCost,
 }
 
 impl Default for UnitFitConfig {
@@ -100,8 +105,28 @@ impl Default for UnitFitConfig {
             bounds: ErrorBounds::PAPER,
             prior_weight: 1e-6,
             max_iterations: 30,
+            cost: UnitCost::Aop,
         }
     }
+}
+
+/// The residual a fit minimizes.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum UnitCost {
+    /// Σ w·sin²Δψ, the paper's eq. (25). The AOP noise's share of it depends on the
+    /// correction, which pulls the fit a little (see [`super::joint`]).
+    Aop,
+    /// The corrected Stokes vector's component across the target, normalised by its noise
+    /// (the joint fit's residual, see [`super::joint`]): no pull from the noise. `kappa` is the
+    /// noise floor's share (floor over shot coefficient, full scale), `scale` ¼ over the mean
+    /// of ρ²/s₀ of the raw observations (so that the cost is the size of the AOP cost's with
+    /// its weights normalised).
+    Stokes {
+        /// Floor over shot noise coefficient.
+        kappa: f64,
+        /// The residuals' scale.
+        scale: f64,
+    },
 }
 
 /// Result of one unit's fit.
@@ -346,7 +371,10 @@ fn k_blocks(xx: &[f64; 15], xy: &[f64; 15], yy: &[f64; 15]) -> M10 {
 /// half the cost of a frame is ¼w·(1 − cos(φ − θ)): its Gauss–Newton matrix is
 /// ⅛w·(1 + cos)·∇φ∇φᵀ and its Hessian ¼w·(cos·∇φ∇φᵀ + sin·∇²φ), both times vvᵀ.
 #[inline]
-fn accumulate(k: &[[f64; 5]; 2], obs: &[UnitObservation], exact: bool) -> KSums {
+fn accumulate(k: &[[f64; 5]; 2], obs: &[UnitObservation], exact: bool, cost: UnitCost) -> KSums {
+    if let UnitCost::Stokes { kappa, scale } = cost {
+        return accumulate_stokes(k, obs, exact, kappa, scale);
+    }
     let mut cost = 0.0;
     // Upper triangles of the per-frame weights times vvᵀ over v = (I0..I135, 1): the
     // Gauss–Newton blocks (xx, xy, yy) and the exact ones.
@@ -419,6 +447,39 @@ fn accumulate(k: &[[f64; 5]; 2], obs: &[UnitObservation], exact: bool) -> KSums 
     }
 }
 
+/// As [`accumulate`] for the Stokes residual (see [`UnitCost::Stokes`]): Σ e², its
+/// Gauss–Newton matrix and gradient of half the cost in K-space, and as the "exact" Hessian the
+/// Gauss–Newton matrix again (the residual is nearly linear in K: its own curvature is left
+/// out, K's in the parameters is not, see [`evaluate`]).
+fn accumulate_stokes(
+    k: &[[f64; 5]; 2],
+    obs: &[UnitObservation],
+    exact: bool,
+    kappa: f64,
+    scale: f64,
+) -> KSums {
+    let mut cost = 0.0;
+    let mut n = M10::zeros();
+    let mut g = SVector::<f64, 10>::zeros();
+    for o in obs {
+        let v = [o.i[0], o.i[1], o.i[2], o.i[3], 1.0];
+        let theta = o.s.atan2(o.c);
+        let Some(r) = super::joint::residual(k, &v, theta, kappa, scale, true) else {
+            continue;
+        };
+        cost += r.e * r.e;
+        let d = SVector::<f64, 10>::from(r.de);
+        n.ger(1.0, &d, &d, 1.0);
+        g.axpy(r.e, &d, 1.0);
+    }
+    KSums {
+        cost,
+        n,
+        g,
+        h: exact.then_some(n),
+    }
+}
+
 /// Data cost, normal matrix and gradient in the fitted parameters, prior included.
 #[derive(Clone, Copy)]
 struct Eval {
@@ -449,10 +510,11 @@ fn evaluate(
     obs: &[UnitObservation],
     prior: &M8,
     exact: bool,
+    cost: UnitCost,
 ) -> Option<Eval> {
     let theta = red.theta(u);
     let (k, d20) = correction_matrix(&theta, &[1.0; NPARAM], true)?;
-    let sums = accumulate(&k, obs, exact);
+    let sums = accumulate(&k, obs, exact, cost);
     let data_cost = sums.cost;
     // The common gain (mean of u₀…u₃) is invisible to the AOP: a firm prior holds it at
     // nominal, so that the iteration does not crawl along it.
@@ -545,11 +607,20 @@ struct Problem<'a> {
     t: SMatrix<f64, NPARAM, NFIT>,
     obs: &'a [UnitObservation],
     prior: M8,
+    cost: UnitCost,
 }
 
 impl Problem<'_> {
     fn evaluate(&self, u: &V8, exact: bool) -> Option<Eval> {
-        evaluate(&self.red, &self.t, u, self.obs, &self.prior, exact)
+        evaluate(
+            &self.red,
+            &self.t,
+            u,
+            self.obs,
+            &self.prior,
+            exact,
+            self.cost,
+        )
     }
 
     /// The active set: a parameter on a bound whose gradient points outward is held there.
@@ -772,6 +843,7 @@ pub fn fit_unit(obs: &[UnitObservation], cfg: &UnitFitConfig) -> Option<UnitFit>
         t: red.jacobian(),
         obs,
         prior: M8::identity() * (cfg.prior_weight * wsum),
+        cost: cfg.cost,
     };
     let start = p.evaluate(&V8::zeros(), false)?;
     let start_cost = start.data_cost;
@@ -865,89 +937,6 @@ pub(super) fn nominal_common_gain(red: &Reduced, mut u: V8) -> V8 {
         }
     }
     u
-}
-
-/// The seven AOP-relevant combinations of a unit's parameters (see the module documentation),
-/// each in the unit its AOP effect is naturally read in.
-#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
-pub struct AopCombinations {
-    /// Mean polarizer-angle error ¼Σ(α̃_k − nominal), degrees: a rotation of the whole AOP.
-    pub mean_angle_deg: f64,
-    /// ¼[(Δα₀ + Δα₉₀) − (Δα₄₅ + Δα₁₃₅)], degrees: the cos 4ψ term.
-    pub pair_angle_deg: f64,
-    /// ln(g₀/g₉₀), g = λβ: the sin 2ψ/d term.
-    pub gain_ratio_0_90: f64,
-    /// ln(g₄₅/g₁₃₅).
-    pub gain_ratio_45_135: f64,
-    /// ½ ln(p₄₅p₁₃₅ / (p₀p₉₀)), p = λβη: the sin 4ψ term.
-    pub polarized_gain_balance: f64,
-    /// (δ₀ − δ₉₀)/(2ḡ): offset difference in units of incident full scale.
-    pub offset_0_90: f64,
-    /// (δ₄₅ − δ₁₃₅)/(2ḡ).
-    pub offset_45_135: f64,
-}
-
-impl AopCombinations {
-    /// The combinations of `e`.
-    pub fn of(e: &UnitErrors) -> Self {
-        let g: [f64; 4] = std::array::from_fn(|k| e.lambda[k] * e.beta[k]);
-        let p: [f64; 4] = std::array::from_fn(|k| g[k] * e.eta[k]);
-        let da: [f64; 4] = std::array::from_fn(|k| (e.alpha[k] - NOMINAL_ALPHA[k]).to_degrees());
-        let gm = 0.25 * g.iter().sum::<f64>();
-        Self {
-            mean_angle_deg: 0.25 * da.iter().sum::<f64>(),
-            pair_angle_deg: 0.25 * (da[0] + da[2] - da[1] - da[3]),
-            gain_ratio_0_90: (g[0] / g[2]).ln(),
-            gain_ratio_45_135: (g[1] / g[3]).ln(),
-            polarized_gain_balance: 0.5 * (p[1] * p[3] / (p[0] * p[2])).ln(),
-            offset_0_90: (e.delta[0] - e.delta[2]) / (2.0 * gm),
-            offset_45_135: (e.delta[1] - e.delta[3]) / (2.0 * gm),
-        }
-    }
-
-    /// As an array in field order.
-    pub fn to_array(&self) -> [f64; 7] {
-        [
-            self.mean_angle_deg,
-            self.pair_angle_deg,
-            self.gain_ratio_0_90,
-            self.gain_ratio_45_135,
-            self.polarized_gain_balance,
-            self.offset_0_90,
-            self.offset_45_135,
-        ]
-    }
-
-    /// Field names, in the order of [`AopCombinations::to_array`].
-    pub const NAMES: [&'static str; 7] = [
-        "mean_angle_deg",
-        "pair_angle_deg",
-        "gain_ratio_0_90",
-        "gain_ratio_45_135",
-        "polarized_gain_balance",
-        "offset_0_90",
-        "offset_45_135",
-    ];
-}
-
-/// The largest AOP error, degrees, that correcting a sensor with errors `truth` by the
-/// calibration `fitted` leaves over a grid of skylike light (intensity 0.3 and 0.6 of full
-/// scale, DOP 0.2 to 0.6, every AOP): the exact measure of how well a calibration has recovered
-/// the AOP-relevant part of the truth. `None` when `fitted` is singular.
-pub fn aop_error_deg(fitted: &UnitErrors, truth: &UnitErrors) -> Option<f64> {
-    let f = fitted.fold()?;
-    let mut worst: f64 = 0.0;
-    for &i in &[0.3, 0.6] {
-        for &d in &[0.2, 0.4, 0.6] {
-            for step in 0..36 {
-                let psi = f64::from(step) * 5f64.to_radians();
-                let s = f.apply(truth.response(i, d, psi));
-                let err = crate::geometry::angles::wrap_axial(0.5 * s[2].atan2(s[1]) - psi);
-                worst = worst.max(err.abs());
-            }
-        }
-    }
-    Some(worst.to_degrees())
 }
 
 #[cfg(test)]
