@@ -109,18 +109,7 @@ pub fn apply_sky_mask(m: &mut Measurement, geom: &UnitGeometry, cfg: &SkyMask) {
         let c = cell_of[m.used_unit[k] as usize];
         sc.grid[c] = [m.fit.mre[k], m.fit.mim[k]];
     }
-    let stride = geom.grid.stride;
-    let offsets = [
-        0,
-        1,
-        usize::MAX,
-        stride,
-        stride.wrapping_neg(),
-        stride + 1,
-        stride - 1,
-        (stride + 1).wrapping_neg(),
-        (stride - 1).wrapping_neg(),
-    ];
+    let offsets = geom.grid.ring3x3();
     let coh2 = (cfg.coherence_min * cfg.coherence_min) as f32;
     sc.keep.clear();
     let (mut cloud, mut obstructed) = (0usize, 0usize);
@@ -231,18 +220,7 @@ pub fn apply_polarization_mask(
         m.mask_scratch = sc;
         return 0;
     }
-    let stride = geom.grid.stride;
-    let offsets = [
-        0,
-        1,
-        usize::MAX,
-        stride,
-        stride.wrapping_neg(),
-        stride + 1,
-        stride - 1,
-        (stride + 1).wrapping_neg(),
-        (stride - 1).wrapping_neg(),
-    ];
+    let offsets = geom.grid.ring3x3();
     if sc.grid.len() != cells {
         sc.grid = vec![[0.0; 2]; cells];
     }
