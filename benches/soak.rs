@@ -1,8 +1,9 @@
 //! Soak: the whole daemon replays a full-resolution recording (2448×2048 Mono8, 44 frames of a
 //! vehicle turning right and back, looping) as fast as it can for SOAK_FRAMES frames (default
 //! 1,000,000; about 1.5 h on a 2-core machine). Prints resident memory, open descriptors and
-//! threads after the first 1,000 frames and at the end (they must not grow), frames dropped and
-//! the wall time, with a progress line every 100,000 frames. Not in CI:
+//! threads after the first 1,000 frames and at the end (they must not grow), with the heap the
+//! program holds beside what the allocator keeps (so that a step in RSS can be told from a
+//! leak), frames dropped and the wall time, with a progress line every 100,000 frames. Not in CI:
 //! `SOAK_FRAMES=N cargo bench --bench soak`.
 
 use skycompass::daemon::{run, Control};
@@ -19,6 +20,25 @@ use common::{free_port, full_resolution_recording, replay_config};
 const WARM_UP: u64 = 1000;
 /// A progress line every this many frames.
 const PROGRESS: u64 = 100_000;
+
+/// The allocator's view, in bytes: what the program holds (`in_use`: allocated chunks, mmapped
+/// ones included) and what the allocator keeps from the system for it (`held`: its arenas and
+/// mmapped chunks). A leak grows `in_use`; fragmentation or an arena's high-water mark grows
+/// `held` and RSS alone.
+fn heap() -> (u64, u64) {
+    // SAFETY: mallinfo2 only reads glibc's allocator statistics.
+    let m = unsafe { libc::mallinfo2() };
+    ((m.uordblks + m.hblkhd) as u64, (m.arena + m.hblkhd) as u64)
+}
+
+/// A footprint line's heap part.
+fn show_heap((in_use, held): (u64, u64)) -> String {
+    format!(
+        "heap in use {:.1} MB of {:.1} MB held",
+        in_use as f64 / 1e6,
+        held as f64 / 1e6
+    )
+}
 
 /// Resident memory (kB), open descriptors and threads of this process.
 fn footprint() -> (u64, usize, usize) {
@@ -81,6 +101,7 @@ fn main() {
                 std::thread::sleep(Duration::from_millis(5));
             };
             let (mut n, mut start) = (0u64, None);
+            let mut last_rss = footprint().0;
             for line in std::io::BufReader::new(stream)
                 .lines()
                 .map_while(Result::ok)
@@ -90,22 +111,27 @@ fn main() {
                 }
                 n += 1;
                 if n == WARM_UP {
-                    start = Some(footprint());
+                    start = Some((footprint(), heap()));
                 }
-                if n % PROGRESS == 0 {
+                // A line every PROGRESS frames, and one as soon as RSS has moved by more than
+                // 1 MB since the last line, to place a step.
+                let moved = n % 1000 == 0 && footprint().0.abs_diff(last_rss) > 1000;
+                if n % PROGRESS == 0 || moved {
                     let (rss, fds, threads) = footprint();
+                    last_rss = rss;
                     eprintln!(
                         "soak: {n} frames after {:.0} s: RSS {:.1} MB, {fds} descriptors, \
-                         {threads} threads",
+                         {threads} threads, {}",
                         w0.elapsed().as_secs_f64(),
-                        rss as f64 / 1e3
+                        rss as f64 / 1e3,
+                        show_heap(heap())
                     );
                 }
                 if n >= target {
                     break;
                 }
             }
-            let end = footprint();
+            let end = (footprint(), heap());
             let dropped = metric(http_port, "skycompass_frames_dropped_total");
             control.stop.store(true, Ordering::SeqCst);
             (n, start, end, dropped)
@@ -119,11 +145,13 @@ fn main() {
     let summary = run(cfg, None, &Default::default(), control, &hooks).expect("run");
     let wall = w0.elapsed().as_secs_f64();
     let (n, start, end, dropped) = watcher.join().expect("watcher");
-    let show = |f: Option<(u64, usize, usize)>| {
-        f.map_or("(not reached)".to_string(), |(rss, fds, threads)| {
+    type Footprint = ((u64, usize, usize), (u64, u64));
+    let show = |f: Option<Footprint>| {
+        f.map_or("(not reached)".to_string(), |((rss, fds, threads), h)| {
             format!(
-                "RSS {:.1} MB, {fds} descriptors, {threads} threads",
-                rss as f64 / 1e3
+                "RSS {:.1} MB, {fds} descriptors, {threads} threads, {}",
+                rss as f64 / 1e3,
+                show_heap(h)
             )
         })
     };
