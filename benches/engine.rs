@@ -36,6 +36,25 @@ fn setup(errors: bool) -> (Camera, skycompass::pixel::RawImage, Engine, FrameCon
     (cam, img, engine, ctx)
 }
 
+/// The measurement of `frame` over `geom` with the engine configuration `cfg`'s filter and
+/// noise model.
+fn measured(
+    frame: &skycompass::pixel::RawFrame<'_>,
+    geom: &skycompass::measure::UnitGeometry,
+    cfg: &EngineConfig,
+) -> Measurement {
+    let mut m = Measurement::with_capacity(geom.len());
+    measure(
+        frame,
+        geom,
+        &cfg.sensor.layout,
+        &cfg.filter,
+        &cfg.noise,
+        &mut m,
+    );
+    m
+}
+
 fn frame_benches(c: &mut Criterion) {
     let mut g = c.benchmark_group("frame_2448x2048_mono8_fov88");
     g.sample_size(30);
@@ -145,16 +164,7 @@ fn stage_benches(c: &mut Criterion) {
     let (cam, img, engine, _ctx) = setup(false);
     let frame = img.as_frame().expect("frame");
     let geom = cam.sensor.units(88.0, None).expect("geometry");
-    let mut m = Measurement::with_capacity(geom.len());
-    let cfg = engine.config().clone();
-    measure(
-        &frame,
-        &geom,
-        &cfg.sensor.layout,
-        &cfg.filter,
-        &cfg.noise,
-        &mut m,
-    );
+    let m = measured(&frame, &geom, engine.config());
     let p = skycompass::solver::Params {
         chi: 0.3,
         beta: 0.6,
@@ -166,6 +176,97 @@ fn stage_benches(c: &mut Criterion) {
     g.bench_function("cost_all_units", |b| {
         b.iter(|| black_box(residuals::cost(&m.fit, black_box(&p))))
     });
+    g.finish();
+}
+
+/// The sky mask's two stages on a full-resolution measurement, clear and under 50 % broken
+/// cloud: the coherence and dimness test before the fit (`sky_mask_*`), and the DOP test
+/// against the fitted model after it (`polarization_mask_*`), with the model's |w| from
+/// [`ModelField::modulus`] as the engine takes it and, for comparison in the same run, from
+/// the general `ModelField::at` (`*_field_at`). Each iteration starts from a fresh copy of
+/// the measurement, not timed.
+fn sky_mask_benches(c: &mut Criterion) {
+    use criterion::BatchSize;
+    use skycompass::geometry::coordinates::{inverse_stereo, C64};
+    use skycompass::measure::{apply_polarization_mask, apply_sky_mask};
+    use skycompass::sky::{ModelField, SunPos};
+    let mut g = c.benchmark_group("sky_mask_2448x2048_fov88");
+    g.sample_size(30);
+    let mut cam = Camera::phx050s(1);
+    cam.render_limit_deg = 45.0;
+    for (name, clouds) in [
+        ("clear", None),
+        (
+            "broken_cloud_50",
+            Some(skycompass::sim::CloudField::new(21, 0.5, 12.0, 6.0)),
+        ),
+    ] {
+        let scene = Scene {
+            conditions: skycompass::sim::SkyConditions {
+                clouds,
+                ..Default::default()
+            },
+            ..Scene::default()
+        };
+        let img = render(&scene, &cam, 1).expect("render");
+        let frame = img.as_frame().expect("frame");
+        let cfg = EngineConfig {
+            sensor: cam.sensor,
+            fov_deg: 88.0,
+            ..EngineConfig::default()
+        };
+        let mut engine = Engine::new(cfg, None).expect("engine");
+        let ctx = FrameContext {
+            sun: Some(scene.sun),
+            ..FrameContext::default()
+        };
+        let sol = engine.process(&frame, &ctx);
+        assert!(sol.is_valid(), "{name}: {:?}", sol.error);
+        let p = engine.last_fit().expect("a fit");
+        let cfg = engine.config().clone();
+        let geom = engine.geometry().clone();
+        let mut m = measured(&frame, &geom, &cfg);
+        g.bench_function(format!("sky_mask_{name}"), |b| {
+            b.iter_batched_ref(
+                || m.clone(),
+                |m| apply_sky_mask(m, &geom, &cfg.sky_mask),
+                BatchSize::LargeInput,
+            )
+        });
+        apply_sky_mask(&mut m, &geom, &cfg.sky_mask);
+        let field = ModelField::new(cfg.solver.model, SunPos::new(p.chi, p.beta), p.atmos);
+        g.bench_function(format!("polarization_mask_{name}"), |b| {
+            b.iter_batched_ref(
+                || m.clone(),
+                |m| {
+                    apply_polarization_mask(
+                        m,
+                        &geom,
+                        |x, y| field.modulus(C64::new(x, y)),
+                        &cfg.sky_mask,
+                    )
+                },
+                BatchSize::LargeInput,
+            )
+        });
+        g.bench_function(format!("polarization_mask_{name}_field_at"), |b| {
+            b.iter_batched_ref(
+                || m.clone(),
+                |m| {
+                    apply_polarization_mask(
+                        m,
+                        &geom,
+                        |x, y| {
+                            let z = C64::new(x, y);
+                            field.at(&inverse_stereo(z), z).norm()
+                        },
+                        &cfg.sky_mask,
+                    )
+                },
+                BatchSize::LargeInput,
+            )
+        });
+    }
     g.finish();
 }
 
@@ -237,6 +338,7 @@ criterion_group!(
     frame_benches,
     sun_disc_benches,
     stage_benches,
+    sky_mask_benches,
     live_view_benches
 );
 criterion_main!(benches);

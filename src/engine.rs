@@ -7,7 +7,7 @@
 
 use crate::calibration::Calibration;
 use crate::geometry::angles::{wrap_360, wrap_pi};
-use crate::geometry::coordinates::{bearing_from_chi, inverse_stereo, Tilt, C64};
+use crate::geometry::coordinates::{bearing_from_chi, Tilt, C64};
 use crate::geometry::sun::{sun_position, Position, SunAngles};
 use crate::measure::{
     self, GeometryError, Measurement, Rejections, SensorMask, SensorNoise, SkyMask, UnitFilter,
@@ -726,10 +726,7 @@ impl Engine {
             SunPos::new(best.params.chi, best.params.beta),
             best.params.atmos,
         );
-        let shape = |x: f64, y: f64| {
-            let z = C64::new(x, y);
-            field.at(&inverse_stereo(z), z).norm()
-        };
+        let shape = |x: f64, y: f64| field.modulus(C64::new(x, y));
         // Rayleigh's DOP has no neutral points, unlike the sky's: its shape cannot tell cloud.
         let model_dop = scfg.model != crate::sky::ModelKind::Rayleigh;
         if model_dop

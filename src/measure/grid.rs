@@ -184,23 +184,6 @@ impl UnitGrid {
         }
     }
 
-    /// The cell offsets of a cell's 3 × 3 neighbourhood, itself first, as wrapping additions
-    /// (the grid's margin keeps every one inside it).
-    pub(super) fn ring3x3(&self) -> [usize; 9] {
-        let stride = self.stride;
-        [
-            0,
-            1,
-            usize::MAX,
-            stride,
-            stride.wrapping_neg(),
-            stride + 1,
-            stride - 1,
-            (stride + 1).wrapping_neg(),
-            (stride - 1).wrapping_neg(),
-        ]
-    }
-
     /// The cell offsets of [`NEIGHBOUR_OFFSETS`], as wrapping additions.
     pub(super) fn offsets(&self) -> [usize; 16] {
         NEIGHBOUR_OFFSETS.map(|(dr, dc)| (dr * self.stride as i64 + dc) as usize)

@@ -52,8 +52,12 @@ impl Default for SkyMask {
 /// Buffers of the sky mask, allocated on the first frame and reused.
 #[derive(Debug, Clone, Default)]
 pub(super) struct Scratch {
-    /// Doubled E-vector of every grid cell's fit unit (0 where there is none).
-    grid: Vec<[f32; 2]>,
+    /// The grid's cells, a few channels each (flattened), before the 3 × 3 sums.
+    grid: Vec<f32>,
+    /// The sums along the rows.
+    rows: Vec<f32>,
+    /// Every cell's 3 × 3 neighbourhood sums.
+    sums: Vec<f32>,
     /// Which fit units stay.
     keep: Vec<bool>,
     /// Which brightness samples stay.
@@ -64,8 +68,46 @@ pub(super) struct Scratch {
     new_index: Vec<u32>,
     /// Ratios of measured to modelled DOP.
     ratio: Vec<f64>,
-    /// Every fit unit's neighbourhood mean of that ratio and its σ (NaN: not tested).
-    means: Vec<[f64; 2]>,
+}
+
+/// Sums every cell's 3 × 3 neighbourhood of `grid`, `n` channels a cell (flattened, cells of
+/// `stride` a row), into `sums` by rows and then columns through `rows`. The cells of the
+/// grid's outermost row and column on each side get no sum: no unit lies there (the grid has
+/// a two-cell margin), so every unit's neighbourhood is whole.
+fn box3x3(grid: &[f32], n: usize, stride: usize, rows: &mut Vec<f32>, sums: &mut Vec<f32>) {
+    let len = grid.len();
+    let (h, v) = (n, n * stride);
+    // Only the edges need clearing: the passes write everything else.
+    for buf in [&mut *rows, &mut *sums] {
+        buf.resize(len, 0.0);
+    }
+    if len < 2 * v + 2 * h {
+        sums.fill(0.0);
+        return;
+    }
+    for (buf, e) in [(&mut *rows, h), (&mut *sums, v)] {
+        buf[..e].fill(0.0);
+        buf[len - e..].fill(0.0);
+    }
+    // Three shifted slices added element by element: the compiler vectorizes these.
+    for (o, ((a, b), c)) in rows[h..len - h]
+        .iter_mut()
+        .zip(grid.iter().zip(&grid[h..]).zip(&grid[2 * h..]))
+    {
+        *o = a + b + c;
+    }
+    for (o, ((a, b), c)) in sums[v..len - v]
+        .iter_mut()
+        .zip(rows.iter().zip(&rows[v..]).zip(&rows[2 * v..]))
+    {
+        *o = a + b + c;
+    }
+}
+
+/// Sets `grid` to `cells` × `n` zeros.
+fn clear_grid(grid: &mut Vec<f32>, cells: usize, n: usize) {
+    grid.clear();
+    grid.resize(cells * n, 0.0);
 }
 
 /// How many of its σ the mean DOP ratio of a unit's neighbourhood must fall below the clear
@@ -75,6 +117,9 @@ const DOP_NOISE_MARGIN: f64 = 3.0;
 
 /// Every how many brightness samples the open-sky percentile reads.
 const PERCENTILE_SAMPLES: usize = 4096;
+
+/// About how many units the sky's DOP scale is read from.
+const RATIO_SAMPLES: usize = 16384;
 
 /// Applies the sky mask to `m`, measured over `geom` (before levelling): the masked units leave
 /// the fit and the brightness samples and are counted in `m.rejected.cloud` and
@@ -99,17 +144,17 @@ pub fn apply_sky_mask(m: &mut Measurement, geom: &UnitGeometry, cfg: &SkyMask) {
         cfg.dim_fraction * *p90
     };
 
-    // The fit units' doubled E-vectors on the grid.
-    let cells = geom.grid.cells;
-    if sc.grid.len() != cells {
-        sc.grid = vec![[0.0; 2]; cells];
-    }
+    // The fit units' doubled E-vectors on the grid, with a 1 where there is a unit, and their
+    // sums over every 3 × 3 neighbourhood.
     let cell_of = &geom.grid.cell;
+    let mut grid = std::mem::take(&mut sc.grid);
+    clear_grid(&mut grid, geom.grid.cells, 3);
     for k in 0..n {
-        let c = cell_of[m.used_unit[k] as usize];
-        sc.grid[c] = [m.fit.mre[k], m.fit.mim[k]];
+        let c = 3 * cell_of[m.used_unit[k] as usize];
+        grid[c..c + 3].copy_from_slice(&[m.fit.mre[k], m.fit.mim[k], 1.0]);
     }
-    let offsets = geom.grid.ring3x3();
+    box3x3(&grid, 3, geom.grid.stride, &mut sc.rows, &mut sc.sums);
+    sc.grid = grid;
     let coh2 = (cfg.coherence_min * cfg.coherence_min) as f32;
     sc.keep.clear();
     let (mut cloud, mut obstructed) = (0usize, 0usize);
@@ -119,29 +164,15 @@ pub fn apply_sky_mask(m: &mut Measurement, geom: &UnitGeometry, cfg: &SkyMask) {
             sc.keep.push(false);
             continue;
         }
-        let c = cell_of[m.used_unit[k] as usize];
-        let (mut sx, mut sy, mut count) = (0f32, 0f32, 0u32);
-        for &o in &offsets {
-            // The grid's two-cell margin keeps every neighbour inside it.
-            let [x, y] = sc.grid[c.wrapping_add(o)];
-            if x != 0.0 || y != 0.0 {
-                sx += x;
-                sy += y;
-                count += 1;
-            }
-        }
-        let cf = count as f32;
-        let incoherent = count >= 5 && sx * sx + sy * sy < coh2 * cf * cf;
+        let c = 3 * cell_of[m.used_unit[k] as usize];
+        let [sx, sy, count] = [sc.sums[c], sc.sums[c + 1], sc.sums[c + 2]];
+        let incoherent = count >= 5.0 && sx * sx + sy * sy < coh2 * count * count;
         if incoherent && cfg.coherence_min > 0.0 {
             cloud += 1;
             sc.keep.push(false);
         } else {
             sc.keep.push(true);
         }
-    }
-    // Clear the grid for the next frame (only the cells written).
-    for k in 0..n {
-        sc.grid[cell_of[m.used_unit[k] as usize]] = [0.0; 2];
     }
 
     // The brightness samples of the dim and the masked units leave too.
@@ -207,68 +238,51 @@ pub fn apply_polarization_mask(
     {
         return 0;
     }
-    let mut sc = std::mem::take(&mut m.mask_scratch);
-    // The model's shape at every unit.
-    sc.sample.clear();
-    for k in 0..n {
-        sc.sample
-            .push(shape(f64::from(m.fit.x[k]), f64::from(m.fit.y[k])));
-    }
     let cells = geom.grid.cells;
     let cell_of = &geom.grid.cell;
     if cells == 0 || cell_of.len() != geom.len() {
-        m.mask_scratch = sc;
         return 0;
     }
-    let offsets = geom.grid.ring3x3();
-    if sc.grid.len() != cells {
-        sc.grid = vec![[0.0; 2]; cells];
-    }
+    let mut sc = std::mem::take(&mut m.mask_scratch);
     // Every unit's ratio of measured DOP to the model's shape, on the grid with its inverse
     // variance: the measured DOP's σ is about 2·DOP·σψ (the polarization's noise across it
-    // equals its noise along it), and the fit's weight is 1/σψ². Units next to the sun and the
-    // neutral points (|w| < 0.15), where the model's DOP says little, stay off the grid.
+    // equals its noise along it) and the fit's weight is 1/σψ², so the ratio r = DOP/|w| has
+    // 1/σ² = weight·|w|²/(4·DOP²), and r/σ² = weight·|w|/(4·DOP). Units next to the sun and
+    // the neutral points (|w| < 0.15), where the model's DOP says little, stay off the grid.
+    let mut grid = std::mem::take(&mut sc.grid);
+    clear_grid(&mut grid, cells, 2);
+    sc.sample.clear();
     for k in 0..n {
-        let w = sc.sample[k];
+        let w = shape(f64::from(m.fit.x[k]), f64::from(m.fit.y[k]));
+        sc.sample.push(w);
         let dop = f64::from(m.used_dop[k]);
         let weight = f64::from(m.fit.w[k]);
         if w >= 0.15 && weight > 0.0 && dop > 0.0 {
-            let sigma = 2.0 * dop / weight.sqrt() / w;
-            let ivar = 1.0 / (sigma * sigma);
-            sc.grid[cell_of[m.used_unit[k] as usize]] = [(dop / w * ivar) as f32, ivar as f32];
+            let c = 2 * cell_of[m.used_unit[k] as usize];
+            let r = w / dop;
+            let q = 0.25 * weight * r;
+            grid[c..c + 2].copy_from_slice(&[q as f32, (q * r) as f32]);
         }
     }
-    // Cloud is a patch of sky, not a unit: every unit's mean ratio over the 3 × 3 units
-    // around it and that mean's σ. One unit's noise, or its own polarizer error uncalibrated,
-    // does not make cloud.
-    sc.means.clear();
-    for k in 0..n {
-        let c = cell_of[m.used_unit[k] as usize];
-        let (mut sum, mut ivar) = (0f64, 0f64);
-        for &o in &offsets {
-            // The grid's two-cell margin keeps every neighbour inside it.
-            let [r, iv] = sc.grid[c.wrapping_add(o)];
-            sum += f64::from(r);
-            ivar += f64::from(iv);
-        }
-        sc.means.push(if sc.sample[k] >= 0.15 && ivar > 0.0 {
-            [sum / ivar, 1.0 / ivar.sqrt()]
-        } else {
-            [f64::NAN; 2]
-        });
-    }
-    for k in 0..n {
-        sc.grid[cell_of[m.used_unit[k] as usize]] = [0.0; 2];
-    }
+    // Cloud is a patch of sky, not a unit: every unit's ratio over the 3 × 3 units around it,
+    // Σ(r/σ²)/Σ(1/σ²), and that mean's σ, 1/√Σ(1/σ²). One unit's noise, or its own polarizer
+    // error uncalibrated, does not make cloud.
+    box3x3(&grid, 2, geom.grid.stride, &mut sc.rows, &mut sc.sums);
+    let sums = |k: usize| {
+        let c = 2 * cell_of[m.used_unit[k] as usize];
+        (f64::from(sc.sums[c]), f64::from(sc.sums[c + 1]))
+    };
+    // Whether a unit is tested: the model's DOP says something there and it has neighbours.
+    let tested = |k: usize, ivar: f64| sc.sample[k] >= 0.15 && ivar > 0.0;
     // The sky's DOP scale from the clear part of the sky, also when cloud covers most of it:
-    // the 80th percentile of the well-polarized units' neighbourhood means.
+    // the 80th percentile of the well-polarized units' neighbourhood means (read at most
+    // every few units: a percentile needs no more).
     let mut r = std::mem::take(&mut sc.ratio);
     r.clear();
-    r.extend(
-        (0..n)
-            .filter(|&k| sc.sample[k] > 0.3 && sc.means[k][0].is_finite())
-            .map(|k| sc.means[k][0]),
-    );
+    r.extend((0..n).step_by((n / RATIO_SAMPLES).max(1)).filter_map(|k| {
+        let (sum, ivar) = sums(k);
+        (sc.sample[k] > 0.3 && tested(k, ivar)).then(|| sum / ivar)
+    }));
     let raw = if r.is_empty() {
         0.0
     } else {
@@ -276,50 +290,46 @@ pub fn apply_polarization_mask(
         let (_, p80, _) = r.select_nth_unstable_by(k, f64::total_cmp);
         *p80
     };
-    sc.ratio = r;
     // A sky polarized less than half as much as any clear sky is cloud all over.
     let overcast = raw < 0.5 * CLEAR_SKY_MIN_DOP;
     let limit = cfg.cloud_dop_fraction * raw.max(CLEAR_SKY_MIN_DOP);
     sc.keep.clear();
     let mut cloud = 0;
     for k in 0..n {
-        let [mean, sigma] = sc.means[k];
-        // Below the limit by more than the mean's noise (NaN: not tested).
-        let below = mean.is_finite() && mean + DOP_NOISE_MARGIN * sigma < limit;
+        // The mean below the limit by more than its noise: Σ(r/σ²) + m·√Σ(1/σ²) below the
+        // limit times Σ(1/σ²).
+        let (sum, ivar) = sums(k);
+        let below = tested(k, ivar) && sum + DOP_NOISE_MARGIN * ivar.sqrt() < limit * ivar;
         let thin = !overcast && !below;
         sc.keep.push(thin);
         cloud += usize::from(!thin);
     }
+    sc.ratio = r;
     // A few units below the model's DOP are the model's own shortfall, not cloud: the test
     // acts when cloud takes a twentieth of the fit or more.
     if !overcast && cloud * 20 < n {
+        sc.grid = grid;
         m.mask_scratch = sc;
         return 0;
     }
     // The ragged edges of the clouds go with them: a unit next to a cloud unit sees some of
     // the cloud's light, with its own AOP.
     if cloud > 0 && !overcast {
+        clear_grid(&mut grid, cells, 1);
         for k in 0..n {
             if !sc.keep[k] {
-                sc.grid[cell_of[m.used_unit[k] as usize]] = [1.0, 0.0];
+                grid[cell_of[m.used_unit[k] as usize]] = 1.0;
             }
         }
+        box3x3(&grid, 1, geom.grid.stride, &mut sc.rows, &mut sc.sums);
         for k in 0..n {
-            if sc.keep[k] {
-                let c = cell_of[m.used_unit[k] as usize];
-                if offsets[1..]
-                    .iter()
-                    .any(|&o| sc.grid[c.wrapping_add(o)][0] != 0.0)
-                {
-                    sc.keep[k] = false;
-                    cloud += 1;
-                }
+            if sc.keep[k] && sc.sums[cell_of[m.used_unit[k] as usize]] > 0.0 {
+                sc.keep[k] = false;
+                cloud += 1;
             }
-        }
-        for k in 0..n {
-            sc.grid[cell_of[m.used_unit[k] as usize]] = [0.0; 2];
         }
     }
+    sc.grid = grid;
     if cloud > 0 {
         sc.keep_bright.clear();
         sc.keep_bright.resize(m.bright_s0.len(), true);
@@ -328,4 +338,55 @@ pub fn apply_polarization_mask(
     }
     m.mask_scratch = sc;
     cloud
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::{Rng, SeedableRng};
+
+    /// The separable sums are the 3 × 3 sums added one cell at a time, for every channel of
+    /// every cell off the grid's outermost ring.
+    #[test]
+    fn box_sums_are_every_cells_neighbourhood_sums() {
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(5);
+        for (n, stride, rows) in [(1, 7, 6), (2, 9, 5), (3, 12, 11)] {
+            let cells = stride * rows;
+            let grid: Vec<f32> = (0..cells * n)
+                .map(|_| {
+                    if rng.gen_bool(0.3) {
+                        0.0
+                    } else {
+                        rng.gen_range(-1.0..1.0)
+                    }
+                })
+                .collect();
+            let (mut tmp, mut sums) = (Vec::new(), Vec::new());
+            box3x3(&grid, n, stride, &mut tmp, &mut sums);
+            assert_eq!(sums.len(), grid.len());
+            for r in 1..rows - 1 {
+                for col in 1..stride - 1 {
+                    for ch in 0..n {
+                        let mut want = 0f32;
+                        for dr in [-1i64, 0, 1] {
+                            for dc in [-1i64, 0, 1] {
+                                let c =
+                                    (r as i64 + dr) as usize * stride + (col as i64 + dc) as usize;
+                                want += grid[c * n + ch];
+                            }
+                        }
+                        let got = sums[(r * stride + col) * n + ch];
+                        assert!(
+                            (got - want).abs() < 1e-5,
+                            "{n} channels, cell ({r}, {col}): {got} against {want}"
+                        );
+                    }
+                }
+            }
+        }
+        // A grid too small for a whole neighbourhood sums to nothing rather than failing.
+        let (mut tmp, mut sums) = (Vec::new(), Vec::new());
+        box3x3(&[1.0; 4], 1, 2, &mut tmp, &mut sums);
+        assert_eq!(sums, vec![0.0; 4]);
+    }
 }

@@ -63,15 +63,62 @@ pub fn neutral_points(sun: &SunPos, p: &AtmosParams) -> NeutralPoints {
 /// The complex field w(ζ) of the (improved) Berry model: arg(w)/2 is the E-vector angle in the
 /// ζ-plane, |w| the degree of polarization before scaling.
 pub fn berry_field(sun: &SunPos, p: &AtmosParams, zeta: C64) -> C64 {
-    let np = neutral_points(sun, p);
-    let rot = C64::from_polar(1.0, sun.chi);
-    let z = zeta * rot.conj();
-    let f1 = z * np.e1 - np.n1;
-    let f3 = z * np.n1 + np.k1 * np.e1;
-    let f2 = z * np.e2 - np.n2;
-    let f4 = z * np.n2 + np.k2 * np.e2;
-    let den = (1.0 + zeta.norm_sqr()).powi(2)
-        * (np.n1 * np.n1 + np.k1 * np.e1 * np.e1)
-        * (np.n2 * np.n2 + np.k2 * np.e2 * np.e2);
-    -4.0 * rot * rot * f1 * f2 * f3 * f4 / den
+    BerryField::new(sun, p).at(zeta)
+}
+
+/// The (improved) Berry field for one sun and atmosphere, with everything that does not depend
+/// on the view direction worked out once: for evaluating it at many units.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct BerryField {
+    np: NeutralPoints,
+    /// e^{iχ}.
+    rot: C64,
+    /// −4·e^{2iχ} over the two pairs' normalisers.
+    scale: C64,
+    /// |scale|.
+    scale_abs: f64,
+}
+
+impl BerryField {
+    /// The field for the sun `sun` and parameters `p`.
+    pub fn new(sun: &SunPos, p: &AtmosParams) -> Self {
+        let np = neutral_points(sun, p);
+        let rot = C64::from_polar(1.0, sun.chi);
+        let den = (np.n1 * np.n1 + np.k1 * np.e1 * np.e1) * (np.n2 * np.n2 + np.k2 * np.e2 * np.e2);
+        Self {
+            np,
+            rot,
+            scale: -4.0 * rot * rot / den,
+            scale_abs: 4.0 / den.abs(),
+        }
+    }
+
+    /// The four factors (e₁z − n₁), (e₂z − n₂), (n₁z + k₁e₁), (n₂z + k₂e₂) at ζ.
+    #[inline]
+    fn factors(&self, zeta: C64) -> [C64; 4] {
+        let np = &self.np;
+        let z = zeta * self.rot.conj();
+        [
+            z * np.e1 - np.n1,
+            z * np.e2 - np.n2,
+            z * np.n1 + np.k1 * np.e1,
+            z * np.n2 + np.k2 * np.e2,
+        ]
+    }
+
+    /// w(ζ).
+    #[inline]
+    pub fn at(&self, zeta: C64) -> C64 {
+        let [f1, f2, f3, f4] = self.factors(zeta);
+        self.scale * f1 * f2 * f3 * f4 / (1.0 + zeta.norm_sqr()).powi(2)
+    }
+
+    /// |w(ζ)|, the model's degree of polarization before scaling, without forming w: the
+    /// product of the factors' squared moduli and one square root.
+    #[inline]
+    pub fn modulus(&self, zeta: C64) -> f64 {
+        let [f1, f2, f3, f4] = self.factors(zeta);
+        let m2 = f1.norm_sqr() * f2.norm_sqr() * f3.norm_sqr() * f4.norm_sqr();
+        self.scale_abs * m2.sqrt() / (1.0 + zeta.norm_sqr()).powi(2)
+    }
 }

@@ -9,7 +9,7 @@
 mod berry;
 mod rayleigh;
 
-pub use berry::{berry_field, neutral_points, NeutralPoints};
+pub use berry::{berry_field, neutral_points, BerryField, NeutralPoints};
 pub use rayleigh::{rayleigh_aop_dop, rayleigh_field};
 
 use crate::geometry::coordinates::{inverse_stereo, stereo, C64};
@@ -250,9 +250,9 @@ impl std::str::FromStr for ModelKind {
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct ModelField {
     model: ModelKind,
-    sun: SunPos,
     sun_dir: Vector3<f64>,
-    atmos: AtmosParams,
+    /// The Berry family's field, worked out once.
+    berry: BerryField,
 }
 
 impl ModelField {
@@ -275,9 +275,8 @@ impl ModelField {
     ) -> Self {
         Self {
             model,
-            sun,
             sun_dir,
-            atmos: model.effective(atmos),
+            berry: BerryField::new(&sun, &model.effective(atmos)),
         }
     }
 
@@ -288,9 +287,18 @@ impl ModelField {
     pub fn at(&self, d: &Vector3<f64>, zeta: C64) -> C64 {
         match self.model {
             ModelKind::Rayleigh => rayleigh_field(d, &self.sun_dir),
-            ModelKind::Berry | ModelKind::ImprovedBerry => {
-                berry_field(&self.sun, &self.atmos, zeta)
-            }
+            ModelKind::Berry | ModelKind::ImprovedBerry => self.berry.at(zeta),
+        }
+    }
+
+    /// |w| at the stereographic coordinate `zeta`: the model's degree of polarization before
+    /// scaling, as `self.at(d, zeta).norm()` (the Berry family's without forming w, and
+    /// without the view direction, which only Rayleigh's field needs).
+    #[inline]
+    pub fn modulus(&self, zeta: C64) -> f64 {
+        match self.model {
+            ModelKind::Rayleigh => rayleigh_field(&inverse_stereo(zeta), &self.sun_dir).norm(),
+            ModelKind::Berry | ModelKind::ImprovedBerry => self.berry.modulus(zeta),
         }
     }
 }

@@ -192,3 +192,54 @@ fn zenith_e_vector_is_perpendicular_to_the_solar_meridian_for_a_low_sun() {
         assert!(wrap_axial(z.aop - 1.0 - std::f64::consts::FRAC_PI_2).abs() < 1e-12);
     }
 }
+
+#[test]
+fn modulus_is_the_fields_norm_and_the_literal_formulas_for_every_model() {
+    let p = AtmosParams {
+        a: 0.25,
+        k1: 1.15,
+        k2: 0.85,
+    };
+    let sun = SunPos::new(-2.1, 28f64.to_radians());
+    let zs = neutral_points(&sun, &p).zetas(sun.chi);
+    // DESIGN.md §3's literal form, whose modulus does not depend on the sign it flips.
+    let literal = |z: C64| {
+        let num = (z - zs[0]) * (z - zs[1]) * (z - zs[2]) * (z - zs[3]);
+        num.norm() * 4.0
+            / ((1.0 + z.norm_sqr()).powi(2) * (zs[0] - zs[2]).norm() * (zs[1] - zs[3]).norm())
+    };
+    let mut checked = 0;
+    for model in ModelKind::ALL {
+        let field = ModelField::new(model, sun, p);
+        // A spiral over the upper hemisphere, and the neutral points themselves.
+        let points = (0..400)
+            .map(|i| {
+                let t = f64::from(i) / 400.0;
+                let d = Vector3::new(
+                    (t * 60.0).cos() * t.sqrt(),
+                    (t * 60.0).sin() * t.sqrt(),
+                    (1.0 - t).sqrt(),
+                );
+                stereo(&d).unwrap()
+            })
+            .chain(zs[..2].iter().copied());
+        for z in points {
+            let d = crate::geometry::coordinates::inverse_stereo(z);
+            let want = field.at(&d, z).norm();
+            let got = field.modulus(z);
+            assert!(
+                (got - want).abs() <= 1e-12 * want.max(1.0),
+                "{model:?} at {z}: {got} against {want}"
+            );
+            if model == ModelKind::ImprovedBerry {
+                assert!(
+                    (got - literal(z)).abs() <= 1e-12,
+                    "{z}: {got} against {}",
+                    literal(z)
+                );
+            }
+            checked += 1;
+        }
+    }
+    assert_eq!(checked, 3 * 402);
+}
