@@ -180,16 +180,16 @@ fn stage_benches(c: &mut Criterion) {
 }
 
 /// The sky mask's two stages on a full-resolution measurement, clear and under 50 % broken
-/// cloud: the coherence and dimness test before the fit (`sky_mask_*`), and the DOP test
-/// against the fitted model after it (`polarization_mask_*`), with the model's |w| from
-/// [`ModelField::modulus`] as the engine takes it and, for comparison in the same run, from
-/// the general `ModelField::at` (`*_field_at`). Each iteration starts from a fresh copy of
-/// the measurement, not timed.
+/// cloud, on one thread and in the measurement's two halves on two (the engine's choice on
+/// this machine): the coherence and dimness test before the fit (`sky_mask_*`), and the DOP
+/// test against the fitted model after it (`polarization_mask_*`), with the model's |w| from
+/// [`ModelField::modulus`] as the engine takes it and, for comparison in the same run, from the
+/// general `ModelField::at` (`*_field_at`). Each iteration measures the frame afresh, not timed.
 fn sky_mask_benches(c: &mut Criterion) {
-    use criterion::BatchSize;
     use skycompass::geometry::coordinates::{inverse_stereo, C64};
     use skycompass::measure::{apply_polarization_mask, apply_sky_mask};
     use skycompass::sky::{ModelField, SunPos};
+    use std::time::{Duration, Instant};
     let mut g = c.benchmark_group("sky_mask_2448x2048_fov88");
     g.sample_size(30);
     let mut cam = Camera::phx050s(1);
@@ -225,47 +225,58 @@ fn sky_mask_benches(c: &mut Criterion) {
         let p = engine.last_fit().expect("a fit");
         let cfg = engine.config().clone();
         let geom = engine.geometry().clone();
-        let mut m = measured(&frame, &geom, &cfg);
-        g.bench_function(format!("sky_mask_{name}"), |b| {
-            b.iter_batched_ref(
-                || m.clone(),
-                |m| apply_sky_mask(m, &geom, &cfg.sky_mask),
-                BatchSize::LargeInput,
-            )
-        });
-        apply_sky_mask(&mut m, &geom, &cfg.sky_mask);
         let field = ModelField::new(cfg.solver.model, SunPos::new(p.chi, p.beta), p.atmos);
-        g.bench_function(format!("polarization_mask_{name}"), |b| {
-            b.iter_batched_ref(
-                || m.clone(),
-                |m| {
-                    apply_polarization_mask(
-                        m,
+        let modulus = |x: f64, y: f64| field.modulus(C64::new(x, y));
+        let field_at = |x: f64, y: f64| {
+            let z = C64::new(x, y);
+            field.at(&inverse_stereo(z), z).norm()
+        };
+        // The stage's time over `iters` fresh measurements (the polarization stage's after
+        // the first stage, as in the engine).
+        let time =
+            |m: &mut Measurement, iters: u64, second: Option<&(dyn Fn(f64, f64) -> f64 + Sync)>| {
+                let mut total = Duration::ZERO;
+                for _ in 0..iters {
+                    measure(
+                        &frame,
                         &geom,
-                        |x, y| field.modulus(C64::new(x, y)),
-                        &cfg.sky_mask,
-                    )
-                },
-                BatchSize::LargeInput,
-            )
-        });
-        g.bench_function(format!("polarization_mask_{name}_field_at"), |b| {
-            b.iter_batched_ref(
-                || m.clone(),
-                |m| {
-                    apply_polarization_mask(
+                        &cfg.sensor.layout,
+                        &cfg.filter,
+                        &cfg.noise,
                         m,
-                        &geom,
-                        |x, y| {
-                            let z = C64::new(x, y);
-                            field.at(&inverse_stereo(z), z).norm()
-                        },
-                        &cfg.sky_mask,
-                    )
-                },
-                BatchSize::LargeInput,
-            )
-        });
+                    );
+                    let t = Instant::now();
+                    apply_sky_mask(m, &geom, &cfg.sky_mask);
+                    if let Some(shape) = second {
+                        let t = Instant::now();
+                        black_box(apply_polarization_mask(m, &geom, shape, &cfg.sky_mask));
+                        total += t.elapsed();
+                    } else {
+                        total += t.elapsed();
+                    }
+                }
+                total
+            };
+        for (threads, mut m) in [
+            ("one_thread", Measurement::with_capacity(geom.len())),
+            (
+                "two_threads",
+                Measurement::with_helper(geom.len(), Helper::new()),
+            ),
+        ] {
+            g.bench_function(format!("sky_mask_{name}_{threads}"), |b| {
+                b.iter_custom(|iters| time(&mut m, iters, None))
+            });
+            g.bench_function(format!("polarization_mask_{name}_{threads}"), |b| {
+                b.iter_custom(|iters| time(&mut m, iters, Some(&modulus)))
+            });
+            if threads == "one_thread" {
+                g.bench_function(
+                    format!("polarization_mask_{name}_field_at_{threads}"),
+                    |b| b.iter_custom(|iters| time(&mut m, iters, Some(&field_at))),
+                );
+            }
+        }
     }
     g.finish();
 }

@@ -4,6 +4,7 @@
 //! stereographic coordinate and measured doubled E-vector angle in the camera's ζ-plane.
 
 mod grid;
+mod neighbourhood;
 mod sky_mask;
 mod static_mask;
 pub mod sun_disc;

@@ -18,6 +18,7 @@
 //! The masked units also leave the brightness samples of the half-turn choice: a bright cloud
 //! or a dark wall on one side of the sky would otherwise decide it.
 
+use super::neighbourhood::{map_units, neighbourhood_sums, unit_cells, Bands, SumScratch};
 use super::{Measurement, UnitGeometry};
 
 /// Thresholds of the sky mask.
@@ -52,17 +53,15 @@ impl Default for SkyMask {
 /// Buffers of the sky mask, allocated on the first frame and reused.
 #[derive(Debug, Clone, Default)]
 pub(super) struct Scratch {
-    /// The grid's cells, a few channels each (flattened), before the 3 × 3 sums.
-    grid: Vec<f32>,
-    /// The sums along the rows.
-    rows: Vec<f32>,
-    /// Every cell's 3 × 3 neighbourhood sums.
-    sums: Vec<f32>,
+    /// The 3 × 3 neighbourhood sums.
+    sums: SumScratch,
+    /// Every fit unit's verdict ([`KEEP`], [`CLOUD`], [`OBSTRUCTED`]).
+    verdict: Vec<u8>,
     /// Which fit units stay.
     keep: Vec<bool>,
     /// Which brightness samples stay.
     keep_bright: Vec<bool>,
-    /// A sample of intensities for the percentile.
+    /// A sample of intensities for the percentile; the model's |w| at every fit unit.
     sample: Vec<f64>,
     /// Every brightness sample's index after the masked ones left.
     new_index: Vec<u32>,
@@ -70,44 +69,35 @@ pub(super) struct Scratch {
     ratio: Vec<f64>,
 }
 
-/// Sums every cell's 3 × 3 neighbourhood of `grid`, `n` channels a cell (flattened, cells of
-/// `stride` a row), into `sums` by rows and then columns through `rows`. The cells of the
-/// grid's outermost row and column on each side get no sum: no unit lies there (the grid has
-/// a two-cell margin), so every unit's neighbourhood is whole.
-fn box3x3(grid: &[f32], n: usize, stride: usize, rows: &mut Vec<f32>, sums: &mut Vec<f32>) {
-    let len = grid.len();
-    let (h, v) = (n, n * stride);
-    // Only the edges need clearing: the passes write everything else.
-    for buf in [&mut *rows, &mut *sums] {
-        buf.resize(len, 0.0);
-    }
-    if len < 2 * v + 2 * h {
-        sums.fill(0.0);
-        return;
-    }
-    for (buf, e) in [(&mut *rows, h), (&mut *sums, v)] {
-        buf[..e].fill(0.0);
-        buf[len - e..].fill(0.0);
-    }
-    // Three shifted slices added element by element: the compiler vectorizes these.
-    for (o, ((a, b), c)) in rows[h..len - h]
-        .iter_mut()
-        .zip(grid.iter().zip(&grid[h..]).zip(&grid[2 * h..]))
-    {
-        *o = a + b + c;
-    }
-    for (o, ((a, b), c)) in sums[v..len - v]
-        .iter_mut()
-        .zip(rows.iter().zip(&rows[v..]).zip(&rows[2 * v..]))
-    {
-        *o = a + b + c;
+impl Scratch {
+    /// Makes room in the per-unit buffers for every unit of a geometry of `units`, so that a
+    /// frame with a few more usable units than the last one allocates nothing.
+    fn reserve_units(&mut self, units: usize) {
+        self.verdict.clear();
+        self.verdict.reserve(units);
+        self.keep.clear();
+        self.keep.reserve(units);
+        self.sample.clear();
+        self.sample.reserve(units);
+        self.keep_bright.clear();
+        self.keep_bright.reserve(units);
     }
 }
 
-/// Sets `grid` to `cells` × `n` zeros.
-fn clear_grid(grid: &mut Vec<f32>, cells: usize, n: usize) {
-    grid.clear();
-    grid.resize(cells * n, 0.0);
+/// A unit's verdict: it stays.
+const KEEP: u8 = 0;
+/// A unit's verdict: cloud.
+const CLOUD: u8 = 1;
+/// A unit's verdict: an obstruction.
+const OBSTRUCTED: u8 = 2;
+
+/// Sets `sc.keep` from `sc.verdict` and returns how many units are cloud and how many
+/// obstructed.
+fn keep_from_verdicts(sc: &mut Scratch) -> (usize, usize) {
+    sc.keep.clear();
+    sc.keep.extend(sc.verdict.iter().map(|&v| v == KEEP));
+    let count = |x| sc.verdict.iter().filter(|&&v| v == x).count();
+    (count(CLOUD), count(OBSTRUCTED))
 }
 
 /// How many of its σ the mean DOP ratio of a unit's neighbourhood must fall below the clear
@@ -131,6 +121,7 @@ pub fn apply_sky_mask(m: &mut Measurement, geom: &UnitGeometry, cfg: &SkyMask) {
         return;
     }
     let mut sc = std::mem::take(&mut m.mask_scratch);
+    sc.reserve_units(geom.len());
     // The open sky's brightness: the 99th percentile of the brightness samples.
     let stride = (m.bright_s0.len() / PERCENTILE_SAMPLES).max(1);
     sc.sample.clear();
@@ -144,36 +135,37 @@ pub fn apply_sky_mask(m: &mut Measurement, geom: &UnitGeometry, cfg: &SkyMask) {
         cfg.dim_fraction * *p90
     };
 
-    // The fit units' doubled E-vectors on the grid, with a 1 where there is a unit, and their
-    // sums over every 3 × 3 neighbourhood.
-    let cell_of = &geom.grid.cell;
-    let mut grid = std::mem::take(&mut sc.grid);
-    clear_grid(&mut grid, geom.grid.cells, 3);
-    for k in 0..n {
-        let c = 3 * cell_of[m.used_unit[k] as usize];
-        grid[c..c + 3].copy_from_slice(&[m.fit.mre[k], m.fit.mim[k], 1.0]);
-    }
-    box3x3(&grid, 3, geom.grid.stride, &mut sc.rows, &mut sc.sums);
-    sc.grid = grid;
+    // The fit units' doubled E-vectors on the grid, with a 1 where there is a unit, summed
+    // over every 3 × 3 neighbourhood; then every unit's verdict. Both in the measurement's two
+    // halves on two threads where it has them.
+    let at = unit_cells(&m.used_unit, Bands::of(m, geom), geom);
+    let (bands, cell) = (&at.bands, &at.cell);
+    let mut helper = std::mem::take(&mut m.helper);
+    neighbourhood_sums(
+        &mut helper,
+        &at,
+        3,
+        &|k, out| out.copy_from_slice(&[m.fit.mre[k], m.fit.mim[k], 1.0]),
+        &mut sc.sums,
+    );
     let coh2 = (cfg.coherence_min * cfg.coherence_min) as f32;
-    sc.keep.clear();
-    let (mut cloud, mut obstructed) = (0usize, 0usize);
-    for k in 0..n {
+    let sums = &sc.sums.sums;
+    map_units(&mut helper, bands, &mut sc.verdict, KEEP, &|k| {
         if f64::from(m.used_s0[k]) < dim {
-            obstructed += 1;
-            sc.keep.push(false);
-            continue;
+            return OBSTRUCTED;
         }
-        let c = 3 * cell_of[m.used_unit[k] as usize];
-        let [sx, sy, count] = [sc.sums[c], sc.sums[c + 1], sc.sums[c + 2]];
+        let c = 3 * cell(k);
+        let [sx, sy, count] = [sums[c], sums[c + 1], sums[c + 2]];
         let incoherent = count >= 5.0 && sx * sx + sy * sy < coh2 * count * count;
         if incoherent && cfg.coherence_min > 0.0 {
-            cloud += 1;
-            sc.keep.push(false);
+            CLOUD
         } else {
-            sc.keep.push(true);
+            KEEP
         }
-    }
+    });
+    m.helper = helper;
+    drop(at);
+    let (cloud, obstructed) = keep_from_verdicts(&mut sc);
 
     // The brightness samples of the dim and the masked units leave too.
     sc.keep_bright.clear();
@@ -230,7 +222,7 @@ fn drop_units(m: &mut Measurement, sc: &mut Scratch) {
 pub fn apply_polarization_mask(
     m: &mut Measurement,
     geom: &UnitGeometry,
-    shape: impl Fn(f64, f64) -> f64,
+    shape: impl Fn(f64, f64) -> f64 + Sync,
     cfg: &SkyMask,
 ) -> usize {
     let n = m.fit.len();
@@ -238,42 +230,51 @@ pub fn apply_polarization_mask(
     {
         return 0;
     }
-    let cells = geom.grid.cells;
     let cell_of = &geom.grid.cell;
-    if cells == 0 || cell_of.len() != geom.len() {
+    if geom.grid.cells == 0 || cell_of.len() != geom.len() {
         return 0;
     }
     let mut sc = std::mem::take(&mut m.mask_scratch);
+    sc.reserve_units(geom.len());
+    let at = unit_cells(&m.used_unit, Bands::of(m, geom), geom);
+    let (bands, cell) = (&at.bands, &at.cell);
+    let mut helper = std::mem::take(&mut m.helper);
+    // The model's |w| at every unit.
+    map_units(&mut helper, bands, &mut sc.sample, 0.0, &|k| {
+        shape(f64::from(m.fit.x[k]), f64::from(m.fit.y[k]))
+    });
     // Every unit's ratio of measured DOP to the model's shape, on the grid with its inverse
     // variance: the measured DOP's σ is about 2·DOP·σψ (the polarization's noise across it
     // equals its noise along it) and the fit's weight is 1/σψ², so the ratio r = DOP/|w| has
     // 1/σ² = weight·|w|²/(4·DOP²), and r/σ² = weight·|w|/(4·DOP). Units next to the sun and
     // the neutral points (|w| < 0.15), where the model's DOP says little, stay off the grid.
-    let mut grid = std::mem::take(&mut sc.grid);
-    clear_grid(&mut grid, cells, 2);
-    sc.sample.clear();
-    for k in 0..n {
-        let w = shape(f64::from(m.fit.x[k]), f64::from(m.fit.y[k]));
-        sc.sample.push(w);
-        let dop = f64::from(m.used_dop[k]);
-        let weight = f64::from(m.fit.w[k]);
-        if w >= 0.15 && weight > 0.0 && dop > 0.0 {
-            let c = 2 * cell_of[m.used_unit[k] as usize];
-            let r = w / dop;
-            let q = 0.25 * weight * r;
-            grid[c..c + 2].copy_from_slice(&[q as f32, (q * r) as f32]);
-        }
-    }
-    // Cloud is a patch of sky, not a unit: every unit's ratio over the 3 × 3 units around it,
-    // Σ(r/σ²)/Σ(1/σ²), and that mean's σ, 1/√Σ(1/σ²). One unit's noise, or its own polarizer
-    // error uncalibrated, does not make cloud.
-    box3x3(&grid, 2, geom.grid.stride, &mut sc.rows, &mut sc.sums);
+    // Cloud is a patch of sky, not a unit: every unit's ratio over the 3 × 3 units around it
+    // is Σ(r/σ²)/Σ(1/σ²), and that mean's σ 1/√Σ(1/σ²). One unit's noise, or its own
+    // polarizer error uncalibrated, does not make cloud.
+    let shapes = &sc.sample;
+    neighbourhood_sums(
+        &mut helper,
+        &at,
+        2,
+        &|k, out| {
+            let w = shapes[k];
+            let dop = f64::from(m.used_dop[k]);
+            let weight = f64::from(m.fit.w[k]);
+            if w >= 0.15 && weight > 0.0 && dop > 0.0 {
+                let r = w / dop;
+                let q = 0.25 * weight * r;
+                out.copy_from_slice(&[q as f32, (q * r) as f32]);
+            }
+        },
+        &mut sc.sums,
+    );
+    let grid_sums = &sc.sums.sums;
     let sums = |k: usize| {
-        let c = 2 * cell_of[m.used_unit[k] as usize];
-        (f64::from(sc.sums[c]), f64::from(sc.sums[c + 1]))
+        let c = 2 * cell(k);
+        (f64::from(grid_sums[c]), f64::from(grid_sums[c + 1]))
     };
     // Whether a unit is tested: the model's DOP says something there and it has neighbours.
-    let tested = |k: usize, ivar: f64| sc.sample[k] >= 0.15 && ivar > 0.0;
+    let tested = |k: usize, ivar: f64| shapes[k] >= 0.15 && ivar > 0.0;
     // The sky's DOP scale from the clear part of the sky, also when cloud covers most of it:
     // the 80th percentile of the well-polarized units' neighbourhood means (read at most
     // every few units: a percentile needs no more).
@@ -281,7 +282,7 @@ pub fn apply_polarization_mask(
     r.clear();
     r.extend((0..n).step_by((n / RATIO_SAMPLES).max(1)).filter_map(|k| {
         let (sum, ivar) = sums(k);
-        (sc.sample[k] > 0.3 && tested(k, ivar)).then(|| sum / ivar)
+        (shapes[k] > 0.3 && tested(k, ivar)).then(|| sum / ivar)
     }));
     let raw = if r.is_empty() {
         0.0
@@ -290,46 +291,54 @@ pub fn apply_polarization_mask(
         let (_, p80, _) = r.select_nth_unstable_by(k, f64::total_cmp);
         *p80
     };
+    sc.ratio = r;
     // A sky polarized less than half as much as any clear sky is cloud all over.
     let overcast = raw < 0.5 * CLEAR_SKY_MIN_DOP;
     let limit = cfg.cloud_dop_fraction * raw.max(CLEAR_SKY_MIN_DOP);
-    sc.keep.clear();
-    let mut cloud = 0;
-    for k in 0..n {
+    map_units(&mut helper, bands, &mut sc.verdict, KEEP, &|k| {
         // The mean below the limit by more than its noise: Σ(r/σ²) + m·√Σ(1/σ²) below the
         // limit times Σ(1/σ²).
         let (sum, ivar) = sums(k);
         let below = tested(k, ivar) && sum + DOP_NOISE_MARGIN * ivar.sqrt() < limit * ivar;
-        let thin = !overcast && !below;
-        sc.keep.push(thin);
-        cloud += usize::from(!thin);
-    }
-    sc.ratio = r;
+        if overcast || below {
+            CLOUD
+        } else {
+            KEEP
+        }
+    });
+    let (mut cloud, _) = keep_from_verdicts(&mut sc);
     // A few units below the model's DOP are the model's own shortfall, not cloud: the test
     // acts when cloud takes a twentieth of the fit or more.
     if !overcast && cloud * 20 < n {
-        sc.grid = grid;
+        m.helper = helper;
         m.mask_scratch = sc;
         return 0;
     }
     // The ragged edges of the clouds go with them: a unit next to a cloud unit sees some of
     // the cloud's light, with its own AOP.
     if cloud > 0 && !overcast {
-        clear_grid(&mut grid, cells, 1);
+        let verdict = &sc.verdict;
+        neighbourhood_sums(
+            &mut helper,
+            &at,
+            1,
+            &|k, out| {
+                if verdict[k] != KEEP {
+                    out[0] = 1.0;
+                }
+            },
+            &mut sc.sums,
+        );
+        let near = &sc.sums.sums;
         for k in 0..n {
-            if !sc.keep[k] {
-                grid[cell_of[m.used_unit[k] as usize]] = 1.0;
-            }
-        }
-        box3x3(&grid, 1, geom.grid.stride, &mut sc.rows, &mut sc.sums);
-        for k in 0..n {
-            if sc.keep[k] && sc.sums[cell_of[m.used_unit[k] as usize]] > 0.0 {
+            if sc.keep[k] && near[cell(k)] > 0.0 {
                 sc.keep[k] = false;
                 cloud += 1;
             }
         }
     }
-    sc.grid = grid;
+    m.helper = helper;
+    drop(at);
     if cloud > 0 {
         sc.keep_bright.clear();
         sc.keep_bright.resize(m.bright_s0.len(), true);
@@ -338,55 +347,4 @@ pub fn apply_polarization_mask(
     }
     m.mask_scratch = sc;
     cloud
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-    use rand::{Rng, SeedableRng};
-
-    /// The separable sums are the 3 × 3 sums added one cell at a time, for every channel of
-    /// every cell off the grid's outermost ring.
-    #[test]
-    fn box_sums_are_every_cells_neighbourhood_sums() {
-        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(5);
-        for (n, stride, rows) in [(1, 7, 6), (2, 9, 5), (3, 12, 11)] {
-            let cells = stride * rows;
-            let grid: Vec<f32> = (0..cells * n)
-                .map(|_| {
-                    if rng.gen_bool(0.3) {
-                        0.0
-                    } else {
-                        rng.gen_range(-1.0..1.0)
-                    }
-                })
-                .collect();
-            let (mut tmp, mut sums) = (Vec::new(), Vec::new());
-            box3x3(&grid, n, stride, &mut tmp, &mut sums);
-            assert_eq!(sums.len(), grid.len());
-            for r in 1..rows - 1 {
-                for col in 1..stride - 1 {
-                    for ch in 0..n {
-                        let mut want = 0f32;
-                        for dr in [-1i64, 0, 1] {
-                            for dc in [-1i64, 0, 1] {
-                                let c =
-                                    (r as i64 + dr) as usize * stride + (col as i64 + dc) as usize;
-                                want += grid[c * n + ch];
-                            }
-                        }
-                        let got = sums[(r * stride + col) * n + ch];
-                        assert!(
-                            (got - want).abs() < 1e-5,
-                            "{n} channels, cell ({r}, {col}): {got} against {want}"
-                        );
-                    }
-                }
-            }
-        }
-        // A grid too small for a whole neighbourhood sums to nothing rather than failing.
-        let (mut tmp, mut sums) = (Vec::new(), Vec::new());
-        box3x3(&[1.0; 4], 1, 2, &mut tmp, &mut sums);
-        assert_eq!(sums, vec![0.0; 4]);
-    }
 }

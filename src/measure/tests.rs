@@ -286,3 +286,71 @@ fn two_halves_on_two_threads_measure_what_one_thread_does_bit_for_bit() {
         assert!(one.fit.cluster_starts.len() > 10, "{name}");
     }
 }
+
+/// The sky mask's two stages on the measurement's two halves on two threads take out what
+/// they take out on one, bit for bit, under broken cloud, with the readout upright and
+/// mirrored (the first half's units then in the lower band of the grid).
+#[test]
+fn the_sky_mask_on_two_threads_masks_what_one_thread_does_bit_for_bit() {
+    use crate::engine::{Engine, EngineConfig, FrameContext};
+    use crate::geometry::coordinates::C64;
+    use crate::sim::{render, Camera, CloudField, Scene, SkyConditions};
+    use crate::sky::{ModelField, SunPos};
+    let mut cam = Camera::phx050s(4);
+    cam.render_limit_deg = 50.0;
+    let scene = Scene {
+        conditions: SkyConditions {
+            clouds: Some(CloudField::new(21, 0.5, 12.0, 6.0)),
+            ..Default::default()
+        },
+        ..Scene::default()
+    };
+    let img = render(&scene, &cam, 5).unwrap();
+    let frame = img.as_frame().unwrap();
+    let s = cam.sensor;
+    let cfg = EngineConfig {
+        sensor: s,
+        fov_deg: 88.0,
+        ..EngineConfig::default()
+    };
+    let mut engine = Engine::new(cfg.clone(), None).unwrap();
+    let ctx = FrameContext {
+        sun: Some(scene.sun),
+        ..FrameContext::default()
+    };
+    engine.process(&frame, &ctx);
+    let p = engine.last_fit().expect("a fit under 50 % cloud");
+    let field = ModelField::new(cfg.solver.model, SunPos::new(p.chi, p.beta), p.atmos);
+    let shape = |x: f64, y: f64| field.modulus(C64::new(x, y));
+    let mirrored = Readout {
+        reverse_y: true,
+        ..Readout::full(s.width, s.height)
+    };
+    let mut two = Measurement::with_helper(0, Helper::new());
+    for (name, readout) in [("upright", None), ("mirrored", Some(&mirrored))] {
+        let geom =
+            UnitGeometry::build_with_readout(&s.lens, s.width, s.height, 88.0, None, readout)
+                .unwrap();
+        assert!(geom.split.is_some(), "{name}");
+        let mut one = Measurement::with_capacity(geom.len());
+        let (filter, noise) = (cfg.filter, cfg.noise);
+        // Twice: the second frame reuses the buffers the first left.
+        for _ in 0..2 {
+            measure(&frame, &geom, &s.layout, &filter, &noise, &mut one);
+            measure(&frame, &geom, &s.layout, &filter, &noise, &mut two);
+            assert!(neighbourhood::Bands::of(&two, &geom).1.is_some(), "{name}");
+            assert!(neighbourhood::Bands::of(&one, &geom).1.is_none(), "{name}");
+            apply_sky_mask(&mut one, &geom, &cfg.sky_mask);
+            apply_sky_mask(&mut two, &geom, &cfg.sky_mask);
+            assert!(contents(&one) == contents(&two), "{name}");
+            let a = apply_polarization_mask(&mut one, &geom, shape, &cfg.sky_mask);
+            let b = apply_polarization_mask(&mut two, &geom, shape, &cfg.sky_mask);
+            assert_eq!(a, b, "{name}");
+            assert!(contents(&one) == contents(&two), "{name}");
+            assert_eq!(one.used_unit, two.used_unit, "{name}");
+            // Both stages had something to take out.
+            let r = one.rejected;
+            assert!(r.cloud > one.fit.len() / 20 && a > 0, "{name}: {r:?}, {a}");
+        }
+    }
+}
