@@ -4,6 +4,7 @@
 //! image, read then), each with an error naming the key and the reason.
 
 use super::{invalid, ConfigError};
+use crate::formats::frame_file::{load_frame_with, LoadOptions};
 use crate::measure::SensorMask;
 use serde::{Deserialize, Serialize};
 use std::path::PathBuf;
@@ -12,12 +13,15 @@ use std::path::PathBuf;
 #[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct MaskSection {
-    /// A PGM or PNG image of the frames' size (raw pixels), nonzero = masked. A relative path
-    /// is resolved against the configuration file's directory.
+    /// An 8- or 16-bit grayscale PGM, PNG or TIFF image of the frames' size (raw pixels),
+    /// nonzero = masked. A relative path is resolved against the configuration file's
+    /// directory.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub file: Option<PathBuf>,
     /// Polygons of masked pixels, each a list of at least 3 vertices [u, v] in raw pixels of
-    /// the frames (u the column, v the row, pixel centres at integers).
+    /// the frames (u the column, v the row, pixel centres at integers); at most
+    /// [`crate::measure::MAX_MASK_POLYGONS`] polygons and
+    /// [`crate::measure::MAX_MASK_VERTICES`] vertices in all.
     #[serde(skip_serializing_if = "Vec::is_empty")]
     pub polygons: Vec<Vec<[f64; 2]>>,
 }
@@ -51,21 +55,28 @@ impl MaskSection {
         let image = match &self.file {
             None => None,
             Some(path) => {
-                let shown = path.display();
-                let img = image::open(path).map_err(|e| {
+                // Read as a frame file is: regular files only, and the header's size checked
+                // against the frames' before anything is decoded.
+                let options = LoadOptions {
+                    sensor: Some(frame),
+                    ..LoadOptions::default()
+                };
+                let cannot = |e: &dyn std::fmt::Display| {
                     invalid(
                         "mask.file",
-                        format!("mask.file: {shown}: cannot read the mask image: {e}"),
+                        format!("mask.file: cannot read the mask image: {e}"),
                     )
-                })?;
-                let luma = img.to_luma16();
+                };
+                let img = load_frame_with(path, &options).map_err(|e| cannot(&e))?;
+                let f = img.as_frame().map_err(|e| cannot(&e))?;
+                let samples = (0..img.height).flat_map(|v| (0..img.width).map(move |u| (u, v)));
                 let m = SensorMask::from_samples(
-                    luma.width(),
-                    luma.height(),
-                    luma.pixels().map(|p| p.0[0] != 0),
+                    img.width,
+                    img.height,
+                    samples.map(|(u, v)| f.pixel(u, v) != 0),
                     frame,
                 )
-                .map_err(|e| invalid("mask.file", format!("mask.file: {shown}: {e}")))?;
+                .map_err(|e| invalid("mask.file", format!("mask.file: {}: {e}", path.display())))?;
                 Some(m)
             }
         };
@@ -84,7 +95,7 @@ mod tests {
     #[test]
     fn a_mask_image_of_the_wrong_size_or_unreadable_is_refused_naming_the_key() {
         let dir = tempfile::tempdir().unwrap();
-        let path = dir.path().join("mask.pgm");
+        let path = dir.path().join("mask.png");
         image::GrayImage::from_fn(8, 6, |u, v| image::Luma([u8::from(u < 2 && v < 2) * 255]))
             .save(&path)
             .unwrap();
@@ -107,9 +118,37 @@ mod tests {
         .unwrap_err()
         .to_string();
         assert!(
-            e.contains("mask.file:") && e.contains("8×6 pixels but the frames are 16×12"),
+            e.starts_with("mask.file: cannot read the mask image: ")
+                && e.contains("mask.png: PNG frame is 8×6 raw pixels, inconsistent"),
             "{e}"
         );
+        // Not a regular file: refused before anything is read (a FIFO would block).
+        let e = MaskSection {
+            file: Some("/dev/zero".into()),
+            polygons: vec![],
+        }
+        .load((8, 6))
+        .unwrap_err()
+        .to_string();
+        assert!(
+            e.starts_with("mask.file: cannot read the mask image: ")
+                && e.contains("/dev/zero")
+                && e.contains("not a regular file"),
+            "{e}"
+        );
+        // A header claiming a huge image is refused from the header.
+        let big = dir.path().join("big.pgm");
+        let mut bytes = b"P5\n200000 200000\n255\n".to_vec();
+        bytes.extend_from_slice(&[0; 64]);
+        std::fs::write(&big, bytes).unwrap();
+        let e = MaskSection {
+            file: Some(big),
+            polygons: vec![],
+        }
+        .load((8, 6))
+        .unwrap_err()
+        .to_string();
+        assert!(e.contains("200000×200000 raw pixels, inconsistent"), "{e}");
         let e = MaskSection {
             file: Some(dir.path().join("missing.png")),
             polygons: vec![],

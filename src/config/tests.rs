@@ -211,6 +211,24 @@ fn range_errors_name_the_key() {
             "calibration.file: is empty",
         ),
     ];
+    // Polygons past the caps are refused before any is filled.
+    let triangle = "[[0.0, 0.0], [1.0, 0.0], [1.0, 1.0]]";
+    let polygons = |n: usize| vec![triangle; n].join(", ");
+    let many = format!("[mask]\npolygons = [{}]\n", polygons(65));
+    let ring: Vec<String> = (0..4097)
+        .map(|k| format!("[{}.0, 1.0]", k % 2000))
+        .collect();
+    let long = format!("[mask]\npolygons = [[{}]]\n", ring.join(", "));
+    let caps = [
+        (many.as_str(), "mask.polygons: 65 polygons, at most 64"),
+        (
+            long.as_str(),
+            "mask.polygons: 4097 vertices in all, at most 4096",
+        ),
+    ];
+    let cases = cases
+        .into_iter()
+        .chain(caps.iter().map(|&(t, w)| (t, "mask.polygons", w)));
     for (text, key, want) in cases {
         let err = parse(text).unwrap_err();
         assert_eq!(err.key(), Some(key), "{text}: {err}");

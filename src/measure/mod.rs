@@ -11,7 +11,7 @@ pub mod sun_disc;
 mod units;
 
 pub use sky_mask::{apply_polarization_mask, apply_sky_mask, SkyMask, CLEAR_SKY_MIN_DOP};
-pub use static_mask::{MaskError, SensorMask};
+pub use static_mask::{MaskError, SensorMask, MAX_MASK_POLYGONS, MAX_MASK_VERTICES};
 
 pub use grid::{intensity_gradients, GradientScratch, UnitGrid, NEIGHBOUR_OFFSETS};
 pub use units::{GeometryError, Readout, ReadoutError, Split, UnitGeometry};
