@@ -373,4 +373,6 @@ mod tests;
 #[cfg(test)]
 mod tests_cdr;
 #[cfg(test)]
+mod tests_damage;
+#[cfg(test)]
 mod tests_v1;
