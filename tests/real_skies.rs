@@ -398,19 +398,7 @@ fn cloud_from_the_independent_renderer() {
         serde_json::from_str(&std::fs::read_to_string(dir.path().join("truth.json")).unwrap())
             .unwrap();
     let cfg = dir.path().join("binned.toml");
-    let f = 1.8e-3 / 3.45e-6 / f64::from(BIN);
-    let c = |x: f64| (x + 0.5) / f64::from(BIN) - 0.5;
-    std::fs::write(
-        &cfg,
-        format!(
-            "[sensor]\nwidth = {}\nheight = {}\n[lens]\nmodel = \"equidistant\"\nf = {f}\ncx = {}\ncy = {}\n",
-            2448 / BIN / 2 * 2,
-            2048 / BIN / 2 * 2,
-            c(1223.5),
-            c(1023.5)
-        ),
-    )
-    .unwrap();
+    std::fs::write(&cfg, common::binned_sensor_config(BIN, "")).unwrap();
     let names: Vec<String> = frames
         .iter()
         .map(|f| f["name"].as_str().unwrap().to_string())

@@ -28,19 +28,6 @@ fn render(py: &str, dir: &Path, frames: &[Value]) -> BTreeMap<String, Value> {
     truth
 }
 
-/// The PHX050S-P binned by `binning` with the default fisheye scaled to it, as a config.
-fn sensor_config(binning: u32, extra: &str) -> String {
-    let f = 1.8e-3 / 3.45e-6 / f64::from(binning);
-    let c = |x: f64| (x + 0.5) / f64::from(binning) - 0.5;
-    format!(
-        "[sensor]\nwidth = {}\nheight = {}\n{extra}\n[lens]\nmodel = \"equidistant\"\nf = {f}\ncx = {}\ncy = {}\n",
-        2448 / binning / 2 * 2,
-        2048 / binning / 2 * 2,
-        c(1223.5),
-        c(1023.5)
-    )
-}
-
 /// Solves frames `names` of `dir` in one `solve` run with `config` and extra arguments. Frames
 /// of one sky track each other; a frame of another sky is searched cold (its start explains
 /// the sky far worse than the last fit).
@@ -182,7 +169,12 @@ fn efficiency_frames(py: &str, root: &Path) -> Vec<Solved> {
         }
         let truth = render(py, &dir, &frames);
         let names: Vec<String> = truth.keys().cloned().collect();
-        let lines = solve(&dir, &sensor_config(case.binning, ""), &names, &[]);
+        let lines = solve(
+            &dir,
+            &common::binned_sensor_config(case.binning, ""),
+            &names,
+            &[],
+        );
         for (name, line) in names.iter().zip(&lines) {
             let t = &truth[name];
             let bearing = num(line, "sun_bearing_deg")
@@ -308,7 +300,12 @@ fn sigma_covers_the_error_on_skies_the_fit_does_not_contain() {
     }
     let truth = render(&py, root.path(), &frames);
     let names: Vec<String> = truth.keys().cloned().collect();
-    let lines = solve(root.path(), &sensor_config(4, ""), &names, &[]);
+    let lines = solve(
+        root.path(),
+        &common::binned_sensor_config(4, ""),
+        &names,
+        &[],
+    );
     let mut errs = Vec::new();
     let mut stds = Vec::new();
     let mut covered = 0;
@@ -399,7 +396,7 @@ fn set_up_mistakes_are_solved_within_3_sigma_flagged_or_refused() {
     let truth = render(&py, dir, &frames);
     let sun_el = num(&truth["good"], "sun_elevation_deg").unwrap();
     let (w, hgt) = (612, 512);
-    let good_cfg = sensor_config(4, "");
+    let good_cfg = common::binned_sensor_config(4, "");
     let f = 1.8e-3 / 3.45e-6 / 4.0;
     let (cx, cy) = (305.75, 255.75);
     let lens = |f: f64, cx: f64, cy: f64| {

@@ -51,18 +51,11 @@ fn pinhole() -> Lens {
 
 fn fisheye() -> Lens {
     // The renderer's PHX050S-P binned by 6.
-    let b = 6.0;
     let (w, h) = (2448 / 6 / 2 * 2, 2048 / 6 / 2 * 2);
-    let f = 1.8e-3 / 3.45e-6 / b;
-    let c = |x: f64| (x + 0.5) / b - 0.5;
     Lens {
         name: "fisheye",
         spec: json!({"binning": 6}),
-        config: format!(
-            "[sensor]\nwidth = {w}\nheight = {h}\n[lens]\nmodel = \"equidistant\"\nf = {f}\ncx = {}\ncy = {}\n{NO_SUN_DISC}",
-            c(1223.5),
-            c(1023.5)
-        ),
+        config: format!("{}{NO_SUN_DISC}", common::binned_sensor_config(6, "")),
         width: w,
         height: h,
     }

@@ -224,3 +224,19 @@ pub fn render_sky(py: &str, dir: &std::path::Path, spec_file: &str, frames: &[se
         String::from_utf8_lossy(&out.stderr)
     );
 }
+
+/// A `solve` configuration for the PHX050S-P's frames binned `binning` × `binning`, as the
+/// independent renderer writes them: the sensor's size and its 1.8 mm equidistant lens scaled
+/// to the bins (the optical centre in the binned pixels' coordinates), with `extra` lines in
+/// `[sensor]`.
+pub fn binned_sensor_config(binning: u32, extra: &str) -> String {
+    let f = 1.8e-3 / 3.45e-6 / f64::from(binning);
+    let c = |x: f64| (x + 0.5) / f64::from(binning) - 0.5;
+    format!(
+        "[sensor]\nwidth = {}\nheight = {}\n{extra}\n[lens]\nmodel = \"equidistant\"\nf = {f}\ncx = {}\ncy = {}\n",
+        2448 / binning / 2 * 2,
+        2048 / binning / 2 * 2,
+        c(1223.5),
+        c(1023.5)
+    )
+}
