@@ -463,6 +463,69 @@ fn a_live_position_jump_or_an_upside_down_attitude_gives_status_v() {
 }
 
 #[test]
+fn a_first_live_fix_the_sky_refutes_gives_status_v_for_the_position() {
+    // No earlier fix to jump from, and in range: only the sky can tell. At the recording's
+    // time the sun stands about 30° high at the recording's place and below the horizon at
+    // its antipode.
+    let dir = tempfile::tempdir().unwrap();
+    let mut cfg = fixture_config(None, 20.0);
+    let gnss = std::net::UdpSocket::bind("127.0.0.1:0").unwrap();
+    let position_addr = std::net::UdpSocket::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap();
+    cfg.inputs.position_udp = Some(position_addr);
+    let path = write_config(dir.path(), &cfg);
+    let mut d = Daemon::start(&path, &[]);
+    let (_, json, http) = d.addrs();
+    d.wait_log("replay streaming", Duration::from_secs(20));
+    let count = |name: &str| {
+        let (_, text) = http_get(http, "/metrics");
+        metric(&text, name).unwrap_or(0.0)
+    };
+    let failed = |reason: &str| {
+        count(&format!(
+            "skycompass_frames_failed_total{{reason=\"{reason}\"}}"
+        ))
+    };
+    let antipode = nmea("GPGGA,073000.00,4808.220,S,16825.500,W,1,10,0.8,0.0,M,47.0,M,,");
+    gnss.send_to(antipode.as_bytes(), position_addr).unwrap();
+    let deadline = Instant::now() + Duration::from_secs(10);
+    while failed("position") < 3.0 {
+        assert!(
+            Instant::now() < deadline,
+            "no frame failed for the position"
+        );
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    // Every frame from now on: invalid, the position named with what the sky says.
+    let att = read_json_lines(
+        std::net::TcpStream::connect(json).unwrap(),
+        "ATT",
+        3,
+        Duration::from_secs(10),
+    );
+    assert_eq!(att.len(), 3);
+    for v in &att {
+        let error = v["error"].as_str().unwrap_or_default();
+        assert_eq!(v["status"], "invalid", "{v}");
+        assert!(
+            error.starts_with("live position refused: the sky puts the sun ")
+                && error.contains("the fix (-48.1370, -168.4250) cannot be where the camera is"),
+            "{v}"
+        );
+    }
+    // Named as the position, not as the fit's elevation; the fix itself was taken.
+    assert_eq!(failed("sun_elevation"), 0.0);
+    assert_eq!(
+        count("skycompass_input_errors_total{source=\"position\"}"),
+        0.0
+    );
+    d.signal("TERM");
+    assert_eq!(d.wait_exit(Duration::from_secs(10)), 0);
+}
+
+#[test]
 fn wrong_inputs_get_messages_that_say_what_is_wrong() {
     let dir = tempfile::tempdir().unwrap();
     let run = |args: &[&str]| {

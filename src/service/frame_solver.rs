@@ -325,9 +325,10 @@ impl FrameSolver {
                         message: format!("live $PASHR refused: {detail}"),
                     })
             });
+        let live_position = self.inputs.position(self.max_age);
         let ctx = FrameContext {
             time: Some(frame.capture_time),
-            position: self.inputs.position(self.max_age).or(self.static_position),
+            position: live_position.or(self.static_position),
             tilt: tilt_of(&attitude),
             sun: None,
         };
@@ -340,6 +341,43 @@ impl FrameSolver {
             },
             (None, Err(why)) => undecodable(why),
         };
+        // The sky's sun elevation against the one a live input led to: the input is what
+        // the sky refutes (a first fix in range but nowhere near the camera, which no jump
+        // check can see), named as the reason. With both live, the position is named first.
+        if let Some(SolveFailure::SunElevation {
+            fitted_deg,
+            expected_deg,
+            tolerance_deg,
+        }) = solution.error
+        {
+            let seen = format!(
+                "the sky puts the sun {fitted_deg:.1}° above the horizon, {} {expected_deg:.1}° \
+                 (tolerance {tolerance_deg:.1}°)",
+                if live_position.is_some() {
+                    "the live position"
+                } else {
+                    "with the live attitude, SPA"
+                }
+            );
+            if let Some(p) = live_position {
+                solution.error = Some(SolveFailure::Position {
+                    detail: format!(
+                        "{seen}: the fix ({:.4}, {:.4}) cannot be where the camera is{}",
+                        p.lat,
+                        p.lon,
+                        if live_tilt {
+                            " (or the live attitude is wrong)"
+                        } else {
+                            ""
+                        }
+                    ),
+                });
+            } else if live_tilt && tilt_of(&attitude).is_some() {
+                solution.error = Some(SolveFailure::Attitude {
+                    message: format!("live $PASHR refuted by the sky: {seen}"),
+                });
+            }
+        }
         // Solved as level although tilt is configured: published, but not as valid. Where the
         // fit reached a heading that an integrity check then refused (the sun disc's or the
         // fit's elevation against SPA's, which a tilt left out moves), the missing attitude is
