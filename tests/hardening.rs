@@ -316,6 +316,64 @@ fn evaluate_uses_every_good_frame_unless_strict() {
     );
 }
 
+#[test]
+fn calibrate_uses_every_good_frame_unless_strict() {
+    let dir = tempfile::tempdir().unwrap();
+    let config = fixture_dir().join("skycompass.toml");
+    let out = dir.path().join("cal.npy");
+    let run = |recording: &Path, strict: bool| {
+        let mut cmd = Command::new(env!("CARGO_BIN_EXE_skycompass"));
+        cmd.args(["calibrate", "--recording", &s(recording)]).args([
+            "--config",
+            &s(&config),
+            "--out",
+            &s(&out),
+        ]);
+        if strict {
+            cmd.arg("--strict");
+        }
+        let o = cmd.output().unwrap();
+        // The summary is on stdout, warnings and errors on stderr.
+        let text = [o.stdout, o.stderr].concat();
+        (o.status.code(), String::from_utf8_lossy(&text).into_owned())
+    };
+    // One broken frame of 20: the other 19 are used (and are one too few for a per-unit fit,
+    // which says so with their count); --strict refuses the file at the broken message.
+    let broken = repro("img_claims_more.mcap");
+    let (code, err) = run(&broken, false);
+    assert_eq!(code, Some(2), "{err}");
+    assert!(
+        err.contains("skipped 1 unreadable messages") && err.contains("313344"),
+        "{err}"
+    );
+    assert!(
+        err.contains("19 frames with 19 distinct sky states"),
+        "{err}"
+    );
+    let (code, err) = run(&broken, true);
+    assert_eq!(code, Some(2), "{err}");
+    assert!(
+        err.contains("313344") && err.contains("(--strict: the recording is refused)"),
+        "{err}"
+    );
+    assert!(!out.exists());
+    // Footerless, every frame intact: calibrated from all 20, the missing footer reported;
+    // --strict refuses it.
+    let full = std::fs::read(fixture_dir().join("turning.mcap")).unwrap();
+    let cut = dir.path().join("footerless.mcap");
+    std::fs::write(&cut, &full[..last_chunk_end(&full)]).unwrap();
+    let (code, err) = run(&cut, true);
+    assert_eq!(code, Some(2), "{err}");
+    assert!(err.contains("--strict"), "{err}");
+    let (code, err) = run(&cut, false);
+    assert_eq!(code, Some(0), "{err}");
+    assert!(
+        err.contains("20 frames used") && err.contains("skipped 1 truncated ends (no footer)"),
+        "{err}"
+    );
+    assert!(out.exists());
+}
+
 /// The end of the last chunk record of an MCAP file (walking the top-level records).
 fn last_chunk_end(bytes: &[u8]) -> usize {
     let mut pos = 8;
@@ -587,6 +645,34 @@ fn wrong_inputs_get_messages_that_say_what_is_wrong() {
         "{}",
         d.log_text()
     );
+    // A device as the attitude of a recording, of a frame folder and of a turntable set:
+    // refused at once, never read.
+    let recording_dir = fixture_dir();
+    let turning = s(&recording_dir.join("turning.mcap"));
+    let frames = s(&recording_dir.join("../../frames"));
+    let y = s(&dir.path().join("y.npy"));
+    for (args, want) in [
+        (
+            vec!["--recording", &turning, "--lat", "48", "--lon", "11"],
+            "reading the attitude file /dev/zero: a character device, not a regular file",
+        ),
+        (
+            vec!["--frames", &frames, "--lat", "48", "--lon", "11"],
+            "reading /dev/zero: a character device, not a regular file",
+        ),
+        (
+            vec!["--frames", &frames, "--relative"],
+            "reading /dev/zero: a character device, not a regular file",
+        ),
+    ] {
+        let mut all = vec!["calibrate", "--attitude", "/dev/zero", "--out", &y];
+        all.extend(args);
+        let started = Instant::now();
+        let (code, err) = run(&all);
+        assert_ne!(code, Some(0), "{all:?}: {err}");
+        assert!(err.contains(want), "{all:?}: {err}");
+        assert!(started.elapsed() < Duration::from_secs(10), "{all:?}");
+    }
     let (code, err) = run(&["solve", "/dev/zero"]);
     assert_eq!(code, Some(1));
     assert!(
