@@ -374,6 +374,95 @@ fn calibrate_uses_every_good_frame_unless_strict() {
     assert!(out.exists());
 }
 
+#[test]
+fn damaged_chunks_are_counted_by_run_and_reported_by_evaluate() {
+    let dir = tempfile::tempdir().unwrap();
+    let full = std::fs::read(fixture_dir().join("turning.mcap")).unwrap();
+    let chunks = chunk_starts(&full);
+    assert!(chunks.len() >= 4, "{chunks:?}");
+    // Chunk 2 of the fixture's 6 (4 frames) lost two ways: its opcode flipped (the reader
+    // sees no chunk there and the summary's counts show what is missing), and one bit of
+    // its compressed data flipped (its CRC fails, then the same counts).
+    let mut opcode = full.clone();
+    opcode[chunks[1]] = 0x7f;
+    let mut bit = full.clone();
+    bit[chunks[2] + 5000] ^= 0x10;
+    let cases = [
+        (
+            "opcode",
+            opcode,
+            &["missing"][..],
+            "skipped 16 messages missing from the data",
+        ),
+        (
+            "bit",
+            bit,
+            &["chunk", "missing"][..],
+            "skipped 1 damaged parts of the file",
+        ),
+    ];
+    for (name, bytes, reasons, reported) in cases {
+        let path = dir.path().join(format!("{name}.mcap"));
+        std::fs::write(&path, bytes).unwrap();
+        // The daemon: counted under each reason, the other frames solved, exit 0.
+        let mut cfg = fixture_config(None, 50.0);
+        cfg.source.replay.path = Some(path.clone());
+        let config = write_config(dir.path(), &cfg);
+        let mut d = Daemon::start(&config, &[]);
+        let (_, _, http) = d.addrs();
+        let deadline = Instant::now() + Duration::from_secs(30);
+        loop {
+            let (_, text) = http_get(http, "/metrics");
+            let count = |reason: &str| {
+                metric(
+                    &text,
+                    &format!(
+                        "skycompass_input_errors_total{{source=\"replay\",reason=\"{reason}\"}}"
+                    ),
+                )
+                .unwrap_or(0.0)
+            };
+            let solved = metric(&text, "skycompass_frames_solved_total").unwrap_or(0.0);
+            if reasons.iter().all(|r| count(r) >= 1.0) && solved >= 16.0 {
+                break;
+            }
+            assert!(Instant::now() < deadline, "{name}: {text}");
+            std::thread::sleep(Duration::from_millis(100));
+        }
+        d.signal("TERM");
+        assert_eq!(d.wait_exit(Duration::from_secs(10)), 0, "{name}");
+        // evaluate: the 16 good frames, and what was lost, said.
+        let out = dir.path().join(format!("ev-{name}"));
+        let o = Command::new(env!("CARGO_BIN_EXE_skycompass"))
+            .args(["evaluate", "--recording", &s(&path)])
+            .args(["--config", &s(&fixture_dir().join("skycompass.toml"))])
+            .args(["--out", &s(&out), "--fovs", "88", "--figure-frames", "0"])
+            .output()
+            .unwrap();
+        let text = String::from_utf8_lossy(&[o.stdout, o.stderr].concat()).into_owned();
+        assert_eq!(o.status.code(), Some(0), "{name}: {text}");
+        assert!(text.contains(reported), "{name}: {text}");
+        let v: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(out.join("evaluation.json")).unwrap())
+                .unwrap();
+        assert_eq!(v["frames"], 16, "{name}");
+    }
+}
+
+/// The offsets of the chunk records of an MCAP file (walking the top-level records).
+fn chunk_starts(bytes: &[u8]) -> Vec<usize> {
+    let mut pos = 8;
+    let mut out = Vec::new();
+    while pos + 9 <= bytes.len() && bytes[pos] != 0x0F {
+        let len = u64::from_le_bytes(bytes[pos + 1..pos + 9].try_into().unwrap()) as usize;
+        if bytes[pos] == 0x06 {
+            out.push(pos);
+        }
+        pos += 9 + len;
+    }
+    out
+}
+
 /// The end of the last chunk record of an MCAP file (walking the top-level records).
 fn last_chunk_end(bytes: &[u8]) -> usize {
     let mut pos = 8;
