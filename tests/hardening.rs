@@ -100,6 +100,81 @@ fn a_frame_whose_readout_is_off_the_sensor_fails_alone() {
 }
 
 #[test]
+fn frames_that_alternate_their_readout_mirroring_all_solve() {
+    use skycompass::formats::recording::{FrameMeta, RecordedMessage, Recording, RecordingWriter};
+    // The fixture with its readout mirrored on alternate frames, as a camera whose ReverseX
+    // (and, every fourth frame, ReverseY) is toggled mid-stream: the pixels mirrored and the
+    // metadata saying so. Each readout gets an engine of its own, and every frame solves to
+    // the fixture's heading.
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("mirrored.mcap");
+    let reader = Recording::open(fixture_dir().join("turning.mcap")).unwrap();
+    let mut w = RecordingWriter::create(&path).unwrap();
+    let mut n = 0usize;
+    for m in reader.messages() {
+        match m.unwrap() {
+            RecordedMessage::Frame(f) => {
+                let (x, y) = (n % 2 == 1, n % 4 == 3);
+                n += 1;
+                let mut img = f.image;
+                let bpp = img.data.len() / (img.width as usize * img.height as usize);
+                assert!(bpp == 1 || bpp == 2, "{bpp} bytes a pixel");
+                let row = img.width as usize * bpp;
+                let mut rows: Vec<Vec<u8>> = img.data.chunks(row).map(<[u8]>::to_vec).collect();
+                if x {
+                    for r in &mut rows {
+                        let mut px: Vec<&[u8]> = r.chunks(bpp).collect();
+                        px.reverse();
+                        *r = px.concat();
+                    }
+                }
+                if y {
+                    rows.reverse();
+                }
+                img.data = rows.concat();
+                let meta = FrameMeta {
+                    reverse_x: x,
+                    reverse_y: y,
+                    ..f.meta.unwrap_or_default()
+                };
+                w.write_frame(f.time, &img, &meta).unwrap();
+            }
+            RecordedMessage::Imu(i) => w
+                .write_imu(i.time, i.heading_deg, i.pitch_deg, i.roll_deg)
+                .unwrap(),
+            _ => {}
+        }
+    }
+    w.finish().unwrap();
+    assert_eq!(n, 20);
+    let out = Command::new(env!("CARGO_BIN_EXE_skycompass"))
+        .args([
+            "run",
+            "--config",
+            &s(&fixture_dir().join("skycompass.toml")),
+        ])
+        .args(["--replay", &s(&path), "--fast", "--stdout"])
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let att: Vec<serde_json::Value> = String::from_utf8_lossy(&out.stdout)
+        .lines()
+        .filter_map(|l| serde_json::from_str(l).ok())
+        .filter(|v: &serde_json::Value| v["class"] == "ATT")
+        .collect();
+    assert_eq!(att.len(), 20);
+    for (k, (v, t)) in att.iter().zip(fixture_truth()).enumerate() {
+        assert_eq!(v["status"], "valid", "frame {k}: {v}");
+        let e = (v["heading"].as_f64().unwrap() - t.heading_deg + 540.0).rem_euclid(360.0) - 180.0;
+        assert!(e.abs() < 0.3, "frame {k}: {e}°");
+    }
+}
+
+#[test]
 fn sigterm_stops_a_replay_that_waits_for_its_next_frame() {
     let dir = tempfile::tempdir().unwrap();
     // A one-hour gap at the recorded pace, and one frame in 1000 s.
