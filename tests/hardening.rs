@@ -175,6 +175,44 @@ fn frames_that_alternate_their_readout_mirroring_all_solve() {
 }
 
 #[test]
+fn an_engine_that_can_solve_nothing_is_refused_at_start_and_at_a_reload() {
+    let dir = tempfile::tempdir().unwrap();
+    let good = fixture_config(None, 20.0);
+    let mut blind = good.clone();
+    // A mask over the whole 612×512 frame: no unit is left.
+    blind.mask.polygons = vec![vec![
+        [-0.5, -0.5],
+        [611.5, -0.5],
+        [611.5, 511.5],
+        [-0.5, 511.5],
+    ]];
+    let want = "leave 0 units in the field of view, fewer than quality.min_units = 200";
+    let path = write_config(dir.path(), &blind);
+    let mut d = Daemon::start(&path, &[]);
+    assert_ne!(d.wait_exit(Duration::from_secs(10)), 0);
+    assert!(d.log_text().contains(want), "{}", d.log_text());
+    // Running: the reload is refused and the running engines keep solving.
+    write_config(dir.path(), &good);
+    let mut d = Daemon::start(&path, &[]);
+    let (_, json, _) = d.addrs();
+    d.wait_log("replay streaming", Duration::from_secs(20));
+    write_config(dir.path(), &blind);
+    d.signal("HUP");
+    let v = d.wait_log("reload refused", Duration::from_secs(10));
+    assert!(message(&v).contains(want), "{v}");
+    let att = read_json_lines(
+        std::net::TcpStream::connect(json).unwrap(),
+        "ATT",
+        3,
+        Duration::from_secs(5),
+    );
+    assert_eq!(att.len(), 3);
+    assert!(att.iter().all(|v| v["status"] == "valid"), "{att:?}");
+    d.signal("TERM");
+    assert_eq!(d.wait_exit(Duration::from_secs(10)), 0);
+}
+
+#[test]
 fn sigterm_stops_a_replay_that_waits_for_its_next_frame() {
     let dir = tempfile::tempdir().unwrap();
     // A one-hour gap at the recorded pace, and one frame in 1000 s.

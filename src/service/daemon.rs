@@ -36,6 +36,17 @@ pub enum DaemonError {
     /// The engine could not be built.
     #[error(transparent)]
     Engine(#[from] crate::engine::EngineError),
+    /// The configured sensor, lens, FOV and mask leave too few units to solve any frame.
+    #[error(
+        "the configured sensor, [lens], [optics] fov_deg and [mask] leave {units} units in the \
+         field of view, fewer than quality.min_units = {min_units}"
+    )]
+    TooFewUnits {
+        /// Units in the field of view.
+        units: usize,
+        /// `quality.min_units`.
+        min_units: usize,
+    },
     /// The configured source lacks what it needs (a replay's path, a simulator's place, the
     /// camera feature).
     #[error("source: {0}")]

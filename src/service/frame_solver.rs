@@ -84,6 +84,15 @@ impl Engines {
     pub fn build(cfg: &Config) -> Result<Self, DaemonError> {
         let calibration = cfg.load_calibration()?;
         let configured = engine_for(cfg, calibration.as_ref(), None)?;
+        // An engine that can solve no frame is refused here, at start and at a reload (which
+        // then keeps the running engines), not frame by frame.
+        let units = configured.units_in_fov();
+        if units < cfg.quality.min_units {
+            return Err(DaemonError::TooFewUnits {
+                units,
+                min_units: cfg.quality.min_units,
+            });
+        }
         Ok(Self {
             tuning: cfg.clone(),
             calibration,
