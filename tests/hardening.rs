@@ -234,6 +234,20 @@ fn sigterm_stops_a_replay_that_waits_for_its_next_frame() {
         let took = t0.elapsed();
         assert!(took < Duration::from_secs(3), "{recording}: {took:?}");
     }
+    // The simulator at its slowest rate: one frame in 1000 s.
+    let mut cfg = fixture_config(None, 20.0);
+    cfg.source.kind = skycompass::daemon_config::SourceKind::Simulator;
+    cfg.source.simulator.rate_hz = skycompass::daemon_config::MIN_RATE_HZ;
+    cfg.source.simulator.scale = 4;
+    let path = write_config(dir.path(), &cfg);
+    let mut d = Daemon::start(&path, &[]);
+    d.wait_log("publishing", Duration::from_secs(20));
+    std::thread::sleep(Duration::from_millis(1500));
+    let t0 = Instant::now();
+    d.signal("TERM");
+    assert_eq!(d.wait_exit(Duration::from_secs(5)), 0, "simulator");
+    let took = t0.elapsed();
+    assert!(took < Duration::from_secs(3), "simulator: {took:?}");
 }
 
 #[test]
@@ -427,6 +441,52 @@ fn evaluate_uses_every_good_frame_unless_strict() {
         stderr.contains("no frame can be read") && stderr.contains("truncated"),
         "{stderr}"
     );
+}
+
+#[test]
+fn many_bad_messages_are_all_counted_and_the_first_ten_logged() {
+    // The fixture with 15 of its 20 images cut to their first 1,000 bytes, written by the
+    // mcap crate's own writer.
+    let dir = tempfile::tempdir().unwrap();
+    let bytes = std::fs::read(fixture_dir().join("turning.mcap")).unwrap();
+    let path = dir.path().join("many_bad.mcap");
+    let mut w = mcap::Writer::new(std::io::BufWriter::new(
+        std::fs::File::create(&path).unwrap(),
+    ))
+    .unwrap();
+    let mut cut = 0;
+    for m in mcap::MessageStream::new(&bytes).unwrap() {
+        let mut m = m.unwrap();
+        if m.channel.topic == "/camera/image_raw" && cut < 15 {
+            cut += 1;
+            m.data = std::borrow::Cow::Owned(m.data[..1000].to_vec());
+        }
+        w.write(&m).unwrap();
+    }
+    w.finish().unwrap();
+    drop(w);
+    assert_eq!(cut, 15);
+    let o = Command::new(env!("CARGO_BIN_EXE_skycompass"))
+        .args(["evaluate", "--recording", &s(&path)])
+        .args(["--config", &s(&fixture_dir().join("skycompass.toml"))])
+        .args(["--out", &s(&dir.path().join("ev")), "--fovs", "88"])
+        .args(["--figure-frames", "0"])
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(o.status.success(), "{err}");
+    let logged = err
+        .lines()
+        .filter(|l| l.contains("WARN") && l.contains("skipped: "))
+        .count();
+    assert_eq!(logged, 10, "{err}");
+    assert!(
+        err.contains(
+            "skipped more than 10 unreadable parts of the recording: the rest are counted"
+        ),
+        "{err}"
+    );
+    assert!(err.contains("skipped 15 unreadable messages"), "{err}");
 }
 
 #[test]

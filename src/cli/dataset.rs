@@ -84,10 +84,31 @@ pub struct DatasetArgs {
 #[derive(Debug, Clone, Default)]
 pub struct Unreadable {
     kinds: BTreeMap<&'static str, (u64, String)>,
+    /// Errors noted so far.
+    errors: u64,
 }
 
+/// The unreadable messages of a recording logged one by one; the rest are counted in the
+/// summary's lines only.
+const LOGGED_UNREADABLE: u64 = 10;
+
 impl Unreadable {
-    /// Notes one error (standing for `error.skipped_messages()` messages).
+    /// Notes one error (standing for `error.skipped_messages()` messages), logging the first
+    /// [`LOGGED_UNREADABLE`] of them and then once that the rest are only counted.
+    fn note(&mut self, error: &RecordingError) {
+        self.errors += 1;
+        if self.errors <= LOGGED_UNREADABLE {
+            tracing::warn!("skipped: {error}");
+        } else if self.errors == LOGGED_UNREADABLE + 1 {
+            tracing::warn!(
+                "skipped more than {LOGGED_UNREADABLE} unreadable parts of the recording: the \
+                 rest are counted in the summary, not logged"
+            );
+        }
+        self.add(error);
+    }
+
+    /// Counts one error (standing for `error.skipped_messages()` messages).
     fn add(&mut self, error: &RecordingError) {
         let kind = match error {
             RecordingError::Message { .. } => "unreadable messages",
@@ -448,8 +469,7 @@ impl Dataset {
                         return Err(usage(format!("{e} (--strict: the recording is refused)")))
                     }
                     Err(e) => {
-                        tracing::warn!("skipped: {e}");
-                        unreadable.add(&e);
+                        unreadable.note(&e);
                         continue;
                     }
                 };

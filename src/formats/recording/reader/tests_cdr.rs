@@ -8,11 +8,11 @@ use crate::formats::recording::cdr::{
     self, CameraInfoMsg, FrameMetadataMsg, Header, HeadingMsg, Time,
 };
 use crate::formats::recording::writer::{
-    CAMERA_INFO_SCHEMA, FRAME_METADATA_SCHEMA, HEADING_SCHEMA, IMAGE_SCHEMA,
+    CAMERA_INFO_SCHEMA, FRAME_METADATA_SCHEMA, HEADING_SCHEMA, IMAGE_SCHEMA, IMU_SCHEMA,
 };
 use crate::formats::recording::{
     FrameMeta, MetadataRecord, RecordedMessage, RecordingError, RecordingWriter, CAMERA_INFO_TOPIC,
-    HEADING_TOPIC, IMAGE_TOPIC, METADATA_TOPIC,
+    HEADING_TOPIC, IMAGE_TOPIC, IMU_TOPIC, METADATA_TOPIC,
 };
 use crate::optics::Lens;
 use crate::pixel::PixelFormat;
@@ -103,6 +103,7 @@ fn write_raw(path: &std::path::Path, messages: &[(&str, &str, u64, Vec<u8>)]) {
             "skycompass_msgs/msg/HeadingSolution" => HEADING_SCHEMA,
             "sensor_msgs/msg/CameraInfo" => CAMERA_INFO_SCHEMA,
             "sensor_msgs/msg/Image" => IMAGE_SCHEMA,
+            "sensor_msgs/msg/Imu" => IMU_SCHEMA,
             _ => "string data\n",
         };
         let id = *channels
@@ -231,4 +232,64 @@ fn a_bad_cdr_message_on_any_channel_costs_only_itself() {
     };
     assert_eq!(value["heading_deg"], 42.0);
     assert_eq!(time.timestamp_nanos_opt(), Some(60));
+}
+
+#[test]
+fn an_imu_sample_with_a_zero_or_non_finite_quaternion_costs_only_itself() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("imu.mcap");
+    let imu = |orientation: [f64; 4], sec: i32| {
+        let mut cov = [0.0; 9];
+        cov[0] = 1e-4;
+        let mut unused = [0.0; 9];
+        unused[0] = -1.0;
+        cdr::encode_imu(&cdr::ImuMsg {
+            header: Header {
+                stamp: Time { sec, nanosec: 0 },
+                frame_id: "base_link".into(),
+            },
+            orientation,
+            orientation_covariance: cov,
+            angular_velocity: [0.0; 3],
+            angular_velocity_covariance: unused,
+            linear_acceleration: [0.0; 3],
+            linear_acceleration_covariance: unused,
+        })
+    };
+    const I: &str = "sensor_msgs/msg/Imu";
+    let level = [0.0, 0.0, 0.0, 1.0];
+    write_raw(
+        &path,
+        &[
+            (IMU_TOPIC, I, 10, imu(level, 1)),
+            (IMU_TOPIC, I, 20, imu([f64::NAN, 0.0, 0.0, 1.0], 2)),
+            (IMU_TOPIC, I, 30, imu([0.0; 4], 3)),
+            (IMU_TOPIC, I, 40, imu([0.0, 0.0, f64::INFINITY, 1.0], 4)),
+            (IMU_TOPIC, I, 50, imu(level, 5)),
+        ],
+    );
+    let (msgs, errors) = collect(&path);
+    let good: Vec<i64> = msgs
+        .iter()
+        .map(|m| match m {
+            RecordedMessage::Imu(i) => i.time.timestamp(),
+            other => panic!("{other:?}"),
+        })
+        .collect();
+    assert_eq!(good, [1, 5]);
+    assert_eq!(errors.len(), 3, "{errors:?}");
+    for (e, t) in errors.iter().zip([20u64, 30, 40]) {
+        match e {
+            RecordingError::Message {
+                topic,
+                log_time_ns,
+                reason,
+                ..
+            } => {
+                assert_eq!((topic.as_str(), *log_time_ns), (IMU_TOPIC, t));
+                assert!(reason.contains("is zero or not finite"), "{reason}");
+            }
+            other => panic!("{other}"),
+        }
+    }
 }
