@@ -831,16 +831,19 @@ fn a_first_live_fix_the_sky_refutes_gives_status_v_for_the_position() {
         assert_eq!(v["status"], "invalid", "{v}");
         assert!(
             error.starts_with("live position refused: the sky puts the sun ")
-                && error.contains("the fix (-48.1370, -168.4250) cannot be where the camera is"),
+                && error.contains("the live fix (-48.1370, -168.4250) ")
+                && error.ends_with("the fix cannot be where the camera is"),
             "{v}"
         );
     }
     // Named as the position, not as the fit's elevation; the fix itself was taken.
-    assert_eq!(failed("sun_elevation"), 0.0);
-    assert_eq!(
-        count("skycompass_input_errors_total{source=\"position\"}"),
-        0.0
-    );
+    let (_, text) = http_get(http, "/metrics");
+    for zero in [
+        "skycompass_frames_failed_total{reason=\"sun_elevation\"}",
+        "skycompass_input_errors_total{source=\"position\"}",
+    ] {
+        assert_eq!(metric(&text, zero), Some(0.0), "{zero}: {text}");
+    }
     d.signal("TERM");
     assert_eq!(d.wait_exit(Duration::from_secs(10)), 0);
 }

@@ -4,7 +4,7 @@
 //! image, read then), each with an error naming the key and the reason.
 
 use super::{invalid, ConfigError};
-use crate::formats::frame_file::{load_frame_with, LoadOptions};
+use crate::formats::frame_file::{load_frame_with, FrameFileError, LoadOptions};
 use crate::measure::SensorMask;
 use serde::{Deserialize, Serialize};
 use std::path::PathBuf;
@@ -67,7 +67,20 @@ impl MaskSection {
                         format!("mask.file: cannot read the mask image: {e}"),
                     )
                 };
-                let img = load_frame_with(path, &options).map_err(|e| cannot(&e))?;
+                let img = load_frame_with(path, &options).map_err(|e| match e {
+                    // The size said as a mask's, not as a frame's against the sensor.
+                    FrameFileError::Size { width, height, .. } => invalid(
+                        "mask.file",
+                        format!(
+                            "mask.file: {}: the mask is {width}×{height} pixels but the frames \
+                             are {}×{}",
+                            path.display(),
+                            frame.0,
+                            frame.1
+                        ),
+                    ),
+                    other => cannot(&other),
+                })?;
                 let f = img.as_frame().map_err(|e| cannot(&e))?;
                 let samples = (0..img.height).flat_map(|v| (0..img.width).map(move |u| (u, v)));
                 let m = SensorMask::from_samples(
@@ -118,8 +131,8 @@ mod tests {
         .unwrap_err()
         .to_string();
         assert!(
-            e.starts_with("mask.file: cannot read the mask image: ")
-                && e.contains("mask.png: PNG frame is 8×6 raw pixels, inconsistent"),
+            e.starts_with("mask.file: ")
+                && e.ends_with("mask.png: the mask is 8×6 pixels but the frames are 16×12"),
             "{e}"
         );
         // Not a regular file: refused before anything is read (a FIFO would block).
@@ -148,7 +161,10 @@ mod tests {
         .load((8, 6))
         .unwrap_err()
         .to_string();
-        assert!(e.contains("200000×200000 raw pixels, inconsistent"), "{e}");
+        assert!(
+            e.ends_with("big.pgm: the mask is 200000×200000 pixels but the frames are 8×6"),
+            "{e}"
+        );
         let e = MaskSection {
             file: Some(dir.path().join("missing.png")),
             polygons: vec![],

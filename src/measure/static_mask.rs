@@ -94,6 +94,12 @@ impl SensorMask {
     /// bounds [−0.5, width − 0.5] × [−0.5, height − 0.5]).
     pub fn from_polygons(polygons: &[Vec<[f64; 2]>], frame: (u32, u32)) -> Result<Self, MaskError> {
         let (w, h) = frame;
+        if w == 0 || h == 0 {
+            return Err(MaskError::Polygon {
+                index: 0,
+                reason: format!("the frame is {w}×{h} pixels"),
+            });
+        }
         if polygons.len() > MAX_MASK_POLYGONS {
             return Err(MaskError::TooMany {
                 what: "polygons",

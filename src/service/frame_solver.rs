@@ -350,40 +350,45 @@ impl FrameSolver {
             },
             (None, Err(why)) => undecodable(why),
         };
-        // The sky's sun elevation against the one a live input led to: the input is what
-        // the sky refutes (a first fix in range but nowhere near the camera, which no jump
-        // check can see), named as the reason. With both live, the position is named first.
-        if let Some(SolveFailure::SunElevation {
-            fitted_deg,
-            expected_deg,
-            tolerance_deg,
-        }) = solution.error
+        // The sky's sun elevation against the one the live fix gives: the fix is what the
+        // sky refutes (a first fix in range but nowhere near the camera, which no jump check
+        // can see) where nothing else is in doubt, that is where the configured [location]
+        // agrees with the sky, or where there is none (and then the clock may be as wrong).
+        // Otherwise the disagreement stays the fit's (a wrong clock, lens or tilt).
+        if let (
+            Some(SolveFailure::SunElevation {
+                fitted_deg,
+                expected_deg,
+                tolerance_deg,
+            }),
+            Some(p),
+        ) = (&solution.error, live_position)
         {
-            let seen = format!(
-                "the sky puts the sun {fitted_deg:.1}° above the horizon, {} {expected_deg:.1}° \
-                 (tolerance {tolerance_deg:.1}°)",
-                if live_position.is_some() {
-                    "the live position"
-                } else {
-                    "with the live attitude, SPA"
-                }
-            );
-            if let Some(p) = live_position {
+            let (fitted, expected, tolerance) = (*fitted_deg, *expected_deg, *tolerance_deg);
+            let at_location = self.static_position.map(|q| {
+                crate::geometry::sun::sun_position(
+                    &frame.capture_time,
+                    &q,
+                    Some(Default::default()),
+                )
+                .map_or(f64::NAN, |s| s.elevation_deg)
+            });
+            let (lo, hi) = self.engines.configured().config().solver.bounds.beta;
+            let (lo, hi) = (lo.to_degrees(), hi.to_degrees());
+            let agrees = |e: f64| (fitted - e.clamp(lo, hi)).abs() <= tolerance;
+            let blame = match at_location {
+                None => Some(" (or the clock is wrong)"),
+                Some(e) if agrees(e) => Some(""),
+                Some(_) => None,
+            };
+            if let Some(also) = blame {
                 solution.error = Some(SolveFailure::Position {
                     detail: format!(
-                        "{seen}: the fix ({:.4}, {:.4}) cannot be where the camera is{}",
-                        p.lat,
-                        p.lon,
-                        if live_tilt {
-                            " (or the live attitude is wrong)"
-                        } else {
-                            ""
-                        }
+                        "the sky puts the sun {fitted:.1}° above the horizon, the live fix \
+                         ({:.4}, {:.4}) {expected:.1}° (tolerance {tolerance:.1}°): the fix \
+                         cannot be where the camera is{also}",
+                        p.lat, p.lon
                     ),
-                });
-            } else if live_tilt && tilt_of(&attitude).is_some() {
-                solution.error = Some(SolveFailure::Attitude {
-                    message: format!("live $PASHR refuted by the sky: {seen}"),
                 });
             }
         }
