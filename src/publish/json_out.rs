@@ -234,6 +234,10 @@ impl ClientSession for GpsdSession {
         self.watching.then(|| att_line(r))
     }
 
+    fn streams(&self) -> bool {
+        self.watching
+    }
+
     fn command(&mut self, cmd: &str, shared: &Shared) -> Vec<String> {
         let name_end = cmd
             .find(|c: char| !(c.is_ascii_alphabetic() || c == '?'))

@@ -509,6 +509,9 @@ pub(crate) trait ClientSession: Send {
     fn report(&mut self, r: &HeadingReport) -> Option<String>;
     /// The answer to one command (a `;`- or newline-terminated piece of client input).
     fn command(&mut self, cmd: &str, shared: &Shared) -> Vec<String>;
+    /// Whether reports are sent to this client as they come. One that closes its sending
+    /// side while this is false can never be sent anything again, so it is closed.
+    fn streams(&self) -> bool;
 }
 
 /// Makes a new client's session.
@@ -734,8 +737,12 @@ async fn serve_client(
                 Err(broadcast::error::RecvError::Closed) => end = Some(ClientEnd::Shutdown),
             },
             r = rd.read(&mut buf), if reading => match r {
-                // Half-closed: the client may still read.
-                Ok(0) => reading = false,
+                // Half-closed: a client that is sent reports may still read them. One that
+                // is not (a gpsd client that never asked to watch) is closed, after what it
+                // was answered: else a client gone without a word would hold its slot and
+                // its socket (in CLOSE-WAIT) for ever, since nothing is ever written to it.
+                Ok(0) if session.streams() => reading = false,
+                Ok(0) => end = Some(ClientEnd::Shutdown),
                 Ok(n) => match split_commands(&mut pending, &buf[..n]) {
                     Ok(cmds) => {
                         for cmd in cmds {

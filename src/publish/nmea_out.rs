@@ -55,6 +55,9 @@ impl ClientSession for NmeaSession {
     fn command(&mut self, _cmd: &str, _shared: &Shared) -> Vec<String> {
         Vec::new()
     }
+    fn streams(&self) -> bool {
+        true
+    }
 }
 
 /// Emits at most one warning per interval, counting what it held back.

@@ -260,6 +260,45 @@ async fn json_tcp_speaks_the_gpsd_protocol() {
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_gpsd_client_that_leaves_without_watching_is_closed_and_one_that_watches_is_not() {
+    bounded(async {
+        let (p, metrics, _) = start_with(local_config()).await;
+        let addr = p.local_addrs().json_tcp.unwrap();
+        // Leaves after one answer, never having watched: its socket and slot are freed.
+        // (Closed only on its side, it was held in CLOSE-WAIT for as long as the daemon ran:
+        // nothing is written to a client that does not watch, so nothing noticed.)
+        let mut gone = BufReader::new(TcpStream::connect(addr).await.unwrap());
+        assert_eq!(read_json(&mut gone).await["class"], "VERSION");
+        until("1 client", || metrics.tcp_clients() == 1).await;
+        send(&mut gone, "?POLL;\n").await;
+        gone.get_mut().shutdown().await.unwrap();
+        // What it asked for is still sent, then the daemon closes.
+        assert_eq!(read_json(&mut gone).await["class"], "POLL");
+        let mut rest = Vec::new();
+        gone.read_to_end(&mut rest).await.unwrap();
+        assert!(rest.is_empty(), "{}", String::from_utf8_lossy(&rest));
+        until("no client", || metrics.tcp_clients() == 0).await;
+        // Watches, then closes its sending side: it still gets every report.
+        let mut w = BufReader::new(TcpStream::connect(addr).await.unwrap());
+        assert_eq!(read_json(&mut w).await["class"], "VERSION");
+        send(&mut w, "?WATCH={\"enable\":true,\"json\":true};").await;
+        assert_eq!(read_json(&mut w).await["class"], "DEVICES");
+        assert_eq!(read_json(&mut w).await["class"], "WATCH");
+        w.get_mut().shutdown().await.unwrap();
+        tokio::time::sleep(Duration::from_millis(100)).await;
+        p.publish(report(8, Some(12.5)));
+        let v = read_json(&mut w).await;
+        assert_eq!(
+            (v["class"].as_str(), v["heading"].as_f64()),
+            (Some("ATT"), Some(12.5))
+        );
+        assert_eq!(metrics.tcp_clients(), 1);
+        p.shutdown().await;
+    })
+    .await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn stuck_client_does_not_block_others() {
     bounded(async {
         let mut cfg = local_config();
