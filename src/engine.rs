@@ -715,7 +715,8 @@ impl Engine {
             Some(f) => (f, None),
             None => {
                 mode = SolveMode::Cold;
-                let (a, b) = solver::solve_cold(&self.meas.fit, scfg);
+                let (fit, helper) = self.meas.fit_and_helper();
+                let (a, b) = solver::solve_cold(fit, scfg, helper);
                 (a, Some(b))
             }
         };
@@ -744,8 +745,9 @@ impl Engine {
                 self.prior = None;
                 return HeadingSolution::failed(failure, used, rejected);
             }
-            best = solver::refine_full(&self.meas.fit, &best, scfg);
-            alt = alt.map(|b| solver::refine_full(&self.meas.fit, &b, scfg));
+            let (fit, helper) = self.meas.fit_and_helper();
+            best = solver::refine_full(fit, &best, scfg, helper);
+            alt = alt.map(|b| solver::refine_full(fit, &b, scfg, helper));
         }
         let (used, rejected) = (self.meas.fit.len(), self.meas.rejected);
         let usable = usable_fraction(used, &rejected);
@@ -758,7 +760,8 @@ impl Engine {
             if mode == SolveMode::Tracking {
                 // The tracked solution sits on the dark half: search again.
                 mode = SolveMode::Cold;
-                let (a, b) = solver::solve_cold(&self.meas.fit, scfg);
+                let (fit, helper) = self.meas.fit_and_helper();
+                let (a, b) = solver::solve_cold(fit, scfg, helper);
                 best = a;
                 alt = Some(b);
                 side = sun_side(&self.meas, best.params.chi);
@@ -766,7 +769,8 @@ impl Engine {
             if side.contrast < 0.0 {
                 if let Some(b) = alt.take() {
                     alt = Some(best);
-                    best = solver::refine_full(&self.meas.fit, &b, scfg);
+                    let (fit, helper) = self.meas.fit_and_helper();
+                    best = solver::refine_full(fit, &b, scfg, helper);
                     side = sun_side(&self.meas, best.params.chi);
                 }
             }

@@ -495,8 +495,10 @@ pub fn coarse_search(data: &FitData, cfg: &SolverConfig) -> (Vec<Params>, Params
 }
 
 /// A cold solve: coarse search, refinement on a subsample, then on all units. Returns the best
-/// fit and the best fit of the opposite half turn.
-pub fn solve_cold(data: &FitData, cfg: &SolverConfig) -> (Fit, Fit) {
+/// fit and the best fit of the opposite half turn. The refinements on every unit run their
+/// passes in two halves where `helper` has a thread (the subsample's stay on this one: a few
+/// thousand units are not worth a hand-off).
+pub fn solve_cold(data: &FitData, cfg: &SolverConfig, helper: &mut Helper) -> (Fit, Fit) {
     let sub = data.subsample(cfg.subsample_units);
     let (seeds, b) = coarse_search(&sub, cfg);
     // The turbidity trades against the sun's elevation when a neutral point is near the
@@ -523,7 +525,7 @@ pub fn solve_cold(data: &FitData, cfg: &SolverConfig) -> (Fit, Fit) {
         }
     }
     let Some(fa) = fa else {
-        let f = refine(data, b, cfg, cfg.max_iterations);
+        let f = refine_split(data, b, cfg, helper);
         return (f, f);
     };
     let fb = refine(&sub, b, cfg, cfg.max_iterations * 2);
@@ -545,7 +547,7 @@ pub fn solve_cold(data: &FitData, cfg: &SolverConfig) -> (Fit, Fit) {
     } else {
         (fa, fb)
     };
-    let mut best = refine(data, first.params, cfg, cfg.max_iterations);
+    let mut best = refine_split(data, first.params, cfg, helper);
     // A neutral point near the zenith leaves narrow side valleys about a degree wide in χ:
     // probe both sides and keep the lowest.
     for offset in [-1.5f64, 1.5] {
@@ -553,7 +555,7 @@ pub fn solve_cold(data: &FitData, cfg: &SolverConfig) -> (Fit, Fit) {
             chi: best.params.chi + offset.to_radians(),
             ..best.params
         };
-        let f = refine(data, start, cfg, cfg.max_iterations);
+        let f = refine_split(data, start, cfg, helper);
         if f.cost < best.cost {
             best = f;
         }
@@ -561,9 +563,15 @@ pub fn solve_cold(data: &FitData, cfg: &SolverConfig) -> (Fit, Fit) {
     (best, second)
 }
 
-/// Refines a (subsample) fit on every unit.
-pub fn refine_full(data: &FitData, fit: &Fit, cfg: &SolverConfig) -> Fit {
-    refine(data, fit.params, cfg, cfg.max_iterations)
+/// Refines a (subsample) fit on every unit, its passes in two halves where `helper` has a
+/// thread.
+pub fn refine_full(data: &FitData, fit: &Fit, cfg: &SolverConfig, helper: &mut Helper) -> Fit {
+    refine_split(data, fit.params, cfg, helper)
+}
+
+/// [`refine`] with `cfg.max_iterations`, its passes in two halves where `helper` has a thread.
+fn refine_split(data: &FitData, start: Params, cfg: &SolverConfig, helper: &mut Helper) -> Fit {
+    refine_from(data, start, cfg, cfg.max_iterations, f64::INFINITY, helper).unwrap_or_else(|f| f)
 }
 
 #[cfg(test)]
@@ -576,6 +584,8 @@ mod tests {
         let mut d = FitData::default();
         let n = 60;
         for i in 0..n {
+            // A cluster a row, as the measurement marks its sensor tiles' rows.
+            d.mark_cluster();
             for j in 0..n {
                 let z = C64::new(
                     radius * (2.0 * i as f64 / (n - 1) as f64 - 1.0),
@@ -644,6 +654,8 @@ mod tests {
 
     #[test]
     fn cold_solve_finds_the_truth_for_every_model() {
+        let mut two = Helper::new();
+        assert!(two.is_parallel());
         for (model, atmos) in [
             (
                 ModelKind::ImprovedBerry,
@@ -676,7 +688,19 @@ mod tests {
                     k_prior_sigma: 0.0,
                     ..SolverConfig::default()
                 };
-                let (fit, alt) = solve_cold(&data, &cfg);
+                let (fit, alt) = solve_cold(&data, &cfg, &mut Helper::serial());
+                // On two threads the full-data passes sum the same terms in another order.
+                let (fit2, alt2) = solve_cold(&data, &cfg, &mut two);
+                let apart = |a: &Fit, b: &Fit| {
+                    crate::geometry::angles::wrap_pi(a.params.chi - b.params.chi)
+                        .abs()
+                        .max((a.params.beta - b.params.beta).abs())
+                };
+                assert!(
+                    apart(&fit, &fit2) < 1e-9,
+                    "{model:?} χ {chi_deg}: two threads"
+                );
+                assert!(apart(&alt, &alt2) < 1e-9, "{model:?} χ {chi_deg}: partner");
                 let err = crate::geometry::angles::wrap_pi(fit.params.chi - truth.chi).to_degrees();
                 assert!(err.abs() < 1e-4, "{model:?} χ {chi_deg}: error {err}°");
                 assert!((fit.params.beta - truth.beta).abs() < 1e-4);
