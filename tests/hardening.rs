@@ -225,14 +225,7 @@ fn sigterm_stops_a_replay_that_waits_for_its_next_frame() {
         cfg.source.replay.speed = speed;
         cfg.source.replay.looping = false;
         let path = write_config(dir.path(), &cfg);
-        let mut d = Daemon::start(&path, &[]);
-        d.wait_log("replay streaming", Duration::from_secs(20));
-        std::thread::sleep(Duration::from_millis(1500));
-        let t0 = Instant::now();
-        d.signal("TERM");
-        assert_eq!(d.wait_exit(Duration::from_secs(5)), 0, "{recording}");
-        let took = t0.elapsed();
-        assert!(took < Duration::from_secs(3), "{recording}: {took:?}");
+        terminates_while_waiting(&path, "replay streaming", recording);
     }
     // The simulator at its slowest rate: one frame in 1000 s.
     let mut cfg = fixture_config(None, 20.0);
@@ -240,14 +233,20 @@ fn sigterm_stops_a_replay_that_waits_for_its_next_frame() {
     cfg.source.simulator.rate_hz = skycompass::daemon_config::MIN_RATE_HZ;
     cfg.source.simulator.scale = 4;
     let path = write_config(dir.path(), &cfg);
-    let mut d = Daemon::start(&path, &[]);
-    d.wait_log("publishing", Duration::from_secs(20));
+    terminates_while_waiting(&path, "publishing", "simulator");
+}
+
+/// Starts the daemon on `config`, lets it wait for its next frame 1.5 s after the log line
+/// `ready`, and requires SIGTERM to end it, exit 0, within 3 s.
+fn terminates_while_waiting(config: &Path, ready: &str, label: &str) {
+    let mut d = Daemon::start(config, &[]);
+    d.wait_log(ready, Duration::from_secs(20));
     std::thread::sleep(Duration::from_millis(1500));
     let t0 = Instant::now();
     d.signal("TERM");
-    assert_eq!(d.wait_exit(Duration::from_secs(5)), 0, "simulator");
+    assert_eq!(d.wait_exit(Duration::from_secs(5)), 0, "{label}");
     let took = t0.elapsed();
-    assert!(took < Duration::from_secs(3), "simulator: {took:?}");
+    assert!(took < Duration::from_secs(3), "{label}: {took:?}");
 }
 
 #[test]
