@@ -60,6 +60,32 @@ pub struct EngineConfig {
     pub static_mask: Option<std::sync::Arc<SensorMask>>,
     /// The sun disc as a measurement.
     pub sun_disc: SunDiscConfig,
+    /// How the fit follows the sky from frame to frame.
+    pub tracking: TrackingConfig,
+}
+
+/// How the engine follows the sky from one frame to the next, and searches when it has lost it.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct TrackingConfig {
+    /// Frames without a fit (too little sky under leaves or cloud, a fit refused) over which
+    /// the last good fit is still the next frame's start: a vehicle that passes under a tree
+    /// picks the sky up again where it left it, without a cold search.
+    pub max_gap_frames: usize,
+    /// While the track is lost, a cold search runs at most once in this many frames after one
+    /// that found nothing (1: on every frame); the frames between are published invalid with
+    /// the reason `lost`. Keeps a long stretch of sky the model cannot explain from costing a
+    /// cold search on every frame.
+    pub cold_search_interval_frames: usize,
+}
+
+impl Default for TrackingConfig {
+    /// About 5 s of gap and a cold search every half second while lost, at 22 frames/s.
+    fn default() -> Self {
+        Self {
+            max_gap_frames: 110,
+            cold_search_interval_frames: 11,
+        }
+    }
 }
 
 impl Default for EngineConfig {
@@ -79,6 +105,7 @@ impl Default for EngineConfig {
             min_usable_sky_fraction: 0.1,
             static_mask: None,
             sun_disc: SunDiscConfig::default(),
+            tracking: TrackingConfig::default(),
         }
     }
 }
@@ -232,6 +259,15 @@ pub enum SolveFailure {
         /// The disagreement in words, with the figures.
         detail: String,
     },
+    /// The track is lost (no fit from the last good one) and the last cold search, a few
+    /// frames ago, found none: the frame waits for the next
+    /// ([`TrackingConfig::cold_search_interval_frames`]).
+    Lost {
+        /// Frames since the cold search that found nothing.
+        frames_since_search: usize,
+        /// Frames between cold searches while lost.
+        interval_frames: usize,
+    },
 }
 
 impl std::fmt::Display for SolveFailure {
@@ -311,6 +347,14 @@ impl std::fmt::Display for SolveFailure {
                 100.0 * required
             ),
             SolveFailure::SunDisc { detail } => write!(f, "integrity: {detail}"),
+            SolveFailure::Lost {
+                frames_since_search,
+                interval_frames,
+            } => write!(
+                f,
+                "lost: no track to follow, and the cold search {frames_since_search} frame(s) ago found no fit; the next in {} frame(s) (tracking.cold_search_interval_frames = {interval_frames})",
+                interval_frames.saturating_sub(*frames_since_search)
+            ),
         }
     }
 }
@@ -375,7 +419,8 @@ pub struct HeadingSolution {
     /// Share of the FOV's units (the static mask's included) that entered the fit: the sky
     /// that clouds, obstructions and the vehicle left usable.
     pub usable_sky_fraction: f64,
-    /// Cold search or tracking.
+    /// Cold search or tracking: how the solution, or the fit a refused frame was refused for,
+    /// was found (None: no fit was tried).
     pub mode: Option<SolveMode>,
     /// LM iterations of the final refinement.
     pub iterations: usize,
@@ -527,6 +572,10 @@ fn frame_lit_fraction(frame: &RawFrame<'_>, dark_floor: f64) -> f64 {
     lit as f64 / all as f64
 }
 
+/// Largest RMS residual of a tracked start (before the DOP mask) from which the refinement
+/// is tried, degrees: a sky with an unrelated AOP everywhere has 45°.
+const TRACK_GIVE_UP_MAX_DEG: f64 = 40.0;
+
 /// The heading engine.
 #[derive(Debug, Clone)]
 pub struct Engine {
@@ -534,10 +583,17 @@ pub struct Engine {
     geom: UnitGeometry,
     meas: Measurement,
     prior: Option<Params>,
-    /// RMS residual of the previous frame's fit, degrees.
+    /// RMS residual of the previous fit over every unit its frame measured, before the DOP
+    /// mask took thick cloud out, degrees.
     prior_rms_deg: f64,
-    /// χ change between the last two tracked frames: the next start is extrapolated by it.
+    /// χ change per frame between the last two tracked fits: the next start is extrapolated
+    /// by it.
     turn: f64,
+    /// Frames since the prior's own frame (1: the previous frame).
+    prior_age: usize,
+    /// Frames since a cold search that found nothing, while the track is lost (None: no such
+    /// search since the last fit).
+    cold_failed_ago: Option<usize>,
     /// Buffers of the sun disc search.
     disc_scratch: crate::measure::sun_disc::DiscScratch,
 }
@@ -566,6 +622,8 @@ impl Engine {
             prior: None,
             prior_rms_deg: 90.0,
             turn: 0.0,
+            prior_age: 0,
+            cold_failed_ago: None,
             disc_scratch: Default::default(),
         })
     }
@@ -580,9 +638,10 @@ impl Engine {
         self.geom.len()
     }
 
-    /// Forgets the previous frame: the next frame is solved cold.
+    /// Forgets the previous frames: the next frame is solved cold.
     pub fn reset_tracking(&mut self) {
         self.prior = None;
+        self.cold_failed_ago = None;
     }
 
     /// Whether the next frame will be refined from a prior.
@@ -609,6 +668,14 @@ impl Engine {
 
     /// Solves one frame.
     pub fn process(&mut self, frame: &RawFrame<'_>, ctx: &FrameContext) -> HeadingSolution {
+        // The track ages by a frame; a fit older than the longest gap is no start any more.
+        self.prior_age = self.prior_age.saturating_add(1);
+        if self.prior_age > self.cfg.tracking.max_gap_frames.saturating_add(1) {
+            self.prior = None;
+        }
+        if let Some(ago) = &mut self.cold_failed_ago {
+            *ago = ago.saturating_add(1);
+        }
         if frame.width() != self.cfg.sensor.width || frame.height() != self.cfg.sensor.height {
             self.prior = None;
             return HeadingSolution::failed(
@@ -659,12 +726,11 @@ impl Engine {
         let rejected = self.meas.rejected;
         let in_fov = (self.geom.len() + self.geom.masked).max(1);
         let usable = usable_fraction(used, &rejected);
+        // Too little sky is a gap in the track, not its end: the prior stays the next start.
         if let Some(failure) = self.too_little_sky(used, usable) {
-            self.prior = None;
             return HeadingSolution::failed(failure, used, rejected);
         }
         if used < self.cfg.min_units {
-            self.prior = None;
             let cause = if rejected.total() == 0 {
                 "the FOV holds too few units".to_string()
             } else if rejected.dark >= rejected.saturated && rejected.dark >= rejected.low_dop {
@@ -694,32 +760,47 @@ impl Engine {
         // A turning vehicle keeps turning: start where the last turn rate leads.
         let turn = self.turn;
         // A start that explains the sky far worse than the last frame's fit means the track is
-        // lost: search cold at once instead of iterating from there.
+        // lost: search cold at once instead of iterating from there. Both are measured before
+        // the DOP mask takes thick cloud out: on a clouded sky that residual is far above the
+        // limit of a solution, and says nothing against the track.
         let give_up = (3.0 * self.prior_rms_deg)
             .max(self.prior_rms_deg + 3.0)
-            .min(limit);
+            .min(TRACK_GIVE_UP_MAX_DEG);
+        let age = self.prior_age as f64;
         let mut tracked = self.prior.and_then(|p| {
             let start = Params {
-                chi: p.chi + turn,
+                chi: p.chi + turn * age,
                 ..p
             };
             let (fit, helper) = self.meas.fit_and_helper();
             solver::refine_tracking(fit, start, scfg, scfg.max_iterations, give_up, helper).ok()
         });
         if let Some(f) = &tracked {
-            if f.residual_rms_deg() > limit {
+            if f.residual_rms_deg() > give_up {
                 tracked = None;
             }
         }
         let (mut best, mut alt): (Fit, Option<Fit>) = match tracked {
             Some(f) => (f, None),
             None => {
+                let interval = self.cfg.tracking.cold_search_interval_frames;
+                if let Some(ago) = self.cold_failed_ago.filter(|&a| a < interval) {
+                    return HeadingSolution::failed(
+                        SolveFailure::Lost {
+                            frames_since_search: ago,
+                            interval_frames: interval,
+                        },
+                        used,
+                        rejected,
+                    );
+                }
                 mode = SolveMode::Cold;
                 let (fit, helper) = self.meas.fit_and_helper();
                 let (a, b) = solver::solve_cold(fit, scfg, helper);
                 (a, Some(b))
             }
         };
+        let unmasked_rms = best.residual_rms_deg();
         // Thick cloud the fit now shows to be far less polarized than the sky it placed: out,
         // and the fit again without it.
         let field = ModelField::new(
@@ -742,7 +823,6 @@ impl Engine {
             let rejected = self.meas.rejected;
             let usable = usable_fraction(used, &rejected);
             if let Some(failure) = self.too_little_sky(used, usable) {
-                self.prior = None;
                 return HeadingSolution::failed(failure, used, rejected);
             }
             let (fit, helper) = self.meas.fit_and_helper();
@@ -779,19 +859,28 @@ impl Engine {
 
         let rms = best.residual_rms_deg();
         if rms > limit {
-            self.prior = None;
-            return HeadingSolution::failed(
-                SolveFailure::ResidualTooLarge {
-                    residual_rms_deg: rms,
-                    limit_deg: limit,
-                },
-                used,
-                rejected,
-            );
+            // A frame the model cannot explain does not refute the last good fit, which stays
+            // the start; a cold search that found nothing waits out its interval.
+            if mode == SolveMode::Cold {
+                self.cold_failed_ago = Some(0);
+            }
+            // The search that was made, so that a log shows what a failed frame cost.
+            return HeadingSolution {
+                mode: Some(mode),
+                iterations: best.iterations,
+                ..HeadingSolution::failed(
+                    SolveFailure::ResidualTooLarge {
+                        residual_rms_deg: rms,
+                        limit_deg: limit,
+                    },
+                    used,
+                    rejected,
+                )
+            };
         }
         self.turn = match (mode, self.prior) {
             (SolveMode::Tracking, Some(p)) => {
-                let t = wrap_pi(best.params.chi - p.chi);
+                let t = wrap_pi(best.params.chi - p.chi) / age.max(1.0);
                 if t.abs() < 10f64.to_radians() {
                     t
                 } else {
@@ -801,7 +890,9 @@ impl Engine {
             _ => 0.0,
         };
         self.prior = Some(best.params);
-        self.prior_rms_deg = rms;
+        self.prior_age = 0;
+        self.cold_failed_ago = None;
+        self.prior_rms_deg = unmasked_rms;
 
         let similarity = best.similar as f64 / in_fov as f64;
         let yaw = self.cfg.sensor.mount_yaw_offset_deg;

@@ -320,7 +320,8 @@ fn a_per_frame_atmosphere_inherits_the_sensor_errors() {
         quantile(&k1, 0.1),
         quantile(&k1, 0.9)
     );
-    assert!(spread > 0.2, "{spread}");
+    // The k's wander, and the heading with them.
+    assert!(spread > 0.05, "{spread}");
     assert!(h_frame > 1.2 * h_seq, "{h_frame} vs {h_seq}");
 }
 

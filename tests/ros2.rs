@@ -253,7 +253,10 @@ fn cyclone_dds_receives_the_headings_of_the_recording_as_ros_2_imu_and_diagnosti
         assert_eq!(d["level"], 2, "{d}");
         let message = d["message"].as_str().unwrap();
         assert!(
-            message.starts_with("no valid heading:") && message.contains("residual"),
+            // Refused by the fit, or waiting for the next cold search after one that found
+            // no fit.
+            message.starts_with("no valid heading:")
+                && (message.contains("residual") || message.contains("lost:")),
             "{message}"
         );
         assert_eq!(value(d, "status"), "invalid");

@@ -629,7 +629,8 @@ impl Dataset {
     }
 
     /// The engine configuration of the frames as [`Dataset::for_each`] gives them: the full
-    /// sensor, unmirrored, which a calibration refers to.
+    /// sensor, unmirrored, which a calibration refers to; a cold search on every frame
+    /// without a track.
     pub fn engine_config(&self) -> anyhow::Result<EngineConfig> {
         let mut cfg = self
             .config
@@ -639,6 +640,8 @@ impl Dataset {
             .config
             .geometry_of((self.config.sensor.width, self.config.sensor.height), None)
             .map_err(|e| usage(e.to_string()))?;
+        // Offline no frame waits for another: every frame without a track is searched cold.
+        cfg.tracking.cold_search_interval_frames = 1;
         Ok(cfg)
     }
 

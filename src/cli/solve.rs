@@ -266,7 +266,9 @@ pub fn run(args: SolveArgs) -> anyhow::Result<()> {
             (format.map(|f| f.format.bits()), from)
         }
     };
-    let engine_cfg = cfg.engine_config().map_err(|e| usage(e.to_string()))?;
+    let mut engine_cfg = cfg.engine_config().map_err(|e| usage(e.to_string()))?;
+    // Offline no frame waits for another: every frame without a track is searched cold.
+    engine_cfg.tracking.cold_search_interval_frames = 1;
     let calibration = cfg.load_calibration().map_err(|e| usage(e.to_string()))?;
     let (width, height) = (engine_cfg.sensor.width, engine_cfg.sensor.height);
     let mut engine = Engine::new(engine_cfg, calibration.as_ref()).map_err(|e| {

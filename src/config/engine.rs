@@ -1,5 +1,5 @@
 //! The engine's sections of the configuration file (`[sensor]`, `[polarizer]`, `[optics]`,
-//! `[mount]`, `[solver]`, `[quality]`, `[calibration]`, `[location]`; `[lens]` in
+//! `[mount]`, `[solver]`, `[quality]`, `[sun_disc]`, `[tracking]`, `[calibration]`, `[location]`; `[lens]` in
 //! [`super::lens`]), their checks, and the engine configuration and sensor geometry built from
 //! them.
 
@@ -284,6 +284,29 @@ impl Default for SunDiscSection {
     }
 }
 
+/// `[tracking]`: how the fit follows the sky from frame to frame.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct TrackingSection {
+    /// Frames without a fit over which the last good fit still starts the next frame's.
+    pub max_gap_frames: usize,
+    /// While the track is lost, frames from a cold search that found nothing to the next.
+    pub cold_search_interval_frames: usize,
+}
+
+impl Default for TrackingSection {
+    fn default() -> Self {
+        let d = EngineConfig::default().tracking;
+        Self {
+            max_gap_frames: d.max_gap_frames,
+            cold_search_interval_frames: d.cold_search_interval_frames,
+        }
+    }
+}
+
+/// Most frames `[tracking]` counts: about 75 minutes at 22 frames/s.
+pub const MAX_TRACKING_FRAMES: usize = 100_000;
+
 /// `[calibration]`.
 #[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
@@ -544,6 +567,18 @@ pub(super) fn validate(cfg: &Config) -> Result<(), ConfigError> {
         false,
     )?;
     check_in("quality.min_similarity", q.min_similarity, 0.0, 1.0, false)?;
+    check_count(
+        "tracking.max_gap_frames",
+        cfg.tracking.max_gap_frames,
+        0,
+        MAX_TRACKING_FRAMES,
+    )?;
+    check_count(
+        "tracking.cold_search_interval_frames",
+        cfg.tracking.cold_search_interval_frames,
+        1,
+        MAX_TRACKING_FRAMES,
+    )?;
     check_in(
         "sun_disc.sigma_px",
         cfg.sun_disc.sigma_px,
@@ -708,6 +743,10 @@ impl Config {
             sun_disc: crate::engine::SunDiscConfig {
                 enabled: self.sun_disc.enabled,
                 sigma_px: self.sun_disc.sigma_px,
+            },
+            tracking: crate::engine::TrackingConfig {
+                max_gap_frames: self.tracking.max_gap_frames,
+                cold_search_interval_frames: self.tracking.cold_search_interval_frames,
             },
             ..EngineConfig::default()
         })

@@ -134,6 +134,8 @@ pub struct Config {
     pub quality: QualitySection,
     /// `[sun_disc]`: the sun disc as a measurement.
     pub sun_disc: SunDiscSection,
+    /// `[tracking]`: how the fit follows the sky from frame to frame.
+    pub tracking: TrackingSection,
     /// `[calibration]`: per-unit sensor calibration.
     pub calibration: CalibrationSection,
     /// `[mask]`: the vehicle's own parts in view.

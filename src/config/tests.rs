@@ -503,6 +503,8 @@ fn all_key_bounds() -> Vec<KeyBounds> {
         float("quality.min_usable_sky_fraction", 0.0, 1.0, CLOSED),
         float("quality.max_residual_chi2", 0.0, 1e9, OPEN_LO),
         float("sun_disc.sigma_px", 0.01, 100.0, CLOSED),
+        int("tracking.max_gap_frames", 0.0, 100_000.0),
+        int("tracking.cold_search_interval_frames", 1.0, 100_000.0),
         float("sensor.full_well_e", 1.0, 1e9, CLOSED),
         float("sensor.read_noise_e", 0.0, 1e6, CLOSED),
         float("solver.k_prior_sigma", 0.0, 100.0, CLOSED),

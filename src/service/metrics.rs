@@ -49,11 +49,13 @@ pub enum FailReason {
     /// [`SolveFailure::SunDisc`]: the sun disc disagrees with the solution, an integrity
     /// failure.
     SunDisc,
+    /// [`SolveFailure::Lost`]: the track is lost and the next cold search not yet due.
+    Lost,
 }
 
 impl FailReason {
     /// Every reason, in label order.
-    pub const ALL: [FailReason; 15] = [
+    pub const ALL: [FailReason; 16] = [
         FailReason::FrameSize,
         FailReason::TooFewUnits,
         FailReason::ResidualTooLarge,
@@ -69,6 +71,7 @@ impl FailReason {
         FailReason::SunDisc,
         FailReason::Clouds,
         FailReason::Obstructed,
+        FailReason::Lost,
     ];
 
     /// The label value.
@@ -89,6 +92,7 @@ impl FailReason {
             FailReason::SunDisc => "sun_disc",
             FailReason::Clouds => "clouds",
             FailReason::Obstructed => "obstructed",
+            FailReason::Lost => "lost",
         }
     }
 
@@ -109,6 +113,7 @@ impl FailReason {
             SolveFailure::SunDisc { .. } => FailReason::SunDisc,
             SolveFailure::Clouds { .. } => FailReason::Clouds,
             SolveFailure::Obstructed { .. } => FailReason::Obstructed,
+            SolveFailure::Lost { .. } => FailReason::Lost,
         }
     }
 

@@ -30,6 +30,10 @@ pub struct CloudField {
     pub optical_depth: f64,
     /// Degree of polarization of the clouds' own scattered light.
     pub cloud_dop: f64,
+    /// Where the camera stands under the layer, east and north, in units of the layer's
+    /// height: a vehicle that drives moves it one way, a wind that carries the clouds the
+    /// other (default: the origin).
+    pub origin: [f64; 2],
     /// Offset of the noise's threshold that gives `cover`, found at construction.
     threshold: f64,
 }
@@ -43,10 +47,18 @@ impl CloudField {
             scale_deg: scale_deg.max(0.5),
             optical_depth: optical_depth.max(0.0),
             cloud_dop: 0.03,
+            origin: [0.0; 2],
             threshold: 0.0,
         };
         f.threshold = quantile_over_cone(1.0 - f.cover, |d| f.noise(d));
         f
+    }
+
+    /// The same field seen from `origin` (east, north, in layer heights; see
+    /// [`CloudField::origin`]).
+    pub fn seen_from(mut self, origin: [f64; 2]) -> Self {
+        self.origin = origin;
+        self
     }
 
     /// Overcast: every point of the sky under thick cloud.
@@ -55,7 +67,7 @@ impl CloudField {
     }
 
     fn noise(&self, d: &Vector3<f64>) -> f64 {
-        let (x, y) = layer_coordinates(d, self.scale_deg);
+        let (x, y) = layer_coordinates(d, self.scale_deg, self.origin);
         fbm(self.seed, x, y, 5)
     }
 
@@ -76,7 +88,7 @@ impl CloudField {
     /// The E-vector angle of the clouds' own light at `d`, radians: a smooth field unrelated
     /// to the sky's pattern.
     pub fn own_angle(&self, d: &Vector3<f64>) -> f64 {
-        let (x, y) = layer_coordinates(d, self.scale_deg * 0.5);
+        let (x, y) = layer_coordinates(d, self.scale_deg * 0.5, self.origin);
         std::f64::consts::PI * 2.0 * fbm(self.seed ^ 0xC10D, x, y, 2)
     }
 }
@@ -101,13 +113,21 @@ pub fn mix(sky: (f64, f64, f64), t: f64, cloud: (f64, f64, f64)) -> (f64, f64, f
     (i, (q.hypot(u) / i).clamp(0.0, 1.0), 0.5 * u.atan2(q))
 }
 
-/// Where the world direction `d` (up = z) meets a plane one unit above the camera, in units of
-/// the feature size `scale_deg` seen at the zenith. Directions at or below the horizon map far
-/// out (their noise value does not matter: the lens or the horizon hides them).
-pub(super) fn layer_coordinates(d: &Vector3<f64>, scale_deg: f64) -> (f64, f64) {
-    let up = d.z.max(0.05);
+/// Where the world direction `d` (up = z) meets a plane one unit above the camera, which
+/// stands at `origin` (east, north, in units of the plane's height), in units of the feature
+/// size `scale_deg` seen at the zenith. Directions at or below the horizon map far out (their
+/// noise value does not matter: the lens or the horizon hides them).
+pub(super) fn layer_coordinates(d: &Vector3<f64>, scale_deg: f64, origin: [f64; 2]) -> (f64, f64) {
+    let (x, y) = layer_point(d, origin);
     let s = 1.0 / scale_deg.to_radians().tan();
-    (d.x / up * s, d.y / up * s)
+    (x * s, y * s)
+}
+
+/// Where the world direction `d` meets a plane one unit above a camera standing at `origin`,
+/// east and north in units of the plane's height.
+pub(super) fn layer_point(d: &Vector3<f64>, origin: [f64; 2]) -> (f64, f64) {
+    let up = d.z.max(0.05);
+    (d.x / up + origin[0], d.y / up + origin[1])
 }
 
 /// The `q`-quantile of `f` over directions spread evenly in solid angle within

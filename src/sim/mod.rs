@@ -5,11 +5,13 @@
 
 mod brightness;
 pub mod clouds;
+pub mod drive;
 pub mod obstruction;
 mod sun_disc;
 
 pub use brightness::{cie_clear_sky, twilight_sky, SUN_GLARE_RADIUS_DEG};
 pub use clouds::CloudField;
+pub use drive::{Drive, DriveFrame, Stretch};
 pub use obstruction::{Canopy, HorizonProfile, Surface};
 pub use sun_disc::{FlareGhost, SunDisc, SUN_DISC_RADIUS_DEG};
 
@@ -589,7 +591,7 @@ pub fn render(scene: &Scene, cam: &Camera, noise_seed: u64) -> Result<RawImage, 
 /// The E-vector angle of an obstruction's reflected light at the world direction `d`,
 /// turning slowly over the surface, radians.
 fn obstruction_angle(d: &nalgebra::Vector3<f64>) -> f64 {
-    let (x, y) = clouds::layer_coordinates(d, 15.0);
+    let (x, y) = clouds::layer_coordinates(d, 15.0, [0.0; 2]);
     std::f64::consts::PI * clouds::fbm(0x0B57, x, y, 2)
 }
 

@@ -4,7 +4,7 @@
 //! weakly polarized, at a small fraction of the sky's radiance. The vehicle's own parts in view
 //! (a roof bar, an antenna) turn with the camera: [`super::Occluder`].
 
-use super::clouds::{fbm, layer_coordinates, quantile_over_cone};
+use super::clouds::{fbm, layer_coordinates, layer_point, quantile_over_cone};
 use nalgebra::Vector3;
 
 /// What an obstruction looks like: radiance relative to the clear zenith, DOP and the seed of
@@ -123,6 +123,12 @@ pub struct Canopy {
     pub scale_deg: f64,
     /// What the leaves look like.
     pub surface: Surface,
+    /// Where the camera stands under the leaves, east and north, in units of their height
+    /// above it (default: the origin).
+    pub origin: [f64; 2],
+    /// The wood's extent on the leaves' layer, `[east_min, east_max, north_min, north_max]`
+    /// in units of its height: open sky outside it (None: leaves everywhere).
+    pub extent: Option<[f64; 4]>,
     threshold: f64,
 }
 
@@ -137,6 +143,8 @@ impl Canopy {
                 radiance: 0.05,
                 dop: 0.04,
             },
+            origin: [0.0; 2],
+            extent: None,
             threshold: 0.0,
         };
         // Open where the noise is below the threshold.
@@ -144,13 +152,31 @@ impl Canopy {
         c
     }
 
+    /// The same leaves only within `extent` (see [`Canopy::extent`]).
+    pub fn within(mut self, extent: [f64; 4]) -> Self {
+        self.extent = Some(extent);
+        self
+    }
+
+    /// The same leaves seen from `origin` (see [`Canopy::origin`]).
+    pub fn seen_from(mut self, origin: [f64; 2]) -> Self {
+        self.origin = origin;
+        self
+    }
+
     fn noise(&self, d: &Vector3<f64>) -> f64 {
-        let (x, y) = layer_coordinates(d, self.scale_deg);
+        let (x, y) = layer_coordinates(d, self.scale_deg, self.origin);
         fbm(self.seed, x, y, 4)
     }
 
     /// Whether leaves block the world direction `d`.
     pub fn blocks(&self, d: &Vector3<f64>) -> bool {
+        if let Some([e0, e1, n0, n1]) = self.extent {
+            let (e, n) = layer_point(d, self.origin);
+            if d.z <= 0.0 || !(e0..=e1).contains(&e) || !(n0..=n1).contains(&n) {
+                return false;
+            }
+        }
         self.open_fraction < 1.0 && (self.open_fraction <= 0.0 || self.noise(d) >= self.threshold)
     }
 }

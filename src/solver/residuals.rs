@@ -277,6 +277,9 @@ struct Consts {
     a: f64,
     rho: f64,
     drho_dbeta: f64,
+    /// w₀² over the square of the field's scale: a unit's share of the model's polarization is
+    /// |p|² / (|p|² + lev·(1 + |ζ|²)⁴), p the product of the factors (see [`share`]).
+    lev: f64,
 }
 
 impl Consts {
@@ -286,7 +289,10 @@ impl Consts {
         let (s, c) = p.chi.sin_cos();
         let (s2, c2) = (2.0 * p.chi).sin_cos();
         let rho = sun.rho();
+        // |w| = 4·|p| / ((1 + |ζ|²)²·|den|), den the two pairs' normalisers (`sky::berry`).
+        let den = (np.n1 * np.n1 + np.k1 * np.e1 * np.e1) * (np.n2 * np.n2 + np.k2 * np.e2 * np.e2);
         Self {
+            lev: SHARE_W0 * SHARE_W0 * den * den / 16.0,
             c,
             s,
             qre: -c2,
@@ -304,8 +310,9 @@ impl Consts {
     }
 }
 
-/// The fit's objective over all units: Σ ρ(w·sin²Δ), ρ the Huber loss of the data's threshold
-/// on the normalised residual (plain Σ w·sin²Δ without one).
+/// The fit's objective over all units: Σ ρ(φ·w·sin²Δ), ρ the Huber loss of the data's
+/// threshold on the normalised residual (plain Σ φ·w·sin²Δ without one), φ the unit's share of
+/// the model's polarization (see [`share`]).
 pub fn cost(data: &FitData, p: &Params) -> f64 {
     let k = Consts::new(p);
     #[cfg(target_arch = "x86_64")]
@@ -320,6 +327,28 @@ pub fn cost(data: &FitData, p: &Params) -> f64 {
 #[target_feature(enable = "avx2")]
 unsafe fn cost_avx2(k: &Consts, data: &FitData) -> f64 {
     cost_run::<F64x4>(k, data)
+}
+
+/// The model's degree of polarization (|w|, before scaling) below which a unit's weight falls:
+/// see [`share`].
+pub const SHARE_W0: f64 = 0.01;
+
+/// The share φ = |w|² / (|w|² + w₀²) of a unit's weight that the fit uses, from |p|² (the
+/// squared modulus of the factors' product) at (x, y). Next to a neutral point (or Rayleigh's
+/// sun) the model's AOP turns ever faster while its DOP falls to zero: a unit there that is
+/// polarized at all (by cloud light, haze, a neutral point a little off the model's) would
+/// carry a frame's heading by itself, its information on χ growing as the inverse square of
+/// its distance from the point. Weighting it by the model's polarization bounds that; away
+/// from the points (|w| ≥ 0.03) φ ≥ 0.9, so that the units that place the neutral points
+/// (and fit A, k1 and k2) keep their weight. The share is held fixed in each Gauss–Newton step (its
+/// own gradient, of the order of the squared residual, is left out).
+#[inline(always)]
+fn share<V: Lane>(k: &Consts, x: V, y: V, p2: V) -> V {
+    let s = V::splat;
+    let q = s(1.0) + x * x + y * y;
+    let q2 = q * q;
+    let den = p2 + s(k.lev) * q2 * q2;
+    V::select(den.gt(s(1e-300)), p2.div(den), s(0.0))
 }
 
 /// Huber loss ρ and IRLS weight ω of squared normalised residuals `e2` for threshold `c`
@@ -357,14 +386,24 @@ fn doubled_residual<V: Lane>(k: &Consts, x: V, y: V, mre: V, mim: V) -> (V, V, [
     (cre, cim, [f1.0, f1.1, f2.0, f2.1, f3.0, f3.1, f4.0, f4.1])
 }
 
+/// One group's objective, with the unit's share of the model's polarization from `shares` (the
+/// same constants as `k`, but for the test of the analytic gradient, which holds it fixed).
 #[inline(always)]
-fn cost_unit<V: Lane>(k: &Consts, x: V, y: V, mre: V, mim: V, w: V, c: f64) -> V {
+#[allow(clippy::too_many_arguments)]
+fn cost_unit<V: Lane>(k: &Consts, shares: &Consts, x: V, y: V, mre: V, mim: V, w: V, c: f64) -> V {
     let (cre, cim, _) = doubled_residual(k, x, y, mre, mim);
     let nn = (cre * cre + cim * cim).sqrt();
     // A unit at a model singularity contributes nothing.
     let ok = nn.gt(V::splat(1e-300));
     let c2 = V::select(ok, cre.div(nn), V::splat(1.0));
     let r2 = V::splat(0.5) * (V::splat(1.0) - c2);
+    let p2 = if std::ptr::eq(k, shares) {
+        nn * nn
+    } else {
+        let (sre, sim, _) = doubled_residual(shares, x, y, mre, mim);
+        sre * sre + sim * sim
+    };
+    let w = w * share(shares, x, y, p2);
     huber(w * r2, c).0
 }
 
@@ -380,6 +419,7 @@ fn cost_run<V: Lane>(k: &Consts, data: &FitData) -> f64 {
         acc = acc
             + cost_unit(
                 k,
+                k,
                 V::load(&x[b..]),
                 V::load(&y[b..]),
                 V::load(&mre[b..]),
@@ -391,7 +431,7 @@ fn cost_run<V: Lane>(k: &Consts, data: &FitData) -> f64 {
     let mut total = acc.sum();
     for i in full..n {
         let [x, y, mre, mim, wt] = [x[i], y[i], mre[i], mim[i], wt[i]].map(f64::from);
-        total += cost_unit::<f64>(k, x, y, mre, mim, wt, c);
+        total += cost_unit::<f64>(k, k, x, y, mre, mim, wt, c);
     }
     total
 }
@@ -589,6 +629,7 @@ fn normal_unit<V: Lane>(
     ];
     let r2 = V::select(ok, r * r, one);
     let similar = V::select(V::and(ok, cre.gt(s(COS_20) * norm)), one, zero);
+    let w = w * share(k, x, y, abcd);
     let (rho, omega) = huber(w * r2, huber_c);
     UnitTerms {
         j,
@@ -786,6 +827,46 @@ mod tests {
     }
 
     #[test]
+    fn a_unit_on_a_neutral_point_does_not_carry_the_heading() {
+        let truth = Params {
+            chi: 0.7,
+            beta: 0.6,
+            atmos: AtmosParams {
+                a: 0.3,
+                k1: 1.0,
+                k2: 1.0,
+            },
+        };
+        let d = sample_data(&truth, 0.0);
+        let base = normal_equations(&d, &truth).jtj[0][0];
+        // A unit 1e-4 from the Babinet point (inside the FOV for this sun), polarized as the
+        // clear sky 30° away and measured with the model's angle a little further out.
+        let np = neutral_points(&SunPos::new(truth.chi, truth.beta), &truth.atmos);
+        let babinet = np.zetas(truth.chi)[1];
+        assert!(babinet.norm() < 0.6, "{babinet}");
+        let near = babinet + C64::new(1e-4, 0.0);
+        let w = berry_field(
+            &SunPos::new(truth.chi, truth.beta),
+            &truth.atmos,
+            near + 0.01,
+        );
+        let m = w / w.norm();
+        let mut with = d.clone();
+        with.push(near.re, near.im, m.re, m.im);
+        let info = normal_equations(&with, &truth).jtj[0][0] - base;
+        // Without the share, this one unit would hold about a million times an average unit's
+        // information on χ; with it, a few hundred units'.
+        let average = base / d.len() as f64;
+        assert!(info.is_finite() && info >= 0.0, "{info}");
+        assert!(info < 1000.0 * average, "{} average units", info / average);
+        // Far from the points the share is nearly all of the weight.
+        let k = Consts::new(&truth);
+        let (cre, cim, _) = doubled_residual(&k, 0.0, 0.0, 1.0, 0.0);
+        let at_zenith = share(&k, 0.0, 0.0, cre * cre + cim * cim);
+        assert!(at_zenith > 0.9, "{at_zenith}");
+    }
+
+    #[test]
     fn analytic_jacobian_matches_finite_differences() {
         let truth = Params {
             chi: -2.1,
@@ -806,9 +887,21 @@ mod tests {
                 k2: 0.75,
             },
         };
-        // Gradient of ½Σr² is Jᵀr; compare with central differences of ½·cost.
+        // Gradient of ½Σr² is Jᵀr; compare with central differences of ½·cost, the units'
+        // shares of the model's polarization held at `at`, as a Gauss–Newton step holds them.
         let ne = normal_equations(&d, &at);
         let x = at.to_array();
+        let shares = Consts::new(&at);
+        let cost = |d: &FitData, p: &Params| {
+            let k = Consts::new(p);
+            (0..d.len())
+                .map(|i| {
+                    let [x, y, mre, mim, w] =
+                        [d.x[i], d.y[i], d.mre[i], d.mim[i], d.w[i]].map(f64::from);
+                    cost_unit::<f64>(&k, &shares, x, y, mre, mim, w, d.huber)
+                })
+                .sum::<f64>()
+        };
         for a in 0..NP {
             let h = 1e-6;
             let mut xp = x;
