@@ -169,12 +169,7 @@ fn drive(eng: &mut Engine, range: std::ops::Range<usize>) -> DriveResult {
                 t.errors.push(e);
                 t.valid += 1;
             } else {
-                let reason = sol
-                    .error
-                    .as_ref()
-                    .and_then(|e| serde_json::to_value(e).ok())
-                    .and_then(|v| v["reason"].as_str().map(str::to_owned))
-                    .unwrap_or_else(|| "none".into());
+                let reason = failure_reason(&sol);
                 if std::env::var_os("DRIVE_VERBOSE").is_some() {
                     println!(
                         "  frame {i} ({:.2} s, {}): {} mode {:?}",
@@ -275,12 +270,7 @@ fn parked_under_leaves(tracking: TrackingConfig) -> (usize, BTreeMap<String, usi
         let (sol, _) = solve_scene(&mut eng, &cam, &scene, 500 + i);
         assert!(!sol.is_valid(), "frame {i}: {sol:?}");
         cold += usize::from(sol.mode == Some(SolveMode::Cold));
-        let reason = serde_json::to_value(sol.error.as_ref().expect("a reason")).expect("json")
-            ["reason"]
-            .as_str()
-            .expect("a reason")
-            .to_owned();
-        *reasons.entry(reason).or_default() += 1;
+        *reasons.entry(failure_reason(&sol)).or_default() += 1;
     }
     (cold, reasons)
 }

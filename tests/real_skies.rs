@@ -104,12 +104,7 @@ fn run(name: &'static str, sun_el: f64, dop_max: f64, conditions: SkyConditions)
             errors.push(e);
             valid += 1;
         } else {
-            let reason = sol
-                .error
-                .as_ref()
-                .and_then(|e| serde_json::to_value(e).ok())
-                .and_then(|v| v["reason"].as_str().map(str::to_owned))
-                .unwrap_or_else(|| "none".into());
+            let reason = failure_reason(&sol);
             if std::env::var_os("REAL_SKIES_VERBOSE").is_some() {
                 println!(
                     "  {name} frame {i}: {}",

@@ -40,6 +40,15 @@ pub fn solve_scene(
     (sol, err)
 }
 
+/// The `reason` of a solution's failure as the publishers name it ("none" without one).
+pub fn failure_reason(sol: &HeadingSolution) -> String {
+    sol.error
+        .as_ref()
+        .and_then(|e| serde_json::to_value(e).ok())
+        .and_then(|v| v["reason"].as_str().map(str::to_owned))
+        .unwrap_or_else(|| "none".into())
+}
+
 /// Root mean square.
 pub fn rms(v: &[f64]) -> f64 {
     (v.iter().map(|x| x * x).sum::<f64>() / v.len().max(1) as f64).sqrt()
