@@ -154,6 +154,10 @@ pub struct FrameContext {
     pub sun: Option<SunAngles>,
 }
 
+/// A heading σ from which on (or an infinite one) the heading is [`SolveFailure::Undetermined`]:
+/// it would not even tell the quadrant.
+pub const UNDETERMINED_STD_DEG: f64 = 45.0;
+
 /// Why a frame has no heading.
 #[derive(Debug, Clone, PartialEq, Serialize)]
 #[serde(tag = "reason", rename_all = "snake_case")]
@@ -268,6 +272,10 @@ pub enum SolveFailure {
         /// Frames between cold searches while lost.
         interval_frames: usize,
     },
+    /// The heading rests on one patch of sky: without one cluster of units (a sensor tile)
+    /// the fit could not place the sun at all, so its uncertainty is unknown, or beyond
+    /// [`UNDETERMINED_STD_DEG`] (an integrity failure).
+    Undetermined,
 }
 
 impl std::fmt::Display for SolveFailure {
@@ -354,6 +362,10 @@ impl std::fmt::Display for SolveFailure {
                 f,
                 "lost: no track to follow, and the cold search {frames_since_search} frame(s) ago found no fit; the next in {} frame(s) (tracking.cold_search_interval_frames = {interval_frames})",
                 interval_frames.saturating_sub(*frames_since_search)
+            ),
+            SolveFailure::Undetermined => write!(
+                f,
+                "integrity: the heading rests on one patch of sky (without one of its tiles of units the sun is not determined), so its uncertainty is unknown"
             ),
         }
     }
@@ -1013,10 +1025,16 @@ impl Engine {
     /// The integrity checks of a solution (None: it passes).
     fn integrity(&self, out: &HeadingSolution, sun: Option<&SunAngles>) -> Option<SolveFailure> {
         let ic = &self.cfg.integrity;
+        if !out
+            .heading_std_deg
+            .is_some_and(|s| s < UNDETERMINED_STD_DEG)
+        {
+            return Some(SolveFailure::Undetermined);
+        }
         // Over the units the masks and the DOP floor left as sky: cloud and obstructions taken
         // out do not count against the model (the usable sky fraction answers for them).
         let r = &out.rejected;
-        let lost = r.cloud + r.obstructed + r.masked + r.low_dop;
+        let lost = r.cloud + r.obstructed + r.masked + r.low_dop + r.edge;
         let similarity = out.similarity.unwrap_or(0.0)
             * (out.units_used + out.units_rejected) as f64
             / (out.units_used + out.units_rejected)

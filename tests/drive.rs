@@ -187,15 +187,14 @@ fn drive(eng: &mut Engine, range: std::ops::Range<usize>) -> DriveResult {
 }
 
 fn engine(tracking: TrackingConfig) -> Engine {
-    let cam = Camera::phx050s(BIN);
-    engine_for(
-        &cam,
-        88.0,
-        Some(EngineConfig {
-            tracking,
-            ..EngineConfig::default()
-        }),
-    )
+    engine_with(EngineConfig {
+        tracking,
+        ..EngineConfig::default()
+    })
+}
+
+fn engine_with(cfg: EngineConfig) -> Engine {
+    engine_for(&Camera::phx050s(BIN), 88.0, Some(cfg))
 }
 
 #[test]
@@ -247,12 +246,19 @@ fn the_drive_tracks_through_clouds_and_trees_without_a_storm_of_cold_searches() 
     );
 }
 
-/// A vehicle parked for 2 s under leaves that leave 20 % of the sky open, sun at 35°: a sky the
-/// model cannot explain on any frame (`residual_too_large`). Returns the frames' cold searches
-/// and failure reasons.
+/// A vehicle parked for 2 s under leaves that leave 20 % of the sky open, sun at 35°, with the
+/// engine's edge test off (`quality.edge_sigmas = 0`): the units at the leaves' edges stay in,
+/// and the sky is one the model cannot explain on any frame (`residual_too_large`); with the
+/// test on, too little sky is left (`obstructed`). Returns the frames' cold searches and
+/// failure reasons.
 fn parked_under_leaves(tracking: TrackingConfig) -> (usize, BTreeMap<String, usize>) {
     let cam = Camera::phx050s(BIN);
-    let mut eng = engine(tracking);
+    let mut cfg = EngineConfig {
+        tracking,
+        ..EngineConfig::default()
+    };
+    cfg.filter.edge_sigmas = 0.0;
+    let mut eng = engine_with(cfg);
     let (mut cold, mut reasons) = (0, BTreeMap::new());
     for i in 0..44u64 {
         let scene = skycompass::sim::Scene {

@@ -211,6 +211,10 @@ pub struct QualitySection {
     pub dop_floor: f64,
     /// Smallest usable intensity s0 of a unit, full scale.
     pub dark_floor: f64,
+    /// Largest departure of the brightness from a quadratic across a unit's neighbours (its
+    /// third and fourth differences along a row or a column), in σ of its noise, before the unit is taken out as lying on an edge (of a cloud, a leaf, a
+    /// building); 0 turns the test off.
+    pub edge_sigmas: f64,
     /// Fewest usable units for a solution.
     pub min_units: usize,
     /// Largest RMS AOP residual of a solution, degrees.
@@ -247,6 +251,7 @@ impl Default for QualitySection {
         Self {
             dop_floor: d.filter.dop_floor,
             dark_floor: d.filter.dark_floor,
+            edge_sigmas: d.filter.edge_sigmas,
             min_units: d.min_units,
             max_residual_deg: d.max_residual_deg,
             ambiguity_min_contrast: d.ambiguity_min_contrast,
@@ -357,6 +362,28 @@ fn check_in(key: &str, v: f64, lo: f64, hi: f64, open_lo: bool) -> Result<(), Co
         Err(invalid(
             key,
             format!("{key} = {v}: must be in {open}{lo}, {hi}]"),
+        ))
+    }
+}
+
+/// Smallest `quality.edge_sigmas` other than 0 (off): below it the noise alone takes a clear
+/// sky's units out as edges.
+pub const MIN_EDGE_SIGMAS: f64 = 2.0;
+/// Largest `quality.edge_sigmas`.
+pub const MAX_EDGE_SIGMAS: f64 = 1000.0;
+
+/// `quality.edge_sigmas`: 0 (off) or in [[`MIN_EDGE_SIGMAS`], [`MAX_EDGE_SIGMAS`]].
+fn check_edge_sigmas(v: f64) -> Result<(), ConfigError> {
+    if v == 0.0 || (MIN_EDGE_SIGMAS..=MAX_EDGE_SIGMAS).contains(&v) {
+        Ok(())
+    } else {
+        Err(invalid(
+            "quality.edge_sigmas",
+            format!(
+                "quality.edge_sigmas = {v}: must be 0 (off) or in [{MIN_EDGE_SIGMAS}, \
+                 {MAX_EDGE_SIGMAS}] (below {MIN_EDGE_SIGMAS} the noise alone marks clear sky \
+                 as edges)"
+            ),
         ))
     }
 }
@@ -521,6 +548,7 @@ pub(super) fn validate(cfg: &Config) -> Result<(), ConfigError> {
     let q = &cfg.quality;
     check_in("quality.dop_floor", q.dop_floor, 0.0, 1.0, false)?;
     check_in("quality.dark_floor", q.dark_floor, 0.0, 1.0, false)?;
+    check_edge_sigmas(q.edge_sigmas)?;
     if !(10..=MAX_UNITS).contains(&q.min_units) {
         return Err(invalid(
             "quality.min_units",
@@ -714,6 +742,7 @@ impl Config {
             filter: UnitFilter {
                 dop_floor: self.quality.dop_floor,
                 dark_floor: self.quality.dark_floor,
+                edge_sigmas: self.quality.edge_sigmas,
             },
             noise: SensorNoise {
                 full_well_e: self.sensor.full_well_e,

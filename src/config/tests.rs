@@ -490,6 +490,12 @@ fn all_key_bounds() -> Vec<KeyBounds> {
         float("solver.start.k2", 0.01, 100.0, CLOSED),
         float("quality.dop_floor", 0.0, 1.0, CLOSED),
         float("quality.dark_floor", 0.0, 1.0, CLOSED),
+        float(
+            "quality.edge_sigmas",
+            crate::config::engine::MIN_EDGE_SIGMAS,
+            crate::config::engine::MAX_EDGE_SIGMAS,
+            CLOSED,
+        ),
         int("quality.min_units", 10.0, units),
         float("quality.max_residual_deg", 0.0, 90.0, OPEN_LO),
         float("quality.ambiguity_min_contrast", 0.0, 10.0, CLOSED),
@@ -710,6 +716,7 @@ fn every_numeric_key_is_accepted_at_its_bounds_and_refused_past_them() {
     for text in [
         "[source.simulator]\nrate_hz = 0.0\n",
         "[source.camera]\npacket_size = 0\n",
+        "[quality]\nedge_sigmas = 0.0\n",
     ] {
         parse(text).unwrap();
     }
@@ -720,6 +727,8 @@ fn every_numeric_key_is_accepted_at_its_bounds_and_refused_past_them() {
             "solver.search.sun_elevations_deg",
         ),
         ("[source.camera]\nroi = [0, 0, 16386, 2]\n", "source.camera.roi"),
+        ("[quality]\nedge_sigmas = 1.0\n", "quality.edge_sigmas"),
+        ("[quality]\nedge_sigmas = -1.0\n", "quality.edge_sigmas"),
         ("[publish]\nnmea_udp = [\"127.0.0.1:0\"]\n", "publish.nmea_udp[0]"),
     ] {
         let e = parse(text).unwrap_err();

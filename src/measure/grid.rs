@@ -94,6 +94,8 @@ pub(super) fn gradient_at(s0: &[f64], cell: usize, offsets: &[usize; 16]) -> [f6
 #[derive(Debug, Clone, Default)]
 pub struct GradientScratch {
     s0: Vec<f64>,
+    /// Scratch of the fixed-pattern estimate of the edge test: sampled units' departures.
+    sample: Vec<f64>,
 }
 
 impl GradientScratch {
@@ -101,6 +103,7 @@ impl GradientScratch {
     pub fn with_capacity(n: usize) -> Self {
         Self {
             s0: vec![f64::NAN; n],
+            ..Self::default()
         }
     }
 
@@ -110,6 +113,14 @@ impl GradientScratch {
             self.s0.resize(geom.grid.cells, f64::NAN);
         }
         &mut self.s0[..geom.grid.cells]
+    }
+
+    /// [`GradientScratch::grid`], with the fixed-pattern estimate's two buffers beside it.
+    pub(super) fn parts(&mut self, geom: &UnitGeometry) -> (&mut [f64], &mut Vec<f64>) {
+        if self.s0.len() < geom.grid.cells {
+            self.s0.resize(geom.grid.cells, f64::NAN);
+        }
+        (&mut self.s0[..geom.grid.cells], &mut self.sample)
     }
 
     /// Back to all NaN after [`fill`] with `geom`.

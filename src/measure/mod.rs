@@ -38,12 +38,22 @@ pub struct Rejections {
     pub obstructed: usize,
     /// Hidden by the static mask of the vehicle's own parts.
     pub masked: usize,
+    /// Beside a sharp change of brightness (the edge of a cloud, a leaf or a building): the
+    /// brightness gradient read across it is not the one across the unit (see
+    /// [`UnitFilter::edge_sigmas`]).
+    pub edge: usize,
 }
 
 impl Rejections {
     /// Total rejected units.
     pub fn total(&self) -> usize {
-        self.saturated + self.dark + self.low_dop + self.cloud + self.obstructed + self.masked
+        self.saturated
+            + self.dark
+            + self.low_dop
+            + self.cloud
+            + self.obstructed
+            + self.masked
+            + self.edge
     }
 }
 
@@ -54,6 +64,16 @@ pub struct UnitFilter {
     pub dop_floor: f64,
     /// Smallest usable intensity s0, full scale.
     pub dark_floor: f64,
+    /// Largest departure of the brightness from a quadratic along a row or a column of five
+    /// units centred on a unit (its third and fourth differences over their noise, the
+    /// sensor's temporal noise and the frame's own fixed pattern, as the square root of a χ²
+    /// of two degrees of freedom; see `edge_departure` and `fixed_pattern`), before the unit
+    /// is taken out as lying on an edge; 0 disables the test. A smooth sky's brightness (its curvature
+    /// included, which adds the same to all four channels of a unit) leaves this at the noise;
+    /// a sharp edge within two units makes it about as large as the step. There the gradient
+    /// correction's central difference reads the step, not the sky across the unit, and its
+    /// error turns into polarization of the edge's direction (see [`intensity_gradients`]).
+    pub edge_sigmas: f64,
 }
 
 impl Default for UnitFilter {
@@ -61,6 +81,7 @@ impl Default for UnitFilter {
         Self {
             dop_floor: 0.02,
             dark_floor: 0.01,
+            edge_sigmas: 4.0,
         }
     }
 }
@@ -330,6 +351,7 @@ impl Measurement {
         rejected.saturated += h.rejected.saturated;
         rejected.dark += h.rejected.dark;
         rejected.low_dop += h.rejected.low_dop;
+        rejected.edge += h.rejected.edge;
     }
 
     /// Keeps the fit units whose flag in `flags` (one per fit unit, as measured) is set, with
@@ -417,7 +439,7 @@ impl UnitVisitor for MeasureUnits<'_> {
         let mut scratch = std::mem::take(&mut out.scratch);
         let split = geom.split.filter(|_| out.helper.is_parallel());
         // The intensity grid, then every unit from it: each in two halves where the units split.
-        let s0 = scratch.grid(geom);
+        let (s0, edge_scratch) = scratch.parts(geom);
         match split {
             Some(sp) => {
                 let (low, high) = s0.split_at_mut(sp.cell);
@@ -433,10 +455,18 @@ impl UnitVisitor for MeasureUnits<'_> {
             }
             None => grid::fill(&reader, geom, 0..n, max, s0, 0),
         }
+        let grid_offsets = geom.grid.offsets();
+        let fixed = if params.filter.edge_sigmas > 0.0 {
+            let dark = params.filter.dark_floor;
+            fixed_pattern(s0, geom, &grid_offsets, params.variance, dark, edge_scratch)
+        } else {
+            0.0
+        };
         let pass = Pass {
             reader,
             s0_grid: s0,
-            grid_offsets: geom.grid.offsets(),
+            grid_offsets,
+            fixed,
             params,
         };
         match split {
@@ -477,6 +507,8 @@ struct Pass<'a, R> {
     reader: R,
     s0_grid: &'a [f64],
     grid_offsets: [usize; 16],
+    /// The frame's fixed pattern, relative variance of a unit's s0 ([`fixed_pattern`]).
+    fixed: f64,
     params: Params<'a>,
 }
 
@@ -494,10 +526,12 @@ impl<R: UnitReader> Pass<'_, R> {
             max,
         } = self.params;
         let (reader, s0_grid, grid_offsets) = (&self.reader, self.s0_grid, &self.grid_offsets);
+        let fixed = self.fixed;
         let scale = 1.0 / f64::from(max);
         let mut next_tile = tiles.iter().peekable();
         let dark = filter.dark_floor;
         let floor2 = filter.dop_floor * filter.dop_floor;
+        let edge2 = filter.edge_sigmas * filter.edge_sigmas;
         let first_used = out.fit.len();
         let cells = &geom.grid.cell;
         let (rows, cols, zeta) = (&geom.rows, &geom.cols, &geom.zeta);
@@ -546,6 +580,15 @@ impl<R: UnitReader> Pass<'_, R> {
                 out.rejected.saturated += 1;
                 continue;
             }
+            // Beside an edge: the brightness departs from a quadratic across the five units by
+            // more than edge_sigmas times its noise, temporal and fixed-pattern.
+            if edge2 > 0.0 {
+                let var = 0.5 * va * s0.max(0.0) + vb + fixed * s0 * s0;
+                if edge_departure(s0_grid, cells[i], grid_offsets) > 70.0 * edge2 * var {
+                    out.rejected.edge += 1;
+                    continue;
+                }
+            }
             let pol2 = s1 * s1 + s2 * s2;
             if pol2 < floor2 * s0 * s0 || pol2 <= 0.0 {
                 out.rejected.low_dop += 1;
@@ -579,6 +622,69 @@ impl<R: UnitReader> Pass<'_, R> {
         }
         normalise(out.fit, first_used);
     }
+}
+
+/// How far the brightness departs from a quadratic around the unit in `cell` of the intensity
+/// grid `s0_grid`: along its row and its column of five units s(−2) … s(+2), the two
+/// differences that vanish for any brightness quadratic across them, the third t3 = s(+2) −
+/// s(−2) − 2·(s(+1) − s(−1)) and the fourth t4 = s(−2) + s(+2) − 4·(s(−1) + s(+1)) + 6·s(0),
+/// as 70·(t3²/10 + t4²/70), the larger of the two axes. Over one unit's s0 variance σ² it is
+/// 70·σ² times a χ² of two degrees of freedom (t3 and t4 are orthogonal, of variances 10σ² and
+/// 70σ²). Both are needed: an edge that halves the next unit leaves t3 at zero and t4 at the
+/// step. An axis with a neighbour missing (NaN) does not count; NaN when neither does.
+#[inline(always)]
+fn edge_departure(s0_grid: &[f64], cell: usize, offsets: &[usize; 16]) -> f64 {
+    let at = |k: usize| s0_grid[cell.wrapping_add(offsets[k])];
+    let own = s0_grid[cell];
+    let q = |m2: f64, m1: f64, p1: f64, p2: f64| {
+        let t3 = p2 - m2 - 2.0 * (p1 - m1);
+        let t4 = m2 + p2 - 4.0 * (m1 + p1) + 6.0 * own;
+        7.0 * t3 * t3 + t4 * t4
+    };
+    // NEIGHBOUR_OFFSETS: (0, ∓2) at 1 and 4, (0, ∓1) at 12 and 13; (∓2, 0) at 7 and 10,
+    // (∓1, 0) at 14 and 15. f64::max ignores a NaN.
+    q(at(1), at(12), at(13), at(4)).max(q(at(7), at(14), at(15), at(10)))
+}
+
+/// Units sampled for a frame's fixed pattern ([`fixed_pattern`]).
+const FIXED_PATTERN_SAMPLES: usize = 2048;
+
+/// The lower quartile of the larger of two independent χ² of two degrees of freedom,
+/// 2·ln 2: the quantile the fixed-pattern estimate reads.
+const QUARTILE_MAX_CHI2_2: f64 = std::f64::consts::LN_2 * 2.0;
+
+/// The variance of a unit's s0 beyond the sensor's temporal noise, relative to s0², in this
+/// frame: the pixels' gain differences (a few per cent on an uncalibrated sensor, ±10 % within
+/// the paper's error bounds) make neighbouring units differ where the sky does not. From about
+/// [`FIXED_PATTERN_SAMPLES`] units spread over `geom` (lit, their neighbours all there): the
+/// lower quartile of [`edge_departure`]/70 less what the temporal noise (`variance`: a pixel's
+/// a·c + b) gives at that quantile, over s0², at least 0. The lower quartile, not the median:
+/// the sky's own edges (a broken cloud's texture) raise a sampled unit's departure, and they
+/// may be half of the sample or more. `dark` is the dark floor; `sample` is scratch.
+fn fixed_pattern(
+    s0_grid: &[f64],
+    geom: &UnitGeometry,
+    offsets: &[usize; 16],
+    (va, vb): (f64, f64),
+    dark: f64,
+    sample: &mut Vec<f64>,
+) -> f64 {
+    sample.clear();
+    let step = (geom.len() / FIXED_PATTERN_SAMPLES).max(1);
+    for &cell in geom.grid.cell.iter().step_by(step) {
+        let s0 = s0_grid[cell];
+        let q = edge_departure(s0_grid, cell, offsets);
+        if s0 >= dark && q.is_finite() {
+            let temporal = 0.5 * va * s0 + vb;
+            sample.push((q / 70.0 - QUARTILE_MAX_CHI2_2 * temporal) / (s0 * s0));
+        }
+    }
+    if sample.is_empty() {
+        return 0.0;
+    }
+    let k = sample.len() / 4;
+    let quartile = *sample.select_nth_unstable_by(k, f64::total_cmp).1;
+    (quartile / QUARTILE_MAX_CHI2_2).max(0.0)
 }
 
 /// Turns the units from `first` on, as the loop leaves them (the doubled E-vector at the

@@ -126,21 +126,24 @@ fn every_format_and_layout_measures_the_known_polarization() {
 /// polarization: here 2 % of the centre's brightness per pixel turns light of DOP 0.3 at
 /// 20° by more than half a degree. With each channel brought to the unit's centre by the
 /// neighbours' brightness gradient, it is measured exactly.
-#[test]
-fn a_brightness_gradient_across_a_unit_is_not_read_as_polarization() {
+/// A 64×48 Mono16 frame of light of DOP 0.3 at 20°, of brightness `intensity(x, y)` per
+/// raw pixel, measured with `filter`: the measurement, its geometry, the worst AOP error
+/// (degrees) of the used units off the frame's border, and the frame.
+fn measure_sky(
+    intensity: impl Fn(f64, f64) -> f64,
+    filter: &UnitFilter,
+) -> (Measurement, UnitGeometry, f64, RawImage) {
     let (w, h) = (64u32, 48u32);
     let format = PixelFormat::Mono16;
     let max = f64::from(format.max_value());
     let layout = MosaicLayout::default();
     let psi = 20f64.to_radians();
-    let intensity = |x: f64, y: f64| 0.3 * (1.0 + 0.02 * (x - 32.0) + 0.005 * (y - 24.0));
     let mut px = vec![0u16; (w * h) as usize];
     for y in 0..h as usize {
         for x in 0..w as usize {
             let p = (y % 2) * 2 + x % 2;
             let a = [0.0f64, 45.0, 90.0, 135.0][layout.channel_of_position[p]].to_radians();
-            let i = intensity(x as f64, y as f64);
-            let v = 0.5 * i * (1.0 + 0.3 * (2.0 * (psi - a)).cos());
+            let v = 0.5 * intensity(x as f64, y as f64) * (1.0 + 0.3 * (2.0 * (psi - a)).cos());
             px[y * w as usize + x] = (v * max).round() as u16;
         }
     }
@@ -153,34 +156,45 @@ fn a_brightness_gradient_across_a_unit_is_not_read_as_polarization() {
     let geom = UnitGeometry::build(&lens, w, h, 179.0, None).unwrap();
     let mut m = Measurement::with_capacity(geom.len());
     let frame = img.as_frame().unwrap();
-    let noise = SensorNoise::default();
     measure(
         &frame,
         &geom,
         &layout,
-        &UnitFilter::default(),
-        &noise,
+        filter,
+        &SensorNoise::default(),
         &mut m,
     );
-    assert_eq!(m.fit.len(), geom.len());
     let want = layout.e_vector_sign * psi;
     let mut worst = 0f64;
-    let mut worst_naive = 0f64;
-    for i in 0..geom.len() {
+    for k in 0..m.fit.len() {
+        let i = m.used_unit[k] as usize;
         let (r, c) = (geom.rows[i], geom.cols[i]);
         if r == 0 || c == 0 || r == h / 2 - 1 || c == w / 2 - 1 {
             continue;
         }
-        let k = (0..m.fit.len())
-            .find(|&k| m.fit.x[k] == geom.zeta[i].re as f32 && m.fit.y[k] == geom.zeta[i].im as f32)
-            .unwrap();
         let got = 0.5 * f64::from(m.fit.mim[k]).atan2(f64::from(m.fit.mre[k]));
-        worst = worst.max(
-            crate::geometry::angles::wrap_axial(got - want)
-                .to_degrees()
-                .abs(),
-        );
-        // The four pixels as they are.
+        let err = crate::geometry::angles::wrap_axial(got - want).to_degrees();
+        worst = worst.max(err.abs());
+    }
+    (m, geom, worst, img)
+}
+
+#[test]
+fn a_brightness_gradient_across_a_unit_is_not_read_as_polarization() {
+    let intensity = |x: f64, y: f64| 0.3 * (1.0 + 0.02 * (x - 32.0) + 0.005 * (y - 24.0));
+    let (m, geom, worst, img) = measure_sky(intensity, &UnitFilter::default());
+    assert_eq!(m.fit.len(), geom.len());
+    assert!(worst < 0.05, "at the centre: {worst}°");
+    // The four pixels as they are.
+    let frame = img.as_frame().unwrap();
+    let layout = MosaicLayout::default();
+    let want = layout.e_vector_sign * 20f64.to_radians();
+    let mut worst_naive = 0f64;
+    for i in 0..geom.len() {
+        let (r, c) = (geom.rows[i], geom.cols[i]);
+        if r == 0 || c == 0 || r == 23 || c == 31 {
+            continue;
+        }
         let q = layout.to_channels(frame.unit(r, c)).map(f64::from);
         let naive = 0.5 * (layout.e_vector_sign * (q[1] - q[3])).atan2(q[0] - q[2]);
         worst_naive = worst_naive.max(
@@ -189,8 +203,41 @@ fn a_brightness_gradient_across_a_unit_is_not_read_as_polarization() {
                 .abs(),
         );
     }
-    assert!(worst < 0.05, "at the centre: {worst}°");
     assert!(worst_naive > 0.5, "as they are: {worst_naive}°");
+}
+
+/// A leaf's edge (a fifth of the sky's brightness beyond raw column 31, inside unit column
+/// 15) makes the gradient correction read the step: the unit across it and those whose
+/// neighbours span it turn the AOP by degrees. The edge test takes exactly those units out.
+/// A strongly curved sky (its brightness quadratic, cross term included, which adds the same
+/// to all four channels of a unit) is measured exactly, and nothing of it is taken.
+#[test]
+fn a_sharp_edge_is_taken_out_and_a_curved_sky_is_not() {
+    let leaf = |x: f64, _: f64| if x >= 31.0 { 0.06 } else { 0.3 };
+    let off = UnitFilter {
+        edge_sigmas: 0.0,
+        ..UnitFilter::default()
+    };
+    let (m, _, worst, _) = measure_sky(leaf, &off);
+    assert_eq!(m.rejected.edge, 0);
+    assert!(worst > 2.0, "without the edge test: {worst}°");
+    let (m, geom, worst, _) = measure_sky(leaf, &UnitFilter::default());
+    assert!(worst < 0.05, "with it: {worst}°");
+    // The units whose five-unit row stencil reaches across the step: columns 13 to 17 of
+    // every row (the border rows' too, whose neighbours above or below are missing).
+    assert_eq!(m.rejected.edge, 5 * 24, "{:?}", m.rejected);
+    for &u in &m.used_unit {
+        let c = geom.cols[u as usize];
+        assert!(!(13..=17).contains(&c), "unit column {c} used");
+    }
+    let curved = |x: f64, y: f64| {
+        let (u, v) = (x - 32.0, y - 24.0);
+        0.3 * (1.0 + 0.02 * u + 4e-4 * u * u + 3e-4 * v * v + 5e-4 * u * v)
+    };
+    let (m, geom, worst, _) = measure_sky(curved, &UnitFilter::default());
+    assert_eq!(m.rejected.edge, 0, "{:?}", m.rejected);
+    assert_eq!(m.fit.len(), geom.len());
+    assert!(worst < 0.05, "curved: {worst}°");
 }
 
 /// Everything a measurement holds, to compare two bit for bit.

@@ -51,11 +51,14 @@ pub enum FailReason {
     SunDisc,
     /// [`SolveFailure::Lost`]: the track is lost and the next cold search not yet due.
     Lost,
+    /// [`SolveFailure::Undetermined`]: the heading rests on one patch of sky, an integrity
+    /// failure.
+    Undetermined,
 }
 
 impl FailReason {
     /// Every reason, in label order.
-    pub const ALL: [FailReason; 16] = [
+    pub const ALL: [FailReason; 17] = [
         FailReason::FrameSize,
         FailReason::TooFewUnits,
         FailReason::ResidualTooLarge,
@@ -72,6 +75,7 @@ impl FailReason {
         FailReason::Clouds,
         FailReason::Obstructed,
         FailReason::Lost,
+        FailReason::Undetermined,
     ];
 
     /// The label value.
@@ -93,6 +97,7 @@ impl FailReason {
             FailReason::Clouds => "clouds",
             FailReason::Obstructed => "obstructed",
             FailReason::Lost => "lost",
+            FailReason::Undetermined => "undetermined",
         }
     }
 
@@ -114,6 +119,7 @@ impl FailReason {
             SolveFailure::Clouds { .. } => FailReason::Clouds,
             SolveFailure::Obstructed { .. } => FailReason::Obstructed,
             SolveFailure::Lost { .. } => FailReason::Lost,
+            SolveFailure::Undetermined => FailReason::Undetermined,
         }
     }
 

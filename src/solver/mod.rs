@@ -260,49 +260,95 @@ fn lm_step(ne: &Normal, free: &[bool; NP], mu: f64) -> Option<[f64; NP]> {
     out.iter().all(|v| v.is_finite()).then_some(out)
 }
 
-/// Variances of χ and β at a solution whose normal equations are `ne`: the larger of the
-/// model-based covariance s²·B⁻¹ (B the information JᵀΩWJ with the prior, s² the reduced χ²)
-/// and the cluster-robust sandwich B⁻¹·M·B⁻¹, M = G/(G−1)·Σ_g g_g·g_gᵀ over the G clusters'
-/// scores g_g. The sandwich sees what the model-based form cannot: residuals that are
-/// correlated across the sky because the sky is not quite the model.
+/// Variances of χ and β at a solution whose normal equations are `ne`: the largest of the
+/// model-based covariance s²·B⁻¹ (B the information JᵀΩWJ with the prior, s² the reduced χ²),
+/// the cluster-robust sandwich B⁻¹·M·B⁻¹, M = G/(G−1)·Σ_g g_g·g_gᵀ over the G clusters'
+/// scores g_g, and the clusters' jackknife. The sandwich sees what the model-based form cannot:
+/// residuals that are correlated across the sky because the sky is not quite the model. With
+/// few clusters, or a few that carry most of the information (a sky mostly clouded over, the
+/// clear patches left in some tiles), the sandwich falls short: each cluster's own residual
+/// has pulled the fit toward it. The jackknife asks how far the fit moves without each
+/// cluster in turn, one Newton step from the solution, d_g = (B − B_g)⁻¹·g_g (B_g the
+/// cluster's information), and takes (G−1)/G·Σ_g (d_g − d̄)(d_g − d̄)ᵀ (the CR3 estimator). A
+/// cluster without which χ or β is not determined at all makes its variance infinite.
 fn variances(ne: &Normal, free: &[bool; NP]) -> (f64, f64) {
     let nfree = free.iter().filter(|f| **f).count();
     if ne.n <= nfree {
         return (f64::INFINITY, f64::INFINITY);
     }
     let s2 = ne.wsumsq / (ne.n - nfree) as f64;
-    let mut a = Matrix5::<f64>::zeros();
-    for i in 0..NP {
-        for j in 0..NP {
-            a[(i, j)] = if free[i] && free[j] {
-                ne.jtj[i][j]
+    // The information restricted to the free parameters (identity on the fixed ones).
+    let restricted = |jtj: &[[f64; NP]; NP]| {
+        Matrix5::<f64>::from_fn(|i, j| {
+            if free[i] && free[j] {
+                jtj[i][j]
+            } else if i == j {
+                1.0
             } else {
                 0.0
-            };
-        }
-        if !free[i] {
-            a[(i, i)] = 1.0;
-        }
-    }
+            }
+        })
+    };
+    let a = restricted(&ne.jtj);
     let Some(inv) = a.try_inverse() else {
         return (f64::INFINITY, f64::INFINITY);
     };
+    let score = |g: usize| Vector5::from_fn(|i, _| if free[i] { ne.scores[g][i] } else { 0.0 });
     let g = ne.clusters;
-    let sandwich = if g > nfree {
+    let (sandwich, jackknife) = if g > nfree {
         let mut m = Matrix5::<f64>::zeros();
-        for score in &ne.scores[..g] {
-            let v = Vector5::from_fn(|i, _| if free[i] { score[i] } else { 0.0 });
+        for k in 0..g {
+            let v = score(k);
             m += v * v.transpose();
         }
-        let cov = inv * m * inv * (g as f64 / (g - 1) as f64);
-        Some(cov)
+        let sandwich = inv * m * inv * (g as f64 / (g - 1) as f64);
+        // Clusters without units add nothing and are left out of the count. On the stack: a
+        // tracked frame allocates nothing.
+        let mut moves = [Vector5::<f64>::zeros(); residuals::MAX_CLUSTERS];
+        let mut count = 0;
+        let mut undetermined = false;
+        for k in 0..g {
+            let own = ne.cluster_jtj(k);
+            if own.iter().flatten().all(|&v| v == 0.0) {
+                continue;
+            }
+            let mut rest = ne.jtj;
+            for (row, o) in rest.iter_mut().zip(&own) {
+                for (v, x) in row.iter_mut().zip(o) {
+                    *v -= x;
+                }
+            }
+            match restricted(&rest).try_inverse() {
+                Some(r) if r.iter().all(|v| v.is_finite()) => {
+                    moves[count] = r * score(k);
+                    count += 1;
+                }
+                _ => undetermined = true,
+            }
+        }
+        let jackknife = if undetermined {
+            Some(Matrix5::from_element(f64::INFINITY))
+        } else if count > nfree {
+            let moves = &moves[..count];
+            let n = count as f64;
+            let mean = moves.iter().sum::<Vector5<f64>>() / n;
+            let spread = moves
+                .iter()
+                .map(|d| (d - mean) * (d - mean).transpose())
+                .sum::<Matrix5<f64>>();
+            Some(spread * ((n - 1.0) / n))
+        } else {
+            None
+        };
+        (Some(sandwich), jackknife)
     } else {
-        None
+        (None, None)
     };
     let pick = |i: usize| {
         let model = s2 * inv[(i, i)];
         let robust = sandwich.map_or(0.0, |c| c[(i, i)]);
-        let v = model.max(robust);
+        let jack = jackknife.map_or(0.0, |c| c[(i, i)]);
+        let v = model.max(robust).max(jack);
         if v > 0.0 && v.is_finite() {
             v
         } else {
@@ -580,6 +626,19 @@ mod tests {
     use crate::geometry::coordinates::C64;
     use crate::sky::{berry_field, SunPos};
 
+    /// The sun at χ = 40°, β = 35° over an improved-Berry atmosphere (A 0.3, k1 1.4, k2 0.8).
+    fn truth_40_35() -> Params {
+        Params {
+            chi: 40f64.to_radians(),
+            beta: 35f64.to_radians(),
+            atmos: AtmosParams {
+                a: 0.3,
+                k1: 1.4,
+                k2: 0.8,
+            },
+        }
+    }
+
     fn disc_data(truth: &Params, radius: f64) -> FitData {
         let mut d = FitData::default();
         let n = 60;
@@ -604,15 +663,7 @@ mod tests {
 
     #[test]
     fn a_tracking_start_far_off_gives_up_without_iterating() {
-        let truth = Params {
-            chi: 40f64.to_radians(),
-            beta: 35f64.to_radians(),
-            atmos: AtmosParams {
-                a: 0.3,
-                k1: 1.4,
-                k2: 0.8,
-            },
-        };
+        let truth = truth_40_35();
         let data = disc_data(&truth, (44f64.to_radians() / 2.0).tan());
         let cfg = SolverConfig {
             k_prior_sigma: 0.0,
@@ -710,5 +761,93 @@ mod tests {
                 assert!(alt_err.abs() < 30.0, "partner {alt_err}");
             }
         }
+    }
+
+    /// Eight patches of clear sky between clouds, each a cluster, σψ = 1° of noise; the cloud's
+    /// own light turns the AOP of one patch by `turn_deg`. Returns the fit's χ error over its σ,
+    /// and the σ (degrees).
+    fn patchy_sky(turn_deg: f64, seed: u64) -> (f64, f64) {
+        use rand::{Rng, SeedableRng};
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+        let truth = truth_40_35();
+        let sigma = 1f64.to_radians();
+        let r = (44f64.to_radians() / 2.0).tan();
+        let mut d = FitData::default();
+        for p in 0..8 {
+            d.mark_cluster();
+            let (cx, cy) = if p == 0 {
+                (0.0, 0.0)
+            } else {
+                let a = f64::from(p) * std::f64::consts::TAU / 7.0;
+                (0.65 * r * a.cos(), 0.65 * r * a.sin())
+            };
+            for i in 0..8 {
+                for j in 0..8 {
+                    let z = C64::new(cx + 0.01 * r * f64::from(i), cy + 0.01 * r * f64::from(j));
+                    let w = berry_field(&SunPos::new(truth.chi, truth.beta), &truth.atmos, z);
+                    let turn = if p == 3 { turn_deg.to_radians() } else { 0.0 };
+                    let psi = 0.5 * w.arg()
+                        + turn
+                        + sigma * rng.sample::<f64, _>(rand_distr::StandardNormal);
+                    let m = C64::from_polar(1.0, 2.0 * psi);
+                    d.push_weighted(z.re, z.im, m.re, m.im, 1.0 / (sigma * sigma));
+                }
+            }
+        }
+        let cfg = SolverConfig::default();
+        let fit = refine(&d, truth, &cfg, cfg.max_iterations);
+        let err = crate::geometry::angles::wrap_pi(fit.params.chi - truth.chi);
+        (err / fit.var_chi.sqrt(), fit.var_chi.sqrt().to_degrees())
+    }
+
+    /// One patch of eight turned by the cloud's own light pulls the fit toward it. The
+    /// sandwich over the eight clusters saw 1.1–1.45σ of error at every turn (each patch's
+    /// score is small once the fit has moved toward it); the clusters' jackknife sees how far
+    /// the fit moves without each one, and its σ covers the error. A clear sky's σ is not
+    /// made much larger.
+    #[test]
+    fn a_patch_that_pulls_the_fit_widens_its_sigma_to_cover_the_error() {
+        for turn in [2.0, 5.0, 10.0] {
+            for seed in 0..5 {
+                let (e, s) = patchy_sky(turn, seed);
+                assert!(
+                    e.abs() <= 1.0,
+                    "turn {turn}°, seed {seed}: {e:.2}σ (σ {s:.3}°)"
+                );
+            }
+        }
+        for seed in 0..5 {
+            let (e, s) = patchy_sky(0.0, seed);
+            // 1° of noise on 512 units: about 0.07° of χ.
+            assert!(
+                e.abs() <= 3.0 && s < 0.1,
+                "clear, seed {seed}: {e:.2}σ (σ {s:.3}°)"
+            );
+        }
+    }
+
+    /// A fit that all but one cluster leave undetermined (the others all look at one point of
+    /// the sky) has no honest σ: its χ variance is infinite, or beyond any use.
+    #[test]
+    fn a_fit_resting_on_one_cluster_has_no_finite_sigma() {
+        let truth = truth_40_35();
+        let mut d = disc_data(&truth, 0.2);
+        // One cluster of everything, then six of one unit each, all at the same point.
+        let all = FitData {
+            cluster_starts: Vec::new(),
+            ..d.clone()
+        };
+        d = all;
+        let z = C64::new(0.05, 0.02);
+        let w = berry_field(&SunPos::new(truth.chi, truth.beta), &truth.atmos, z);
+        let m = w / w.norm();
+        for _ in 0..6 {
+            d.mark_cluster();
+            d.push(z.re, z.im, m.re, m.im);
+        }
+        let cfg = SolverConfig::default();
+        let fit = refine(&d, truth, &cfg, cfg.max_iterations);
+        let sigma = fit.var_chi.sqrt().to_degrees();
+        assert!(sigma.is_nan() || sigma >= 45.0, "σ {sigma}°");
     }
 }

@@ -455,6 +455,8 @@ pub struct Normal {
     pub n: usize,
     /// JᵀΩWr of each cluster (the first `clusters` rows).
     pub scores: [[f64; NP]; MAX_CLUSTERS],
+    /// JᵀΩWJ of each cluster, its upper triangle row by row (see [`Normal::cluster_jtj`]).
+    pub cluster_upper: [[f64; NP * (NP + 1) / 2]; MAX_CLUSTERS],
     /// Number of clusters.
     pub clusters: usize,
 }
@@ -470,12 +472,23 @@ impl Default for Normal {
             similar: 0,
             n: 0,
             scores: [[0.0; NP]; MAX_CLUSTERS],
+            cluster_upper: [[0.0; NP * (NP + 1) / 2]; MAX_CLUSTERS],
             clusters: 0,
         }
     }
 }
 
 impl Normal {
+    /// Cluster `g`'s JᵀΩWJ.
+    pub fn cluster_jtj(&self, g: usize) -> [[f64; NP]; NP] {
+        let mut out = [[0.0; NP]; NP];
+        for (q, &(r, c)) in UPPER.iter().enumerate() {
+            out[r][c] = self.cluster_upper[g][q];
+            out[c][r] = self.cluster_upper[g][q];
+        }
+        out
+    }
+
     /// The equations of two disjoint sets of clusters together (`self`'s first).
     fn plus(&self, other: &Normal) -> Normal {
         let mut out = *self;
@@ -494,6 +507,7 @@ impl Normal {
         out.n += other.n;
         for g in self.clusters..other.clusters {
             out.scores[g] = other.scores[g];
+            out.cluster_upper[g] = other.cluster_upper[g];
         }
         out.clusters = self.clusters.max(other.clusters);
         out
@@ -702,6 +716,14 @@ impl<V: Lane> Sums<V> {
         self.jtr = [V::splat(0.0); NP];
         out
     }
+
+    /// Takes the information sums (the upper triangle of JᵀΩWJ) of the cluster just
+    /// finished out of the running sums.
+    fn take_jtj(&mut self) -> [f64; UPPER.len()] {
+        let out = self.jtj.map(|v| v.sum());
+        self.jtj = [V::splat(0.0); UPPER.len()];
+        out
+    }
 }
 
 #[inline(always)]
@@ -736,12 +758,18 @@ fn normal_run<V: Lane>(k: &Consts, data: &FitData, groups: std::ops::Range<usize
             out.scores[g][q] = a[q] + b[q];
             out.jtr[q] += a[q] + b[q];
         }
+        let (a, b) = (sums.take_jtj(), tail.take_jtj());
+        for (q, &(r, c)) in UPPER.iter().enumerate() {
+            let v = a[q] + b[q];
+            out.cluster_upper[g][q] = v;
+            out.jtj[r][c] += v;
+        }
         out.clusters = g + 1;
     }
-    for (q, &(a, b)) in UPPER.iter().enumerate() {
-        let v = sums.jtj[q].sum() + tail.jtj[q];
-        out.jtj[a][b] = v;
-        out.jtj[b][a] = v;
+    for r in 0..NP {
+        for c in 0..r {
+            out.jtj[r][c] = out.jtj[c][r];
+        }
     }
     out.cost = sums.cost.sum() + tail.cost;
     out.wsumsq = sums.wsumsq.sum() + tail.wsumsq;
