@@ -12,7 +12,7 @@ use common::*;
 use skycompass::angles::heading_diff_deg;
 use skycompass::engine::{Engine, EngineConfig, FrameContext, SolveMode, TrackingConfig};
 use skycompass::pixel::RawImage;
-use skycompass::sim::{render, Camera, Drive, Stretch};
+use skycompass::sim::{render, Camera, Drive, DriveFrame, Stretch};
 use std::collections::BTreeMap;
 
 /// Binning of the test frames.
@@ -119,7 +119,7 @@ fn drive(eng: &mut Engine, range: std::ops::Range<usize>) -> DriveResult {
     let d = Drive::two_minutes(FPS);
     let cam = Camera::phx050s(BIN);
     let mut out = DriveResult::default();
-    let (tx, rx) = std::sync::mpsc::sync_channel::<(usize, RawImage)>(4);
+    let (tx, rx) = std::sync::mpsc::sync_channel::<(usize, DriveFrame, RawImage)>(4);
     std::thread::scope(|s| {
         let (d, cam) = (&d, &cam);
         let r = range.clone();
@@ -127,13 +127,12 @@ fn drive(eng: &mut Engine, range: std::ops::Range<usize>) -> DriveResult {
             for i in r {
                 let f = d.frame(i).expect("a frame of the drive");
                 let img = render(&f.scene, cam, 7000 + i as u64).expect("render");
-                if tx.send((i, img)).is_err() {
+                if tx.send((i, f, img)).is_err() {
                     return;
                 }
             }
         });
-        for (i, img) in rx {
-            let f = d.frame(i).expect("a frame of the drive");
+        for (i, f, img) in rx {
             let frame = img.as_frame().expect("a frame");
             let ctx = FrameContext {
                 sun: Some(f.scene.sun),

@@ -8,171 +8,43 @@
 //! skies" section shows.
 
 mod common;
+mod skies;
 
 use common::*;
+use skies::{broken_cloud, canopy, canyon, twilight, Row, Sky};
 use skycompass::angles::heading_diff_deg;
-use skycompass::engine::{Engine, FrameContext, HeadingSolution};
-use skycompass::sim::{
-    render, Camera, Canopy, CloudField, HorizonProfile, Scene, SkyConditions, Surface,
-};
-use skycompass::sun::SunAngles;
+use skycompass::engine::FrameContext;
+use skycompass::sim::{render, Camera, Scene};
 
 /// Binning of the test frames.
 const BIN: u32 = 4;
 /// Frames per row.
 const FRAMES: usize = 8;
 
-/// What one row measured.
-#[derive(Debug)]
-struct Row {
-    name: &'static str,
-    frames: usize,
-    valid: usize,
-    rms_deg: f64,
-    worst_sigmas: f64,
-    usable: f64,
-    reasons: Vec<String>,
-}
-
-impl Row {
-    fn availability(&self) -> f64 {
-        self.valid as f64 / self.frames as f64
-    }
-
-    fn print(&self) {
-        println!(
-            "| {} | {} | {:.0} % | {:.0} % | {:.1} | {} |",
-            self.name,
-            if self.valid > 0 {
-                format!("{:.3}°", self.rms_deg)
-            } else {
-                "none".into()
-            },
-            100.0 * self.availability(),
-            100.0 * self.usable,
-            self.worst_sigmas,
-            self.reasons.join(", ")
-        );
-    }
-
-    /// No valid frame more than 3σ off.
-    fn assert_integrity(&self) {
-        assert!(
-            self.worst_sigmas <= 3.0,
-            "{}: a valid heading {:.1}σ off",
-            self.name,
-            self.worst_sigmas
-        );
-    }
-}
-
 fn camera() -> Camera {
     Camera::phx050s(BIN)
 }
 
-/// Runs `FRAMES` frames of a vehicle turning 37° a frame under `conditions`, tracking.
-fn run(name: &'static str, sun_el: f64, dop_max: f64, conditions: SkyConditions) -> Row {
+/// Runs `FRAMES` frames of a vehicle turning 37° a frame under `sky`, tracking, and prints the
+/// row.
+fn run(sky: Sky) -> Row {
     let cam = camera();
-    let mut eng: Engine = engine_for(&cam, 88.0, None);
-    let mut errors = Vec::new();
-    let (mut valid, mut worst, mut usable) = (0, 0.0f64, 0.0);
-    let mut reasons = Vec::new();
-    for i in 0..FRAMES {
-        let scene = Scene {
-            sun: SunAngles {
-                azimuth_deg: 135.0,
-                elevation_deg: sun_el,
-            },
-            heading_deg: 11.0 + 37.0 * i as f64,
-            dop_max,
-            conditions: conditions.clone(),
-            ..Scene::default()
-        };
-        let img = render(&scene, &cam, 1000 + i as u64).unwrap();
-        let frame = img.as_frame().unwrap();
-        let ctx = FrameContext {
-            sun: Some(scene.sun),
-            ..FrameContext::default()
-        };
-        let sol: HeadingSolution = eng.process(&frame, &ctx);
-        usable += sol.usable_sky_fraction / FRAMES as f64;
-        if sol.is_valid() {
-            let h = sol.heading_deg.unwrap();
-            let e = heading_diff_deg(h, scene.heading_deg);
-            let sigma = sol.heading_std_deg.unwrap_or(0.0).max(1e-9);
-            worst = worst.max(e.abs() / sigma);
-            if std::env::var_os("REAL_SKIES_VERBOSE").is_some() {
-                println!(
-                    "  {name} frame {i}: error {e:+.3}° = {:+.2}σ (σ {sigma:.3}°), χ² {:.2}, \
-                     {} units, usable sky {:.1} %",
-                    e / sigma,
-                    sol.residual_chi2.unwrap_or(f64::NAN),
-                    sol.units_used,
-                    100.0 * sol.usable_sky_fraction
-                );
-            }
-            errors.push(e);
-            valid += 1;
-        } else {
-            let reason = failure_reason(&sol);
-            if std::env::var_os("REAL_SKIES_VERBOSE").is_some() {
-                println!(
-                    "  {name} frame {i}: {}",
-                    sol.error.as_ref().map_or(String::new(), |e| e.to_string())
-                );
-            }
-            if !reasons.contains(&reason) {
-                reasons.push(reason);
-            }
-        }
-    }
-    let row = Row {
-        name,
-        frames: FRAMES,
-        valid,
-        rms_deg: rms(&errors),
-        worst_sigmas: worst,
-        usable,
-        reasons,
-    };
-    row.print();
+    let images: Vec<_> = (0..FRAMES).map(|i| skies::frame(&sky, &cam, i)).collect();
+    let verbose = std::env::var_os("REAL_SKIES_VERBOSE").is_some();
+    let row = skies::run(&sky, &cam, &images, verbose);
+    println!("{}", row.line());
     row
 }
 
-fn clouds(cover: f64) -> SkyConditions {
-    SkyConditions {
-        clouds: Some(CloudField::new(21, cover, 12.0, 6.0)),
-        ..SkyConditions::default()
-    }
-}
-
 fn header() {
-    println!(
-        "| sky | heading RMS | availability | usable sky | worst error / σ | invalid reasons |"
-    );
-    println!("| --- | --- | --- | --- | --- | --- |");
+    println!("{}", skies::header(&[]));
 }
 
 #[test]
 fn clear_and_sun_hidden() {
     header();
-    let clear = run("clear", 35.0, 0.7, SkyConditions::default());
-    // A tree rising above the sun at its azimuth: no disc anywhere in the image.
-    let hidden = run(
-        "clear, sun hidden by an obstruction",
-        35.0,
-        0.7,
-        SkyConditions {
-            horizon: Some(HorizonProfile::from_fn(
-                |a| if (a - 135.0).abs() < 12.0 { 45.0 } else { 4.0 },
-                Surface {
-                    radiance: 0.08,
-                    dop: 0.04,
-                },
-            )),
-            ..SkyConditions::default()
-        },
-    );
+    let clear = run(skies::clear());
+    let hidden = run(skies::sun_hidden());
     for r in [&clear, &hidden] {
         r.assert_integrity();
         assert_eq!(r.valid, r.frames, "{r:?}");
@@ -187,18 +59,10 @@ fn clear_and_sun_hidden() {
 #[test]
 fn broken_cloud_and_overcast() {
     header();
-    let c25 = run("25 % broken cloud", 35.0, 0.7, clouds(0.25));
-    let c50 = run("50 % broken cloud", 35.0, 0.7, clouds(0.5));
-    let c75 = run("75 % broken cloud", 35.0, 0.7, clouds(0.75));
-    let overcast = run(
-        "overcast",
-        35.0,
-        0.7,
-        SkyConditions {
-            clouds: Some(CloudField::overcast(5)),
-            ..SkyConditions::default()
-        },
-    );
+    let c25 = run(broken_cloud("25 % broken cloud", 0.25));
+    let c50 = run(broken_cloud("50 % broken cloud", 0.5));
+    let c75 = run(broken_cloud("75 % broken cloud", 0.75));
+    let overcast = run(skies::overcast());
     for r in [&c25, &c50, &c75, &overcast] {
         r.assert_integrity();
     }
@@ -225,61 +89,19 @@ fn broken_cloud_and_overcast() {
 fn canyon_canopy_and_twilight() {
     header();
     // 40 % of the hemisphere's solid angle: walls up to 40° or so, all below the 88° FOV.
-    let canyon = run(
-        "urban canyon, 40 % of the hemisphere blocked",
-        35.0,
-        0.7,
-        SkyConditions {
-            horizon: Some(HorizonProfile::urban_canyon(20.0, 0.4)),
-            ..SkyConditions::default()
-        },
-    );
+    let canyon40 = run(canyon("urban canyon, 40 % of the hemisphere blocked", 0.4));
     // A deep canyon that blocks 40 % of the FOV itself (80 % of the hemisphere).
-    let deep = run(
-        "deep canyon, 80 % of the hemisphere blocked",
-        35.0,
-        0.7,
-        SkyConditions {
-            horizon: Some(HorizonProfile::urban_canyon(20.0, 0.8)),
-            ..SkyConditions::default()
-        },
-    );
-    let canopy = run(
-        "canopy with 20 % open sky",
-        35.0,
-        0.7,
-        SkyConditions {
-            canopy: Some(Canopy::new(9, 0.2, 10.0)),
-            ..SkyConditions::default()
-        },
-    );
-    let closed = run(
-        "canopy with 2 % open sky",
-        35.0,
-        0.7,
-        SkyConditions {
-            canopy: Some(Canopy::new(9, 0.02, 10.0)),
-            ..SkyConditions::default()
-        },
-    );
-    let t3 = run(
-        "civil twilight, sun at −3°",
-        -3.0,
-        0.8,
-        SkyConditions::default(),
-    );
-    let t6 = run(
-        "civil twilight, sun at −6°",
-        -6.0,
-        0.8,
-        SkyConditions::default(),
-    );
-    for r in [&canyon, &deep, &canopy, &closed, &t3, &t6] {
+    let deep = run(canyon("deep canyon, 80 % of the hemisphere blocked", 0.8));
+    let open20 = run(canopy("canopy with 20 % open sky", 0.2));
+    let closed = run(canopy("canopy with 2 % open sky", 0.02));
+    let t3 = run(twilight("civil twilight, sun at −3°", -3.0));
+    let t6 = run(twilight("civil twilight, sun at −6°", -6.0));
+    for r in [&canyon40, &deep, &open20, &closed, &t3, &t6] {
         r.assert_integrity();
     }
     // Targets 0.15° (canyon, twilight) at full resolution: 0.6° at the reduced size.
-    assert_eq!(canyon.valid, canyon.frames, "{canyon:?}");
-    assert!(canyon.rms_deg <= 0.6, "{canyon:?}");
+    assert_eq!(canyon40.valid, canyon40.frames, "{canyon40:?}");
+    assert!(canyon40.rms_deg <= 0.6, "{canyon40:?}");
     for t in [&t3, &t6] {
         assert!(t.valid >= 7, "{t:?}");
         assert!(t.rms_deg <= 0.6, "{t:?}");
@@ -459,6 +281,9 @@ fn cloud_from_the_independent_renderer() {
             worst_sigmas: worst,
             usable,
             reasons,
+            times: Vec::new(),
+            cold: 0,
+            sun_disc: Vec::new(),
         };
         println!(
             "| {label} | {} | {:.0} % | {:.0} % | {:.0} % | {:.1} | {} |",

@@ -355,27 +355,75 @@ impl Measurement {
     }
 
     /// Keeps the fit units whose flag in `flags` (one per fit unit, as measured) is set, with
-    /// their records, in order.
+    /// their records, in order: the fit's columns and the records split between this thread
+    /// and the helper's (each a buffer of its own).
     pub(crate) fn retain_units(&mut self, flags: &[bool]) {
-        let mut k = 0;
-        self.fit.retain_map(|x, y, mre, mim| {
-            k += 1;
-            flags[k - 1].then_some([x, y, mre, mim])
-        });
-        retain_flagged(&mut self.used_unit, flags);
-        retain_flagged(&mut self.used_s0, flags);
-        retain_flagged(&mut self.used_dop, flags);
-        retain_flagged(&mut self.used_bright, flags);
+        let Measurement {
+            fit,
+            used_unit,
+            used_s0,
+            used_dop,
+            used_bright,
+            helper,
+            ..
+        } = self;
+        helper.join(
+            || {
+                fit.retain_flagged(flags);
+                retain_flagged(used_unit, flags);
+            },
+            || {
+                retain_flagged(used_s0, flags);
+                retain_flagged(used_dop, flags);
+                retain_flagged(used_bright, flags);
+            },
+        );
+    }
+
+    /// Keeps the brightness samples whose flag in `flags` is set, in order, and moves the fit
+    /// units' brightness indices with them (`new_index` is scratch), split between this
+    /// thread and the helper's.
+    pub(crate) fn retain_bright(&mut self, flags: &[bool], new_index: &mut Vec<u32>) {
+        let Measurement {
+            bright_x,
+            bright_y,
+            bright_s0,
+            used_bright,
+            helper,
+            ..
+        } = self;
+        helper.join(
+            || {
+                retain_flagged(bright_x, flags);
+                retain_flagged(bright_y, flags);
+            },
+            || {
+                retain_flagged(bright_s0, flags);
+                new_index.clear();
+                let mut j = 0u32;
+                for &k in flags {
+                    new_index.push(j);
+                    j += u32::from(k);
+                }
+                for b in used_bright.iter_mut() {
+                    *b = new_index[*b as usize];
+                }
+            },
+        );
     }
 }
 
-/// Keeps the elements of `v` whose flag is set.
-fn retain_flagged<T>(v: &mut Vec<T>, flags: &[bool]) {
-    let mut i = 0;
-    v.retain(|_| {
-        i += 1;
-        flags[i - 1]
-    });
+/// Keeps the elements of `v` whose flag is set, in order. Without a branch on the flag: every
+/// element is written at the next free place and the place moves on only for a kept one, so a
+/// ragged mask (the units around broken cloud) costs no mispredictions.
+pub(crate) fn retain_flagged<T: Copy>(v: &mut Vec<T>, flags: &[bool]) {
+    let n = v.len().min(flags.len());
+    let mut kept = 0;
+    for i in 0..n {
+        v[kept] = v[i];
+        kept += usize::from(flags[i]);
+    }
+    v.truncate(kept);
 }
 
 /// Measures every unit of `geom` in `frame` into `out` (camera frame). The frame must have the

@@ -192,19 +192,7 @@ fn drop_units(m: &mut Measurement, sc: &mut Scratch) {
         m.retain_units(&sc.keep);
     }
     if sc.keep_bright.iter().any(|&k| !k) {
-        super::retain_flagged(&mut m.bright_x, &sc.keep_bright);
-        super::retain_flagged(&mut m.bright_y, &sc.keep_bright);
-        super::retain_flagged(&mut m.bright_s0, &sc.keep_bright);
-        // The fit units' brightness indices move with the samples.
-        sc.new_index.clear();
-        let mut j = 0u32;
-        for &k in &sc.keep_bright {
-            sc.new_index.push(j);
-            j += u32::from(k);
-        }
-        for b in &mut m.used_bright {
-            *b = sc.new_index[*b as usize];
-        }
+        m.retain_bright(&sc.keep_bright, &mut sc.new_index);
     }
 }
 

@@ -137,9 +137,11 @@ pub struct Fit {
     pub n: usize,
     /// Units with |Δ| < 10°.
     pub similar: usize,
-    /// Variance of χ, radians²: the larger of the model-based covariance (reduced χ² times
-    /// the inverse information) and the cluster-robust (sandwich) covariance over the fit's
-    /// clusters, which also counts residual structure the model does not explain.
+    /// Variance of χ, radians²: the largest of the model-based covariance (reduced χ² times
+    /// the inverse information), the cluster-robust (sandwich) covariance over the fit's
+    /// clusters, which also counts residual structure the model does not explain, and the
+    /// clusters' jackknife (see `variances`); infinite when χ is not determined without one
+    /// of the clusters.
     pub var_chi: f64,
     /// Variance of the sun elevation β, radians², the same way.
     pub var_beta: f64,

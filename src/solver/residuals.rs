@@ -190,6 +190,35 @@ impl FitData {
         self.w.push(w);
     }
 
+    /// Keeps the units whose flag in `keep` (one per unit) is set, in order, and moves the
+    /// cluster starts with them (a cluster left empty is dropped), as [`FitData::retain_map`]
+    /// with the units unchanged does.
+    pub fn retain_flagged(&mut self, keep: &[bool]) {
+        let n = self.len().min(keep.len());
+        let mut kept = 0;
+        let mut ci = 0;
+        for (i, &k) in keep[..n].iter().enumerate() {
+            while ci < self.cluster_starts.len() && self.cluster_starts[ci] == i {
+                self.cluster_starts[ci] = kept;
+                ci += 1;
+            }
+            kept += usize::from(k);
+        }
+        for s in &mut self.cluster_starts[ci..] {
+            *s = kept;
+        }
+        self.cluster_starts.dedup();
+        for column in [
+            &mut self.x,
+            &mut self.y,
+            &mut self.mre,
+            &mut self.mim,
+            &mut self.w,
+        ] {
+            crate::measure::retain_flagged(column, &keep[..n]);
+        }
+    }
+
     /// Keeps the units for which `keep` returns a replacement (x, y, mre, mim), in order,
     /// dropping the rest and moving the cluster starts with them.
     pub fn retain_map(&mut self, mut keep: impl FnMut(f64, f64, f64, f64) -> Option<[f64; 4]>) {
@@ -386,24 +415,23 @@ fn doubled_residual<V: Lane>(k: &Consts, x: V, y: V, mre: V, mim: V) -> (V, V, [
     (cre, cim, [f1.0, f1.1, f2.0, f2.1, f3.0, f3.1, f4.0, f4.1])
 }
 
-/// One group's objective, with the unit's share of the model's polarization from `shares` (the
-/// same constants as `k`, but for the test of the analytic gradient, which holds it fixed).
+/// One group's r² = ½·(1 − cos Δ) (0 at a model singularity, where a unit contributes
+/// nothing) and the model's |w|² at it (what the unit's share of the model's polarization
+/// reads), with the constants `k`.
 #[inline(always)]
-#[allow(clippy::too_many_arguments)]
-fn cost_unit<V: Lane>(k: &Consts, shares: &Consts, x: V, y: V, mre: V, mim: V, w: V, c: f64) -> V {
+fn residual_and_modulus<V: Lane>(k: &Consts, x: V, y: V, mre: V, mim: V) -> (V, V) {
     let (cre, cim, _) = doubled_residual(k, x, y, mre, mim);
     let nn = (cre * cre + cim * cim).sqrt();
-    // A unit at a model singularity contributes nothing.
     let ok = nn.gt(V::splat(1e-300));
     let c2 = V::select(ok, cre.div(nn), V::splat(1.0));
-    let r2 = V::splat(0.5) * (V::splat(1.0) - c2);
-    let p2 = if std::ptr::eq(k, shares) {
-        nn * nn
-    } else {
-        let (sre, sim, _) = doubled_residual(shares, x, y, mre, mim);
-        sre * sre + sim * sim
-    };
-    let w = w * share(shares, x, y, p2);
+    (V::splat(0.5) * (V::splat(1.0) - c2), nn * nn)
+}
+
+/// One group's objective ρ(w·share·r²).
+#[inline(always)]
+fn cost_unit<V: Lane>(k: &Consts, x: V, y: V, mre: V, mim: V, w: V, c: f64) -> V {
+    let (r2, p2) = residual_and_modulus(k, x, y, mre, mim);
+    let w = w * share(k, x, y, p2);
     huber(w * r2, c).0
 }
 
@@ -419,7 +447,6 @@ fn cost_run<V: Lane>(k: &Consts, data: &FitData) -> f64 {
         acc = acc
             + cost_unit(
                 k,
-                k,
                 V::load(&x[b..]),
                 V::load(&y[b..]),
                 V::load(&mre[b..]),
@@ -431,7 +458,7 @@ fn cost_run<V: Lane>(k: &Consts, data: &FitData) -> f64 {
     let mut total = acc.sum();
     for i in full..n {
         let [x, y, mre, mim, wt] = [x[i], y[i], mre[i], mim[i], wt[i]].map(f64::from);
-        total += cost_unit::<f64>(k, k, x, y, mre, mim, wt, c);
+        total += cost_unit::<f64>(k, x, y, mre, mim, wt, c);
     }
     total
 }
@@ -784,6 +811,46 @@ mod tests {
     use crate::geometry::coordinates::C64;
     use crate::sky::berry_field;
 
+    /// Dropping flagged units keeps the rest in order with their clusters, exactly as
+    /// `retain_map` does: clusters emptied (the first among them) vanish, the others move.
+    #[test]
+    fn retain_flagged_keeps_what_retain_map_keeps() {
+        let mut d = FitData::with_capacity(1000);
+        for i in 0..1000 {
+            if i % 37 == 0 {
+                d.mark_cluster();
+            }
+            let v = i as f64;
+            d.push_weighted(v, -v, (v * 0.1).cos(), (v * 0.1).sin(), 1.0 + v);
+        }
+        // Whole clusters out (the first, 0..37, and 370..407), and a ragged pattern elsewhere.
+        let flags: Vec<bool> = (0..1000)
+            .map(|i| !(i < 37 || (370..407).contains(&i)) && (i * 7919) % 11 != 3)
+            .collect();
+        let mut by_map = d.clone();
+        let mut k = 0;
+        by_map.retain_map(|x, y, mre, mim| {
+            k += 1;
+            flags[k - 1].then_some([x, y, mre, mim])
+        });
+        d.retain_flagged(&flags);
+        let kept = flags.iter().filter(|&&f| f).count();
+        assert_eq!(d.len(), kept);
+        assert_eq!(d.cluster_starts, by_map.cluster_starts);
+        assert_eq!(d.clusters().count(), by_map.clusters().count());
+        assert!(d.clusters().count() < 28, "{:?}", d.cluster_starts);
+        for (a, b) in [
+            (&d.x, &by_map.x),
+            (&d.y, &by_map.y),
+            (&d.mre, &by_map.mre),
+            (&d.mim, &by_map.mim),
+            (&d.w, &by_map.w),
+        ] {
+            assert_eq!(a, b);
+        }
+        assert_eq!(d.x[0], 37.0);
+    }
+
     fn sample_data(truth: &Params, noise_turn: f64) -> FitData {
         let mut d = FitData::default();
         for i in 0..40 {
@@ -926,7 +993,9 @@ mod tests {
                 .map(|i| {
                     let [x, y, mre, mim, w] =
                         [d.x[i], d.y[i], d.mre[i], d.mim[i], d.w[i]].map(f64::from);
-                    cost_unit::<f64>(&k, &shares, x, y, mre, mim, w, d.huber)
+                    let (r2, _) = residual_and_modulus::<f64>(&k, x, y, mre, mim);
+                    let (_, p2) = residual_and_modulus::<f64>(&shares, x, y, mre, mim);
+                    huber(w * share(&shares, x, y, p2) * r2, d.huber).0
                 })
                 .sum::<f64>()
         };
