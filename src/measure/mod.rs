@@ -355,8 +355,8 @@ impl Measurement {
     }
 
     /// Keeps the fit units whose flag in `flags` (one per fit unit, as measured) is set, with
-    /// their records, in order: the fit's columns and the records split between this thread
-    /// and the helper's (each a buffer of its own).
+    /// their records, in order: the fit's columns on this thread, the per-unit records on the
+    /// helper's (each a buffer of its own).
     pub(crate) fn retain_units(&mut self, flags: &[bool]) {
         let Measurement {
             fit,
@@ -367,12 +367,11 @@ impl Measurement {
             helper,
             ..
         } = self;
+        // Five columns and the cluster starts here, four records there.
         helper.join(
+            || fit.retain_flagged(flags),
             || {
-                fit.retain_flagged(flags);
                 retain_flagged(used_unit, flags);
-            },
-            || {
                 retain_flagged(used_s0, flags);
                 retain_flagged(used_dop, flags);
                 retain_flagged(used_bright, flags);
@@ -381,8 +380,8 @@ impl Measurement {
     }
 
     /// Keeps the brightness samples whose flag in `flags` is set, in order, and moves the fit
-    /// units' brightness indices with them (`new_index` is scratch), split between this
-    /// thread and the helper's.
+    /// units' brightness indices with them (`new_index` is scratch): two of the samples'
+    /// columns on this thread, the third and the indices on the helper's.
     pub(crate) fn retain_bright(&mut self, flags: &[bool], new_index: &mut Vec<u32>) {
         let Measurement {
             bright_x,
@@ -417,6 +416,7 @@ impl Measurement {
 /// element is written at the next free place and the place moves on only for a kept one, so a
 /// ragged mask (the units around broken cloud) costs no mispredictions.
 pub(crate) fn retain_flagged<T: Copy>(v: &mut Vec<T>, flags: &[bool]) {
+    debug_assert_eq!(v.len(), flags.len(), "one flag per element");
     let n = v.len().min(flags.len());
     let mut kept = 0;
     for i in 0..n {

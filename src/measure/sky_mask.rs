@@ -183,10 +183,8 @@ pub fn apply_sky_mask(m: &mut Measurement, geom: &UnitGeometry, cfg: &SkyMask) {
 /// Takes the fit units whose `sc.keep` flag is clear out of `m`, and with them the brightness
 /// samples whose `sc.keep_bright` flag is clear and those of the dropped units.
 fn drop_units(m: &mut Measurement, sc: &mut Scratch) {
-    for k in 0..sc.keep.len() {
-        if !sc.keep[k] {
-            sc.keep_bright[m.used_bright[k] as usize] = false;
-        }
+    for (&keep, &b) in sc.keep.iter().zip(&m.used_bright) {
+        sc.keep_bright[b as usize] &= keep;
     }
     if sc.keep.iter().any(|&k| !k) {
         m.retain_units(&sc.keep);

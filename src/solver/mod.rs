@@ -140,8 +140,9 @@ pub struct Fit {
     /// Variance of χ, radians²: the largest of the model-based covariance (reduced χ² times
     /// the inverse information), the cluster-robust (sandwich) covariance over the fit's
     /// clusters, which also counts residual structure the model does not explain, and the
-    /// clusters' jackknife (see `variances`); infinite when χ is not determined without one
-    /// of the clusters.
+    /// clusters' jackknife (see `variances`); infinite when χ is not determined: too few
+    /// units for the free parameters, a singular information, or without one of the
+    /// clusters.
     pub var_chi: f64,
     /// Variance of the sun elevation β, radians², the same way.
     pub var_beta: f64,

@@ -193,7 +193,8 @@ impl FitData {
     /// Keeps the units whose flag in `keep` (one per unit) is set, in order, and moves the
     /// cluster starts with them (a cluster left empty is dropped), as [`FitData::retain_map`]
     /// with the units unchanged does.
-    pub fn retain_flagged(&mut self, keep: &[bool]) {
+    pub(crate) fn retain_flagged(&mut self, keep: &[bool]) {
+        debug_assert_eq!(self.len(), keep.len(), "one flag per unit");
         let n = self.len().min(keep.len());
         let mut kept = 0;
         let mut ci = 0;
@@ -415,8 +416,8 @@ fn doubled_residual<V: Lane>(k: &Consts, x: V, y: V, mre: V, mim: V) -> (V, V, [
     (cre, cim, [f1.0, f1.1, f2.0, f2.1, f3.0, f3.1, f4.0, f4.1])
 }
 
-/// One group's r² = ½·(1 − cos Δ) (0 at a model singularity, where a unit contributes
-/// nothing) and the model's |w|² at it (what the unit's share of the model's polarization
+/// One group's r² = ½·(1 − cos 2Δ) = sin²Δ (0 at a model singularity, where a unit
+/// contributes nothing) and the model's |w|² at it (what the unit's share of the model's polarization
 /// reads), with the constants `k`.
 #[inline(always)]
 fn residual_and_modulus<V: Lane>(k: &Consts, x: V, y: V, mre: V, mim: V) -> (V, V) {
@@ -838,7 +839,8 @@ mod tests {
         assert_eq!(d.len(), kept);
         assert_eq!(d.cluster_starts, by_map.cluster_starts);
         assert_eq!(d.clusters().count(), by_map.clusters().count());
-        assert!(d.clusters().count() < 28, "{:?}", d.cluster_starts);
+        // 28 clusters less the first, emptied, and 370..407's, which its neighbour absorbs.
+        assert_eq!(d.clusters().count(), 26, "{:?}", d.cluster_starts);
         for (a, b) in [
             (&d.x, &by_map.x),
             (&d.y, &by_map.y),

@@ -120,3 +120,80 @@ fn metrics_are_shareable() {
     fn assert_send_sync<T: Send + Sync>() {}
     assert_send_sync::<Metrics>();
 }
+
+/// Every failure's metrics label is its `reason` tag in the JSON the publishers write, so that
+/// a count in `skycompass_frames_failed_total` and a line of the JSON stream name it alike.
+#[test]
+fn every_failure_label_is_its_json_reason() {
+    let s = || String::from("x");
+    let all = [
+        SolveFailure::FrameSize {
+            width: 1,
+            height: 1,
+            expected_width: 2,
+            expected_height: 2,
+        },
+        SolveFailure::TooFewUnits {
+            used: 1,
+            required: 2,
+            cause: s(),
+        },
+        SolveFailure::ResidualTooLarge {
+            residual_rms_deg: 9.0,
+            limit_deg: 5.0,
+        },
+        SolveFailure::SunElevation {
+            fitted_deg: 1.0,
+            expected_deg: 9.0,
+            tolerance_deg: 5.0,
+        },
+        SolveFailure::Geometry {
+            lit_fraction: 0.1,
+            required: 0.5,
+        },
+        SolveFailure::Similarity {
+            similarity: 0.1,
+            required: 0.5,
+        },
+        SolveFailure::ResidualStructure {
+            chi2: 9.0,
+            limit: 4.0,
+        },
+        SolveFailure::SunPosition { message: s() },
+        SolveFailure::Decode { message: s() },
+        SolveFailure::Attitude { message: s() },
+        SolveFailure::Position { detail: s() },
+        SolveFailure::Clouds {
+            usable_sky_fraction: 0.01,
+            required: 0.05,
+        },
+        SolveFailure::Obstructed {
+            usable_sky_fraction: 0.01,
+            required: 0.05,
+        },
+        SolveFailure::SunDisc { detail: s() },
+        SolveFailure::Lost {
+            frames_since_search: 1,
+            interval_frames: 4,
+        },
+        SolveFailure::Undetermined,
+    ];
+    let mut labels = Vec::new();
+    for f in &all {
+        let json = serde_json::to_value(f).expect("a failure serializes");
+        let label = FailReason::of(f).label();
+        assert_eq!(json["reason"].as_str(), Some(label), "{f:?}");
+        labels.push(label);
+    }
+    // Every engine failure is here once; the reasons the engine does not raise (no frame)
+    // are the only labels left.
+    labels.sort_unstable();
+    labels.dedup();
+    assert_eq!(labels.len(), all.len());
+    let rest: Vec<_> = FailReason::ALL
+        .iter()
+        .map(|r| r.label())
+        .filter(|l| !labels.contains(l))
+        .collect();
+    assert_eq!(rest, ["no_frame"]);
+}
