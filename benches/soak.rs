@@ -4,7 +4,9 @@
 //! threads after the first 1,000 frames and at the end (they must not grow), with the heap the
 //! program holds beside what the allocator keeps (so that a step in RSS can be told from a
 //! leak), frames dropped and the wall time, with a progress line every 100,000 frames. Not in CI:
-//! `SOAK_FRAMES=N cargo bench --bench soak`.
+//! `SOAK_FRAMES=N cargo bench --bench soak`. `SOAK_FOV_DEG` sets `[optics] fov_deg` (default the
+//! configuration's 88°): a narrower cone fits fewer units a frame, so more frames go through the
+//! same daemon, frame buffers and publishers in an hour.
 
 use skycompass::daemon::{run, Control};
 use skycompass::daemon_config::ReplaySpeed;
@@ -75,6 +77,13 @@ fn main() {
     let pos = full_resolution_recording(&rec);
 
     let mut cfg = replay_config(&rec, pos);
+    if let Some(fov) = std::env::var("SOAK_FOV_DEG")
+        .ok()
+        .and_then(|v| v.parse().ok())
+    {
+        cfg.optics.fov_deg = fov;
+    }
+    let fov = cfg.optics.fov_deg;
     cfg.source.replay.looping = true;
     cfg.source.replay.speed = ReplaySpeed::Fast;
     let (json_port, http_port) = (free_port(), free_port());
@@ -156,8 +165,8 @@ fn main() {
         })
     };
     println!(
-        "soak: {n} frames published ({} processed, {} solved) in {wall:.0} s ({:.0} frames/s); \
-         after {WARM_UP} frames {}; at the end {}; frames dropped {}",
+        "soak: {n} frames published ({} processed, {} solved) in {wall:.0} s ({:.0} frames/s, \
+         FOV {fov}°); after {WARM_UP} frames {}; at the end {}; frames dropped {}",
         summary.frames,
         summary.solved,
         n as f64 / wall,

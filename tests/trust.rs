@@ -351,6 +351,86 @@ fn sigma_covers_the_error_on_skies_the_fit_does_not_contain() {
     );
 }
 
+/// An uncalibrated sensor, pixel by pixel as the paper bounds it (every pixel's own gain ±10 %,
+/// dark offset ±0.1 of full scale and polarizer angle ±5°, drawn by the renderer): its units'
+/// AOP errors are tens of times their noise, so most lie beyond the Huber threshold. Three
+/// sensors, eight headings each, the sun at 35°, 50° and 62°, solved with the quality limits
+/// that would refuse such a sensor opened up. The σ must cover the error, pooled over every
+/// frame (the sandwich's bread once took the units beyond the threshold at their IRLS weight
+/// and gave 2.5 times too small a σ here), and the sky mask must not take the sensor's fixed
+/// pattern for cloud (its DOP test once took up to two thirds of a clear sky out, and the
+/// error doubled).
+#[test]
+fn sigma_covers_the_error_of_an_uncalibrated_sensor() {
+    let Some(py) = python() else { return };
+    let root = tempfile::tempdir().unwrap();
+    let mut frames = Vec::new();
+    for (sensor, el) in [35.0, 50.0, 62.0].into_iter().enumerate() {
+        for k in 0..8 {
+            frames.push(json!({
+                "name": format!("s{sensor}f{k}"),
+                "model": "improved-berry",
+                "binning": 4,
+                "sun_azimuth_deg": 230.0,
+                "sun_elevation_deg": el,
+                "heading_deg": (7.0 + 31.0 * k as f64 + 11.0 * sensor as f64) % 360.0,
+                "A": 0.3,
+                "k1": 1.4,
+                "k2": 0.8,
+                "dop_max": 0.7,
+                "seed": 1000 + 100 * sensor + k,
+                "crb": false,
+                "pixel_errors": {"seed": 50 + sensor, "gain": 0.1, "offset": 0.1, "angle_deg": 5.0},
+            }));
+        }
+    }
+    let truth = render(&py, root.path(), &frames);
+    let open =
+        "[quality]\nmax_residual_deg = 60.0\nmin_similarity = 0.0\nmax_residual_chi2 = 1e9\n";
+    let config = format!("{}{open}", common::binned_sensor_config(4, ""));
+    let (mut errs, mut zs, mut clear) = (Vec::new(), Vec::new(), Vec::new());
+    eprintln!("| frame | error | σ | error/σ | units used | taken as cloud |");
+    // One `solve` run per sensor: its frames track each other.
+    for sensor in 0..3 {
+        let names: Vec<String> = (0..8).map(|k| format!("s{sensor}f{k}")).collect();
+        let lines = solve(root.path(), &config, &names, &[]);
+        for (name, line) in names.iter().zip(&lines) {
+            let t = &truth[name];
+            let bearing = num(line, "sun_bearing_deg");
+            let std = num(line, "heading_std_deg");
+            let (Some(bearing), Some(std)) = (bearing, std) else {
+                panic!("{name}: no heading or σ: {}", line["error"]);
+            };
+            let err = diff(bearing, num(t, "sun_bearing_deg").unwrap());
+            let used = num(line, "units_used").unwrap();
+            let cloud = line["rejected"]["cloud"].as_f64().unwrap();
+            eprintln!(
+                "| {name} | {err:+.3}° | {std:.3}° | {:+.2} | {used} | {cloud} |",
+                err / std
+            );
+            errs.push(err);
+            zs.push(err / std);
+            clear.push(used / (used + cloud));
+        }
+    }
+    let z = rms(&zs);
+    clear.sort_by(f64::total_cmp);
+    eprintln!(
+        "{} frames: RMS error {:.3}°, RMS(error/σ) {z:.2}, least share of the fit's units kept \
+         by the sky mask {:.2}",
+        zs.len(),
+        rms(&errs),
+        clear[0]
+    );
+    assert!((0.5..=1.5).contains(&z), "RMS(error/σ) = {z:.2}");
+    assert!(rms(&errs) <= 0.8, "RMS error {:.3}°", rms(&errs));
+    assert!(
+        clear[0] >= 0.7,
+        "the sky mask kept only {:.2} of a clear sky",
+        clear[0]
+    );
+}
+
 /// One row of the mistakes table: the mistake, the frame, the configuration, the extra
 /// arguments, the expected outcome and what catches it when one frame cannot.
 type Mistake<'a> = (&'a str, &'a str, String, Vec<String>, Outcome, &'a str);

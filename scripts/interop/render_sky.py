@@ -37,7 +37,12 @@ any size. A polarizer error common to the sensor (``"polarizer": {"gain": [g0, g
 Malus's law, g·(I/2)·(1 + p·cos 2(ψ − α − Δα)) for its own gain g and true angle α + Δα; with
 ``"gain_radial"`` and ``"angle_radial_deg"`` (per channel) the gain and angle vary smoothly over
 the sensor as g·(1 + c·r²) and α + Δα + c·r², r the unit centre's distance from the image
-centre over half the diagonal (vignetting-like).
+centre over half the diagonal (vignetting-like). An uncalibrated sensor's errors, pixel by pixel
+(``"pixel_errors": {"seed", "gain", "offset", "angle_deg"}``): every pixel draws, once for the
+seed, its own gain 1 + U(−gain, gain) (photo-response non-uniformity), its own polarizer angle
+error U(−angle_deg, angle_deg) and its own dark offset U(−offset, offset) of full scale (dark-
+signal non-uniformity, added to the exposed signal after its shot noise, before the read-out's
+rounding and clipping).
 
 For the Berry family the script also computes the Cramér–Rao bound of the sun bearing from the
 per-pixel Fisher information of its own noise model, with each unit's intensity and DOP as
@@ -315,11 +320,13 @@ def render(spec):
     if key not in _MEAN_CACHE:
         _MEAN_CACHE.clear()
         _MEAN_CACHE[key] = render_mean(spec)
-    mean, max_code, out = _MEAN_CACHE[key]
+    mean, max_code, out, offset = _MEAN_CACHE[key]
     fw = float(spec.get("full_well_e", 10500.0))
     read = float(spec.get("read_noise_e", 2.5))
     rng = np.random.default_rng(int(spec.get("seed", 1)))
     electrons = rng.poisson(np.clip(mean, 0, 2.0) * fw) + rng.normal(0, read, mean.shape)
+    if offset is not None:
+        electrons = electrons + offset * fw
     codes = np.clip(np.round(electrons / fw * max_code), 0, max_code).astype(np.uint16)
     if spec.get("mirror_x"):
         codes = codes[:, ::-1]
@@ -467,6 +474,13 @@ def render_mean(spec):
         for k, a in enumerate((0.0, 45.0, 90.0, 135.0)):
             gain = np.where(nominal == a, g[k] * (1.0 + gr[k] * r2), gain)
             alpha = np.where(nominal == a, a + da[k] + ar[k] * r2, alpha)
+    offset = None
+    pix = spec.get("pixel_errors")
+    if pix:
+        prng = np.random.default_rng(int(pix.get("seed", 1)))
+        gain = gain * (1.0 + prng.uniform(-1.0, 1.0, alpha.shape) * float(pix.get("gain", 0.0)))
+        alpha = alpha + prng.uniform(-1.0, 1.0, alpha.shape) * float(pix.get("angle_deg", 0.0))
+        offset = prng.uniform(-1.0, 1.0, alpha.shape) * float(pix.get("offset", 0.0))
     mean = 0.5 * gain * intensity * (1 + dop * np.cos(2 * psi_pol - 2 * np.radians(alpha)))
     if disc is not None:
         mean = bloom(mean, float(disc.get("bloom_fraction", 0.01)), float(disc.get("bloom_up", 0.67)))
@@ -484,7 +498,7 @@ def render_mean(spec):
     if model == "improved-berry" and not tilted and not pinhole and clouds is None and spec.get("crb", True):
         spec = dict(spec, sun_azimuth_deg=sun_az, sun_elevation_deg=sun_el)
         out["crb_bearing_deg"] = crb(spec, w, h, f, cx, cy, s, (a, k1, k2), exposure, fw, read, max_code)
-    return mean, max_code, out
+    return mean, max_code, out, offset
 
 
 def crb(spec, w, h, f, cx, cy, s, atmos, exposure, fw, read, max_code):

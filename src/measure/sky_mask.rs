@@ -105,6 +105,57 @@ fn keep_from_verdicts(sc: &mut Scratch) -> (usize, usize) {
 /// alone).
 const DOP_NOISE_MARGIN: f64 = 3.0;
 
+/// One unit's part in [`dop_fixed_pattern`]: its ratio of measured DOP to the model's shape and
+/// that ratio's inverse variance from the noise, the shape |w|, and its neighbourhood's sums
+/// Σ(r/σ²) and Σ(1/σ²) (the unit's own included).
+#[derive(Debug, Clone, Copy)]
+struct FixedPatternSample {
+    ratio: f64,
+    ivar: f64,
+    shape: f64,
+    sum: f64,
+    sum_ivar: f64,
+}
+
+/// The median of χ² with one degree of freedom.
+const MEDIAN_CHI2_1: f64 = 0.454_936_423_119_572_7;
+
+/// The variance of a unit's DOP beyond its noise in this frame, F (DOP², the same over the
+/// sky): an uncalibrated sensor's gains and offsets (±10 % and ±0.1 of full scale within the
+/// paper's bounds) move a unit's measured DOP by several hundredths, unit by unit, where the
+/// sky's DOP does not change. From about [`RATIO_SAMPLES`] of the `n` fit units (`sample(k)`:
+/// None for a unit the DOP test does not judge): a unit's ratio r less the mean r̄′ of its
+/// neighbours without it has the variance σ² + σ̄′² + (F/|w|²)·(1 + 1/n′) (σ̄′² = 1/Σ′(1/σ²),
+/// n′ ≈ Σ′(1/σ²)/(1/σ²) neighbours of like weight); each unit's F solved from its (r − r̄′)²
+/// as if that were its median, and the median of those, at least 0. The median, not the
+/// mean: the clouds' edges, where the sky itself changes from one unit to the next, are a
+/// small part of the units. `scratch` is reused.
+fn dop_fixed_pattern(
+    n: usize,
+    sample: &impl Fn(usize) -> Option<FixedPatternSample>,
+    scratch: &mut Vec<f64>,
+) -> f64 {
+    scratch.clear();
+    scratch.extend((0..n).step_by((n / RATIO_SAMPLES).max(1)).filter_map(|k| {
+        let u = sample(k)?;
+        let rest = u.sum_ivar - u.ivar;
+        // Neighbours that weigh at least a tenth of the unit itself.
+        if !(u.ivar > 0.0 && rest > 0.1 * u.ivar) {
+            return None;
+        }
+        let others = (u.sum - u.ivar * u.ratio) / rest;
+        let d = u.ratio - others;
+        let noise = 1.0 / u.ivar + 1.0 / rest;
+        let f = u.shape * u.shape * (d * d / MEDIAN_CHI2_1 - noise) / (1.0 + u.ivar / rest);
+        f.is_finite().then_some(f)
+    }));
+    if scratch.is_empty() {
+        return 0.0;
+    }
+    let k = scratch.len() / 2;
+    scratch.select_nth_unstable_by(k, f64::total_cmp).1.max(0.0)
+}
+
 /// Every how many brightness samples the open-sky percentile reads.
 const PERCENTILE_SAMPLES: usize = 4096;
 
@@ -277,15 +328,42 @@ pub fn apply_polarization_mask(
         let (_, p80, _) = r.select_nth_unstable_by(k, f64::total_cmp);
         *p80
     };
+    // The frame's fixed pattern of DOP: an uncalibrated sensor's gains and offsets make
+    // neighbouring units' DOP differ by far more than their noise.
+    let fixed = dop_fixed_pattern(
+        n,
+        &|k| {
+            let (w, dop, weight) = (shapes[k], f64::from(m.used_dop[k]), f64::from(m.fit.w[k]));
+            let (sum, ivar) = sums(k);
+            (tested(k, ivar) && weight > 0.0 && dop > 0.0).then(|| FixedPatternSample {
+                ratio: dop / w,
+                ivar: 0.25 * weight * w * w / (dop * dop),
+                shape: w,
+                sum,
+                sum_ivar: ivar,
+            })
+        },
+        &mut r,
+    );
     sc.ratio = r;
     // A sky polarized less than half as much as any clear sky is cloud all over.
     let overcast = raw < 0.5 * CLEAR_SKY_MIN_DOP;
     let limit = cfg.cloud_dop_fraction * raw.max(CLEAR_SKY_MIN_DOP);
     map_units(&mut helper, bands, &mut sc.verdict, KEEP, &|k| {
-        // The mean below the limit by more than its noise: Σ(r/σ²) + m·√Σ(1/σ²) below the
-        // limit times Σ(1/σ²).
+        // The mean below the limit by more than its noise, temporal and fixed-pattern: the
+        // mean's variance is 1/Σ(1/σ²) from the noise, and from the fixed pattern F about
+        // F/(|w|²·n) over n neighbours of like weight, n ≈ Σ(1/σ²) over the unit's own 1/σ².
         let (sum, ivar) = sums(k);
-        let below = tested(k, ivar) && sum + DOP_NOISE_MARGIN * ivar.sqrt() < limit * ivar;
+        let below = tested(k, ivar) && {
+            let (w, dop, weight) = (shapes[k], f64::from(m.used_dop[k]), f64::from(m.fit.w[k]));
+            let own = if dop > 0.0 {
+                0.25 * weight * w * w / (dop * dop)
+            } else {
+                0.0
+            };
+            let var = 1.0 / ivar + fixed * own.min(ivar) / (ivar * w * w);
+            sum / ivar + DOP_NOISE_MARGIN * var.sqrt() < limit
+        };
         if overcast || below {
             CLOUD
         } else {
@@ -333,4 +411,84 @@ pub fn apply_polarization_mask(
     }
     m.mask_scratch = sc;
     cloud
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::SeedableRng;
+    use rand_distr::{Distribution, Normal};
+
+    /// Units in a row, each with its 3 × 3 neighbourhood's sums from its own ratio and eight
+    /// neighbours' (drawn alike): every ratio the sky's `truth` plus temporal noise of σ
+    /// `temporal` (the weight says so) plus a fixed pattern of variance `fixed`/|w|², at a
+    /// model shape |w| between 0.2 and 1. A share `edges` of the units sit on a cloud's edge,
+    /// where half of the neighbours see a sky half as polarized.
+    fn estimate(fixed: f64, temporal: f64, edges: f64, seed: u64) -> f64 {
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+        let unit = Normal::new(0.0, 1.0).unwrap();
+        let n = 20_000;
+        let units: Vec<FixedPatternSample> = (0..n)
+            .map(|k| {
+                let shape = 0.2 + 0.8 * (k as f64 / n as f64);
+                let ivar = 1.0 / (temporal * temporal);
+                let edge = (k as f64 / n as f64 * 7919.0).fract() < edges;
+                let mut draw = |truth: f64| {
+                    truth
+                        + temporal * unit.sample(&mut rng)
+                        + fixed.sqrt() / shape * unit.sample(&mut rng)
+                };
+                let ratio = draw(0.6);
+                let (mut sum, mut sum_ivar) = (ratio * ivar, ivar);
+                for j in 0..8 {
+                    let truth = if edge && j < 4 { 0.3 } else { 0.6 };
+                    sum += draw(truth) * ivar;
+                    sum_ivar += ivar;
+                }
+                FixedPatternSample {
+                    ratio,
+                    ivar,
+                    shape,
+                    sum,
+                    sum_ivar,
+                }
+            })
+            .collect();
+        let take = |k: usize| Some(units[k]);
+        dop_fixed_pattern(n, &take, &mut Vec::new())
+    }
+
+    /// The fixed pattern is read back within 15 % beside temporal noise of several times its
+    /// size or a fraction of it, a sensor without one reads (nearly) none, and cloud edges
+    /// under a tenth of the units move the reading little.
+    #[test]
+    fn the_dop_fixed_pattern_is_read_back_from_neighbouring_units() {
+        for (fixed, temporal) in [
+            (0.03f64.powi(2), 0.01),
+            (0.03f64.powi(2), 0.06),
+            (0.0, 0.02),
+        ] {
+            let f = estimate(fixed, temporal, 0.0, 1);
+            eprintln!("fixed {fixed:.2e}, noise {temporal}: read {f:.2e}");
+            if fixed > 0.0 {
+                assert!(
+                    (f / fixed - 1.0).abs() < 0.15,
+                    "{f} for {fixed} (noise {temporal})"
+                );
+            } else {
+                // A clean sensor: at most a few per cent of the temporal variance.
+                assert!(
+                    f < 0.05 * temporal * temporal,
+                    "{f} without a fixed pattern"
+                );
+            }
+        }
+        let fixed = 0.03f64.powi(2);
+        let f = estimate(fixed, 0.01, 0.08, 2);
+        eprintln!("fixed {fixed:.2e} with cloud edges: read {f:.2e}");
+        assert!(
+            (f / fixed - 1.0).abs() < 0.3,
+            "{f} for {fixed} with cloud edges"
+        );
+    }
 }

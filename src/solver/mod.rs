@@ -8,6 +8,7 @@
 //! of it (Rayleigh with A, k1, k2 held); there is no finite-difference path. When tracking, the previous frame's solution starts the
 //! refinement directly and nothing is allocated.
 
+mod fit_data;
 mod lanes;
 pub mod residuals;
 
@@ -216,6 +217,7 @@ fn add_prior(ne: &mut Normal, p: &Params, cfg: &SolverConfig) {
         for (param, k) in fitted_ks(p, cfg.model) {
             let i = ATMOS_START + param.index();
             ne.jtj[i][i] += w;
+            ne.bread[i][i] += w;
             ne.jtr[i] += w * (k - 1.0);
             ne.cost += w * (k - 1.0) * (k - 1.0);
         }
@@ -265,15 +267,18 @@ fn lm_step(ne: &Normal, free: &[bool; NP], mu: f64) -> Option<[f64; NP]> {
 
 /// Variances of χ and β at a solution whose normal equations are `ne`: the largest of the
 /// model-based covariance s²·B⁻¹ (B the information JᵀΩWJ with the prior, s² the reduced χ²),
-/// the cluster-robust sandwich B⁻¹·M·B⁻¹, M = G/(G−1)·Σ_g g_g·g_gᵀ over the G clusters'
+/// the cluster-robust sandwich A⁻¹·M·A⁻¹ (A the objective's expected Hessian with the prior,
+/// [`Normal::bread`]: the units beyond the Huber threshold count there as the loss curves
+/// with them, not at their IRLS weight), M = G/(G−1)·Σ_g g_g·g_gᵀ over the G clusters'
 /// scores g_g, and the clusters' jackknife. The sandwich sees what the model-based form cannot:
 /// residuals that are correlated across the sky because the sky is not quite the model. With
 /// few clusters, or a few that carry most of the information (a sky mostly clouded over, the
 /// clear patches left in some tiles), the sandwich falls short: each cluster's own residual
 /// has pulled the fit toward it. The jackknife asks how far the fit moves without each
-/// cluster in turn, one Newton step from the solution, d_g = (B − B_g)⁻¹·g_g (B_g the
-/// cluster's information), and takes (G−1)/G·Σ_g (d_g − d̄)(d_g − d̄)ᵀ (the CR3 estimator). A
-/// cluster without which χ or β is not determined at all makes its variance infinite.
+/// cluster in turn, one Newton step from the solution, d_g = (A − A_g)⁻¹·g_g (A_g the
+/// cluster's part of A), and takes (G−1)/G·Σ_g (d_g − d̄)(d_g − d̄)ᵀ (the CR3 estimator). A
+/// cluster without which χ or β is not determined at all makes its variance infinite, and so
+/// does a singular A.
 fn variances(ne: &Normal, free: &[bool; NP]) -> (f64, f64) {
     let nfree = free.iter().filter(|f| **f).count();
     if ne.n <= nfree {
@@ -292,8 +297,16 @@ fn variances(ne: &Normal, free: &[bool; NP]) -> (f64, f64) {
             }
         })
     };
-    let a = restricted(&ne.jtj);
-    let Some(inv) = a.try_inverse() else {
+    let Some(inv) = restricted(&ne.jtj).try_inverse() else {
+        return (f64::INFINITY, f64::INFINITY);
+    };
+    // The robust forms rest on the objective's expected Hessian. Where it is singular, too
+    // few units are within their noise of the model to pin the solution down: no σ.
+    let Some(bread_inv) = restricted(&ne.bread)
+        .cholesky()
+        .map(|c| c.inverse())
+        .filter(|m| m.iter().all(|v| v.is_finite()))
+    else {
         return (f64::INFINITY, f64::INFINITY);
     };
     let score = |g: usize| Vector5::from_fn(|i, _| if free[i] { ne.scores[g][i] } else { 0.0 });
@@ -304,18 +317,18 @@ fn variances(ne: &Normal, free: &[bool; NP]) -> (f64, f64) {
             let v = score(k);
             m += v * v.transpose();
         }
-        let sandwich = inv * m * inv * (g as f64 / (g - 1) as f64);
+        let sandwich = bread_inv * m * bread_inv * (g as f64 / (g - 1) as f64);
         // Clusters without units add nothing and are left out of the count. On the stack: a
         // tracked frame allocates nothing.
         let mut moves = [Vector5::<f64>::zeros(); residuals::MAX_CLUSTERS];
         let mut count = 0;
         let mut undetermined = false;
         for k in 0..g {
-            let own = ne.cluster_jtj(k);
+            let own = ne.cluster_bread(k);
             if own.iter().flatten().all(|&v| v == 0.0) {
                 continue;
             }
-            let mut rest = ne.jtj;
+            let mut rest = ne.bread;
             for (row, o) in rest.iter_mut().zip(&own) {
                 for (v, x) in row.iter_mut().zip(o) {
                     *v -= x;

@@ -8,6 +8,7 @@
 //! is smooth in the doubled angle, has a single minimum at Δ = 0 and is bounded, which keeps a
 //! few wild units from dragging the fit.
 
+pub use super::fit_data::{FitData, MAX_CLUSTERS};
 #[cfg(target_arch = "x86_64")]
 use super::lanes::F64x4;
 use super::lanes::Lane;
@@ -16,242 +17,6 @@ use crate::sky::{neutral_points, AtmosParams, SunPos};
 
 /// Number of unknowns.
 pub const NP: usize = 5;
-
-/// Most clusters of units a fit keeps score sums for (see [`FitData::mark_cluster`]).
-pub const MAX_CLUSTERS: usize = 64;
-
-/// Structure-of-arrays input of the fit: the units' ζ, measured doubled angles and weights,
-/// and the clusters (contiguous runs of units that lie together on the sky) whose score sums
-/// give the cluster-robust covariance of the fit.
-///
-/// The columns are f32, read into f64 by the kernels, which compute and sum in f64: single
-/// precision holds ζ and the unit E-vector to about 6·10⁻⁸, a thousandth of the AOP noise of
-/// a whole frame's fit, and halves the bytes the measurement writes and every pass reads.
-#[derive(Debug, Clone)]
-pub struct FitData {
-    /// Re ζ.
-    pub x: Vec<f32>,
-    /// Im ζ.
-    pub y: Vec<f32>,
-    /// Re e^{2iψ_m}.
-    pub mre: Vec<f32>,
-    /// Im e^{2iψ_m}.
-    pub mim: Vec<f32>,
-    /// Weight of each unit: 1/σ², σ the standard deviation of its measured AOP in radians
-    /// (1 for unit weights).
-    pub w: Vec<f32>,
-    /// Start index of every cluster after the first (ascending; the first starts at 0).
-    pub cluster_starts: Vec<usize>,
-    /// Huber threshold of the loss on the normalised residual √w·sin Δ (∞: least squares).
-    pub huber: f64,
-}
-
-impl Default for FitData {
-    fn default() -> Self {
-        Self::with_capacity(0)
-    }
-}
-
-/// The columns of [`FitData`] the kernels read: x, y, mre, mim, w.
-type Columns<'a> = (&'a [f32], &'a [f32], &'a [f32], &'a [f32], &'a [f32]);
-
-impl FitData {
-    /// The columns x, y, mre, mim and w, each cut to [`FitData::len`] units (so that the
-    /// kernels index them without bounds checks past the first).
-    #[inline(always)]
-    fn columns(&self) -> Columns<'_> {
-        let n = self.len();
-        (
-            &self.x[..n],
-            &self.y[..n],
-            &self.mre[..n],
-            &self.mim[..n],
-            &self.w[..n],
-        )
-    }
-
-    /// Empty buffers able to hold `n` units without reallocating.
-    pub fn with_capacity(n: usize) -> Self {
-        Self {
-            x: Vec::with_capacity(n),
-            y: Vec::with_capacity(n),
-            mre: Vec::with_capacity(n),
-            mim: Vec::with_capacity(n),
-            w: Vec::with_capacity(n),
-            cluster_starts: Vec::with_capacity(MAX_CLUSTERS),
-            huber: f64::INFINITY,
-        }
-    }
-
-    /// Number of units.
-    pub fn len(&self) -> usize {
-        self.x.len()
-    }
-
-    /// True when there are no units.
-    pub fn is_empty(&self) -> bool {
-        self.x.is_empty()
-    }
-
-    /// Removes all units, keeping the allocation (and the loss).
-    pub fn clear(&mut self) {
-        self.x.clear();
-        self.y.clear();
-        self.mre.clear();
-        self.mim.clear();
-        self.w.clear();
-        self.cluster_starts.clear();
-    }
-
-    /// Starts a new cluster at the next unit pushed (ignored past [`MAX_CLUSTERS`] and for an
-    /// empty cluster).
-    pub fn mark_cluster(&mut self) {
-        self.mark_cluster_at(self.len());
-    }
-
-    /// Starts a cluster at unit `n` (as [`FitData::mark_cluster`] with `n` units pushed).
-    fn mark_cluster_at(&mut self, n: usize) {
-        let last = self.cluster_starts.last().copied().unwrap_or(0);
-        if n > last && self.cluster_starts.len() + 1 < MAX_CLUSTERS {
-            self.cluster_starts.push(n);
-        }
-    }
-
-    /// Appends `other`'s units, with a cluster starting at its first unit and its own
-    /// clusters after it: the same data, clusters included, as pushing its units here one by
-    /// one, marking the same clusters (the measurement's two halves join this way).
-    pub fn append(&mut self, other: &FitData) {
-        self.mark_clusters_of(other);
-        self.x.extend_from_slice(&other.x);
-        self.y.extend_from_slice(&other.y);
-        self.mre.extend_from_slice(&other.mre);
-        self.mim.extend_from_slice(&other.mim);
-        self.w.extend_from_slice(&other.w);
-    }
-
-    /// The cluster starts [`FitData::append`] makes for `other`'s units, before the units
-    /// themselves are appended (column by column, by the caller).
-    pub fn mark_clusters_of(&mut self, other: &FitData) {
-        let offset = self.len();
-        self.mark_cluster_at(offset);
-        for &s in &other.cluster_starts {
-            self.mark_cluster_at(offset + s);
-        }
-    }
-
-    /// Index ranges of the clusters.
-    pub fn clusters(&self) -> impl Iterator<Item = std::ops::Range<usize>> + '_ {
-        let n = self.len();
-        let starts = std::iter::once(0).chain(self.cluster_starts.iter().map(move |&s| s.min(n)));
-        let ends = self
-            .cluster_starts
-            .iter()
-            .map(move |&s| s.min(n))
-            .chain(std::iter::once(n));
-        starts.zip(ends).filter(|(a, b)| b > a).map(|(a, b)| a..b)
-    }
-
-    /// About `target` units spread evenly over the data (every ⌊n/target⌋-th), contiguous,
-    /// with the same weights, loss and clusters.
-    pub fn subsample(&self, target: usize) -> FitData {
-        let stride = (self.len() / target.max(1)).max(1);
-        let mut out = FitData::with_capacity(self.len() / stride + 1);
-        out.huber = self.huber;
-        let mut next = self.cluster_starts.iter().peekable();
-        for i in (0..self.len()).step_by(stride) {
-            while next.peek().is_some_and(|&&s| s <= i) {
-                next.next();
-                out.mark_cluster();
-            }
-            out.push_f32(self.x[i], self.y[i], self.mre[i], self.mim[i], self.w[i]);
-        }
-        out
-    }
-
-    /// Appends one unit of weight 1.
-    #[inline]
-    pub fn push(&mut self, x: f64, y: f64, mre: f64, mim: f64) {
-        self.push_weighted(x, y, mre, mim, 1.0);
-    }
-
-    /// Appends one unit of weight `w`.
-    #[inline]
-    pub fn push_weighted(&mut self, x: f64, y: f64, mre: f64, mim: f64, w: f64) {
-        self.push_f32(x as f32, y as f32, mre as f32, mim as f32, w as f32);
-    }
-
-    /// Appends one unit as stored.
-    #[inline]
-    fn push_f32(&mut self, x: f32, y: f32, mre: f32, mim: f32, w: f32) {
-        self.x.push(x);
-        self.y.push(y);
-        self.mre.push(mre);
-        self.mim.push(mim);
-        self.w.push(w);
-    }
-
-    /// Keeps the units whose flag in `keep` (one per unit) is set, in order, and moves the
-    /// cluster starts with them (a cluster left empty is dropped), as [`FitData::retain_map`]
-    /// with the units unchanged does.
-    pub(crate) fn retain_flagged(&mut self, keep: &[bool]) {
-        debug_assert_eq!(self.len(), keep.len(), "one flag per unit");
-        let n = self.len().min(keep.len());
-        let mut kept = 0;
-        let mut ci = 0;
-        for (i, &k) in keep[..n].iter().enumerate() {
-            while ci < self.cluster_starts.len() && self.cluster_starts[ci] == i {
-                self.cluster_starts[ci] = kept;
-                ci += 1;
-            }
-            kept += usize::from(k);
-        }
-        for s in &mut self.cluster_starts[ci..] {
-            *s = kept;
-        }
-        self.cluster_starts.dedup();
-        for column in [
-            &mut self.x,
-            &mut self.y,
-            &mut self.mre,
-            &mut self.mim,
-            &mut self.w,
-        ] {
-            crate::measure::retain_flagged(column, &keep[..n]);
-        }
-    }
-
-    /// Keeps the units for which `keep` returns a replacement (x, y, mre, mim), in order,
-    /// dropping the rest and moving the cluster starts with them.
-    pub fn retain_map(&mut self, mut keep: impl FnMut(f64, f64, f64, f64) -> Option<[f64; 4]>) {
-        let n = self.len();
-        let mut kept = 0;
-        let mut ci = 0;
-        for i in 0..n {
-            while ci < self.cluster_starts.len() && self.cluster_starts[ci] == i {
-                self.cluster_starts[ci] = kept;
-                ci += 1;
-            }
-            let unit = [self.x[i], self.y[i], self.mre[i], self.mim[i]].map(f64::from);
-            if let Some([x, y, mre, mim]) = keep(unit[0], unit[1], unit[2], unit[3]) {
-                self.x[kept] = x as f32;
-                self.y[kept] = y as f32;
-                self.mre[kept] = mre as f32;
-                self.mim[kept] = mim as f32;
-                self.w[kept] = self.w[i];
-                kept += 1;
-            }
-        }
-        for s in &mut self.cluster_starts[ci..] {
-            *s = kept;
-        }
-        self.x.truncate(kept);
-        self.y.truncate(kept);
-        self.mre.truncate(kept);
-        self.mim.truncate(kept);
-        self.w.truncate(kept);
-        self.cluster_starts.dedup();
-    }
-}
 
 /// Model parameters of one evaluation.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -385,12 +150,20 @@ fn share<V: Lane>(k: &Consts, x: V, y: V, p2: V) -> V {
 /// (c = ∞: ρ = e², ω = 1).
 #[inline(always)]
 fn huber<V: Lane>(e2: V, c: f64) -> (V, V) {
+    let (rho, omega, _) = huber_inlier(e2, c);
+    (rho, omega)
+}
+
+/// [`huber`], with 1 where the residual is within the threshold (the loss is quadratic there)
+/// and 0 beyond it.
+#[inline(always)]
+fn huber_inlier<V: Lane>(e2: V, c: f64) -> (V, V, V) {
     let s = V::splat;
     let inside = V::gt(s(c * c), e2);
     let e = e2.sqrt();
     let rho = V::select(inside, e2, s(2.0 * c) * e - s(c * c));
     let omega = V::select(inside, s(1.0), s(c).div(e.max(s(1e-300))));
-    (rho, omega)
+    (rho, omega, V::select(inside, s(1.0), s(0.0)))
 }
 
 /// c = w·conj(M) (unnormalised e^{2iΔ}) and the four factors F₁…F₄ of one group of units.
@@ -467,8 +240,20 @@ fn cost_run<V: Lane>(k: &Consts, data: &FitData) -> f64 {
 /// Normal equations of one Gauss–Newton step, with the score sums of every cluster.
 #[derive(Debug, Clone, Copy)]
 pub struct Normal {
-    /// JᵀΩWJ (W the unit weights, Ω the robust loss's IRLS weights).
+    /// JᵀΩWJ (W the unit weights, Ω the robust loss's IRLS weights): the Gauss–Newton
+    /// matrix the steps are taken with.
     pub jtj: [[f64; NP]; NP],
+    /// The objective's expected Hessian at these parameters, the bread of the sandwich
+    /// covariance: JᵀΨ′WJ, Ψ′ the Huber loss's ψ′ (1 for a unit within the threshold, 0
+    /// beyond it), the terms in the residuals' second derivatives left out as in JᵀΩWJ. Where
+    /// every unit is within the threshold it is JᵀΩWJ. Where the units' errors are far above
+    /// their noise (an uncalibrated sensor's polarizer errors, a sky unlike the model) most
+    /// units are beyond it: their IRLS weight ω = c/|e| keeps them in JᵀΩWJ as if each told
+    /// the fit a share of what a unit within its noise does, while the objective, linear in
+    /// their residual, does not curve with them. JᵀΩWJ then overstates the information, and a
+    /// covariance built on it alone understates the error (by 2–3× on the paper's
+    /// uncalibrated sensor).
+    pub bread: [[f64; NP]; NP],
     /// JᵀΩWr.
     pub jtr: [f64; NP],
     /// The objective Σ ρ(w·r²) (see [`cost`]).
@@ -483,7 +268,8 @@ pub struct Normal {
     pub n: usize,
     /// JᵀΩWr of each cluster (the first `clusters` rows).
     pub scores: [[f64; NP]; MAX_CLUSTERS],
-    /// JᵀΩWJ of each cluster, its upper triangle row by row (see [`Normal::cluster_jtj`]).
+    /// The expected Hessian of each cluster, its upper triangle row by row (see
+    /// [`Normal::cluster_bread`]).
     pub cluster_upper: [[f64; NP * (NP + 1) / 2]; MAX_CLUSTERS],
     /// Number of clusters.
     pub clusters: usize,
@@ -493,6 +279,7 @@ impl Default for Normal {
     fn default() -> Self {
         Self {
             jtj: [[0.0; NP]; NP],
+            bread: [[0.0; NP]; NP],
             jtr: [0.0; NP],
             cost: 0.0,
             wsumsq: 0.0,
@@ -507,8 +294,8 @@ impl Default for Normal {
 }
 
 impl Normal {
-    /// Cluster `g`'s JᵀΩWJ.
-    pub fn cluster_jtj(&self, g: usize) -> [[f64; NP]; NP] {
+    /// Cluster `g`'s expected Hessian (its part of [`Normal::bread`]).
+    pub fn cluster_bread(&self, g: usize) -> [[f64; NP]; NP] {
         let mut out = [[0.0; NP]; NP];
         for (q, &(r, c)) in UPPER.iter().enumerate() {
             out[r][c] = self.cluster_upper[g][q];
@@ -521,6 +308,11 @@ impl Normal {
     fn plus(&self, other: &Normal) -> Normal {
         let mut out = *self;
         for (row, o) in out.jtj.iter_mut().zip(&other.jtj) {
+            for (v, x) in row.iter_mut().zip(o) {
+                *v += x;
+            }
+        }
+        for (row, o) in out.bread.iter_mut().zip(&other.bread) {
             for (v, x) in row.iter_mut().zip(o) {
                 *v += x;
             }
@@ -593,6 +385,9 @@ unsafe fn normal_avx2(k: &Consts, data: &FitData, groups: std::ops::Range<usize>
 struct UnitTerms<V> {
     /// Jacobian rows.
     j: [V; NP],
+    /// 1 within the Huber threshold, 0 beyond it: ψ′ of the loss, the unit's share of the
+    /// objective's expected Hessian.
+    inlier: V,
     /// Residual r = sin Δ.
     r: V,
     /// r².
@@ -672,9 +467,10 @@ fn normal_unit<V: Lane>(
     let r2 = V::select(ok, r * r, one);
     let similar = V::select(V::and(ok, cre.gt(s(COS_20) * norm)), one, zero);
     let w = w * share(k, x, y, abcd);
-    let (rho, omega) = huber(w * r2, huber_c);
+    let (rho, omega, inlier) = huber_inlier(w * r2, huber_c);
     UnitTerms {
         j,
+        inlier,
         r,
         r2,
         similar,
@@ -703,6 +499,8 @@ const UPPER: [(usize, usize); NP * (NP + 1) / 2] = {
 /// Running sums of the normal equations over groups of units.
 struct Sums<V> {
     jtj: [V; UPPER.len()],
+    /// The expected Hessian's upper triangle (see [`Normal::bread`]).
+    bread: [V; UPPER.len()],
     jtr: [V; NP],
     cost: V,
     wsumsq: V,
@@ -715,6 +513,7 @@ impl<V: Lane> Sums<V> {
         let z = V::splat(0.0);
         Self {
             jtj: [z; UPPER.len()],
+            bread: [z; UPPER.len()],
             jtr: [z; NP],
             cost: z,
             wsumsq: z,
@@ -726,8 +525,10 @@ impl<V: Lane> Sums<V> {
     #[inline(always)]
     fn add(&mut self, t: UnitTerms<V>) {
         let jw = t.j.map(|v| v * t.wt);
+        let jb = jw.map(|v| v * t.inlier);
         for (q, &(a, b)) in UPPER.iter().enumerate() {
             self.jtj[q] = self.jtj[q] + jw[a] * t.j[b];
+            self.bread[q] = self.bread[q] + jb[a] * t.j[b];
         }
         for (acc, ja) in self.jtr.iter_mut().zip(jw) {
             *acc = *acc + ja * t.r;
@@ -750,6 +551,13 @@ impl<V: Lane> Sums<V> {
     fn take_jtj(&mut self) -> [f64; UPPER.len()] {
         let out = self.jtj.map(|v| v.sum());
         self.jtj = [V::splat(0.0); UPPER.len()];
+        out
+    }
+
+    /// Takes the expected Hessian's sums of the cluster just finished out of the running sums.
+    fn take_bread(&mut self) -> [f64; UPPER.len()] {
+        let out = self.bread.map(|v| v.sum());
+        self.bread = [V::splat(0.0); UPPER.len()];
         out
     }
 }
@@ -788,15 +596,20 @@ fn normal_run<V: Lane>(k: &Consts, data: &FitData, groups: std::ops::Range<usize
         }
         let (a, b) = (sums.take_jtj(), tail.take_jtj());
         for (q, &(r, c)) in UPPER.iter().enumerate() {
+            out.jtj[r][c] += a[q] + b[q];
+        }
+        let (a, b) = (sums.take_bread(), tail.take_bread());
+        for (q, &(r, c)) in UPPER.iter().enumerate() {
             let v = a[q] + b[q];
             out.cluster_upper[g][q] = v;
-            out.jtj[r][c] += v;
+            out.bread[r][c] += v;
         }
         out.clusters = g + 1;
     }
     for r in 0..NP {
         for c in 0..r {
             out.jtj[r][c] = out.jtj[c][r];
+            out.bread[r][c] = out.bread[c][r];
         }
     }
     out.cost = sums.cost.sum() + tail.cost;
@@ -811,47 +624,6 @@ mod tests {
     use super::*;
     use crate::geometry::coordinates::C64;
     use crate::sky::berry_field;
-
-    /// Dropping flagged units keeps the rest in order with their clusters, exactly as
-    /// `retain_map` does: clusters emptied (the first among them) vanish, the others move.
-    #[test]
-    fn retain_flagged_keeps_what_retain_map_keeps() {
-        let mut d = FitData::with_capacity(1000);
-        for i in 0..1000 {
-            if i % 37 == 0 {
-                d.mark_cluster();
-            }
-            let v = i as f64;
-            d.push_weighted(v, -v, (v * 0.1).cos(), (v * 0.1).sin(), 1.0 + v);
-        }
-        // Whole clusters out (the first, 0..37, and 370..407), and a ragged pattern elsewhere.
-        let flags: Vec<bool> = (0..1000)
-            .map(|i| !(i < 37 || (370..407).contains(&i)) && (i * 7919) % 11 != 3)
-            .collect();
-        let mut by_map = d.clone();
-        let mut k = 0;
-        by_map.retain_map(|x, y, mre, mim| {
-            k += 1;
-            flags[k - 1].then_some([x, y, mre, mim])
-        });
-        d.retain_flagged(&flags);
-        let kept = flags.iter().filter(|&&f| f).count();
-        assert_eq!(d.len(), kept);
-        assert_eq!(d.cluster_starts, by_map.cluster_starts);
-        assert_eq!(d.clusters().count(), by_map.clusters().count());
-        // 28 clusters less the first, emptied, and 370..407's, which its neighbour absorbs.
-        assert_eq!(d.clusters().count(), 26, "{:?}", d.cluster_starts);
-        for (a, b) in [
-            (&d.x, &by_map.x),
-            (&d.y, &by_map.y),
-            (&d.mre, &by_map.mre),
-            (&d.mim, &by_map.mim),
-            (&d.w, &by_map.w),
-        ] {
-            assert_eq!(a, b);
-        }
-        assert_eq!(d.x[0], 37.0);
-    }
 
     fn sample_data(truth: &Params, noise_turn: f64) -> FitData {
         let mut d = FitData::default();
