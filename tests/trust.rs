@@ -357,7 +357,7 @@ fn sigma_covers_the_error_on_skies_the_fit_does_not_contain() {
 /// sensors, eight headings each, the sun at 35°, 50° and 62°, solved with the quality limits
 /// that would refuse such a sensor opened up. The σ must cover the error, pooled over every
 /// frame (the sandwich's bread once took the units beyond the threshold at their IRLS weight
-/// and gave 2.5 times too small a σ here), and the sky mask must not take the sensor's fixed
+/// and gave about half the σ here: RMS(error/σ) 2.09), and the sky mask must not take the sensor's fixed
 /// pattern for cloud (its DOP test once took up to two thirds of a clear sky out, and the
 /// error doubled).
 #[test]

@@ -375,7 +375,8 @@ def bloom(mean, fraction, up_share):
 
 
 def render_mean(spec):
-    """The noise-free mean of every pixel (full scale), the largest code and the truth."""
+    """The noise-free mean of every pixel (full scale), the largest code, the truth and the
+    pixels' dark offsets (full scale; None without ``pixel_errors``)."""
     pinhole = spec.get("lens", {}).get("model") == "pinhole"
     if pinhole:
         ln = spec["lens"]

@@ -81,6 +81,10 @@ impl Scratch {
         self.sample.reserve(units);
         self.keep_bright.clear();
         self.keep_bright.reserve(units);
+        // The DOP scale's and the fixed pattern's samples: at most 2·RATIO_SAMPLES (every
+        // n/RATIO_SAMPLES-th unit, rounded down).
+        self.ratio.clear();
+        self.ratio.reserve(2 * RATIO_SAMPLES + 1);
     }
 }
 
@@ -246,7 +250,8 @@ fn drop_units(m: &mut Measurement, sc: &mut Scratch) {
 }
 
 /// Takes the units whose 3 × 3 neighbourhood is polarized less than `cfg.cloud_dop_fraction`
-/// of what the fitted model expects, by more than three times the noise of its mean, out of
+/// of what the fitted model expects, by more than three times the noise of its mean (the
+/// sensor's noise model and the frame's fixed pattern of DOP, [`dop_fixed_pattern`]), out of
 /// `m`: `shape(x, y)` is the model's unscaled DOP |w| at the fit coordinate
 /// (x, y); the sky's scale is the 80th percentile of the ratio of measured DOP to |w| over the
 /// well-polarized units (the clear part of the sky), at least [`CLEAR_SKY_MIN_DOP`]. Units
@@ -361,7 +366,10 @@ pub fn apply_polarization_mask(
             } else {
                 0.0
             };
-            let var = 1.0 / ivar + fixed * own.min(ivar) / (ivar * w * w);
+            // own/Σ(1/σ²) is 1/n for n neighbours of like weight; whatever the weights, the
+            // mean's share of F lies between 1/9 (Σ(1/σ²)² ≥ (Σ 1/σ²)²/9) and 1.
+            let share = (own / ivar).clamp(1.0 / 9.0, 1.0);
+            let var = 1.0 / ivar + fixed * share / (w * w);
             sum / ivar + DOP_NOISE_MARGIN * var.sqrt() < limit
         };
         if overcast || below {

@@ -267,9 +267,9 @@ fn lm_step(ne: &Normal, free: &[bool; NP], mu: f64) -> Option<[f64; NP]> {
 
 /// Variances of χ and β at a solution whose normal equations are `ne`: the largest of the
 /// model-based covariance s²·B⁻¹ (B the information JᵀΩWJ with the prior, s² the reduced χ²),
-/// the cluster-robust sandwich A⁻¹·M·A⁻¹ (A the objective's expected Hessian with the prior,
-/// [`Normal::bread`]: the units beyond the Huber threshold count there as the loss curves
-/// with them, not at their IRLS weight), M = G/(G−1)·Σ_g g_g·g_gᵀ over the G clusters'
+/// the cluster-robust sandwich A⁻¹·M·A⁻¹ (A the objective's Gauss–Newton Hessian with the
+/// Huber loss's ψ′ and the prior, [`Normal::bread`]: the units beyond the Huber threshold
+/// count there as the loss curves with them, not at their IRLS weight), M = G/(G−1)·Σ_g g_g·g_gᵀ over the G clusters'
 /// scores g_g, and the clusters' jackknife. The sandwich sees what the model-based form cannot:
 /// residuals that are correlated across the sky because the sky is not quite the model. With
 /// few clusters, or a few that carry most of the information (a sky mostly clouded over, the
@@ -300,32 +300,34 @@ fn variances(ne: &Normal, free: &[bool; NP]) -> (f64, f64) {
     let Some(inv) = restricted(&ne.jtj).try_inverse() else {
         return (f64::INFINITY, f64::INFINITY);
     };
-    // The robust forms rest on the objective's expected Hessian. Where it is singular, too
-    // few units are within their noise of the model to pin the solution down: no σ.
-    let Some(bread_inv) = restricted(&ne.bread)
-        .cholesky()
-        .map(|c| c.inverse())
-        .filter(|m| m.iter().all(|v| v.is_finite()))
-    else {
-        return (f64::INFINITY, f64::INFINITY);
-    };
     let score = |g: usize| Vector5::from_fn(|i, _| if free[i] { ne.scores[g][i] } else { 0.0 });
     let g = ne.clusters;
+    // The robust forms rest on the objective's Hessian with the Huber loss's ψ′. Where it is
+    // singular, too few units are within their noise of the model to pin the solution down:
+    // no σ.
+    let bread_inv = restricted(&ne.bread)
+        .cholesky()
+        .map(|c| c.inverse())
+        .filter(|m| m.iter().all(|v| v.is_finite()));
     let (sandwich, jackknife) = if g > nfree {
+        let Some(bread_inv) = bread_inv else {
+            return (f64::INFINITY, f64::INFINITY);
+        };
         let mut m = Matrix5::<f64>::zeros();
         for k in 0..g {
             let v = score(k);
             m += v * v.transpose();
         }
         let sandwich = bread_inv * m * bread_inv * (g as f64 / (g - 1) as f64);
-        // Clusters without units add nothing and are left out of the count. On the stack: a
-        // tracked frame allocates nothing.
+        // Clusters that add nothing (no unit with a gradient) are left out of the count; a
+        // cluster whose units all lie beyond the Huber threshold adds no curvature but its
+        // score, and counts. On the stack: a tracked frame allocates nothing.
         let mut moves = [Vector5::<f64>::zeros(); residuals::MAX_CLUSTERS];
         let mut count = 0;
         let mut undetermined = false;
         for k in 0..g {
             let own = ne.cluster_bread(k);
-            if own.iter().flatten().all(|&v| v == 0.0) {
+            if own.iter().flatten().all(|&v| v == 0.0) && ne.scores[k].iter().all(|&v| v == 0.0) {
                 continue;
             }
             let mut rest = ne.bread;

@@ -243,8 +243,8 @@ pub struct Normal {
     /// JᵀΩWJ (W the unit weights, Ω the robust loss's IRLS weights): the Gauss–Newton
     /// matrix the steps are taken with.
     pub jtj: [[f64; NP]; NP],
-    /// The objective's expected Hessian at these parameters, the bread of the sandwich
-    /// covariance: JᵀΨ′WJ, Ψ′ the Huber loss's ψ′ (1 for a unit within the threshold, 0
+    /// The objective's Hessian at these parameters, the bread of the sandwich covariance:
+    /// JᵀΨ′WJ, Ψ′ the Huber loss's ψ′ at each unit's residual (1 within the threshold, 0
     /// beyond it), the terms in the residuals' second derivatives left out as in JᵀΩWJ. Where
     /// every unit is within the threshold it is JᵀΩWJ. Where the units' errors are far above
     /// their noise (an uncalibrated sensor's polarizer errors, a sky unlike the model) most
@@ -268,7 +268,7 @@ pub struct Normal {
     pub n: usize,
     /// JᵀΩWr of each cluster (the first `clusters` rows).
     pub scores: [[f64; NP]; MAX_CLUSTERS],
-    /// The expected Hessian of each cluster, its upper triangle row by row (see
+    /// The objective's Hessian of each cluster, its upper triangle row by row (see
     /// [`Normal::cluster_bread`]).
     pub cluster_upper: [[f64; NP * (NP + 1) / 2]; MAX_CLUSTERS],
     /// Number of clusters.
@@ -386,7 +386,7 @@ struct UnitTerms<V> {
     /// Jacobian rows.
     j: [V; NP],
     /// 1 within the Huber threshold, 0 beyond it: ψ′ of the loss, the unit's share of the
-    /// objective's expected Hessian.
+    /// objective's Hessian.
     inlier: V,
     /// Residual r = sin Δ.
     r: V,
@@ -499,7 +499,7 @@ const UPPER: [(usize, usize); NP * (NP + 1) / 2] = {
 /// Running sums of the normal equations over groups of units.
 struct Sums<V> {
     jtj: [V; UPPER.len()],
-    /// The expected Hessian's upper triangle (see [`Normal::bread`]).
+    /// The upper triangle of the objective's Hessian (see [`Normal::bread`]).
     bread: [V; UPPER.len()],
     jtr: [V; NP],
     cost: V,
@@ -554,7 +554,7 @@ impl<V: Lane> Sums<V> {
         out
     }
 
-    /// Takes the expected Hessian's sums of the cluster just finished out of the running sums.
+    /// Takes the objective's Hessian sums of the cluster just finished out of the running sums.
     fn take_bread(&mut self) -> [f64; UPPER.len()] {
         let out = self.bread.map(|v| v.sum());
         self.bread = [V::splat(0.0); UPPER.len()];
@@ -660,6 +660,48 @@ mod tests {
         assert!(per_unit(cost(&d, &truth)) < 1e-14);
     }
 
+    /// The objective's Hessian for the sandwich is JᵀΩWJ without the units beyond the Huber
+    /// threshold: the same as JᵀΩWJ when none is (a threshold of ∞, least squares), and when
+    /// some are, JᵀΩWJ less exactly their terms.
+    #[test]
+    fn the_sandwich_bread_leaves_out_the_units_beyond_the_huber_threshold() {
+        let truth = Params {
+            chi: 0.4,
+            beta: 0.6,
+            atmos: AtmosParams::default(),
+        };
+        let mut d = sample_data(&truth, 0.05);
+        let at = Params { chi: 0.45, ..truth };
+        let ls = normal_equations(&d, &at);
+        assert_eq!(ls.bread, ls.jtj);
+        // With a threshold that bites (σψ = 0.05 rad), the bread is what the units within it
+        // give alone.
+        d.w.iter_mut().for_each(|w| *w = 400.0);
+        d.huber = 1.0;
+        let robust = normal_equations(&d, &at);
+        let k = Consts::new(&at);
+        let mut inside = FitData::default();
+        let mut beyond = 0;
+        for i in 0..d.len() {
+            let u = [d.x[i], d.y[i], d.mre[i], d.mim[i], d.w[i]].map(f64::from);
+            let t = normal_unit::<f64>(&k, u[0], u[1], u[2], u[3], u[4], d.huber);
+            if t.inlier == 1.0 {
+                inside.push_weighted(u[0], u[1], u[2], u[3], u[4]);
+            } else {
+                beyond += 1;
+            }
+        }
+        assert!(beyond > 100 && beyond < d.len() - 100, "{beyond} beyond");
+        let only = normal_equations(&inside, &at);
+        for a in 0..NP {
+            for b in 0..NP {
+                let (x, y) = (robust.bread[a][b], only.jtj[a][b]);
+                assert!((x - y).abs() <= 1e-9 * (1.0 + y.abs()), "{a} {b}: {x} {y}");
+            }
+        }
+        assert!(robust.jtj[0][0] > 1.05 * robust.bread[0][0]);
+    }
+
     /// The dispatched kernels (AVX2 where the CPU has it) equal the portable scalar ones.
     #[test]
     fn vector_and_scalar_kernels_agree() {
@@ -690,6 +732,13 @@ mod tests {
             assert!((v.jtr[a] - s.jtr[a]).abs() < 1e-9 * (1.0 + s.jtr[a].abs()));
             for b in 0..NP {
                 assert!((v.jtj[a][b] - s.jtj[a][b]).abs() < 1e-9 * (1.0 + s.jtj[a][b].abs()));
+                let bread = (v.bread[a][b] - s.bread[a][b]).abs();
+                assert!(bread < 1e-9 * (1.0 + s.bread[a][b].abs()));
+            }
+        }
+        for g in 0..s.clusters {
+            for (x, y) in v.cluster_upper[g].iter().zip(&s.cluster_upper[g]) {
+                assert!((x - y).abs() < 1e-9 * (1.0 + y.abs()));
             }
         }
         assert!((cost(&d, &at) - cost_run::<f64>(&k, &d)).abs() < 1e-9 * s.cost);
@@ -826,10 +875,13 @@ mod tests {
                 assert!(close(two.jtr[a], one.jtr[a]), "{a}");
                 for b in 0..NP {
                     assert!(close(two.jtj[a][b], one.jtj[a][b]), "{a} {b}");
+                    assert!(close(two.bread[a][b], one.bread[a][b]), "{a} {b}");
                 }
             }
-            // Each cluster's score sums are its own, bit for bit (each half sums its own).
+            // Each cluster's score and Hessian sums are its own, bit for bit (each half sums
+            // its own).
             assert_eq!(two.scores, one.scores);
+            assert_eq!(two.cluster_upper, one.cluster_upper);
         }
         // One cluster: no split, the same pass.
         let mut single = d.clone();
