@@ -184,9 +184,14 @@ fn the_static_mask_takes_the_vehicle_parts_out_and_a_full_one_leaves_no_sky() {
     assert_eq!(sol.usable_sky_fraction, 0.0);
 }
 
-/// One frame of `scripts/interop/render_sky.py` (binned ×4, 8-bit, improved Berry) under its
-/// own cloud layer.
-fn independent_cloudy_frame(name: &str, k: usize, clouds: serde_json::Value) -> serde_json::Value {
+/// One frame of `scripts/interop/render_sky.py` (binned `bin` × `bin`, 8-bit, improved Berry)
+/// under its own cloud layer (`clouds` null: a clear sky).
+fn independent_cloudy_frame(
+    name: &str,
+    k: usize,
+    bin: u32,
+    clouds: serde_json::Value,
+) -> serde_json::Value {
     let elevation = [30.0, 42.0, 36.0, 48.0, 26.0, 38.0][k % 6];
     serde_json::json!({
         "name": name,
@@ -195,10 +200,125 @@ fn independent_cloudy_frame(name: &str, k: usize, clouds: serde_json::Value) -> 
         "sun_elevation_deg": elevation,
         "heading_deg": (15.0 + 83.0 * k as f64) % 360.0,
         "A": 0.2, "k1": 1.2, "k2": 0.9, "dop_max": 0.7,
-        "binning": BIN, "exposure": 0.4, "bits": 8,
+        "binning": bin, "exposure": 0.4, "bits": 8,
         "seed": 100 + k,
+        "crb": false,
         "clouds": clouds,
     })
+}
+
+/// One row of [`independent_cloud_rows`]: its label, the row as the simulator's rows give it,
+/// the RMS of error/σ over its valid frames and the mean share of the FOV behind cloud.
+struct IndependentRow {
+    label: &'static str,
+    row: Row,
+    z_rms: f64,
+    cover: f64,
+}
+
+/// Renders `n` frames of each row (`label`, cover; cover 0: no cloud layer) with
+/// `scripts/interop/render_sky.py` binned `bin` × `bin`, in `dir`, and solves each with the real
+/// `solve` binary, one process a frame (every frame cold, its own sky); prints the table.
+fn independent_cloud_rows(
+    py: &str,
+    dir: &std::path::Path,
+    bin: u32,
+    rows: &[(&'static str, f64)],
+    n: usize,
+) -> Vec<IndependentRow> {
+    let key = |label: &str| label.replace(' ', "").replace('%', "pc");
+    let cfg = dir.join("sensor.toml");
+    std::fs::write(&cfg, common::binned_sensor_config(bin, "")).unwrap();
+    println!("| independent renderer, binned ×{bin}, {n} frames | heading RMS | availability | usable sky | cloud in the FOV | worst \\|error\\|/σ | RMS(error/σ) | invalid reasons |");
+    println!("| --- | --- | --- | --- | --- | --- | --- | --- |");
+    let mut out = Vec::new();
+    for &(label, cover) in rows {
+        // One row rendered at a time: a full-resolution frame is 5 MB on disc.
+        let frames: Vec<serde_json::Value> = (0..n)
+            .map(|k| {
+                let clouds = if cover > 0.0 {
+                    serde_json::json!({"cover": cover, "scale_deg": 12.0, "tau": 5.0, "seed": 7 + k})
+                } else {
+                    serde_json::Value::Null
+                };
+                independent_cloudy_frame(&format!("{}-{k}", key(label)), k, bin, clouds)
+            })
+            .collect();
+        render_sky(py, dir, "clouds.json", &frames);
+        let truth: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(dir.join("truth.json")).unwrap())
+                .unwrap();
+        let (mut errors, mut z, mut worst, mut reasons, mut usable, mut cloud) =
+            (Vec::new(), Vec::new(), 0.0f64, Vec::new(), 0.0, 0.0);
+        for f in &frames {
+            let name = f["name"].as_str().unwrap();
+            let pgm = dir.join(format!("{name}.pgm"));
+            let run = skycompass(["solve".to_string(), "--config".into(), s(&cfg), s(&pgm)]);
+            std::fs::remove_file(&pgm).unwrap();
+            let lines = run.lines();
+            assert_eq!(lines.len(), 1, "{}", run.stderr);
+            let line = &lines[0];
+            let t = &truth[name];
+            usable += line["usable_sky_fraction"].as_f64().unwrap() / n as f64;
+            cloud += t["cloud_fov_fraction"].as_f64().unwrap_or(0.0) / n as f64;
+            if line["error"].is_null() {
+                let err = heading_diff_deg(
+                    line["sun_bearing_deg"].as_f64().unwrap(),
+                    t["sun_bearing_deg"].as_f64().unwrap(),
+                );
+                let sigma = line["heading_std_deg"].as_f64().unwrap();
+                worst = worst.max(err.abs() / sigma);
+                errors.push(err);
+                z.push(err / sigma);
+            } else {
+                let reason = line["failure"]["reason"]
+                    .as_str()
+                    .unwrap_or("?")
+                    .to_string();
+                if !reasons.contains(&reason) {
+                    reasons.push(reason);
+                }
+            }
+        }
+        let row = Row {
+            name: label,
+            frames: n,
+            valid: errors.len(),
+            rms_deg: rms(&errors),
+            worst_sigmas: worst,
+            usable,
+            reasons,
+            times: Vec::new(),
+            cold: 0,
+            sun_disc: Vec::new(),
+        };
+        let z_rms = rms(&z);
+        println!(
+            "| {label} | {} | {:.0} % | {:.0} % | {:.0} % | {:.1} | {} | {} |",
+            if row.valid > 0 {
+                format!("{:.3}°", row.rms_deg)
+            } else {
+                "none".into()
+            },
+            100.0 * row.availability(),
+            100.0 * row.usable,
+            100.0 * cloud,
+            row.worst_sigmas,
+            if row.valid > 0 {
+                format!("{z_rms:.2}")
+            } else {
+                String::new()
+            },
+            row.reasons.join(", ")
+        );
+        out.push(IndependentRow {
+            label,
+            row,
+            z_rms,
+            cover: cloud,
+        });
+    }
+    out
 }
 
 /// Broken cloud and overcast from a renderer the project did not build into the engine: its
@@ -211,93 +331,9 @@ fn independent_cloudy_frame(name: &str, k: usize, clouds: serde_json::Value) -> 
 fn cloud_from_the_independent_renderer() {
     let Some(py) = python() else { return };
     let dir = tempfile::tempdir().unwrap();
-    let mut frames = Vec::new();
-    let rows: [(&str, f64, usize); 3] = [("25 %", 0.25, 6), ("50 %", 0.5, 6), ("overcast", 1.0, 3)];
-    for (label, cover, n) in rows {
-        for k in 0..n {
-            frames.push(independent_cloudy_frame(
-                &format!("{}-{k}", label.replace(' ', "").replace('%', "pc")),
-                k,
-                serde_json::json!({"cover": cover, "scale_deg": 12.0, "tau": 5.0, "seed": 7 + k}),
-            ));
-        }
-    }
-    render_sky(&py, dir.path(), "clouds.json", &frames);
-    let truth: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(dir.path().join("truth.json")).unwrap())
-            .unwrap();
-    let cfg = dir.path().join("binned.toml");
-    std::fs::write(&cfg, common::binned_sensor_config(BIN, "")).unwrap();
-    let names: Vec<String> = frames
-        .iter()
-        .map(|f| f["name"].as_str().unwrap().to_string())
-        .collect();
-    println!("| independent renderer, binned ×4 | heading RMS | availability | usable sky | cloud in the FOV | worst \\|error\\|/σ | invalid reasons |");
-    println!("| --- | --- | --- | --- | --- | --- | --- |");
-    for (label, _, n) in rows {
-        let mine: Vec<&String> = names
-            .iter()
-            .filter(|n| n.starts_with(&label.replace(' ', "").replace('%', "pc")))
-            .collect();
-        assert_eq!(mine.len(), n);
-        // One `solve` per frame: every frame cold, its own sky.
-        let (mut errors, mut worst, mut reasons, mut usable, mut cover) =
-            (Vec::new(), 0.0f64, Vec::new(), 0.0, 0.0);
-        for name in &mine {
-            let run = skycompass([
-                "solve".to_string(),
-                "--config".into(),
-                s(&cfg),
-                s(&dir.path().join(format!("{name}.pgm"))),
-            ]);
-            let lines = run.lines();
-            assert_eq!(lines.len(), 1, "{}", run.stderr);
-            let line = &lines[0];
-            let t = &truth[name.as_str()];
-            usable += line["usable_sky_fraction"].as_f64().unwrap() / n as f64;
-            cover += t["cloud_fov_fraction"].as_f64().unwrap() / n as f64;
-            if line["error"].is_null() {
-                let err = heading_diff_deg(
-                    line["sun_bearing_deg"].as_f64().unwrap(),
-                    t["sun_bearing_deg"].as_f64().unwrap(),
-                );
-                worst = worst.max(err.abs() / line["heading_std_deg"].as_f64().unwrap());
-                errors.push(err);
-            } else {
-                let reason = line["failure"]["reason"]
-                    .as_str()
-                    .unwrap_or("?")
-                    .to_string();
-                if !reasons.contains(&reason) {
-                    reasons.push(reason);
-                }
-            }
-        }
-        let row = Row {
-            name: "",
-            frames: n,
-            valid: errors.len(),
-            rms_deg: rms(&errors),
-            worst_sigmas: worst,
-            usable,
-            reasons,
-            times: Vec::new(),
-            cold: 0,
-            sun_disc: Vec::new(),
-        };
-        println!(
-            "| {label} | {} | {:.0} % | {:.0} % | {:.0} % | {:.1} | {} |",
-            if row.valid > 0 {
-                format!("{:.3}°", row.rms_deg)
-            } else {
-                "none".into()
-            },
-            100.0 * row.availability(),
-            100.0 * row.usable,
-            100.0 * cover,
-            row.worst_sigmas,
-            row.reasons.join(", ")
-        );
+    let rows = [("25 %", 0.25), ("50 %", 0.5), ("overcast", 1.0)];
+    for r in independent_cloud_rows(&py, dir.path(), BIN, &rows, 6) {
+        let (label, row) = (r.label, &r.row);
         assert!(
             row.worst_sigmas <= 3.0,
             "{label}: a valid heading {:.1}σ off: {row:?}",
@@ -305,11 +341,12 @@ fn cloud_from_the_independent_renderer() {
         );
         match label {
             "25 %" => {
-                assert_eq!(row.valid, n, "{label}: {row:?}");
+                assert_eq!(row.valid, row.frames, "{label}: {row:?}");
                 assert!(row.rms_deg <= 0.48, "{label}: {row:?}");
+                assert!(r.cover > 0.15, "{label}: {:.2} of the FOV clouded", r.cover);
             }
             "50 %" => {
-                assert!(row.valid + 1 >= n, "{label}: {row:?}");
+                assert!(row.valid + 1 >= row.frames, "{label}: {row:?}");
                 assert!(row.rms_deg <= 1.0, "{label}: {row:?}");
             }
             _ => {
@@ -317,5 +354,49 @@ fn cloud_from_the_independent_renderer() {
                 assert_eq!(row.reasons, ["clouds"], "{label}: {row:?}");
             }
         }
+    }
+}
+
+/// The same renderer at full resolution (2448×2048, 88° FOV, 8-bit), against issue 12's own
+/// targets: clear ≤ 0.03°, 25 % broken cloud ≤ 0.12° on ≥ 98 % of the frames, 50 % ≤ 0.25° on
+/// ≥ 90 %, 75 % reported (≤ 0.6° where it gives a heading), overcast never valid; on every row
+/// RMS(error/σ) at most 1.5 and no valid heading beyond 4σ (over 40 frames or more a normal
+/// error passes 3σ about once in ten runs). About 6 s a frame to render (1 GB of memory), so
+/// not in CI: `REAL_SKIES_INDEPENDENT_FRAMES` frames a row (default 8),
+/// `cargo test --release --test real_skies -- --ignored --nocapture`.
+#[test]
+#[ignore = "full resolution: minutes; run with --ignored"]
+fn cloud_from_the_independent_renderer_at_full_resolution() {
+    let py = python().expect("the test's Python (SKYCOMPASS_PYTHON) with numpy");
+    let n = std::env::var("REAL_SKIES_INDEPENDENT_FRAMES")
+        .ok()
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(8);
+    let dir = tempfile::tempdir().unwrap();
+    let rows = [
+        ("clear", 0.0),
+        ("25 %", 0.25),
+        ("50 %", 0.5),
+        ("75 %", 0.75),
+        ("overcast", 1.0),
+    ];
+    let table = independent_cloud_rows(&py, dir.path(), 1, &rows, n);
+    for r in &table {
+        let (label, row) = (r.label, &r.row);
+        assert!(row.worst_sigmas <= 4.0, "{label}: {row:?}");
+        assert!(row.valid == 0 || r.z_rms <= 1.5, "{label}: z {}", r.z_rms);
+        let (rms_max, availability) = match label {
+            "clear" => (0.03, 1.0),
+            "25 %" => (0.12, 0.98),
+            "50 %" => (0.25, 0.9),
+            "75 %" => (0.6, 0.0),
+            _ => {
+                assert_eq!(row.valid, 0, "{label}: {row:?}");
+                assert_eq!(row.reasons, ["clouds"], "{label}: {row:?}");
+                continue;
+            }
+        };
+        assert!(row.availability() >= availability, "{label}: {row:?}");
+        assert!(row.valid == 0 || row.rms_deg <= rms_max, "{label}: {row:?}");
     }
 }

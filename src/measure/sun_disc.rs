@@ -144,6 +144,16 @@ pub enum DiscRejection {
         /// The least a disc has.
         min: f64,
     },
+    /// Glare uneven around it: a bright cloud's saturated crest, not the disc, whose glare
+    /// goes evenly all around it.
+    UnevenGlare {
+        /// The weakest sector's excess over the sky, full scale.
+        weakest: f64,
+        /// The strongest sector's.
+        strongest: f64,
+        /// The whole ring's.
+        mean: f64,
+    },
     /// Two sun-like discs of similar glare far apart.
     TwoDiscs {
         /// The first's centre.
@@ -189,6 +199,14 @@ impl std::fmt::Display for DiscRejection {
             DiscRejection::NoGlare { glare, min } => write!(
                 f,
                 "a saturated spot without glare around it ({glare:.2} of full scale above the sky, at least {min:.2}): a reflection or a lens-flare ghost"
+            ),
+            DiscRejection::UnevenGlare {
+                weakest,
+                strongest,
+                mean,
+            } => write!(
+                f,
+                "the glare is not even around the saturated region ({weakest:.3} to {strongest:.3} of full scale above the sky by side, the mean {mean:.3}): a bright cloud, not the disc"
             ),
             DiscRejection::TwoDiscs { first, second } => write!(
                 f,
@@ -570,6 +588,17 @@ fn judge(frame: &RawFrame<'_>, bx: Box2, limits: &DiscLimits, s: &mut DiscScratc
         Some([a, b, c]) => a + b * (x - cu0) + c * (y - cv0),
         None => outer * max,
     };
+    // The glare is an even halo all around the core, as the lens spreads the disc's light: in
+    // every sector of the inner ring the excess over the sky is near the ring's mean. A bright
+    // cloud's saturated crest sits on the cloud's own slopes: it falls back to the cloud, or
+    // below it, on one side at least, or runs on along a ridge.
+    if let Some([weakest, strongest, mean]) = uneven_halo(frame, (cu, cv), r, &in_streak, &floor) {
+        return Verdict::Fail(DiscRejection::UnevenGlare {
+            weakest,
+            strongest,
+            mean,
+        });
+    }
     let half = 2.0 * r + 2.0;
     for _ in 0..3 {
         let (mut wu, mut wv, mut swu, mut swv) = (0.0, 0.0, 0.0, 0.0);
@@ -613,6 +642,104 @@ fn judge(frame: &RawFrame<'_>, bx: Box2, limits: &DiscLimits, s: &mut DiscScratc
     })
 }
 
+/// Sectors of the inner ring that [`uneven_halo`] compares.
+const HALO_SECTORS: usize = 8;
+
+/// The least share of the inner ring's mean excess over the sky that every sector of it must
+/// have, and the inverse of the most (a disc's glare with the independent renderer's lens at
+/// full resolution: its sectors within 0.74–1.30 of the mean; a bright cloud's crest: a sector
+/// below 0, or one at 2.6 times the mean along a ridge).
+const HALO_MIN_SHARE: f64 = 0.5;
+
+/// The weakest and the strongest sector's and the whole inner ring's mean excess over the sky
+/// `floor` (codes), full scale, when a sector lies below [`HALO_MIN_SHARE`] of the mean or
+/// above its inverse; None when the halo is even all around. The inner ring is the one of the glare test, [r + 1, 2r + 2] from `c`,
+/// without the columns `skip` says (blooming) and the pixels outside the image circle; a
+/// sector with fewer than four pixels left is not judged.
+fn uneven_halo(
+    frame: &RawFrame<'_>,
+    (cu, cv): (f64, f64),
+    r: f64,
+    skip: &dyn Fn(i64) -> bool,
+    floor: &dyn Fn(f64, f64) -> f64,
+) -> Option<[f64; 3]> {
+    let max = f64::from(frame.format().max_value());
+    let (mut sum, mut count) = ([0.0f64; HALO_SECTORS], [0usize; HALO_SECTORS]);
+    let ring = Annulus {
+        cu,
+        cv,
+        lo: r + 1.0,
+        hi: 2.0 * r + 2.0,
+    };
+    ring.visit(frame, skip, |dx, dy, p| {
+        let turn = (dy.atan2(dx) + std::f64::consts::PI) / std::f64::consts::TAU;
+        let k = ((turn * HALO_SECTORS as f64) as usize).min(HALO_SECTORS - 1);
+        sum[k] += p - floor(cu + dx, cv + dy);
+        count[k] += 1;
+    });
+    let n: usize = count.iter().sum();
+    if n == 0 {
+        return None;
+    }
+    let mean = sum.iter().sum::<f64>() / n as f64 / max;
+    let sectors = sum
+        .iter()
+        .zip(&count)
+        .filter(|(_, &c)| c >= 4)
+        .map(|(&s, &c)| s / c as f64 / max);
+    let weakest = sectors.clone().fold(f64::INFINITY, f64::min);
+    let strongest = sectors.fold(f64::NEG_INFINITY, f64::max);
+    (weakest < HALO_MIN_SHARE * mean || strongest > mean / HALO_MIN_SHARE)
+        .then_some([weakest, strongest, mean])
+}
+
+/// The pixels at distances [lo, hi] from (cu, cv), frame pixels.
+struct Annulus {
+    cu: f64,
+    cv: f64,
+    lo: f64,
+    hi: f64,
+}
+
+impl Annulus {
+    /// Calls `f(dx, dy, code)` for every pixel of the annulus inside `frame`, outside the
+    /// columns `skip` says and inside the lens's image circle (at least 2 % of full scale),
+    /// (dx, dy) its offset from the centre.
+    fn visit(
+        &self,
+        frame: &RawFrame<'_>,
+        skip: &dyn Fn(i64) -> bool,
+        mut f: impl FnMut(f64, f64, f64),
+    ) {
+        let (fw, fh) = (i64::from(frame.width()), i64::from(frame.height()));
+        let dark = 0.02 * f64::from(frame.format().max_value());
+        let (x0, x1) = (
+            (self.cu - self.hi).floor() as i64,
+            (self.cu + self.hi).ceil() as i64,
+        );
+        let (y0, y1) = (
+            (self.cv - self.hi).floor() as i64,
+            (self.cv + self.hi).ceil() as i64,
+        );
+        for y in y0.max(0)..=y1.min(fh - 1) {
+            for x in x0.max(0)..=x1.min(fw - 1) {
+                if skip(x) {
+                    continue;
+                }
+                let (dx, dy) = (x as f64 - self.cu, y as f64 - self.cv);
+                let d = dx.hypot(dy);
+                if d < self.lo || d > self.hi {
+                    continue;
+                }
+                let p = f64::from(frame.pixel(x as u32, y as u32));
+                if p >= dark {
+                    f(dx, dy, p);
+                }
+            }
+        }
+    }
+}
+
 /// The plane a + b·(x − cu) + c·(y − cv) fitted (least squares, codes) to the pixels at
 /// distances [lo, hi] from (cu, cv) outside the columns `skip` says.
 fn sky_plane(
@@ -623,31 +750,13 @@ fn sky_plane(
     hi: f64,
     skip: &dyn Fn(i64) -> bool,
 ) -> Option<[f64; 3]> {
-    let (fw, fh) = (i64::from(frame.width()), i64::from(frame.height()));
-    let dark = 0.02 * f64::from(frame.format().max_value());
     let mut m = nalgebra::Matrix3::<f64>::zeros();
     let mut rhs = nalgebra::Vector3::<f64>::zeros();
-    let (x0, x1) = ((cu - hi).floor() as i64, (cu + hi).ceil() as i64);
-    let (y0, y1) = ((cv - hi).floor() as i64, (cv + hi).ceil() as i64);
-    for y in y0.max(0)..=y1.min(fh - 1) {
-        for x in x0.max(0)..=x1.min(fw - 1) {
-            if skip(x) {
-                continue;
-            }
-            let (dx, dy) = (x as f64 - cu, y as f64 - cv);
-            let d = dx.hypot(dy);
-            if d < lo || d > hi {
-                continue;
-            }
-            let p = f64::from(frame.pixel(x as u32, y as u32));
-            if p < dark {
-                continue;
-            }
-            let g = nalgebra::Vector3::new(1.0, dx, dy);
-            m += g * g.transpose();
-            rhs += g * p;
-        }
-    }
+    Annulus { cu, cv, lo, hi }.visit(frame, skip, |dx, dy, p| {
+        let g = nalgebra::Vector3::new(1.0, dx, dy);
+        m += g * g.transpose();
+        rhs += g * p;
+    });
     let p = m.try_inverse()? * rhs;
     p.iter().all(|v| v.is_finite()).then(|| [p.x, p.y, p.z])
 }
@@ -709,25 +818,31 @@ mod tests {
         }
 
         fn render(&self, w: u32, h: u32) -> RawImage {
-            let mut state = 12345u64;
-            let mut px = Vec::with_capacity((w * h) as usize);
-            for y in 0..h {
-                for x in 0..w {
-                    // The pixel's mean over a 4×4 grid of sample points.
-                    let mut s = 0.0;
-                    for k in 0..16 {
-                        let (dx, dy) = (((k % 4) as f64 - 1.5) / 4.0, ((k / 4) as f64 - 1.5) / 4.0);
-                        s += self.light(f64::from(x) + dx, f64::from(y) + dy).min(1.5);
-                    }
-                    state = state
-                        .wrapping_mul(6364136223846793005)
-                        .wrapping_add(1442695040888963407);
-                    let noise = ((state >> 33) % 3) as f64 - 1.0;
-                    px.push((s / 16.0 * 255.0 + noise).round().clamp(0.0, 255.0) as u16);
-                }
-            }
-            RawImage::from_u16(w, h, PixelFormat::Mono8, &px).unwrap()
+            render_light(&|x, y| self.light(x, y), w, h)
         }
+    }
+
+    /// A `w` × `h` Mono8 frame of `light` (full scale), each pixel the mean over a 4×4 grid of
+    /// sample points, with ±1 code of noise.
+    fn render_light(light: &dyn Fn(f64, f64) -> f64, w: u32, h: u32) -> RawImage {
+        let mut state = 12345u64;
+        let mut px = Vec::with_capacity((w * h) as usize);
+        for y in 0..h {
+            for x in 0..w {
+                // The pixel's mean over a 4×4 grid of sample points.
+                let mut s = 0.0;
+                for k in 0..16 {
+                    let (dx, dy) = (((k % 4) as f64 - 1.5) / 4.0, ((k / 4) as f64 - 1.5) / 4.0);
+                    s += light(f64::from(x) + dx, f64::from(y) + dy).min(1.5);
+                }
+                state = state
+                    .wrapping_mul(6364136223846793005)
+                    .wrapping_add(1442695040888963407);
+                let noise = ((state >> 33) % 3) as f64 - 1.0;
+                px.push((s / 16.0 * 255.0 + noise).round().clamp(0.0, 255.0) as u16);
+            }
+        }
+        RawImage::from_u16(w, h, PixelFormat::Mono8, &px).unwrap()
     }
 
     fn search(img: &RawImage, u: f64, v: f64, half: f64) -> DiscSearch {
@@ -845,6 +960,55 @@ mod tests {
         match search(&big.render(200, 200), 100.0, 100.0, 30.0) {
             DiscSearch::Rejected(why) => {
                 assert!(matches!(why, DiscRejection::TooWide { .. }), "{why}")
+            }
+            other => panic!("{other:?}"),
+        }
+    }
+
+    #[test]
+    fn a_clouds_saturated_crest_beside_a_crack_or_on_a_ridge_is_not_the_disc() {
+        // A bright cloud (0.7 of full scale) whose crest, a round bump, saturates within
+        // about 4.5 pixels; a crack of clear sky (down to 0.35, 4 pixels wide) runs past it 9
+        // pixels to its right, between it and the next cloud cell. Round, every channel
+        // clipped, symmetric, brighter just outside than farther out: only the glare's sides
+        // tell it from the disc, whose halo goes all around.
+        let crest = |x: f64, y: f64| {
+            let (dx, dy) = (x - 100.0, y - 100.0);
+            let crack = (-((dx - 9.0) / 2.0).powi(2)).exp();
+            0.7 - 0.35 * crack + 0.4 * (-(dx * dx + dy * dy) / 72.0).exp()
+        };
+        match search(&render_light(&crest, 200, 200), 100.0, 100.0, 40.0) {
+            DiscSearch::Rejected(why) => {
+                assert!(matches!(why, DiscRejection::UnevenGlare { .. }), "{why}");
+                assert!(why.to_string().contains("a bright cloud"), "{why}");
+            }
+            other => panic!("{other:?}"),
+        }
+        // A crest that runs on along a ridge (a cloud's bright rim, lit from the sun's side):
+        // its saturated core round enough, its glare strong along the ridge and weak across.
+        let ridge = |x: f64, y: f64| {
+            let (dx, dy) = (x - 100.0, y - 100.0);
+            let (along, across) = ((dx + dy) / 2f64.sqrt(), (dx - dy) / 2f64.sqrt());
+            0.7 + 0.4 * (-(along * along / 300.0 + across * across / 50.0)).exp()
+        };
+        match search(&render_light(&ridge, 200, 200), 100.0, 100.0, 40.0) {
+            DiscSearch::Rejected(why) => {
+                assert!(matches!(why, DiscRejection::UnevenGlare { .. }), "{why}");
+            }
+            other => panic!("{other:?}"),
+        }
+        // The disc with its glare through a thin cloud of the same brightness, the crack
+        // beyond its glare: found.
+        let mut disc = Scene::at(100.0, 100.0);
+        disc.streak_up = 0.0;
+        disc.streak_down = 0.0;
+        let lit = |x: f64, y: f64| {
+            let crack = (-(((x - 100.0) - 50.0) / 2.0).powi(2)).exp();
+            disc.light(x, y) + 0.4 - 0.35 * crack
+        };
+        match search(&render_light(&lit, 200, 200), 100.0, 100.0, 40.0) {
+            DiscSearch::Found(fix) => {
+                assert!((fix.u - 100.0).hypot(fix.v - 100.0) < 0.3, "{fix:?}");
             }
             other => panic!("{other:?}"),
         }
