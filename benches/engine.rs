@@ -185,6 +185,17 @@ fn stage_benches(c: &mut Criterion) {
 /// test against the fitted model after it (`polarization_mask_*`), with the model's |w| from
 /// [`ModelField::modulus`] as the engine takes it and, for comparison in the same run, from the
 /// general `ModelField::at` (`*_field_at`). Each iteration measures the frame afresh, not timed.
+/// Which of the sky mask's stages a run of [`sky_mask_benches`] times.
+#[derive(Clone, Copy)]
+enum Stage {
+    /// Coherence and dimness, before the fit.
+    Coherence,
+    /// The DOP test after it, with the engine's shape of the model.
+    Dop,
+    /// The DOP test with the model's |w| from the general field.
+    DopFieldAt,
+}
+
 fn sky_mask_benches(c: &mut Criterion) {
     use skycompass::geometry::coordinates::{inverse_stereo, C64};
     use skycompass::measure::{apply_polarization_mask, apply_sky_mask};
@@ -226,37 +237,46 @@ fn sky_mask_benches(c: &mut Criterion) {
         let cfg = engine.config().clone();
         let geom = engine.geometry().clone();
         let field = ModelField::new(cfg.solver.model, SunPos::new(p.chi, p.beta), p.atmos);
-        let modulus = |x: f64, y: f64| field.modulus(C64::new(x, y));
+        // The engine's shape, inlined into the test's loop, and the general field's |w|.
+        let berry = field
+            .berry()
+            .expect("the default model is of the Berry family");
         let field_at = |x: f64, y: f64| {
             let z = C64::new(x, y);
             field.at(&inverse_stereo(z), z).norm()
         };
         // The stage's time over `iters` fresh measurements (the polarization stage's after
         // the first stage, as in the engine).
-        let time =
-            |m: &mut Measurement, iters: u64, second: Option<&(dyn Fn(f64, f64) -> f64 + Sync)>| {
-                let mut total = Duration::ZERO;
-                for _ in 0..iters {
-                    measure(
-                        &frame,
-                        &geom,
-                        &cfg.sensor.layout,
-                        &cfg.filter,
-                        &cfg.noise,
-                        m,
-                    );
-                    let t = Instant::now();
-                    apply_sky_mask(m, &geom, &cfg.sky_mask);
-                    if let Some(shape) = second {
-                        let t = Instant::now();
-                        black_box(apply_polarization_mask(m, &geom, shape, &cfg.sky_mask));
-                        total += t.elapsed();
-                    } else {
-                        total += t.elapsed();
+        let time = |m: &mut Measurement, iters: u64, stage: Stage| {
+            let mut total = Duration::ZERO;
+            for _ in 0..iters {
+                measure(
+                    &frame,
+                    &geom,
+                    &cfg.sensor.layout,
+                    &cfg.filter,
+                    &cfg.noise,
+                    m,
+                );
+                let t = Instant::now();
+                apply_sky_mask(m, &geom, &cfg.sky_mask);
+                let t = match stage {
+                    Stage::Coherence => t,
+                    Stage::Dop | Stage::DopFieldAt => Instant::now(),
+                };
+                match stage {
+                    Stage::Coherence => {}
+                    Stage::Dop => {
+                        black_box(apply_polarization_mask(m, &geom, berry, &cfg.sky_mask));
+                    }
+                    Stage::DopFieldAt => {
+                        black_box(apply_polarization_mask(m, &geom, &field_at, &cfg.sky_mask));
                     }
                 }
-                total
-            };
+                total += t.elapsed();
+            }
+            total
+        };
         for (threads, mut m) in [
             ("one_thread", Measurement::with_capacity(geom.len())),
             (
@@ -265,15 +285,15 @@ fn sky_mask_benches(c: &mut Criterion) {
             ),
         ] {
             g.bench_function(format!("sky_mask_{name}_{threads}"), |b| {
-                b.iter_custom(|iters| time(&mut m, iters, None))
+                b.iter_custom(|iters| time(&mut m, iters, Stage::Coherence))
             });
             g.bench_function(format!("polarization_mask_{name}_{threads}"), |b| {
-                b.iter_custom(|iters| time(&mut m, iters, Some(&modulus)))
+                b.iter_custom(|iters| time(&mut m, iters, Stage::Dop))
             });
             if threads == "one_thread" {
                 g.bench_function(
                     format!("polarization_mask_{name}_field_at_{threads}"),
-                    |b| b.iter_custom(|iters| time(&mut m, iters, Some(&field_at))),
+                    |b| b.iter_custom(|iters| time(&mut m, iters, Stage::DopFieldAt)),
                 );
             }
         }

@@ -7,7 +7,7 @@
 
 use crate::calibration::Calibration;
 use crate::geometry::angles::{wrap_360, wrap_pi};
-use crate::geometry::coordinates::{bearing_from_chi, C64};
+use crate::geometry::coordinates::bearing_from_chi;
 use crate::geometry::sun::{sun_position, SunAngles};
 use crate::measure::{self, GeometryError, Measurement, Rejections, UnitGeometry};
 use crate::pixel::RawFrame;
@@ -271,17 +271,17 @@ impl Engine {
             SunPos::new(best.params.chi, best.params.beta),
             best.params.atmos,
         );
-        let shape = |x: f64, y: f64| field.modulus(C64::new(x, y));
         // Rayleigh's DOP has no neutral points, unlike the sky's: its shape cannot tell cloud.
-        let model_dop = scfg.model != crate::sky::ModelKind::Rayleigh;
-        if model_dop
-            && measure::apply_polarization_mask(
+        let masked = match field.berry() {
+            Some(shape) => measure::apply_polarization_mask(
                 &mut self.meas,
                 &self.geom,
                 shape,
                 &self.cfg.sky_mask,
-            ) > 0
-        {
+            ),
+            None => 0,
+        };
+        if masked > 0 {
             let used = self.meas.fit.len();
             let rejected = self.meas.rejected;
             let usable = usable_fraction(used, &rejected);

@@ -9,8 +9,11 @@ mod sky_mask;
 mod static_mask;
 pub mod sun_disc;
 mod units;
+mod vector;
 
-pub use sky_mask::{apply_polarization_mask, apply_sky_mask, SkyMask, CLEAR_SKY_MIN_DOP};
+pub use sky_mask::{
+    apply_polarization_mask, apply_sky_mask, ModelShape, SkyMask, CLEAR_SKY_MIN_DOP,
+};
 pub use static_mask::{MaskError, SensorMask, MAX_MASK_POLYGONS, MAX_MASK_VERTICES};
 
 pub use grid::{intensity_gradients, GradientScratch, UnitGrid, NEIGHBOUR_OFFSETS};
@@ -563,7 +566,7 @@ struct Pass<'a, R> {
 impl<R: UnitReader> Pass<'_, R> {
     /// Measures `units` into `out`, starting a cluster at each of `tiles` (tile starts, unit
     /// indices in `units`).
-    fn run(&self, units: std::ops::Range<usize>, tiles: &[usize], out: Sink<'_>) {
+    fn run(&self, units: std::ops::Range<usize>, tiles: &[usize], mut out: Sink<'_>) {
         let Params {
             geom,
             position_of: [p0, p45, p90, p135],
@@ -583,10 +586,17 @@ impl<R: UnitReader> Pass<'_, R> {
         let first_used = out.fit.len();
         let cells = &geom.grid.cell;
         let (rows, cols, zeta) = (&geom.rows, &geom.cols, &geom.zeta);
+        // The results gather in a chunk on the stack and join the sink's columns a chunk at a
+        // time (and at every cluster's start).
+        let mut chunk = Chunk::new();
         for i in units {
             if next_tile.peek().is_some_and(|&&t| t == i) {
                 next_tile.next();
+                chunk.flush(&mut out);
                 out.fit.mark_cluster();
+            }
+            if chunk.bright == CHUNK {
+                chunk.flush(&mut out);
             }
             let q = reader.unit(rows[i], cols[i]);
             let saturated = q[0].max(q[1]).max(q[2].max(q[3])) >= max;
@@ -621,9 +631,7 @@ impl<R: UnitReader> Pass<'_, R> {
                 continue;
             }
             let z = zeta[i];
-            out.bright_x.push(z.re);
-            out.bright_y.push(z.im);
-            out.bright_s0.push(s0);
+            let bright = chunk.push_bright(z.re, z.im, s0);
             if saturated {
                 out.rejected.saturated += 1;
                 continue;
@@ -662,13 +670,90 @@ impl<R: UnitReader> Pass<'_, R> {
             // ψ = ½·atan2(s2, s1): var ψ = (s2²·v11 + s1²·v22 − 2·s1·s2·v12) / (4·P⁴); the
             // numerator here, the weight 1/var ψ below.
             let spread = s2 * s2 * v11 + s1 * s1 * v22 - 2.0 * s1 * s2 * v12;
-            out.fit.push_weighted(z.re, z.im, m.re, m.im, spread);
-            out.used_unit.push(i as u32);
-            out.used_s0.push(s0 as f32);
-            out.used_dop.push((pol2.sqrt() / s0) as f32);
-            out.used_bright.push(out.bright_x.len() as u32 - 1);
+            chunk.push_fit(
+                [z.re, z.im, m.re, m.im, spread, s0].map(|v| v as f32),
+                i as u32,
+                (out.bright_x.len() + bright) as u32,
+            );
         }
-        normalise(out.fit, first_used);
+        chunk.flush(&mut out);
+        normalise(out.fit, first_used, out.used_s0, out.used_dop);
+    }
+}
+
+/// Units of a pass whose results gather on the stack before they join the sink's columns.
+const CHUNK: usize = 128;
+
+/// A pass's results for up to [`CHUNK`] units, on the stack: appended to the sink's columns a
+/// chunk at a time, which checks each column's capacity once a chunk instead of once a unit.
+struct Chunk {
+    /// The fit's x, y, doubled E-vector (re, im), weight numerator, and the unit's s0, as
+    /// stored (f32).
+    fit_cols: [[f32; CHUNK]; 6],
+    /// The fit units' indices in the geometry.
+    unit: [u32; CHUNK],
+    /// The fit units' indices among the brightness samples.
+    bright_index: [u32; CHUNK],
+    /// The brightness samples' x, y and s0.
+    bright_cols: [[f64; CHUNK]; 3],
+    /// Fit units in the chunk.
+    fit: usize,
+    /// Brightness samples in the chunk (at least as many as fit units).
+    bright: usize,
+}
+
+impl Chunk {
+    fn new() -> Self {
+        Self {
+            fit_cols: [[0.0; CHUNK]; 6],
+            unit: [0; CHUNK],
+            bright_index: [0; CHUNK],
+            bright_cols: [[0.0; CHUNK]; 3],
+            fit: 0,
+            bright: 0,
+        }
+    }
+
+    /// Adds a brightness sample and returns its index in the chunk. The chunk must have room
+    /// (`bright < CHUNK`).
+    #[inline(always)]
+    fn push_bright(&mut self, x: f64, y: f64, s0: f64) -> usize {
+        let b = self.bright;
+        let [bx, by, bs] = &mut self.bright_cols;
+        (bx[b], by[b], bs[b]) = (x, y, s0);
+        self.bright += 1;
+        b
+    }
+
+    /// Adds a fit unit: its columns as stored, its index in the geometry and its brightness
+    /// sample's index among the sink's samples once the chunk has joined them.
+    #[inline(always)]
+    fn push_fit(&mut self, cols: [f32; 6], unit: u32, bright: u32) {
+        let k = self.fit;
+        for (col, v) in self.fit_cols.iter_mut().zip(cols) {
+            col[k] = v;
+        }
+        (self.unit[k], self.bright_index[k]) = (unit, bright);
+        self.fit += 1;
+    }
+
+    /// Appends the chunk to `out`'s columns and empties it.
+    fn flush(&mut self, out: &mut Sink<'_>) {
+        let (f, b) = (self.fit, self.bright);
+        let [x, y, mre, mim, w, s0] = &self.fit_cols;
+        out.fit.x.extend_from_slice(&x[..f]);
+        out.fit.y.extend_from_slice(&y[..f]);
+        out.fit.mre.extend_from_slice(&mre[..f]);
+        out.fit.mim.extend_from_slice(&mim[..f]);
+        out.fit.w.extend_from_slice(&w[..f]);
+        out.used_s0.extend_from_slice(&s0[..f]);
+        out.used_unit.extend_from_slice(&self.unit[..f]);
+        out.used_bright.extend_from_slice(&self.bright_index[..f]);
+        let [bx, by, bs] = &self.bright_cols;
+        out.bright_x.extend_from_slice(&bx[..b]);
+        out.bright_y.extend_from_slice(&by[..b]);
+        out.bright_s0.extend_from_slice(&bs[..b]);
+        (self.fit, self.bright) = (0, 0);
     }
 }
 
@@ -737,28 +822,24 @@ fn fixed_pattern(
 
 /// Turns the units from `first` on, as the loop leaves them (the doubled E-vector at the
 /// length P of the linear polarization, the numerator of var ψ as the weight), into the fit's
-/// input: a unit vector and 1/var ψ. A loop of its own, without branches or data-dependent
-/// stalls, vectorizes its square roots and divisions.
-fn normalise(fit: &mut FitData, first: usize) {
+/// input: a unit vector and 1/var ψ; and appends each one's degree of polarization P/s0 to
+/// `dop` (`s0` holds the units' intensities, `dop` those before `first`). A loop of its own,
+/// without branches or data-dependent stalls, vectorizes its square roots and divisions (four
+/// lanes with AVX2, [`vector::normalise`]).
+fn normalise(fit: &mut FitData, first: usize, s0: &[f32], dop: &mut Vec<f32>) {
+    let n = fit.len();
+    debug_assert_eq!(dop.len(), first, "one DOP per unit before the new ones");
+    debug_assert_eq!(s0.len(), n, "one intensity per unit");
+    dop.resize(n, 0.0);
     let FitData { mre, mim, w, .. } = fit;
-    let (mre, mim, w) = (&mut mre[first..], &mut mim[first..], &mut w[first..]);
-    for ((re, im), w) in mre.iter_mut().zip(mim.iter_mut()).zip(w.iter_mut()) {
-        let (r, i, spread) = (f64::from(*re), f64::from(*im), f64::from(*w));
-        let p2 = r * r + i * i;
-        // A polarization too small for single precision (the loop's test was in f64) is a
-        // unit of no weight with a finite direction; selects, not a branch, keep the loop
-        // vectorized.
-        let ok = p2 > 0.0;
-        let inv = if ok { 1.0 / p2.sqrt() } else { 0.0 };
-        *re = if ok { (r * inv) as f32 } else { 1.0 };
-        *im = (i * inv) as f32;
-        // var ψ = spread / (4·P⁴) (the turn into the ζ-plane keeps P).
-        *w = if ok && spread > 0.0 {
-            (4.0 * p2 * p2 / spread) as f32
-        } else {
-            0.0
-        };
-    }
+    let first = first.min(n).min(s0.len());
+    vector::normalise(vector::Polarizations {
+        mre: &mut mre[first..],
+        mim: &mut mim[first..],
+        w: &mut w[first..],
+        s0: &s0[first..],
+        dop: &mut dop[first..],
+    });
 }
 
 /// Rotates a measurement from the camera frame into the levelled frame (DESIGN.md §7): every

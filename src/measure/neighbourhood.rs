@@ -159,28 +159,25 @@ pub(super) fn neighbourhood_sums<C: Fn(usize) -> usize + Sync>(
     }
 }
 
-/// Sets `out[k] = f(k)` for every fit unit, the two bands' units on `helper`'s two threads.
-pub(super) fn map_units<T: Send + Clone>(
+/// Sets `out` to one value per fit unit (from `init`), then calls `f(units, part)` for each
+/// band's fit units with its part of `out`, the two bands on `helper`'s two threads: for loops
+/// over the measurement's columns that the compiler vectorizes.
+pub(super) fn map_bands<T: Send + Clone>(
     helper: &mut Helper,
     bands: &Bands,
     out: &mut Vec<T>,
     init: T,
-    f: &(impl Fn(usize) -> T + Sync),
+    f: &(impl Fn(Range<usize>, &mut [T]) + Sync),
 ) {
     let n = bands.units();
     out.clear();
     out.resize(n, init);
-    let run = |units: Range<usize>, out: &mut [T]| {
-        for (o, k) in out.iter_mut().zip(units) {
-            *o = f(k);
-        }
-    };
     match bands {
         Bands(a, Some(b)) => {
             let (oa, ob) = out.split_at_mut(a.units.end);
-            helper.join(|| run(a.units.clone(), oa), || run(b.units.clone(), ob));
+            helper.join(|| f(a.units.clone(), oa), || f(b.units.clone(), ob));
         }
-        Bands(_, None) => run(0..n, out),
+        Bands(_, None) => f(0..n, out),
     }
 }
 
@@ -339,8 +336,10 @@ mod tests {
                 &mut sc,
             );
             let mut mapped = Vec::new();
-            map_units(helper, bands, &mut mapped, 0.0, &|k| {
-                sc.sums[cells[order[k]] * n]
+            map_bands(helper, bands, &mut mapped, 0.0, &|units, out| {
+                for (o, k) in out.iter_mut().zip(units) {
+                    *o = sc.sums[cells[order[k]] * n];
+                }
             });
             // Every unit's sums, in the natural order.
             let sums: Vec<[f32; 3]> = cells

@@ -18,8 +18,25 @@
 //! The masked units also leave the brightness samples of the half-turn choice: a bright cloud
 //! or a dark wall on one side of the sky would otherwise decide it.
 
-use super::neighbourhood::{map_units, neighbourhood_sums, unit_cells, Bands, SumScratch};
+use super::neighbourhood::{map_bands, neighbourhood_sums, unit_cells, Bands, SumScratch};
+use super::vector;
 use super::{Measurement, UnitGeometry};
+
+/// The fitted model's unscaled degree of polarization |w| at a fit coordinate (x, y), which
+/// the DOP test compares the measured DOP with. Any `Fn(f64, f64) -> f64` is one; a model's own
+/// implementation (the Berry family's field, `sky::BerryField`) inlines into the test's
+/// vectorized loop, where a closure is called unit by unit.
+pub trait ModelShape: Sync {
+    /// |w| at (x, y).
+    fn shape(&self, x: f64, y: f64) -> f64;
+}
+
+impl<F: Fn(f64, f64) -> f64 + Sync> ModelShape for F {
+    #[inline(always)]
+    fn shape(&self, x: f64, y: f64) -> f64 {
+        self(x, y)
+    }
+}
 
 /// Thresholds of the sky mask.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -67,6 +84,8 @@ pub(super) struct Scratch {
     new_index: Vec<u32>,
     /// Ratios of measured to modelled DOP.
     ratio: Vec<f64>,
+    /// The DOP fixed pattern's samples.
+    fixed_sample: Vec<f64>,
 }
 
 impl Scratch {
@@ -83,8 +102,10 @@ impl Scratch {
         self.keep_bright.reserve(units);
         // The DOP scale's and the fixed pattern's samples: at most 2·RATIO_SAMPLES (every
         // n/RATIO_SAMPLES-th unit, rounded down).
-        self.ratio.clear();
-        self.ratio.reserve(2 * RATIO_SAMPLES + 1);
+        for v in [&mut self.ratio, &mut self.fixed_sample] {
+            v.clear();
+            v.reserve(2 * RATIO_SAMPLES + 1);
+        }
     }
 }
 
@@ -94,6 +115,28 @@ const KEEP: u8 = 0;
 const CLOUD: u8 = 1;
 /// A unit's verdict: an obstruction.
 const OBSTRUCTED: u8 = 2;
+
+/// One unit's verdict of the first stage: [`OBSTRUCTED`] when its intensity `s0` is below
+/// `dim`, else [`CLOUD`] when `coherence` is on and its neighbourhood's doubled E-vectors
+/// (their sums `sx`, `sy` over `count` units, at least 5) add up to a mean shorter than
+/// √`coh2`, else [`KEEP`]. Without a branch.
+#[inline(always)]
+pub(super) fn coherence_verdict(
+    s0: f32,
+    [sx, sy, count]: [f32; 3],
+    dim: f64,
+    coh2: f32,
+    coherence: bool,
+) -> u8 {
+    let incoherent = (count >= 5.0) & (sx * sx + sy * sy < coh2 * count * count) & coherence;
+    let obstructed = f64::from(s0) < dim;
+    let cloud = if incoherent { CLOUD } else { KEEP };
+    if obstructed {
+        OBSTRUCTED
+    } else {
+        cloud
+    }
+}
 
 /// Sets `sc.keep` from `sc.verdict` and returns how many units are cloud and how many
 /// obstructed.
@@ -204,18 +247,28 @@ pub fn apply_sky_mask(m: &mut Measurement, geom: &UnitGeometry, cfg: &SkyMask) {
         &mut sc.sums,
     );
     let coh2 = (cfg.coherence_min * cfg.coherence_min) as f32;
-    let sums = &sc.sums.sums;
-    map_units(&mut helper, bands, &mut sc.verdict, KEEP, &|k| {
-        if f64::from(m.used_s0[k]) < dim {
-            return OBSTRUCTED;
-        }
-        let c = 3 * cell(k);
-        let [sx, sy, count] = [sums[c], sums[c + 1], sums[c + 2]];
-        let incoherent = count >= 5.0 && sx * sx + sy * sy < coh2 * count * count;
-        if incoherent && cfg.coherence_min > 0.0 {
-            CLOUD
-        } else {
-            KEEP
+    let coherence = cfg.coherence_min > 0.0;
+    let (sums, s0) = (&sc.sums.sums, &m.used_s0);
+    map_bands(&mut helper, bands, &mut sc.verdict, KEEP, &|units, out| {
+        // A chunk's neighbourhood sums gathered from the grid, then its verdicts in a loop
+        // without a branch, which the compiler vectorizes.
+        let mut gathered = [[0f32; 3]; CHUNK];
+        for (start, out) in units.clone().step_by(CHUNK).zip(out.chunks_mut(CHUNK)) {
+            let len = out.len();
+            for (g, k) in gathered.iter_mut().zip(start..start + len) {
+                let c = 3 * cell(k);
+                *g = [sums[c], sums[c + 1], sums[c + 2]];
+            }
+            vector::coherence_verdicts(
+                &vector::CoherenceChunk {
+                    sums: &gathered[..len],
+                    s0: &s0[start..start + len],
+                    dim,
+                    coh2,
+                    coherence,
+                },
+                out,
+            );
         }
     });
     m.helper = helper;
@@ -249,11 +302,46 @@ fn drop_units(m: &mut Measurement, sc: &mut Scratch) {
     }
 }
 
+/// Units whose verdicts are worked out together: their neighbourhood sums are gathered from the
+/// grid into a buffer on the stack first.
+const CHUNK: usize = 256;
+
+/// Whether a unit's neighbourhood is polarized below the clear sky's `limit` by more than
+/// [`DOP_NOISE_MARGIN`] times its noise, temporal and fixed-pattern (`fixed`, F): `sum` and
+/// `ivar` are the neighbourhood's Σ(r/σ²) and Σ(1/σ²), `w` the model's |w| at the unit, `dop`
+/// and `weight` the unit's own measured DOP and fit weight. The mean's variance is
+/// 1/Σ(1/σ²) from the noise, and from the fixed pattern about F/(|w|²·n) over n neighbours of
+/// like weight, n ≈ Σ(1/σ²) over the unit's own 1/σ². Units next to the sun and the neutral
+/// points (|w| < 0.15) and units without neighbours are not tested. Without a branch: every
+/// term is worked out and the tests combined at the end.
+#[inline(always)]
+pub(super) fn below_clear_sky(
+    sum: f64,
+    ivar: f64,
+    w: f64,
+    dop: f64,
+    weight: f64,
+    fixed: f64,
+    limit: f64,
+) -> bool {
+    let tested = (w >= 0.15) & (ivar > 0.0);
+    let own = if dop > 0.0 {
+        0.25 * weight * w * w / (dop * dop)
+    } else {
+        0.0
+    };
+    // own/Σ(1/σ²) is 1/n for n neighbours of like weight; whatever the weights, the mean's
+    // share of F lies between 1/9 (Σ(1/σ²)² ≥ (Σ 1/σ²)²/9) and 1.
+    let share = (own / ivar).clamp(1.0 / 9.0, 1.0);
+    let var = 1.0 / ivar + fixed * share / (w * w);
+    tested & (sum / ivar + DOP_NOISE_MARGIN * var.sqrt() < limit)
+}
+
 /// Takes the units whose 3 × 3 neighbourhood is polarized less than `cfg.cloud_dop_fraction`
 /// of what the fitted model expects, by more than three times the noise of its mean (the
 /// sensor's noise model and the frame's fixed pattern of DOP, [`dop_fixed_pattern`]), out of
-/// `m`: `shape(x, y)` is the model's unscaled DOP |w| at the fit coordinate
-/// (x, y); the sky's scale is the 80th percentile of the ratio of measured DOP to |w| over the
+/// `m`: `shape` gives the model's unscaled DOP |w| at a fit coordinate
+/// ([`ModelShape`]); the sky's scale is the 80th percentile of the ratio of measured DOP to |w| over the
 /// well-polarized units (the clear part of the sky), at least [`CLEAR_SKY_MIN_DOP`]. Units
 /// where |w| < 0.15 (next to the sun and the neutral points) are left alone, unless the scale
 /// itself is below half of [`CLEAR_SKY_MIN_DOP`]: then the whole sky is cloud. Returns how many units were taken out (counted in
@@ -264,7 +352,7 @@ fn drop_units(m: &mut Measurement, sc: &mut Scratch) {
 pub fn apply_polarization_mask(
     m: &mut Measurement,
     geom: &UnitGeometry,
-    shape: impl Fn(f64, f64) -> f64 + Sync,
+    shape: &impl ModelShape,
     cfg: &SkyMask,
 ) -> usize {
     let n = m.fit.len();
@@ -281,9 +369,10 @@ pub fn apply_polarization_mask(
     let at = unit_cells(&m.used_unit, Bands::of(m, geom), geom);
     let (bands, cell) = (&at.bands, &at.cell);
     let mut helper = std::mem::take(&mut m.helper);
-    // The model's |w| at every unit.
-    map_units(&mut helper, bands, &mut sc.sample, 0.0, &|k| {
-        shape(f64::from(m.fit.x[k]), f64::from(m.fit.y[k]))
+    // The model's |w| at every unit, in a loop the compiler vectorizes.
+    let (xs, ys) = (&m.fit.x, &m.fit.y);
+    map_bands(&mut helper, bands, &mut sc.sample, 0.0, &|units, out| {
+        vector::shapes(shape, &xs[units.clone()], &ys[units], out)
     });
     // Every unit's ratio of measured DOP to the model's shape, on the grid with its inverse
     // variance: the measured DOP's σ is about 2·DOP·σψ (the polarization's noise across it
@@ -320,62 +409,81 @@ pub fn apply_polarization_mask(
     // The sky's DOP scale from the clear part of the sky, also when cloud covers most of it:
     // the 80th percentile of the well-polarized units' neighbourhood means (read at most
     // every few units: a percentile needs no more).
-    let mut r = std::mem::take(&mut sc.ratio);
-    r.clear();
-    r.extend((0..n).step_by((n / RATIO_SAMPLES).max(1)).filter_map(|k| {
-        let (sum, ivar) = sums(k);
-        (shapes[k] > 0.3 && tested(k, ivar)).then(|| sum / ivar)
-    }));
-    let raw = if r.is_empty() {
-        0.0
-    } else {
-        let k = r.len() * 4 / 5;
-        let (_, p80, _) = r.select_nth_unstable_by(k, f64::total_cmp);
-        *p80
-    };
-    // The frame's fixed pattern of DOP: an uncalibrated sensor's gains and offsets make
-    // neighbouring units' DOP differ by far more than their noise.
-    let fixed = dop_fixed_pattern(
-        n,
-        &|k| {
-            let (w, dop, weight) = (shapes[k], f64::from(m.used_dop[k]), f64::from(m.fit.w[k]));
-            let (sum, ivar) = sums(k);
-            (tested(k, ivar) && weight > 0.0 && dop > 0.0).then(|| FixedPatternSample {
-                ratio: dop / w,
-                ivar: 0.25 * weight * w * w / (dop * dop),
-                shape: w,
-                sum,
-                sum_ivar: ivar,
-            })
-        },
-        &mut r,
+    // The two samples on two threads: the scale's at most every few units (a percentile needs
+    // no more), the fixed pattern's likewise.
+    let (mut r, mut f) = (
+        std::mem::take(&mut sc.ratio),
+        std::mem::take(&mut sc.fixed_sample),
     );
-    sc.ratio = r;
+    let (raw, fixed) = helper.join(
+        || {
+            r.clear();
+            r.extend((0..n).step_by((n / RATIO_SAMPLES).max(1)).filter_map(|k| {
+                let (sum, ivar) = sums(k);
+                (shapes[k] > 0.3 && tested(k, ivar)).then(|| sum / ivar)
+            }));
+            if r.is_empty() {
+                0.0
+            } else {
+                let k = r.len() * 4 / 5;
+                let (_, p80, _) = r.select_nth_unstable_by(k, f64::total_cmp);
+                *p80
+            }
+        },
+        // The frame's fixed pattern of DOP: an uncalibrated sensor's gains and offsets make
+        // neighbouring units' DOP differ by far more than their noise.
+        || {
+            dop_fixed_pattern(
+                n,
+                &|k| {
+                    let (w, dop, weight) =
+                        (shapes[k], f64::from(m.used_dop[k]), f64::from(m.fit.w[k]));
+                    let (sum, ivar) = sums(k);
+                    (tested(k, ivar) && weight > 0.0 && dop > 0.0).then(|| FixedPatternSample {
+                        ratio: dop / w,
+                        ivar: 0.25 * weight * w * w / (dop * dop),
+                        shape: w,
+                        sum,
+                        sum_ivar: ivar,
+                    })
+                },
+                &mut f,
+            )
+        },
+    );
+    (sc.ratio, sc.fixed_sample) = (r, f);
     // A sky polarized less than half as much as any clear sky is cloud all over.
     let overcast = raw < 0.5 * CLEAR_SKY_MIN_DOP;
     let limit = cfg.cloud_dop_fraction * raw.max(CLEAR_SKY_MIN_DOP);
-    map_units(&mut helper, bands, &mut sc.verdict, KEEP, &|k| {
-        // The mean below the limit by more than its noise, temporal and fixed-pattern: the
-        // mean's variance is 1/Σ(1/σ²) from the noise, and from the fixed pattern F about
-        // F/(|w|²·n) over n neighbours of like weight, n ≈ Σ(1/σ²) over the unit's own 1/σ².
-        let (sum, ivar) = sums(k);
-        let below = tested(k, ivar) && {
-            let (w, dop, weight) = (shapes[k], f64::from(m.used_dop[k]), f64::from(m.fit.w[k]));
-            let own = if dop > 0.0 {
-                0.25 * weight * w * w / (dop * dop)
-            } else {
-                0.0
-            };
-            // own/Σ(1/σ²) is 1/n for n neighbours of like weight; whatever the weights, the
-            // mean's share of F lies between 1/9 (Σ(1/σ²)² ≥ (Σ 1/σ²)²/9) and 1.
-            let share = (own / ivar).clamp(1.0 / 9.0, 1.0);
-            let var = 1.0 / ivar + fixed * share / (w * w);
-            sum / ivar + DOP_NOISE_MARGIN * var.sqrt() < limit
-        };
-        if overcast || below {
-            CLOUD
-        } else {
-            KEEP
+    let (dops, weights) = (&m.used_dop, &m.fit.w);
+    map_bands(&mut helper, bands, &mut sc.verdict, KEEP, &|units, out| {
+        // A chunk's neighbourhood sums gathered from the grid, then its verdicts in a loop
+        // without a branch, which the compiler vectorizes.
+        let (mut sum, mut ivar, mut below) = ([0f32; CHUNK], [0f32; CHUNK], [false; CHUNK]);
+        for (start, out) in units.clone().step_by(CHUNK).zip(out.chunks_mut(CHUNK)) {
+            let len = out.len();
+            for (j, k) in (start..start + len).enumerate() {
+                let c = 2 * cell(k);
+                (sum[j], ivar[j]) = (grid_sums[c], grid_sums[c + 1]);
+            }
+            let (sum, ivar) = (&sum[..len], &ivar[..len]);
+            let range = start..start + len;
+            let below = &mut below[..len];
+            vector::below_clear_sky(
+                &vector::DopChunk {
+                    sum,
+                    ivar,
+                    shape: &shapes[range.clone()],
+                    dop: &dops[range.clone()],
+                    weight: &weights[range],
+                    fixed,
+                    limit,
+                },
+                below,
+            );
+            for (o, &b) in out.iter_mut().zip(below.iter()) {
+                *o = if overcast || b { CLOUD } else { KEEP };
+            }
         }
     });
     let (mut cloud, _) = keep_from_verdicts(&mut sc);

@@ -390,8 +390,8 @@ fn the_sky_mask_on_two_threads_masks_what_one_thread_does_bit_for_bit() {
             apply_sky_mask(&mut one, &geom, &cfg.sky_mask);
             apply_sky_mask(&mut two, &geom, &cfg.sky_mask);
             assert!(contents(&one) == contents(&two), "{name}");
-            let a = apply_polarization_mask(&mut one, &geom, shape, &cfg.sky_mask);
-            let b = apply_polarization_mask(&mut two, &geom, shape, &cfg.sky_mask);
+            let a = apply_polarization_mask(&mut one, &geom, &shape, &cfg.sky_mask);
+            let b = apply_polarization_mask(&mut two, &geom, &shape, &cfg.sky_mask);
             assert_eq!(a, b, "{name}");
             assert!(contents(&one) == contents(&two), "{name}");
             assert_eq!(one.used_unit, two.used_unit, "{name}");

@@ -94,7 +94,7 @@ impl BerryField {
     }
 
     /// The four factors (e₁z − n₁), (e₂z − n₂), (n₁z + k₁e₁), (n₂z + k₂e₂) at ζ.
-    #[inline]
+    #[inline(always)]
     fn factors(&self, zeta: C64) -> [C64; 4] {
         let np = &self.np;
         let z = zeta * self.rot.conj();
@@ -115,10 +115,18 @@ impl BerryField {
 
     /// |w(ζ)|, the model's degree of polarization before scaling, without forming w: the
     /// product of the factors' squared moduli and one square root.
-    #[inline]
+    #[inline(always)]
     pub fn modulus(&self, zeta: C64) -> f64 {
         let [f1, f2, f3, f4] = self.factors(zeta);
         let m2 = f1.norm_sqr() * f2.norm_sqr() * f3.norm_sqr() * f4.norm_sqr();
         self.scale_abs * m2.sqrt() / (1.0 + zeta.norm_sqr()).powi(2)
+    }
+}
+
+/// The DOP test's shape: |w| at the fit coordinate (x, y), inlined into its vectorized loop.
+impl crate::measure::ModelShape for BerryField {
+    #[inline(always)]
+    fn shape(&self, x: f64, y: f64) -> f64 {
+        self.modulus(C64::new(x, y))
     }
 }

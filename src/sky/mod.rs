@@ -291,6 +291,14 @@ impl ModelField {
         }
     }
 
+    /// The Berry family's field, worked out once: None for Rayleigh's.
+    pub fn berry(&self) -> Option<&BerryField> {
+        match self.model {
+            ModelKind::Rayleigh => None,
+            ModelKind::Berry | ModelKind::ImprovedBerry => Some(&self.berry),
+        }
+    }
+
     /// |w| at the stereographic coordinate `zeta`: the model's degree of polarization before
     /// scaling, as `self.at(d, zeta).norm()` (the Berry family's without forming w, and
     /// without the view direction, which only Rayleigh's field needs).

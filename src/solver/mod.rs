@@ -302,15 +302,15 @@ fn variances(ne: &Normal, free: &[bool; NP]) -> (f64, f64) {
     };
     let score = |g: usize| Vector5::from_fn(|i, _| if free[i] { ne.scores[g][i] } else { 0.0 });
     let g = ne.clusters;
-    // The robust forms rest on the objective's Hessian with the Huber loss's ψ′. Where it is
-    // singular, too few units are within their noise of the model to pin the solution down:
-    // no σ.
-    let bread_inv = restricted(&ne.bread)
-        .cholesky()
-        .map(|c| c.inverse())
-        .filter(|m| m.iter().all(|v| v.is_finite()));
     let (sandwich, jackknife) = if g > nfree {
-        let Some(bread_inv) = bread_inv else {
+        // The robust forms rest on the objective's Hessian with the Huber loss's ψ′. Where it
+        // is singular, too few units are within their noise of the model to pin the solution
+        // down: no σ.
+        let Some(bread_inv) = restricted(&ne.bread)
+            .cholesky()
+            .map(|c| c.inverse())
+            .filter(|m| m.iter().all(|v| v.is_finite()))
+        else {
             return (f64::INFINITY, f64::INFINITY);
         };
         let mut m = Matrix5::<f64>::zeros();
