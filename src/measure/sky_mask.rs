@@ -340,8 +340,8 @@ pub(super) fn below_clear_sky(
 /// Takes the units whose 3 × 3 neighbourhood is polarized less than `cfg.cloud_dop_fraction`
 /// of what the fitted model expects, by more than three times the noise of its mean (the
 /// sensor's noise model and the frame's fixed pattern of DOP, [`dop_fixed_pattern`]), out of
-/// `m`: `shape` gives the model's unscaled DOP |w| at a fit coordinate
-/// ([`ModelShape`]); the sky's scale is the 80th percentile of the ratio of measured DOP to |w| over the
+/// `m`: `shape` gives the model's unscaled DOP |w| at a fit coordinate ([`ModelShape`]); the
+/// sky's scale is the 80th percentile of the ratio of measured DOP to |w| over the
 /// well-polarized units (the clear part of the sky), at least [`CLEAR_SKY_MIN_DOP`]. Units
 /// where |w| < 0.15 (next to the sun and the neutral points) are left alone, unless the scale
 /// itself is below half of [`CLEAR_SKY_MIN_DOP`]: then the whole sky is cloud. Returns how many units were taken out (counted in

@@ -29,7 +29,10 @@ fn avx2() -> bool {
 /// Defines the dispatcher `$name` over the `#[inline(always)]` kernel `$kernel` and the kernel's
 /// AVX2 copy `$avx2`.
 macro_rules! dispatch {
-    ($(#[$doc:meta])* fn $name:ident, $avx2:ident => $kernel:ident($($arg:ident: $ty:ty),* $(,)?)) => {
+    (
+        $(#[$doc:meta])*
+        fn $name:ident, $avx2:ident => $kernel:ident($($arg:ident: $ty:ty),* $(,)?)
+    ) => {
         $(#[$doc])*
         pub(super) fn $name($($arg: $ty),*) {
             #[cfg(target_arch = "x86_64")]
